@@ -1,0 +1,725 @@
+"""PX4-like MAVLink endpoints over UDP: one adapter around :class:`Simulation`.
+
+Vehicle i (0-based) is MAVLink system i+1, component 1 (MAV_COMP_ID_AUTOPILOT1). It
+binds ``base_port + i`` and sends to ``client_base_port + i`` on 127.0.0.1, as PX4
+SITL does (14580+i -> 14540+i). A GCS link binds ``gcs_bind_port`` and sends every
+vehicle's telemetry to ``gcs_port`` (14550), where QGroundControl and MAVProxy listen.
+
+Telemetry is encoded once and sent on both links, so each link sees its sender's
+sequence numbers with small gaps where a reply went to the other link only.
+
+Garbage bytes, unknown messages and messages for other systems are ignored and
+counted (:class:`LinkStats`); nothing a peer sends can stop the simulator.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import select
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl_sim.autopilot import Autopilot, CommandResult, FlightMode, MainMode
+from sitl_sim.core import Simulation
+from sitl_sim.geo import ned_to_geodetic
+
+__all__ = ["PortConfig", "LinkStats", "MavlinkEndpoint", "DEFAULT_RATES_HZ", "run"]
+
+MAV = mavlink
+
+# message id -> default rate in Hz (0 = only on request)
+DEFAULT_RATES_HZ: dict[int, float] = {
+    MAV.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    MAV.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    MAV.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    MAV.MAVLINK_MSG_ID_HOME_POSITION: 0.0,
+    MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0,
+    MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 0.0,
+    MAV.MAVLINK_MSG_ID_VFR_HUD: 0.0,
+    MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
+}
+
+# SYS_STATUS sensor bits: present, enabled and healthy (PX4 on a healthy SITL)
+_SENSORS = (
+    MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | MAV.MAV_SYS_STATUS_SENSOR_GPS
+    | MAV.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | MAV.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | MAV.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | MAV.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | MAV.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | MAV.MAV_SYS_STATUS_AHRS
+    | MAV.MAV_SYS_STATUS_SENSOR_BATTERY
+    | MAV.MAV_SYS_STATUS_PREARM_CHECK
+)
+
+_CAPABILITIES = (
+    MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+# PX4 v1.15.0, official release: major << 24 | minor << 16 | patch << 8 | type
+_FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
+
+_MODE_FLAGS = {
+    MainMode.POSCTL: MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED,
+    MainMode.AUTO: MAV.MAV_MODE_FLAG_AUTO_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
+    | MAV.MAV_MODE_FLAG_GUIDED_ENABLED,
+    MainMode.OFFBOARD: MAV.MAV_MODE_FLAG_STABILIZE_ENABLED,  # as PX4 reports it: 17 / 145
+}
+
+Address = tuple[str, int]
+
+
+@dataclass(frozen=True)
+class PortConfig:
+    host: str = "127.0.0.1"
+    base_port: int = 14580
+    client_base_port: int = 14540
+    gcs_port: int | None = 14550
+    gcs_bind_port: int = 18570
+
+
+@dataclass
+class LinkStats:
+    """Counters of one link. ``bad_frames`` counts garbage and CRC failures."""
+
+    rx_datagrams: int = 0
+    rx_messages: int = 0
+    bad_frames: int = 0
+    unknown_messages: int = 0
+    foreign_target: int = 0
+    rejected_setpoints: int = 0
+    dropped_by_fault: int = 0
+    tx_frames: int = 0
+
+
+@dataclass
+class _Link:
+    """One UDP socket and its peers. ``vehicle`` is None for the GCS link."""
+
+    sock: socket.socket
+    remote: Address
+    vehicle: int | None
+    parser: mavlink.MAVLink
+    stats: LinkStats = field(default_factory=LinkStats)
+    peers: set[Address] = field(default_factory=set)
+    loss: float = 0.0
+    latency_s: float = 0.0
+
+
+@dataclass(order=True)
+class _Delayed:
+    due_t_s: float
+    order: int
+    link_index: int = field(compare=False)
+    data: bytes = field(compare=False)
+    addr: Address = field(compare=False)
+    incoming: bool = field(compare=False)
+
+
+class _Sink:
+    """File-like target for pymavlink's send(): keeps the last frame."""
+
+    def __init__(self) -> None:
+        self.frame = b""
+
+    def write(self, data: bytes) -> None:
+        self.frame = bytes(data)
+
+
+class MavlinkEndpoint:
+    """MAVLink adapter of a :class:`Simulation`. Open with :meth:`open`, close with :meth:`close`.
+
+    ``tap`` (optional) is called with (vehicle, direction, frame bytes) for every frame.
+    """
+
+    def __init__(self, sim: Simulation, ports: PortConfig = PortConfig(), seed: int = 0,
+                 tap: Callable[[int | None, str, bytes], None] | None = None) -> None:
+        self.sim = sim
+        self.ports = ports
+        self.links: list[_Link] = []
+        self._rng = np.random.default_rng(seed)
+        self._delayed: list[_Delayed] = []
+        self._order = 0
+        self._sinks = [_Sink() for _ in range(sim.n)]
+        self._enc = [mavlink.MAVLink(self._sinks[i], srcSystem=i + 1, srcComponent=1)
+                     for i in range(sim.n)]
+        self._interval_s = [
+            {mid: (1.0 / hz if hz > 0 else math.inf) for mid, hz in DEFAULT_RATES_HZ.items()}
+            for _ in range(sim.n)
+        ]
+        self._next_due = [{mid: 0.0 for mid in DEFAULT_RATES_HZ} for _ in range(sim.n)]
+        self._sent_statustext = [0 for _ in range(sim.n)]
+        self._tap = tap
+        self._gcs: _Link | None = None
+        self._last_collision = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        """Bind every socket. Raises OSError naming the port if one is taken."""
+        host = self.ports.host
+        try:
+            for i, spawn in enumerate(self.sim.scenario.vehicles):
+                sock = self._bind(host, self.ports.base_port + i)
+                remote = (host, self.ports.client_base_port + i)
+                self.links.append(_Link(sock, remote, i, self._parser(), loss=spawn.link.loss,
+                                        latency_s=spawn.link.latency_ms / 1000.0))
+            if self.ports.gcs_port is not None:
+                sock = self._bind(host, self.ports.gcs_bind_port)
+                self._gcs = _Link(sock, (host, self.ports.gcs_port), None, self._parser())
+                self.links.append(self._gcs)
+        except OSError:
+            self.close()
+            raise
+
+    @staticmethod
+    def _bind(host: str, port: int) -> socket.socket:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            sock.close()
+            raise OSError(exc.errno, f"cannot bind UDP {host}:{port}: {exc.strerror}") from exc
+        sock.setblocking(False)
+        return sock
+
+    @staticmethod
+    def _parser() -> mavlink.MAVLink:
+        p = mavlink.MAVLink(None)
+        p.robust_parsing = True
+        return p
+
+    def close(self) -> None:
+        for link in self.links:
+            link.sock.close()
+        self.links = []
+        self._gcs = None
+
+    def __enter__(self) -> "MavlinkEndpoint":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def fileno_list(self) -> list[socket.socket]:
+        return [link.sock for link in self.links]
+
+    def stats(self) -> LinkStats:
+        """Sum of every link's counters."""
+        total = LinkStats()
+        for link in self.links:
+            for k, v in vars(link.stats).items():
+                setattr(total, k, getattr(total, k) + v)
+        return total
+
+    # ------------------------------------------------------------------ receive
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Read every pending datagram (waiting up to ``timeout_s``); returns how many."""
+        if not self.links:
+            return 0
+        readable, _, _ = select.select([lk.sock for lk in self.links], [], [], timeout_s)
+        count = 0
+        by_sock = {lk.sock: idx for idx, lk in enumerate(self.links)}
+        for sock in readable:
+            idx = by_sock[sock]
+            link = self.links[idx]
+            for _ in range(256):
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break  # e.g. ICMP port unreachable surfaced as ECONNREFUSED
+                count += 1
+                link.stats.rx_datagrams += 1
+                if link.loss > 0.0 and self._rng.random() < link.loss:
+                    link.stats.dropped_by_fault += 1
+                    continue
+                if link.latency_s > 0.0:
+                    self._push(idx, data, addr, incoming=True, delay=link.latency_s)
+                else:
+                    self._handle_datagram(idx, data, addr)
+        self._release_delayed()
+        return count
+
+    def _push(self, idx: int, data: bytes, addr: Address, incoming: bool, delay: float) -> None:
+        self._order += 1
+        heapq.heappush(self._delayed, _Delayed(self.sim.t_s + delay, self._order, idx, data,
+                                               addr, incoming))
+
+    def _release_delayed(self) -> None:
+        t = self.sim.t_s
+        while self._delayed and self._delayed[0].due_t_s <= t:
+            d = heapq.heappop(self._delayed)
+            if d.link_index >= len(self.links):
+                continue
+            if d.incoming:
+                self._handle_datagram(d.link_index, d.data, d.addr)
+            else:
+                self._sendto(self.links[d.link_index], d.data, d.addr)
+
+    def _handle_datagram(self, idx: int, data: bytes, addr: Address) -> None:
+        link = self.links[idx]
+        if addr != link.remote:
+            link.peers.add(addr)
+        parser = link.parser
+        # each datagram carries whole frames: never let a garbage tail spill into the next
+        parser.buf = bytearray()
+        parser.buf_index = 0
+        parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+        parser.have_prefix_error = False
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input despite robust mode
+            link.stats.bad_frames += 1
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA" or msg.get_msgId() < 0:
+                link.stats.bad_frames += 1
+                continue
+            link.stats.rx_messages += 1
+            if self._tap is not None:
+                self._tap(link.vehicle, "rx", bytes(msg.get_msgbuf()))
+            try:
+                self._dispatch(link, msg, addr)
+            except (ValueError, TypeError, OverflowError, struct_error) as exc:
+                link.stats.bad_frames += 1
+                self._note_bad(link, exc)
+
+    def _note_bad(self, link: _Link, exc: Exception) -> None:
+        del link, exc  # counted; a malformed field never stops the simulator
+
+    def _targets(self, link: _Link, target_system: int) -> list[int]:
+        """Vehicles a message addressed to ``target_system`` reaches on this link."""
+        if link.vehicle is not None:
+            if target_system in (0, link.vehicle + 1):
+                return [link.vehicle]
+            return []
+        if 1 <= target_system <= self.sim.n:
+            return [target_system - 1]
+        return []
+
+    def _dispatch(self, link: _Link, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        mtype = msg.get_type()
+        if mtype == "PING" and msg.target_system == 0 and link.vehicle is not None:
+            reply = MAV.MAVLink_ping_message(
+                time_usec=msg.time_usec, seq=msg.seq, target_system=msg.get_srcSystem(),
+                target_component=msg.get_srcComponent())
+            self._reply(link, link.vehicle, reply, addr)
+            return
+        if mtype in ("HEARTBEAT", "TIMESYNC", "PING") or mtype.startswith("RADIO"):
+            if mtype == "TIMESYNC" and msg.tc1 == 0 and link.vehicle is not None:
+                reply = MAV.MAVLink_timesync_message(
+                    tc1=int(self.sim.t_s * 1e9), ts1=msg.ts1,
+                    target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent())
+                self._reply(link, link.vehicle, reply, addr)
+            return
+        handler = _HANDLERS.get(mtype)
+        if handler is None:
+            link.stats.unknown_messages += 1
+            return
+        target = getattr(msg, "target_system", 0)
+        vehicles = self._targets(link, target)
+        if not vehicles:
+            link.stats.foreign_target += 1
+            return
+        for v in vehicles:
+            comp = getattr(msg, "target_component", 0)
+            if comp not in (0, 1):
+                link.stats.foreign_target += 1
+                continue
+            handler(self, link, v, msg, addr)
+
+    # ------------------------------------------------------------------ handlers
+    def _on_command(self, link: _Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        if msg.get_type() == "COMMAND_INT":
+            params = [msg.param1, msg.param2, msg.param3, msg.param4,
+                      msg.x * 1e-7, msg.y * 1e-7, msg.z]
+        else:
+            params = [msg.param1, msg.param2, msg.param3, msg.param4,
+                      msg.param5, msg.param6, msg.param7]
+        result = self._command(link, v, msg.command, params, addr)
+        ack = MAV.MAVLink_command_ack_message(
+            command=msg.command, result=int(result), progress=0, result_param2=0,
+            target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent())
+        self._reply(link, v, ack, addr)
+        if result == CommandResult.ACCEPTED and msg.command == MAV.MAV_CMD_REQUEST_MESSAGE:
+            self._send_requested(link, v, int(params[0]), addr)
+        elif (result == CommandResult.ACCEPTED
+              and msg.command == MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            self._send_requested(link, v, MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION, addr)
+
+    def _command(self, link: _Link, v: int, command: int, p: list[float],
+                 addr: Address) -> CommandResult:
+        ap = self.sim.autopilots[v]
+        nan = [not math.isfinite(x) for x in p]
+        if command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
+            if nan[0]:
+                return CommandResult.DENIED
+            force = not nan[1] and abs(p[1] - 21196.0) < 0.5
+            return ap.arm(p[0] > 0.5, force=force)
+        if command == MAV.MAV_CMD_DO_SET_MODE:
+            if nan[0] or not (int(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                return CommandResult.DENIED
+            main = 0 if nan[1] else int(p[1])
+            sub = 0 if nan[2] else int(p[2])
+            if main == MainMode.AUTO and sub == 0:
+                sub = 3  # AUTO without a sub mode: PX4 goes to Hold (Loiter)
+            return ap.set_mode(FlightMode(main, sub))
+        if command == MAV.MAV_CMD_NAV_TAKEOFF:
+            return ap.takeoff(p[6], self.sim.origin.alt_m)
+        if command == MAV.MAV_CMD_NAV_LAND:
+            return ap.land()
+        if command == MAV.MAV_CMD_REQUEST_MESSAGE:
+            if nan[0] or int(p[0]) not in DEFAULT_RATES_HZ:
+                return CommandResult.DENIED
+            return CommandResult.ACCEPTED
+        if command == MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return CommandResult.ACCEPTED
+        if command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if nan[0] or int(p[0]) not in DEFAULT_RATES_HZ:
+                return CommandResult.DENIED
+            mid = int(p[0])
+            interval_us = 0.0 if nan[1] else p[1]
+            if interval_us == -1:
+                self._interval_s[v][mid] = math.inf
+            elif interval_us == 0:
+                hz = DEFAULT_RATES_HZ[mid]
+                self._interval_s[v][mid] = 1.0 / hz if hz > 0 else math.inf
+            elif interval_us > 0:
+                self._interval_s[v][mid] = max(interval_us * 1e-6, 1.0 / 500.0)
+            else:
+                return CommandResult.DENIED
+            self._next_due[v][mid] = self.sim.t_s
+            return CommandResult.ACCEPTED
+        if command == MAV.MAV_CMD_GET_MESSAGE_INTERVAL:
+            return CommandResult.UNSUPPORTED
+        return CommandResult.UNSUPPORTED
+
+    def _on_position_target(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+                            addr: Address) -> None:
+        if msg.coordinate_frame != MAV.MAV_FRAME_LOCAL_NED:
+            link.stats.rejected_setpoints += 1
+            ap = self.sim.autopilots[v]
+            if link.stats.rejected_setpoints == 1:
+                ap.messages.append((4, f"Setpoint frame {msg.coordinate_frame} unsupported"))
+            return
+        self.sim.autopilots[v].handle_position_target(
+            msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+            (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate)
+
+    def _param_value(self, ap: Autopilot, name: str) -> mavlink.MAVLink_message:
+        names = sorted(ap.params)
+        value = ap.params[name]
+        if ap.param_is_int(name):
+            # PX4 sends integers bytewise in the float field
+            fval = float(np.frombuffer(np.int32(int(value)).tobytes(), dtype=np.float32)[0])
+            ptype = MAV.MAV_PARAM_TYPE_INT32
+        else:
+            fval, ptype = float(value), MAV.MAV_PARAM_TYPE_REAL32
+        return MAV.MAVLink_param_value_message(
+            param_id=name.encode(), param_value=fval, param_type=ptype,
+            param_count=len(names), param_index=names.index(name))
+
+    def _on_param_request_list(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+                               addr: Address) -> None:
+        ap = self.sim.autopilots[v]
+        for name in sorted(ap.params):
+            self._reply(link, v, self._param_value(ap, name), addr)
+
+    def _on_param_request_read(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+                               addr: Address) -> None:
+        ap = self.sim.autopilots[v]
+        names = sorted(ap.params)
+        name = _param_name(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index >= len(names):
+                return
+            name = names[msg.param_index]
+        if name in ap.params:
+            self._reply(link, v, self._param_value(ap, name), addr)
+
+    def _on_param_set(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+                      addr: Address) -> None:
+        ap = self.sim.autopilots[v]
+        name = _param_name(msg.param_id)
+        if name not in ap.params:
+            return  # PX4 stays silent on unknown parameters; the client times out
+        value = float(msg.param_value)
+        if ap.param_is_int(name) and msg.param_type == MAV.MAV_PARAM_TYPE_INT32:
+            value = float(np.frombuffer(np.float32(msg.param_value).tobytes(), dtype=np.int32)[0])
+        ap.set_param(name, value)
+        self._reply(link, v, self._param_value(ap, name), addr)
+
+    def _on_mission_request_list(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+                                 addr: Address) -> None:
+        reply = MAV.MAVLink_mission_count_message(
+            target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent(),
+            count=0, mission_type=getattr(msg, "mission_type", 0))
+        self._reply(link, v, reply, addr)
+
+    # ------------------------------------------------------------------ send
+    def _encode(self, v: int, msg: mavlink.MAVLink_message) -> bytes:
+        self._enc[v].send(msg)
+        return self._sinks[v].frame
+
+    def _sendto(self, link: _Link, frame: bytes, addr: Address) -> None:
+        try:
+            link.sock.sendto(frame, addr)
+            link.stats.tx_frames += 1
+        except OSError:
+            pass  # nobody listening (ECONNREFUSED) or buffer full: UDP semantics
+
+    def _send_link(self, link: _Link, frame: bytes) -> None:
+        if link.loss > 0.0 and self._rng.random() < link.loss:
+            link.stats.dropped_by_fault += 1
+            return
+        if self._tap is not None:
+            self._tap(link.vehicle, "tx", frame)
+        idx = self.links.index(link) if link.latency_s > 0.0 else -1
+        for addr in (link.remote, *link.peers):
+            if link.latency_s > 0.0:
+                self._push(idx, frame, addr, incoming=False, delay=link.latency_s)
+            else:
+                self._sendto(link, frame, addr)
+
+    def _broadcast(self, v: int, msg: mavlink.MAVLink_message) -> None:
+        """Telemetry of vehicle ``v``: its own link and the GCS link."""
+        frame = self._encode(v, msg)
+        self._send_link(self.links[v], frame)
+        if self._gcs is not None:
+            self._send_link(self._gcs, frame)
+
+    def _reply(self, link: _Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        frame = self._encode(v, msg)
+        if self._tap is not None:
+            self._tap(link.vehicle, "tx", frame)
+        if link.loss > 0.0 and self._rng.random() < link.loss:
+            link.stats.dropped_by_fault += 1
+            return
+        if link.latency_s > 0.0:
+            self._push(self.links.index(link), frame, addr, incoming=False, delay=link.latency_s)
+        else:
+            self._sendto(link, frame, addr)
+
+    def _send_requested(self, link: _Link, v: int, msg_id: int, addr: Address) -> None:
+        msg = self._build(v, msg_id)
+        if msg is not None:
+            self._reply(link, v, msg, addr)
+
+    def emit_due(self) -> None:
+        """Send every telemetry message whose interval has elapsed at the current sim time."""
+        t = self.sim.t_s
+        self._release_delayed()
+        for v in range(self.sim.n):
+            due = self._next_due[v]
+            intervals = self._interval_s[v]
+            for mid, t_next in due.items():
+                if t + 1e-9 >= t_next:
+                    iv = intervals[mid]
+                    if iv == math.inf:
+                        due[mid] = math.inf
+                        continue
+                    msg = self._build(v, mid)
+                    if msg is not None:
+                        self._broadcast(v, msg)
+                    due[mid] = t_next + iv if t_next + iv > t else t + iv
+            ap = self.sim.autopilots[v]
+            while ap.messages:
+                severity, text = ap.messages.popleft()
+                self._broadcast(v, MAV.MAVLink_statustext_message(
+                    severity=severity, text=text.encode()[:50], id=0, chunk_seq=0))
+        self._emit_detections()
+        self._emit_collisions()
+
+    def _emit_detections(self) -> None:
+        dets = self.sim.detections
+        if not dets:
+            return
+        self.sim.detections = []
+        tb = self.sim.time_boot_ms
+        rng = self.sim.scenario.sensor.range_m
+        for d in dets:
+            self._broadcast(d.vehicle, MAV.MAVLink_obstacle_distance_3d_message(
+                time_boot_ms=tb, sensor_type=MAV.MAV_DISTANCE_SENSOR_LASER,
+                frame=MAV.MAV_FRAME_BODY_FRD, obstacle_id=d.obstacle_id,
+                x=d.rel_frd_m[0], y=d.rel_frd_m[1], z=d.rel_frd_m[2],
+                min_distance=0.1, max_distance=rng))
+
+    def _emit_collisions(self) -> None:
+        events = self.sim.collisions
+        while self._last_collision < len(events):
+            ev = events[self._last_collision]
+            self._last_collision += 1
+            what = {"vehicle": f"vehicle {ev.other + 1}", "obstacle": f"obstacle {ev.other}",
+                    "terrain": "terrain"}[ev.kind]
+            self._broadcast(ev.vehicle, MAV.MAVLink_statustext_message(
+                severity=MAV.MAV_SEVERITY_CRITICAL, text=f"Collision with {what}".encode(),
+                id=0, chunk_seq=0))
+
+    # ------------------------------------------------------------------ telemetry
+    def _build(self, v: int, mid: int) -> mavlink.MAVLink_message | None:
+        sim = self.sim
+        ap = sim.autopilots[v]
+        x = sim.x[v]
+        tb = sim.time_boot_ms
+        if mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:
+            base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _MODE_FLAGS.get(ap.mode.main, 0)
+            if ap.armed:
+                base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
+            status = MAV.MAV_STATE_ACTIVE if ap.armed else MAV.MAV_STATE_STANDBY
+            return MAV.MAVLink_heartbeat_message(
+                type=MAV.MAV_TYPE_QUADROTOR, autopilot=MAV.MAV_AUTOPILOT_PX4, base_mode=base,
+                custom_mode=ap.mode.custom_mode, system_status=status, mavlink_version=3)
+        if mid == MAV.MAVLINK_MSG_ID_SYS_STATUS:
+            return MAV.MAVLink_sys_status_message(
+                onboard_control_sensors_present=_SENSORS,
+                onboard_control_sensors_enabled=_SENSORS,
+                onboard_control_sensors_health=_SENSORS,
+                load=250, voltage_battery=16200, current_battery=-1, battery_remaining=100,
+                drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0,
+                errors_count3=0, errors_count4=0)
+        if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
+            return MAV.MAVLink_attitude_message(
+                time_boot_ms=tb, roll=x[6], pitch=x[7], yaw=x[8],
+                rollspeed=x[9], pitchspeed=x[10], yawspeed=x[11])
+        if mid == MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            q = _quaternion(x[6], x[7], x[8])
+            return MAV.MAVLink_attitude_quaternion_message(
+                time_boot_ms=tb, q1=q[0], q2=q[1], q3=q[2], q4=q[3],
+                rollspeed=x[9], pitchspeed=x[10], yawspeed=x[11])
+        home = sim.home_ned_m[v]
+        if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            rel = x[0:3] - home
+            return MAV.MAVLink_local_position_ned_message(
+                time_boot_ms=tb, x=rel[0], y=rel[1], z=rel[2], vx=x[3], vy=x[4], vz=x[5])
+        o = sim.origin
+        if mid in (MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MAV.MAVLINK_MSG_ID_GPS_RAW_INT):
+            lat, lon, alt = ned_to_geodetic(o.lat_deg, o.lon_deg, o.alt_m, x[0], x[1], x[2])
+            if mid == MAV.MAVLINK_MSG_ID_GPS_RAW_INT:
+                return MAV.MAVLink_gps_raw_int_message(
+                    time_usec=int(sim.t_s * 1e6), fix_type=3, lat=round(lat * 1e7),
+                    lon=round(lon * 1e7), alt=round(alt * 1000), eph=80, epv=120,
+                    vel=round(math.hypot(x[3], x[4]) * 100), cog=_cdeg(math.atan2(x[4], x[3])),
+                    satellites_visible=14)
+            return MAV.MAVLink_global_position_int_message(
+                time_boot_ms=tb, lat=round(lat * 1e7), lon=round(lon * 1e7),
+                alt=round(alt * 1000), relative_alt=round((home[2] - x[2]) * 1000),
+                vx=_i16(x[3] * 100), vy=_i16(x[4] * 100), vz=_i16(x[5] * 100), hdg=_cdeg(x[8]))
+        if mid == MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return MAV.MAVLink_extended_sys_state_message(
+                vtol_state=MAV.MAV_VTOL_STATE_MC, landed_state=int(ap.landed_state))
+        if mid == MAV.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon, alt = ned_to_geodetic(o.lat_deg, o.lon_deg, o.alt_m, *home)
+            return MAV.MAVLink_home_position_message(
+                latitude=round(lat * 1e7), longitude=round(lon * 1e7), altitude=round(alt * 1000),
+                x=0.0, y=0.0, z=0.0, q=list(_quaternion(0.0, 0.0, sim.scenario.vehicles[v].spawn_yaw_rad)), approach_x=0.0, approach_y=0.0,
+                approach_z=0.0, time_usec=int(sim.t_s * 1e6))
+        if mid == MAV.MAVLINK_MSG_ID_VFR_HUD:
+            return MAV.MAVLink_vfr_hud_message(
+                airspeed=float(math.hypot(x[3], x[4])), groundspeed=float(math.hypot(x[3], x[4])),
+                heading=_cdeg(x[8]) // 100, throttle=int(min(100.0, 100.0 * sim.thrust_sp_N[v]
+                                                            / sim.scenario.airframe.max_thrust_N)),
+                alt=float(o.alt_m - x[2]), climb=float(-x[5]))
+        if mid == MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            uid = 0x5349544C0000 + v + 1  # "SITL" + sysid
+            return MAV.MAVLink_autopilot_version_message(
+                capabilities=_CAPABILITIES, flight_sw_version=_FLIGHT_SW_VERSION,
+                middleware_sw_version=_FLIGHT_SW_VERSION, os_sw_version=0, board_version=0,
+                flight_custom_version=[0] * 8, middleware_custom_version=[0] * 8,
+                os_custom_version=[0] * 8, vendor_id=0, product_id=0, uid=uid)
+        return None
+
+
+try:
+    from struct import error as struct_error
+except ImportError:  # pragma: no cover
+    struct_error = ValueError  # type: ignore[misc,assignment]
+
+
+def _param_name(raw: str | bytes) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0]
+
+
+def _i16(v: float) -> int:
+    return int(max(-32768, min(32767, round(v))))
+
+
+def _cdeg(yaw_rad: float) -> int:
+    return int(round(math.degrees(yaw_rad) * 100.0)) % 36000
+
+
+def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+_HANDLERS: dict[str, Callable[..., None]] = {
+    "COMMAND_LONG": MavlinkEndpoint._on_command,
+    "COMMAND_INT": MavlinkEndpoint._on_command,
+    "SET_POSITION_TARGET_LOCAL_NED": MavlinkEndpoint._on_position_target,
+    "PARAM_REQUEST_LIST": MavlinkEndpoint._on_param_request_list,
+    "PARAM_REQUEST_READ": MavlinkEndpoint._on_param_request_read,
+    "PARAM_SET": MavlinkEndpoint._on_param_set,
+    "MISSION_REQUEST_LIST": MavlinkEndpoint._on_mission_request_list,
+}
+
+
+def run(endpoint: MavlinkEndpoint, speed: float | None, duration_s: float | None = None,
+        should_stop: Callable[[], bool] = lambda: False,
+        on_tick: Callable[[], None] | None = None) -> float:
+    """Run the simulation in vehicle time paced at ``speed`` (None: as fast as possible).
+
+    Sockets are read and telemetry is sent every 10 ms of vehicle time. If the machine
+    cannot keep up, vehicle time slips rather than racing to catch up, so watchdogs
+    see a steady clock. Returns the achieved real-time factor.
+    """
+    sim = endpoint.sim
+    chunk = max(1, round(0.01 / sim.dt_s))
+    chunk_s = chunk * sim.dt_s
+    wall0 = time.monotonic()
+    t0 = sim.t_s
+    while not should_stop():
+        if duration_s is not None and sim.t_s - t0 >= duration_s - 1e-9:
+            break
+        if speed is not None:
+            target = t0 + (time.monotonic() - wall0) * speed
+            ahead = sim.t_s - target
+            if ahead > 0:
+                endpoint.poll(timeout_s=min(ahead / speed, 0.05))
+                continue
+            if -ahead > 0.5:  # more than 0.5 s of vehicle time behind: slip
+                wall0 = time.monotonic() - (sim.t_s - t0) / speed
+        endpoint.poll(0.0)
+        sim.step(chunk)
+        endpoint.emit_due()
+        if on_tick is not None:
+            on_tick()
+        del chunk_s
+        chunk_s = chunk * sim.dt_s
+    elapsed = time.monotonic() - wall0
+    return (sim.t_s - t0) / elapsed if elapsed > 0 else math.inf
