@@ -162,7 +162,7 @@ def control(
     acc_sp += _nan_to_zero(sp.acc_ned_m_s2)
 
     # --- thrust and tilt limits (vertical has priority) ---------------------------
-    a_max_total = 0.95 * 4.0 * p.mixer[0, 0] * p.rotor_speed_max_rad_s**2 / p.mass_kg
+    a_max_total = 4.0 * p.mixer[0, 0] * p.rotor_speed_max_rad_s**2 / p.mass_kg  # THR_MAX = 1
     vert = GRAVITY_M_S2 - acc_sp[:, 2]  # upward specific force needed
     vert_lim = np.clip(vert, g.min_vertical_accel_g * GRAVITY_M_S2, a_max_total)
     sat_v = vert_lim != vert
@@ -273,5 +273,7 @@ def _allocate(thrust: Array, torque: Array, p: DynamicsParams) -> tuple[Array, N
         dn = np.where(s_y < 0, (lo - base) / s_y, np.inf)
     k_y = np.clip(np.minimum(up.min(axis=1), dn.min(axis=1)), 0.0, 1.0)
     out = base + s_y * k_y[:, None]
-    saturated = (rp_scale < 1.0) | (np.abs(coll_new - coll) > 1e-9 * hi) | (k_y < 1.0)
-    return np.clip(out, lo, hi), saturated
+    out = np.clip(out, lo, hi)
+    at_limit = (out >= hi * (1.0 - 1e-9)) | (out <= lo * (1.0 + 1e-9))
+    saturated = (rp_scale < 1.0) | (k_y < 1.0) | at_limit.any(axis=1)
+    return out, saturated

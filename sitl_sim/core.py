@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from sitl_sim.airframe import GRAVITY_M_S2
 from sitl_sim.autopilot import Autopilot
 from sitl_sim.control import ControllerState, Gains, Setpoint, control
-from sitl_sim.dynamics import DynamicsParams, step
+from sitl_sim.dynamics import DynamicsParams, step, warm_up
 from sitl_sim.scenario import Scenario
 from sitl_sim.world import (
     CollisionEvent,
@@ -61,6 +61,7 @@ class Simulation:
         self.dt_s = 1.0 / scenario.physics_rate_hz
         self.step_count = 0
         self.params = DynamicsParams.from_airframe(scenario.airframe)
+        warm_up(self.params)
         self.gains = gains or Gains()
         self.origin = scenario.origin
         spawn = np.array([v.spawn_ned_m for v in scenario.vehicles], dtype=float)

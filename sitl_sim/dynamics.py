@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from sitl_sim.airframe import GRAVITY_M_S2, Airframe
 
 __all__ = [
+    "warm_up",
     "DynamicsParams",
     "derivative",
     "step",
@@ -268,3 +269,11 @@ def _rk4_kernel(x: Array, w: Array, w_cmd: Array, pv: Array, dt: float, wind: Ar
             v = wi[j] + s * (k1w[j] + 2.0 * (k2w[j] + k3w[j]) + k4w[j])
             w_out[i, j] = min(max(v, 0.0), wmax)
         x_out[i, 8] = (x_out[i, 8] + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def warm_up(p: DynamicsParams) -> None:
+    """Compile (or load from cache) the kernels now, not in the middle of a flight."""
+    x = np.zeros((1, 12))
+    w = np.zeros((1, 4))
+    step(x, w, w, p, 1e-3, np.zeros((1, 3)))
+    derivative(x, w, w, p, np.zeros((1, 3)))
