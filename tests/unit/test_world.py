@@ -1,0 +1,126 @@
+"""World geometry, sensing and collisions against hand-computed references."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sitl_sim.core import Simulation
+from sitl_sim.scenario import default_scenario
+from sitl_sim.world import (
+    Obstacle,
+    Peak,
+    SensorConfig,
+    Terrain,
+    Wind,
+    WindState,
+    detect,
+    find_collisions,
+    ground_down_m,
+    obstacle_clearance_m,
+)
+
+SPHERE = Obstacle(7, "sphere", (5.0, 0.0, -2.0), 1.0)
+NOISELESS = SensorConfig(noise_std_m=0.0, range_m=10.0, fov_deg=180.0, report_ids=True)
+
+
+def test_sensor_reports_nearest_surface_point_in_body_frd() -> None:
+    pos = np.array([[0.0, 0.0, -2.0]])
+    rng = np.random.default_rng(0)
+    (d,) = detect(pos, np.zeros((1, 3)), (SPHERE,), 0.0, NOISELESS, rng)
+    assert d.obstacle_id == 7
+    np.testing.assert_allclose(d.rel_frd_m, (4.0, 0.0, 0.0), atol=1e-12)
+    # yawed 90 deg right (facing east): the obstacle to the north is on the left (-y)
+    # and outside a 180 deg front field of view only if behind; here it is at 90 deg -> edge
+    (d,) = detect(pos, np.array([[0.0, 0.0, math.radians(60)]]), (SPHERE,), 0.0, NOISELESS, rng)
+    np.testing.assert_allclose(d.rel_frd_m, (4 * math.cos(math.radians(60)),
+                                             -4 * math.sin(math.radians(60)), 0.0), atol=1e-12)
+
+
+def test_sensor_ignores_obstacles_behind_or_out_of_range_and_hides_ids() -> None:
+    rng = np.random.default_rng(0)
+    behind = np.array([[0.0, 0.0, -2.0]])
+    facing_south = np.array([[0.0, 0.0, math.pi]])
+    assert detect(behind, facing_south, (SPHERE,), 0.0, NOISELESS, rng) == []
+    far = np.array([[-10.0, 0.0, -2.0]])
+    assert detect(far, np.zeros((1, 3)), (SPHERE,), 0.0, NOISELESS, rng) == []
+    cfg = SensorConfig(noise_std_m=0.1)
+    dets = [detect(behind, np.zeros((1, 3)), (SPHERE,), 0.0, cfg, rng)[0] for _ in range(400)]
+    assert {d.obstacle_id for d in dets} == {65535}
+    xs = np.array([d.rel_frd_m for d in dets])
+    np.testing.assert_allclose(xs.mean(axis=0), (4.0, 0.0, 0.0), atol=0.03)
+    np.testing.assert_allclose(xs.std(axis=0), 0.1, rtol=0.15)
+
+
+def test_cylinder_clearance_is_horizontal_below_the_top_and_slant_above() -> None:
+    cyl = Obstacle(1, "cylinder", (0.0, 0.0, 0.0), 2.0, height_m=10.0)
+    pos = np.array([[5.0, 0.0, -3.0], [0.0, 0.0, -14.0], [6.0, 0.0, -13.0]])
+    clear = obstacle_clearance_m(pos, (cyl,), 0.0)[:, 0]
+    np.testing.assert_allclose(clear, [3.0, 4.0, 5.0], atol=1e-12)
+
+
+def test_moving_obstacles_follow_velocity_and_looped_paths() -> None:
+    mover = Obstacle(1, "sphere", (0.0, 0.0, -5.0), 1.0, velocity_ned_m_s=(1.0, 2.0, 0.0))
+    np.testing.assert_allclose(mover.centre_at(3.0), (3.0, 6.0, -5.0))
+    loop = Obstacle(2, "sphere", (0.0, 0.0, 0.0), 1.0, path_ned_m=((10.0, 0.0, 0.0),),
+                    path_speed_m_s=2.0)
+    np.testing.assert_allclose(loop.centre_at(2.5), (5.0, 0.0, 0.0))  # out leg
+    np.testing.assert_allclose(loop.centre_at(7.5), (5.0, 0.0, 0.0))  # back leg
+    np.testing.assert_allclose(loop.centre_at(10.0), (0.0, 0.0, 0.0))  # looped
+
+
+def test_terrain_is_seed001_formula() -> None:
+    t = Terrain(a=0.5, b=0.6, e=0.4, f=0.3, g=0.8, horizontal_scale_m=10.0, vertical_scale_m=2.0,
+                peaks=(Peak(20.0, 30.0, 10.0, 5.0, 8.0),))
+    n, e = 27.0, 13.0
+    x, y = n / 10.0, e / 10.0
+    ref = 2.0 * abs(math.sin(y + 0.5) + 0.6 * math.sin(x) + 0.4 * math.cos(y)
+                    + 0.3 * math.sin(0.8 * math.hypot(x, y)))
+    ref += 20.0 * math.exp(-((n - 30.0) / 5.0) ** 2 - ((e - 10.0) / 8.0) ** 2)
+    assert float(t.height_m(np.array(n), np.array(e))) == pytest.approx(ref, rel=1e-12)
+    assert float(ground_down_m(t, np.array(n), np.array(e))) == pytest.approx(-ref, rel=1e-12)
+
+
+def test_collisions_between_vehicles_and_with_obstacles_are_detected() -> None:
+    pos = np.array([[0.0, 0.0, -5.0], [0.0, 0.5, -5.0], [4.2, 0.0, -2.0]])
+    c = find_collisions(0.0, pos, np.zeros((3, 3)), np.zeros(3, dtype=bool), np.zeros(3),
+                        (SPHERE,), vehicle_radius_m=0.3)
+    assert c == {("vehicle", 0, 1), ("obstacle", 2, 7)}
+
+
+def test_simulation_reports_collision_onsets_once() -> None:
+    sc = default_scenario(1)
+    sc = replace(sc, obstacles=(Obstacle(3, "sphere", (-3.0, 0.0, -0.5), 1.0,
+                                         velocity_ned_m_s=(1.0, 0.0, 0.0)),))
+    sim = Simulation(sc)
+    sim.step(int(6.0 / sim.dt_s))  # the sphere sweeps through the parked vehicle
+    kinds = [(e.kind, e.vehicle, e.other) for e in sim.collisions]
+    assert kinds == [("obstacle", 0, 3)]
+    assert 1.5 < sim.collisions[0].t_s < 2.0  # surface reaches 0.3 m from the centre at 1.7 s
+
+
+def test_wind_gusts_are_seeded_and_have_the_configured_spread() -> None:
+    a = WindState.create(Wind(mean_ned_m_s=(2.0, 0.0, 0.0), gust_std_m_s=1.0, seed=5))
+    b = WindState.create(Wind(mean_ned_m_s=(2.0, 0.0, 0.0), gust_std_m_s=1.0, seed=5))
+    xs = np.array([a.advance(0.01) for _ in range(40000)])
+    ys = np.array([b.advance(0.01) for _ in range(40000)])
+    np.testing.assert_array_equal(xs, ys)
+    assert xs[:, 0].mean() == pytest.approx(2.0, abs=0.25)
+    assert xs[:, 1].std() == pytest.approx(1.0, rel=0.25)
+
+
+def test_position_hold_rejects_steady_wind_with_the_drag_balancing_tilt() -> None:
+    sc = replace(default_scenario(1), wind=Wind(mean_ned_m_s=(3.0, 0.0, 0.0)))
+    sim = Simulation(sc)
+    ap = sim.autopilots[0]
+    ap.arm(True)
+    ap.takeoff(math.nan, sim.origin.alt_m)
+    sim.step(int(15 / sim.dt_s))
+    assert abs(sim.x[0, 0]) < 0.1  # position hold rejects a steady 3 m/s wind
+    # leaning into it: nose up (wind blows north), by atan(K v / (m g)) of seed 001's drag
+    af = sc.airframe
+    expected = math.atan(af.drag_lin_N_s_m[0] * 3.0 / (af.mass_kg * 9.81))
+    assert sim.x[0, 7] == pytest.approx(expected, rel=0.05)
