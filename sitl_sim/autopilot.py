@@ -258,11 +258,12 @@ class Autopilot:
         return len(recent) >= 2 and self._t - self._last_setpoint_t <= 0.5
 
     def handle_position_target(
-        self, type_mask: int, pos_local_m: tuple[float, float, float],
+        self, t_s: float, type_mask: int, pos_local_m: tuple[float, float, float],
         vel_m_s: tuple[float, float, float], acc_m_s2: tuple[float, float, float],
         yaw_rad: float, yaw_rate_rad_s: float,
     ) -> None:
-        """A SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED (relative to home)."""
+        """A SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED (relative to home),
+        received at vehicle time ``t_s``."""
         def pick(vals: tuple[float, float, float], bits: tuple[int, int, int]) -> NDArray[np.float64]:
             return np.array([
                 v if not (type_mask & b) and math.isfinite(v) else np.nan
@@ -281,8 +282,9 @@ class Autopilot:
             yaw = math.nan
             yaw_rate = 0.0
         self._offboard_sp = AutopilotSetpoint(True, pos, vel, acc, yaw, yaw_rate)
-        self._last_setpoint_t = self._t
-        self._setpoint_times.append(self._t)
+        self._t = max(self._t, t_s)
+        self._last_setpoint_t = t_s
+        self._setpoint_times.append(t_s)
 
     # ------------------------------------------------------------------ update
     @property

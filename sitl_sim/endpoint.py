@@ -424,7 +424,7 @@ class MavlinkEndpoint:
                 ap.messages.append((4, f"Setpoint frame {msg.coordinate_frame} unsupported"))
             return
         self.sim.autopilots[v].handle_position_target(
-            msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+            self.sim.t_s, msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
             (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate)
 
     def _param_value(self, ap: Autopilot, name: str) -> mavlink.MAVLink_message:

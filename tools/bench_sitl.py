@@ -53,6 +53,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from multiprocessing.connection import Connection
+from multiprocessing.context import SpawnProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -165,7 +166,7 @@ class Drain:
     def __init__(self, ports: PortConfig, n: int, cpu: int | None) -> None:
         self._args = ([ports.client_base_port + i for i in range(n)], ports.gcs_port, cpu)
         self._conn: Connection | None = None
-        self._proc: Any = None
+        self._proc: SpawnProcess | None = None
 
     def __enter__(self) -> "Drain":
         ctx = mp.get_context("spawn")
@@ -174,10 +175,10 @@ class Drain:
         self._proc.start()
         child.close()
         self._conn = parent
-        if not parent.poll(60.0):
-            raise RuntimeError("drain process did not start within 60 s")
-        kind, detail = parent.recv()
+        ready = parent.poll(60.0)
+        kind, detail = parent.recv() if ready else ("error", "drain did not start within 60 s")
         if kind != "ready":
+            self.__exit__()
             raise RuntimeError(str(detail))
         return self
 
@@ -191,11 +192,12 @@ class Drain:
         return dict(detail)
 
     def __exit__(self, *exc: object) -> None:
-        if self._proc is not None and self._proc.is_alive():
-            try:
-                self.counts("stop")
-            except (RuntimeError, OSError, EOFError):
-                pass
+        if self._proc is not None:
+            if self._proc.is_alive():
+                try:
+                    self.counts("stop")
+                except (RuntimeError, OSError, EOFError):
+                    pass
             self._proc.join(5.0)
             if self._proc.is_alive():
                 self._proc.terminate()
@@ -297,7 +299,7 @@ def _tracemalloc_peak_mib(n: int, ports: PortConfig, duration_s: float) -> float
 
     tracemalloc.start()
     try:
-        sim = _hovering_sim(n, 0.5)
+        sim = _hovering_sim(n, 0.5, check=False)
         with MavlinkEndpoint(sim, ports) as endpoint:
             run(endpoint, speed=None, duration_s=duration_s)
         return tracemalloc.get_traced_memory()[1] / 2**20
@@ -310,13 +312,9 @@ def measure_one(n: int, args: argparse.Namespace) -> Result:
     cpu: int | None = args.cpu
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})
-    from sitl_sim.endpoint import PortConfig
-
-    ports = PortConfig(host=HOST, base_port=args.base_port,
-                       client_base_port=args.client_base_port, gcs_port=args.gcs_port,
-                       gcs_bind_port=args.gcs_bind_port)
+    ports = _ports_of(args)
     _check_ports(ports, n)
-    # compile the numba kernels and touch every code path once, outside the timed runs
+    # import everything and compile the numba kernels outside the timed runs
     _hovering_sim(min(n, 2), 0.1, check=False)
     rss_import = _maxrss_mib()
     profile: Path | None = args.profile
@@ -433,8 +431,8 @@ def render(by_size: dict[int, list[Result]], args: argparse.Namespace) -> str:
                f"time with telemetry, {args.physics_duration:g} s physics only, one core")
     out.append("")
     out.append("| vehicles | RTF, full telemetry | (min-max) | target | result "
-               "| rx msg/veh/s vehicle link | rx msg/veh/s GCS link "
-               "| physics steps/s | physics RTF | peak RSS MiB | Python heap peak MiB |")
+               "| rx msg/veh/s vehicle link | rx msg/veh/s GCS link | physics steps/s "
+               "| physics RTF | peak RSS MiB (+ over imports) | Python heap peak MiB |")
     out.append("|---:|---:|---:|---:|:---:|---:|---:|---:|---:|---:|---:|")
     warnings: list[str] = []
     for n, rs in sorted(by_size.items()):
@@ -444,12 +442,14 @@ def render(by_size: dict[int, list[Result]], args: argparse.Namespace) -> str:
         verdict = "" if target is None else ("PASS" if rtf >= target else "FAIL")
         rx_v = statistics.median(r.rx_vehicle_per_vs for r in rs)
         rx_g = statistics.median(r.rx_gcs_per_vs for r in rs)
+        rss = _median(rs, "rss_peak_mib")
         out.append(
             f"| {n} | {rtf:.2f}x | {min(rtfs):.2f}-{max(rtfs):.2f} "
             f"| {'' if target is None else f'>= {target:g}x'} | {verdict} "
             f"| {rx_v:.1f} | {rx_g:.1f} "
             f"| {_median(rs, 'physics_steps_per_s'):.0f} | {_median(rs, 'physics_rtf'):.2f}x "
-            f"| {_median(rs, 'rss_peak_mib'):.0f} | {_fmt(_median(rs, 'tracemalloc_peak_mib'), 1)} |")
+            f"| {rss:.0f} (+{rss - _median(rs, 'rss_import_mib'):.1f}) "
+            f"| {_fmt(_median(rs, 'tracemalloc_peak_mib'))} |")
         for r in rs:
             sent = r.tx_frames
             got = r.rx_vehicle_link + r.rx_gcs_link
@@ -498,7 +498,7 @@ def run_all(args: argparse.Namespace) -> int:
                   f"telemetry RTF {r.telemetry_rtf:6.2f}x "
                   f"(rx {r.rx_vehicle_per_vs:5.1f} / {r.rx_gcs_per_vs:5.1f} msg/veh/s), "
                   f"physics RTF {r.physics_rtf:6.2f}x, peak RSS {r.rss_peak_mib:.0f} MiB, "
-                  f"heap peak {_fmt(r.tracemalloc_peak_mib, 1)} MiB "
+                  f"heap peak {_fmt(r.tracemalloc_peak_mib)} MiB "
                   f"[{time.monotonic() - t_start:.0f} s]", file=sys.stderr, flush=True)
     if args.json is not None:
         args.json.write_text("".join(json.dumps(asdict(r)) + "\n"
@@ -507,7 +507,7 @@ def run_all(args: argparse.Namespace) -> int:
     return 0
 
 
-def _ports_of(args: argparse.Namespace) -> Any:
+def _ports_of(args: argparse.Namespace) -> PortConfig:
     from sitl_sim.endpoint import PortConfig
 
     return PortConfig(host=HOST, base_port=args.base_port,
@@ -540,8 +540,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=3, metavar="R")
     p.add_argument("--duration", type=_positive, default=5.0, metavar="D",
                    help="vehicle seconds of the telemetry run (default 5)")
-    p.add_argument("--physics-duration", type=_positive, default=5.0, metavar="D",
-                   help="vehicle seconds of the physics-only run (default 5)")
+    p.add_argument("--physics-duration", type=_positive, default=10.0, metavar="D",
+                   help="vehicle seconds of the physics-only run (default 10)")
     p.add_argument("--warmup", type=_positive, default=3.0, metavar="S",
                    help="vehicle seconds from takeoff to the start of the clock (default 3)")
     p.add_argument("--tracemalloc-duration", type=float, default=1.0, metavar="S",

@@ -8,7 +8,7 @@ import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,15 +25,21 @@ class SitlProcess:
     client_base_port: int
     gcs_port: int
     log_path: Path
+    conns: list[Any] = field(default_factory=list)
 
     def log(self) -> str:
         return self.log_path.read_text() if self.log_path.exists() else ""
 
+    def listen(self, port: int) -> Any:
+        """A pymavlink connection listening on ``port``, closed when the simulator stops."""
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+                                          source_component=190, dialect="ardupilotmega")
+        self.conns.append(conn)
+        return conn
+
     def connect(self, vehicle: int, timeout_s: float = 10.0) -> Any:
         """A pymavlink connection on vehicle ``vehicle``'s client port, after its first heartbeat."""
-        conn = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{self.client_base_port + vehicle}", source_system=255,
-            source_component=190, dialect="ardupilotmega")
+        conn = self.listen(self.client_base_port + vehicle)
         hb = conn.wait_heartbeat(timeout=timeout_s)
         assert hb is not None, f"no heartbeat from vehicle {vehicle}\n{self.log()[-2000:]}"
         return conn
@@ -61,7 +67,12 @@ def sitl(*args: str, base_port: int, speed: float = 1.0, vehicles: int | None = 
             if proc.poll() is not None or time.monotonic() > deadline:
                 raise AssertionError(f"sitl-sim did not start: {line!r}\n{log_path.read_text()}")
             line = proc.stdout.readline()
-        yield SitlProcess(proc, base_port, client_base, gcs_port, log_path)
+        handle = SitlProcess(proc, base_port, client_base, gcs_port, log_path)
+        try:
+            yield handle
+        finally:
+            for conn in handle.conns:
+                conn.close()
     finally:
         if proc.poll() is None:
             proc.terminate()

@@ -122,7 +122,6 @@ def test_random_and_mutated_frames_on_every_port_leave_the_simulator_running_and
             assert ack.result == MAV.MAV_RESULT_ACCEPTED
             ack = command_long(conn, i + 1, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0)
             assert ack.result == MAV.MAV_RESULT_ACCEPTED
-            conn.close()
         sim.proc.terminate()
         sim.proc.wait(timeout=10)
         log = sim.log()

@@ -16,8 +16,7 @@ MAV = mavutil.mavlink
 @pytest.mark.timeout(60)
 def test_gcs_port_sees_every_vehicle_and_arms_one(tmp_path: Path) -> None:
     with sitl(base_port=26580, speed=2.0, vehicles=4, tmp_path=tmp_path) as sim:
-        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{sim.gcs_port}", source_system=255,
-                                         source_component=190, dialect="ardupilotmega")
+        gcs = sim.listen(sim.gcs_port)
         seen: dict[int, object] = {}
         deadline = time.monotonic() + 10
         while len(seen) < 4 and time.monotonic() < deadline:
@@ -50,4 +49,3 @@ def test_gcs_port_sees_every_vehicle_and_arms_one(tmp_path: Path) -> None:
             if m is not None:
                 systems.add(m.get_srcSystem())
         assert systems == {1, 2, 3, 4}
-        gcs.close()

@@ -72,8 +72,6 @@ def test_obstacle_sensor_collisions_and_truth_log(tmp_path: Path) -> None:
                               gp.alt * 1e-3)
         assert pos == pytest.approx((0.0, 20.0, 0.0), abs=0.05)
         time.sleep(0.5)
-        seer.close()
-        victim.close()
     with open(truth, "rb") as f:
         reader = make_reader(f)
         topics: dict[str, list[dict]] = {}

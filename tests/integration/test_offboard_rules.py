@@ -65,9 +65,12 @@ def test_offboard_is_refused_without_stream_and_setpoint_loss_holds_then_lands(
         last_att_ms = 0
         t_end = time.monotonic() + 1.0 / speed
         seen_offboard = False
+        t_last_sp_ms = 0
         while time.monotonic() < t_end:
             conn.mav.set_position_target_local_ned_send(0, 1, 1, MAV.MAV_FRAME_LOCAL_NED,
                                                          VEL_ONLY, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+            # vehicle time of this setpoint: at least the newest telemetry stamp seen
+            t_last_sp_ms = last_att_ms
             deadline = time.monotonic() + period
             while time.monotonic() < deadline:
                 m = conn.recv_match(type=["ATTITUDE", "HEARTBEAT"], blocking=True,
@@ -77,10 +80,6 @@ def test_offboard_is_refused_without_stream_and_setpoint_loss_holds_then_lands(
                 elif m is not None and m.custom_mode == OFFBOARD:
                     seen_offboard = True
         assert seen_offboard
-        # drain what was already in flight, then stamp the last setpoint in vehicle time
-        while (m := conn.recv_match(type="ATTITUDE", blocking=False)) is not None:
-            last_att_ms = m.time_boot_ms
-        t_last_sp_ms = last_att_ms
 
         # 3. setpoints stop: Hold within COM_OF_LOSS_T + 0.2 s of vehicle time
         t_hold_ms = None
@@ -105,4 +104,3 @@ def test_offboard_is_refused_without_stream_and_setpoint_loss_holds_then_lands(
         assert hb is not None
         pos = wait_for(conn, "GLOBAL_POSITION_INT")
         assert abs(pos.relative_alt) < 100  # on the ground, within 0.1 m
-        conn.close()

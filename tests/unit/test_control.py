@@ -34,7 +34,7 @@ def fly_velocity(sim: Simulation, vel: tuple[float, float, float], seconds: floa
     """Stream a velocity setpoint at 20 Hz of vehicle time for ``seconds``."""
     for _ in range(int(round(seconds * 20))):
         for ap in sim.autopilots:
-            ap.handle_position_target(VEL_ONLY, (0, 0, 0), vel, (0, 0, 0), 0.0, 0.0)
+            ap.handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), vel, (0, 0, 0), 0.0, 0.0)
         for _ in range(int(round(0.05 / sim.dt_s))):
             sim.step()
             if sample is not None:
@@ -133,12 +133,12 @@ def test_yaw_setpoint_is_tracked_the_short_way_round() -> None:
     target = math.radians(170.0)
     yaws = []
     for _ in range(80):
-        sim.autopilots[0].handle_position_target(VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0),
+        sim.autopilots[0].handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0),
                                                  target, 0.0)
         sim.step(25)
         yaws.append(sim.x[0, 8])
     assert abs(math.remainder(yaws[-1] - target, 2 * math.pi)) < math.radians(2)
-    sim.autopilots[0].handle_position_target(VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0),
+    sim.autopilots[0].handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0),
                                              math.radians(-170.0), 0.0)
     sim.step(100)
     # -170 is 20 degrees away through 180, so yaw must not swing back through 0
