@@ -48,8 +48,8 @@ class Gains:
     att_p_yaw: float = 2.8
     rate_max_rp_rad_s: float = np.deg2rad(220.0)
     rate_max_yaw_rad_s: float = np.deg2rad(200.0)
-    rate_p: tuple[float, float, float] = (18.0, 18.0, 8.0)
-    rate_i: tuple[float, float, float] = (6.0, 6.0, 2.0)
+    rate_p: tuple[float, float, float] = (18.0, 18.0, 12.0)
+    rate_i: tuple[float, float, float] = (6.0, 6.0, 10.0)
     rate_d: tuple[float, float, float] = (0.25, 0.25, 0.0)
     rate_int_limit_rad_s2: float = 10.0
     min_vertical_accel_g: float = 0.15  # lowest collective, as a fraction of g
@@ -250,7 +250,7 @@ def _allocate(thrust: Array, torque: Array, p: DynamicsParams) -> tuple[Array, N
     collective is shifted, then roll/pitch scaled if even that is not enough), and yaw
     gets what headroom remains. Returns the squared speeds and a saturation flag.
     """
-    inv = np.linalg.inv(p.mixer)  # (4, 4), 4x4 inverse is cheap; keeps the function pure
+    inv = p.mixer_inverse
     lo = p.rotor_speed_min_rad_s**2
     hi = p.rotor_speed_max_rad_s**2
     span = hi - lo

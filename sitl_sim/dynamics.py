@@ -65,6 +65,7 @@ class DynamicsParams:
     drag_over_mass: Array  # (3,) K_lin / m
     inertia_diff: Array  # (3,) (Iy - Iz, Iz - Ix, Ix - Iy)
     inv_inertia: Array  # (3,) 1 / I
+    mixer_inverse: Array  # (4, 4) [U1, U2, U3, U4] -> squared rotor speeds
 
     @property
     def packed(self) -> Array:
@@ -93,6 +94,7 @@ class DynamicsParams:
             drag_over_mass=np.array(af.drag_lin_N_s_m, dtype=float) / af.mass_kg,
             inertia_diff=np.array([iy - iz, iz - ix, ix - iy]),
             inv_inertia=1.0 / np.array(af.inertia_kg_m2, dtype=float),
+            mixer_inverse=np.linalg.inv(af.mixer),
         )
 
 

@@ -1,0 +1,146 @@
+"""The PX4-like mode machine, stepped in-process through the simulation core."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sitl_sim.autopilot import LAND, LOITER, OFFBOARD, POSCTL, CommandResult, FlightMode
+from sitl_sim.core import Simulation
+from sitl_sim.scenario import default_scenario
+
+POS_ONLY = 0x9F8  # x, y, z + yaw
+VEL_ONLY = 0x9C7
+ACC_ONLY = 0b1100_0011_1111  # afx, afy, afz, no yaw -> yaw rate 0
+YAW_RATE_VEL = 0x5C7  # velocity + yaw rate
+
+
+def flying(n: int = 1) -> Simulation:
+    sim = Simulation(default_scenario(n))
+    for ap in sim.autopilots:
+        assert ap.arm(True) == CommandResult.ACCEPTED
+        assert ap.takeoff(math.nan, sim.origin.alt_m) == CommandResult.ACCEPTED
+    sim.step(int(6 / sim.dt_s))
+    assert sim.autopilots[0].mode == LOITER
+    return sim
+
+
+def stream(sim: Simulation, seconds: float, mask: int, pos=(0, 0, 0), vel=(0, 0, 0),  # type: ignore[no-untyped-def]
+           acc=(0, 0, 0), yaw=0.0, yaw_rate=0.0) -> None:
+    for _ in range(int(seconds * 20)):
+        for ap in sim.autopilots:
+            ap.handle_position_target(sim.t_s, mask, pos, vel, acc, yaw, yaw_rate)
+        sim.step(int(0.05 / sim.dt_s))
+
+
+def test_custom_mode_encoding_is_px4s() -> None:
+    assert OFFBOARD.custom_mode == 393216
+    assert POSCTL.custom_mode == 196608
+    assert LOITER.custom_mode == 50593792
+    assert LAND.custom_mode == 100925440
+    assert FlightMode.from_custom(33816576).name == "AUTO.TAKEOFF"
+
+
+def test_takeoff_reaches_mis_takeoff_alt_and_holds() -> None:
+    sim = flying()
+    sim.step(int(3 / sim.dt_s))
+    assert -sim.x[0, 2] == pytest.approx(2.5, abs=0.05)
+    assert np.linalg.norm(sim.x[0, 3:6]) < 0.05
+
+
+def test_position_setpoint_in_local_ned_is_relative_to_home() -> None:
+    sim = Simulation(default_scenario(2))  # vehicle 1's home is 3 m east of vehicle 0's
+    for ap in sim.autopilots:
+        ap.arm(True)
+        ap.takeoff(math.nan, sim.origin.alt_m)
+    sim.step(int(6 / sim.dt_s))
+    stream(sim, 0.5, VEL_ONLY)
+    for ap in sim.autopilots:
+        assert ap.set_mode(OFFBOARD) == CommandResult.ACCEPTED
+    stream(sim, 10.0, POS_ONLY, pos=(4.0, -2.0, -5.0), yaw=math.radians(45))
+    np.testing.assert_allclose(sim.x[0, 0:3], (4.0, -2.0, -5.0), atol=0.05)
+    np.testing.assert_allclose(sim.x[1, 0:3], (4.0, 1.0, -5.0), atol=0.05)
+    assert sim.x[0, 8] == pytest.approx(math.radians(45), abs=0.01)
+
+
+def test_acceleration_and_yaw_rate_setpoints_are_honoured() -> None:
+    sim = flying()
+    stream(sim, 0.5, VEL_ONLY)
+    assert sim.autopilots[0].set_mode(OFFBOARD) == CommandResult.ACCEPTED
+    stream(sim, 0.5, ACC_ONLY, acc=(1.0, 0.0, 0.0))  # the tilt settles
+    v1 = sim.x[0, 3]
+    stream(sim, 1.0, ACC_ONLY, acc=(1.0, 0.0, 0.0))
+    v2 = sim.x[0, 3]
+    # dv/dt = a_sp - (K/m) v: the commanded acceleration less seed 001's drag
+    af = sim.scenario.airframe
+    expected = 1.0 - af.drag_lin_N_s_m[0] / af.mass_kg * 0.5 * (v1 + v2)
+    assert (v2 - v1) / 1.0 == pytest.approx(expected, rel=0.05)
+    stream(sim, 2.0, YAW_RATE_VEL, yaw_rate=0.5)
+    assert sim.x[0, 11] == pytest.approx(0.5, abs=0.02)
+
+
+def test_arming_in_the_air_and_disarming_in_the_air_are_refused_unless_forced() -> None:
+    sim = flying()
+    ap = sim.autopilots[0]
+    assert ap.arm(False) == CommandResult.DENIED
+    assert ap.armed
+    assert ap.arm(False, force=True) == CommandResult.ACCEPTED
+    sim.step(int(0.5 / sim.dt_s))
+    assert sim.x[0, 5] > 3.0  # motors off: falling
+    assert sim.w.max() < 100.0
+
+
+def test_takeoff_is_refused_when_disarmed_and_offboard_without_stream() -> None:
+    sim = Simulation(default_scenario(1))
+    ap = sim.autopilots[0]
+    assert ap.takeoff(math.nan, sim.origin.alt_m) == CommandResult.DENIED
+    assert ap.set_mode(OFFBOARD) == CommandResult.TEMPORARILY_REJECTED
+    # a stream at 1 Hz is too slow; at 2 Hz or more it is enough
+    for _ in range(3):
+        ap.handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0.0, 0.0)
+        sim.step(int(1.0 / sim.dt_s))
+    assert ap.set_mode(OFFBOARD) == CommandResult.TEMPORARILY_REJECTED
+    for _ in range(4):
+        ap.handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0.0, 0.0)
+        sim.step(int(0.25 / sim.dt_s))
+    assert ap.set_mode(OFFBOARD) == CommandResult.ACCEPTED
+    assert ap.set_mode(FlightMode(5)) == CommandResult.UNSUPPORTED  # ACRO
+
+
+def test_preflight_auto_disarm_after_com_disarm_prflt() -> None:
+    sim = Simulation(default_scenario(1))
+    ap = sim.autopilots[0]
+    ap.arm(True)
+    sim.step(int(9.5 / sim.dt_s))
+    assert ap.armed
+    sim.step(int(1.0 / sim.dt_s))
+    assert not ap.armed
+
+
+def test_land_detects_landing_and_disarms_com_disarm_land_later() -> None:
+    sim = flying()
+    ap = sim.autopilots[0]
+    assert ap.land() == CommandResult.ACCEPTED
+    landed_at = None
+    for _ in range(int(15 / 0.02)):
+        sim.step(10)
+        if landed_at is None and ap.landed:
+            landed_at = sim.t_s
+        if not ap.armed:
+            break
+    assert landed_at is not None and not ap.armed
+    assert sim.t_s - landed_at == pytest.approx(2.0, abs=0.05)
+    assert sim.x[0, 2] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_velocity_setpoints_are_limited_by_mpc_params() -> None:
+    sim = flying()
+    ap = sim.autopilots[0]
+    assert ap.set_param("MPC_XY_VEL_MAX", 2.0)
+    stream(sim, 0.5, VEL_ONLY)
+    ap.set_mode(OFFBOARD)
+    stream(sim, 6.0, VEL_ONLY, vel=(6.0, 8.0, 0.0))
+    assert float(np.hypot(sim.x[0, 3], sim.x[0, 4])) == pytest.approx(2.0, abs=0.05)
+    assert math.atan2(sim.x[0, 4], sim.x[0, 3]) == pytest.approx(math.atan2(8, 6), abs=0.02)
