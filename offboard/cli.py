@@ -1,24 +1,170 @@
-"""``offboard``: the formation planner service (mission runner arrives with ``offboard fly``)."""
+"""``offboard``: the formation planner service.
+
+    offboard fly MISSION.toml [--sitl] [--speed S] [--log PATH] [--no-live]
+
+Exit codes: 0 the mission succeeded; 1 it failed or was stopped (the reason is
+printed, every vehicle was landed and disarmed); 2 the mission file is malformed
+(no vehicle was touched).
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
+from types import FrameType
 
-__all__ = ["main"]
+from offboard import __version__
+from offboard.mission import Mission, MissionError, load_mission
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="offboard", description="Offboard formation planner.")
+    p.add_argument("--version", action="version", version=f"offboard {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    fly = sub.add_parser("fly", help="fly a mission")
+    fly.add_argument("mission", type=Path, help="mission file (TOML)")
+    fly.add_argument("--sitl", action="store_true",
+                     help="start the bundled simulator on the same mission and stop it after")
+    fly.add_argument("--speed", type=float, default=1.0,
+                     help="simulation speed (with --sitl; or the speed of an external sim)")
+    fly.add_argument("--log", type=Path, default=None,
+                     help="flight log path (default: the mission's log_path)")
+    fly.add_argument("--no-live", action="store_true", help="no live terminal view")
+    return p
+
+
+def _start_sitl(mission: Mission, speed: float, truth_log: Path) -> subprocess.Popen[str]:
+    base = mission.client_base_port
+    cmd = [sys.executable, "-m", "sitl_sim", "--mission", mission.source, "--speed", str(speed),
+           "--client-base-port", str(base), "--base-port", str(base + 40),
+           "--gcs-port", str(base + 10), "--gcs-bind-port", str(base + 4030),
+           "--truth-log", str(truth_log)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True)
+    assert proc.stdout is not None
+    deadline = time.monotonic() + 60.0
+    line = proc.stdout.readline()
+    while "sitl-sim ready" not in line:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise RuntimeError(f"the simulator did not start ({line.strip() or 'no output'})")
+        line = proc.stdout.readline()
+    return proc
+
+
+def _stop_sitl(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+    if proc.stdout is not None:
+        proc.stdout.close()
+
+
+def _fmt(x: float, unit: str = " m") -> str:
+    return "n/a" if not math.isfinite(x) else f"{x:.2f}{unit}"
+
+
+def fly(args: argparse.Namespace) -> int:
+    try:
+        mission = load_mission(args.mission)
+    except MissionError as exc:
+        print(f"offboard: error: {exc}", file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        print(f"offboard: error: --speed: must be > 0, got {args.speed}", file=sys.stderr)
+        return 2
+
+    from offboard.fleet import Fleet
+    from offboard.link.flavours import flavour
+    from offboard.link.mavlink_link import MavlinkLink
+    from offboard.planning.nsb import NsbPlanner
+    from offboard.recording.writer import FlightRecorder
+
+    log_path = args.log or Path(mission.log_path)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    truth_path = log_path.with_name(log_path.stem + ".truth.mcap")
+    recorder = FlightRecorder(log_path, mission_text=mission.text, software_version=__version__,
+                              mission_name=mission.name)
+    recorder.open()
+    origin = (mission.scenario.origin.lat_deg, mission.scenario.origin.lon_deg,
+              mission.scenario.origin.alt_m)
+    links = []
+    for v in mission.vehicles:
+        recorder.add_vehicle(v.name, v.sysid, 1, v.connection)
+        links.append(MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot), origin,
+                                 tap=recorder.frame))
+    planner = NsbPlanner.from_mission(mission)
+    live = None
+    on_update = None
+    if not args.no_live and sys.stdout.isatty():
+        from offboard.report.live import LiveView
+
+        live = LiveView(mission)
+        on_update = live.update
+    fleet = Fleet(mission, links, planner, recorder=recorder, speed=args.speed,
+                  on_update=on_update)
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        fleet.request_stop()
+
+    old_int = signal.signal(signal.SIGINT, _on_signal)
+    old_term = signal.signal(signal.SIGTERM, _on_signal)
+    sim = None
+    try:
+        if args.sitl:
+            for link in links:  # listen before the simulator starts sending
+                link.open()
+            sim = _start_sitl(mission, args.speed, truth_path)
+            for link in links:
+                link.close()
+        if live is not None:
+            live.start()
+        result = fleet.run()
+    except RuntimeError as exc:
+        print(f"offboard: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if live is not None:
+            live.stop()
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+        if sim is not None:
+            _stop_sitl(sim)
+        recorder.close()
+
+    ticks = sorted(result.tick_compute_s)
+    p99 = ticks[min(len(ticks) - 1, int(0.99 * len(ticks)))] * 1e3 if ticks else math.nan
+    print(f"offboard: {'SUCCESS' if result.success else 'FAILED'}: {result.reason}")
+    print(f"  mission time            {_fmt(result.mission_time_s, ' s')}")
+    print(f"  min separation          {_fmt(result.min_separation_m)}")
+    print(f"  min obstacle clearance  {_fmt(result.min_obstacle_clearance_m)}")
+    print(f"  worst formation error   {_fmt(result.worst_formation_error_after_settling_m)}"
+          f" (after settling, from t = {_fmt(result.settled_from_s, ' s')})")
+    print(f"  planner tick p99        {_fmt(p99, ' ms')}")
+    if result.lost_vehicles:
+        print(f"  lost links              {', '.join(result.lost_vehicles)}")
+    if result.left_armed:
+        print(f"  STILL ARMED             {', '.join(result.left_armed)}")
+    print(f"  flight log              {log_path}")
+    if args.sitl:
+        print(f"  truth log               {truth_path}")
+    return 0 if result.success else 1
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="offboard", description="Offboard formation planner.")
-    p.add_argument("--version", action="store_true", help="print the version and exit")
-    args = p.parse_args(argv)
-    from offboard import __version__
-
-    if args.version:
-        print(__version__)
-        return 0
-    print("offboard: no command yet; fly the bundled SITL with "
-          "'python -m sitl_sim.demo' (see README)", file=sys.stderr)
+    args = build_parser().parse_args(argv)
+    if args.command == "fly":
+        return fly(args)
     return 2
 
 

@@ -35,10 +35,11 @@ __all__ = [
     "parse_scenario",
     "default_scenario",
     "PLANNER_VEHICLE_KEYS",
+    "TableReader",
 ]
 
 # keys of a [[vehicles]] entry that belong to the planner; the simulator skips them
-PLANNER_VEHICLE_KEYS = frozenset({"connection", "autopilot", "formation_offset_ned_m"})
+PLANNER_VEHICLE_KEYS = frozenset({"connection", "autopilot"})
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ class Scenario:
     source: str = "<default>"
 
 
-class _Reader:
+class TableReader:
     """Typed access to a TOML table with error messages that name the dotted key."""
 
     def __init__(self, src: str, data: dict[str, Any], prefix: str) -> None:
@@ -97,11 +98,11 @@ class _Reader:
             if k not in allowed:
                 raise self.fail(k, f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
-    def table(self, k: str) -> "_Reader":
+    def table(self, k: str) -> "TableReader":
         v = self.data.get(k, {})
         if not isinstance(v, dict):
             raise self.fail(k, f"expected a table, got {type(v).__name__}")
-        return _Reader(self.src, v, self.key(k))
+        return TableReader(self.src, v, self.key(k))
 
     def number(
         self, k: str, default: float | None = None, *, lo: float | None = None,
@@ -160,7 +161,7 @@ class _Reader:
             out.append(float(e))
         return tuple(out)
 
-    def array_of_tables(self, k: str) -> list["_Reader"]:
+    def array_of_tables(self, k: str) -> list["TableReader"]:
         v = self.data.get(k, [])
         if not isinstance(v, list):
             raise self.fail(k, "expected an array of tables ([[...]])")
@@ -168,11 +169,11 @@ class _Reader:
         for i, e in enumerate(v):
             if not isinstance(e, dict):
                 raise self.fail(f"{k}[{i}]", "expected a table")
-            out.append(_Reader(self.src, e, f"{self.key(k)}[{i}]"))
+            out.append(TableReader(self.src, e, f"{self.key(k)}[{i}]"))
         return out
 
 
-def _link(r: _Reader, default: LinkFaults) -> LinkFaults:
+def _link(r: TableReader, default: LinkFaults) -> LinkFaults:
     r.only({"loss", "latency_ms"})
     return LinkFaults(
         loss=r.number("loss", default.loss, lo=0.0, hi=1.0),
@@ -180,7 +181,7 @@ def _link(r: _Reader, default: LinkFaults) -> LinkFaults:
     )
 
 
-def _obstacle(r: _Reader, index: int) -> Obstacle:
+def _obstacle(r: TableReader, index: int) -> Obstacle:
     r.only({"id", "kind", "center_ned_m", "radius_m", "height_m", "velocity_ned_m_s",
             "path_ned_m", "path_speed_m_s", "known"})
     kind = r.string("kind")
@@ -191,13 +192,12 @@ def _obstacle(r: _Reader, index: int) -> Obstacle:
         raise r.fail("path_ned_m", "expected a list of [n, e, d] points")
     path = []
     for i, pt in enumerate(path_raw):
-        sub = _Reader(r.src, {"p": pt}, r.key(f"path_ned_m[{i}]"))
+        sub = TableReader(r.src, {"p": pt}, r.key(f"path_ned_m[{i}]"))
         path.append(sub.vector("p", 3))
     velocity = r.vector("velocity_ned_m_s", 3, (0.0, 0.0, 0.0))
     if path and any(velocity):
         raise r.fail("path_ned_m", "give either velocity_ned_m_s or path_ned_m, not both")
     speed = r.number("path_speed_m_s", 1.0 if path else 0.0, lo=0.0)
-    r.boolean("known", True)
     return Obstacle(
         obstacle_id=r.integer("id", index + 1),
         kind=kind,
@@ -207,10 +207,11 @@ def _obstacle(r: _Reader, index: int) -> Obstacle:
         velocity_ned_m_s=velocity,  # type: ignore[arg-type]
         path_ned_m=tuple(path),  # type: ignore[arg-type]
         path_speed_m_s=speed,
+        known=r.boolean("known", True),
     )
 
 
-def _terrain(r: _Reader) -> Terrain | None:
+def _terrain(r: TableReader) -> Terrain | None:
     if not r.data:
         return None
     r.only({"kind", "a", "b", "e", "f", "g", "horizontal_scale_m", "vertical_scale_m", "peaks"})
@@ -238,7 +239,7 @@ def _terrain(r: _Reader) -> Terrain | None:
 
 def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None) -> Scenario:
     """Build a :class:`Scenario` from a parsed mission TOML (only the simulator's tables)."""
-    root = _Reader(src, data, "")
+    root = TableReader(src, data, "")
     mission = root.table("mission")
     origin_r = mission.table("origin")
     origin_r.only({"lat_deg", "lon_deg", "alt_m"})

@@ -101,6 +101,7 @@ class Obstacle:
     velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     path_ned_m: tuple[tuple[float, float, float], ...] = ()
     path_speed_m_s: float = 0.0
+    known: bool = True  # declared to the planner in advance (else only sensed)
 
     @property
     def moving(self) -> bool:

@@ -1,0 +1,5 @@
+import sys
+
+from offboard.cli import main
+
+sys.exit(main())

@@ -1,0 +1,147 @@
+"""The MAVLink boundary's domain side: telemetry snapshots, pending commands, the link protocol.
+
+The fleet talks to vehicles only through :class:`VehicleLink`. The real implementation
+is :class:`offboard.link.mavlink_link.MavlinkLink` (pymavlink over UDP); the in-process
+:class:`offboard.link.fake.FakeLink` lets sequencing and planner logic be tested
+without sockets. Translation between wire and domain happens in the link only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "Mode",
+    "Telemetry",
+    "PendingCommand",
+    "CommandError",
+    "LinkLost",
+    "VehicleLink",
+    "Detection",
+]
+
+
+class Mode(Enum):
+    """Flight modes the fleet asks for; each flavour maps them to its own modes."""
+
+    HOLD = "hold"
+    OFFBOARD = "offboard"
+    LAND = "land"
+    TAKEOFF = "takeoff"
+    OTHER = "other"
+
+
+class CommandError(RuntimeError):
+    """A command was refused (DENIED, TEMPORARILY_REJECTED, ...) or never ACKed."""
+
+
+class LinkLost(RuntimeError):
+    """No heartbeat from a vehicle within the link timeout."""
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One OBSTACLE_DISTANCE_3D: position relative to the vehicle, body FRD, metres."""
+
+    time_boot_ms: int
+    obstacle_id: int
+    rel_frd_m: tuple[float, float, float]
+    max_distance_m: float
+
+
+@dataclass
+class Telemetry:
+    """Latest state reported by one vehicle. Updated by the link's ``poll``.
+
+    Positions are the vehicle's own local NED (MAVLink LOCAL_POSITION_NED); the fleet
+    puts them into the common frame using ``local_origin_ned_m``.
+    """
+
+    heartbeat_wall_s: float = -math.inf
+    last_rx_wall_s: float = -math.inf
+    armed: bool = False
+    mode: Mode = Mode.OTHER
+    mode_name: str = "?"
+    custom_mode: int = 0
+    healthy: bool = False
+    home_received: bool = False
+    landed_state: int = 0  # MAV_LANDED_STATE
+    time_boot_ms: int = 0
+    local_time_boot_ms: int = -1
+    pos_local_ned_m: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
+    vel_ned_m_s: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
+    yaw_rad: float = math.nan
+    global_lat_lon_alt: tuple[float, float, float] | None = None
+    home_lat_lon_alt: tuple[float, float, float] | None = None
+    home_local_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    status_texts: list[str] = field(default_factory=list)
+    detections: list[Detection] = field(default_factory=list)
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed_state in (2, 3, 4)
+
+    @property
+    def on_ground(self) -> bool:
+        return self.landed_state == 1
+
+
+@dataclass
+class PendingCommand:
+    """A command in flight. ``done`` once ACKed (``result``) or failed (``error``)."""
+
+    command: int
+    params: tuple[float, ...]
+    description: str
+    sent_wall_s: float = 0.0
+    attempts: int = 0
+    result: int | None = None
+    error: str | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.result is not None or self.error is not None
+
+    @property
+    def ok(self) -> bool:
+        return self.result == 0
+
+
+class VehicleLink(Protocol):
+    """One vehicle. ``open`` binds/connects; ``poll`` reads what has arrived."""
+
+    name: str
+    sysid: int
+    telemetry: Telemetry
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def poll(self, now_wall_s: float) -> None: ...
+
+    def fileno(self) -> int | None: ...
+
+    def send_heartbeat(self) -> None: ...
+
+    def arm(self, arm: bool) -> PendingCommand: ...
+
+    def set_mode(self, mode: Mode) -> PendingCommand: ...
+
+    def takeoff(self, alt_rel_m: float) -> PendingCommand: ...
+
+    def land(self) -> PendingCommand: ...
+
+    def request_home(self) -> PendingCommand: ...
+
+    def send_velocity(self, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None: ...
+
+    def local_origin_ned_m(self) -> NDArray[np.float64] | None:
+        """World NED of the vehicle's local-frame origin (None until HOME_POSITION)."""
+        ...

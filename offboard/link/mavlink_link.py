@@ -1,0 +1,283 @@
+"""The real link: one vehicle over UDP with pymavlink's MAVLink 2 codec.
+
+The link owns its socket so that it sees, and can record, the exact bytes of every
+frame in and out. It speaks as an onboard computer (MAV_TYPE_ONBOARD_CONTROLLER,
+component 191), keeps the latest telemetry, retries commands until they are ACKed
+and turns DENIED or a timeout into a :class:`CommandError` naming the command.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from offboard.link.base import Detection, Mode, PendingCommand, Telemetry
+from offboard.link.flavours import Flavour
+from sitl_sim.geo import geodetic_to_ned  # pure geodesy shared with the simulator
+
+__all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
+
+MAV = mavlink
+FrameTap = Callable[[str, str, bytes, int], None]  # (vehicle, "rx" | "tx", frame, t_ns)
+
+RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
+                4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+COMMAND_NAMES = {
+    MAV.MAV_CMD_COMPONENT_ARM_DISARM: "COMPONENT_ARM_DISARM",
+    MAV.MAV_CMD_DO_SET_MODE: "DO_SET_MODE",
+    MAV.MAV_CMD_NAV_TAKEOFF: "NAV_TAKEOFF",
+    MAV.MAV_CMD_NAV_LAND: "NAV_LAND",
+    MAV.MAV_CMD_REQUEST_MESSAGE: "REQUEST_MESSAGE",
+}
+_HEALTH_BITS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG | MAV.MAV_SYS_STATUS_SENSOR_GPS)
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.frame = b""
+
+    def write(self, data: bytes) -> None:
+        self.frame = bytes(data)
+
+
+class MavlinkLink:
+    """One vehicle on ``connection`` ("udpin:HOST:PORT" listens, "udpout:HOST:PORT" dials)."""
+
+    RETRY_INTERVAL_S = 0.5
+    MAX_ATTEMPTS = 6
+
+    def __init__(self, name: str, sysid: int, connection: str, flavour: Flavour,
+                 origin: tuple[float, float, float], tap: FrameTap | None = None,
+                 own_sysid: int = 255, own_compid: int = 191,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.name = name
+        self.sysid = sysid
+        self.connection = connection
+        self.flavour = flavour
+        self.origin = origin
+        self.telemetry = Telemetry()
+        self._tap = tap
+        self._clock = clock
+        self._sink = _Sink()
+        self._enc = mavlink.MAVLink(self._sink, srcSystem=own_sysid, srcComponent=own_compid)
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._sock: socket.socket | None = None
+        self._remote: tuple[str, int] | None = None
+        self._pending: list[PendingCommand] = []
+        self.bad_frames = 0
+        self.remote_desc = connection
+
+    # ------------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        kind, host, port_s = self.connection.split(":")
+        port = int(port_s)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            if kind == "udpin":
+                sock.bind((host, port))
+            else:
+                sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else host, 0))
+                self._remote = (host, port)
+        except OSError as exc:
+            sock.close()
+            raise OSError(exc.errno, f"{self.name}: cannot bind {self.connection}: "
+                                     f"{exc.strerror}") from exc
+        sock.setblocking(False)
+        self._sock = sock
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def fileno(self) -> int | None:
+        return self._sock.fileno() if self._sock is not None else None
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, msg: mavlink.MAVLink_message) -> None:
+        if self._sock is None or self._remote is None:
+            return  # udpin: nothing heard yet, nowhere to send
+        self._enc.send(msg)
+        frame = self._sink.frame
+        try:
+            self._sock.sendto(frame, self._remote)
+        except OSError:
+            return
+        if self._tap is not None:
+            self._tap(self.name, "tx", frame, time.time_ns())
+
+    def send_heartbeat(self) -> None:
+        self._send(MAV.MAVLink_heartbeat_message(
+            type=MAV.MAV_TYPE_ONBOARD_CONTROLLER, autopilot=MAV.MAV_AUTOPILOT_INVALID,
+            base_mode=0, custom_mode=0, system_status=MAV.MAV_STATE_ACTIVE, mavlink_version=3))
+
+    def send_velocity(self, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED, velocity (+ yaw unless NaN), in LOCAL_NED."""
+        mask = self.flavour.velocity_type_mask
+        if not math.isfinite(yaw_rad):
+            mask |= 0x400  # ignore yaw; yaw rate stays ignored too -> hold heading
+            yaw_rad = 0.0
+        self._send(MAV.MAVLink_set_position_target_local_ned_message(
+            time_boot_ms=self.telemetry.time_boot_ms & 0xFFFFFFFF, target_system=self.sysid,
+            target_component=1, coordinate_frame=MAV.MAV_FRAME_LOCAL_NED, type_mask=mask,
+            x=0.0, y=0.0, z=0.0, vx=float(vel_ned_m_s[0]), vy=float(vel_ned_m_s[1]),
+            vz=float(vel_ned_m_s[2]), afx=0.0, afy=0.0, afz=0.0, yaw=float(yaw_rad),
+            yaw_rate=0.0))
+
+    def _command(self, command: int, params: tuple[float, ...], what: str) -> PendingCommand:
+        pc = PendingCommand(command, params, what)
+        self._pending.append(pc)
+        self._transmit(pc)
+        return pc
+
+    def _transmit(self, pc: PendingCommand) -> None:
+        pc.attempts += 1
+        pc.sent_wall_s = self._clock()
+        self._send(MAV.MAVLink_command_long_message(
+            target_system=self.sysid, target_component=1, command=pc.command,
+            confirmation=min(pc.attempts - 1, 255), param1=pc.params[0], param2=pc.params[1],
+            param3=pc.params[2], param4=pc.params[3], param5=pc.params[4], param6=pc.params[5],
+            param7=pc.params[6]))
+
+    def arm(self, arm: bool) -> PendingCommand:
+        return self._command(MAV.MAV_CMD_COMPONENT_ARM_DISARM,
+                             (1.0 if arm else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                             "arm" if arm else "disarm")
+
+    def set_mode(self, mode: Mode) -> PendingCommand:
+        return self._command(MAV.MAV_CMD_DO_SET_MODE, self.flavour.set_mode_params(mode),
+                             f"set mode {mode.value}")
+
+    def takeoff(self, alt_rel_m: float) -> PendingCommand:
+        home = self.telemetry.home_lat_lon_alt
+        params = self.flavour.takeoff_params(alt_rel_m, home[2] if home else None)
+        return self._command(MAV.MAV_CMD_NAV_TAKEOFF, params, f"takeoff to {alt_rel_m:.1f} m")
+
+    def land(self) -> PendingCommand:
+        if self.flavour.name == "ardupilot":
+            return self.set_mode(Mode.LAND)
+        nan = math.nan
+        return self._command(MAV.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan), "land")
+
+    def request_home(self) -> PendingCommand:
+        return self._command(MAV.MAV_CMD_REQUEST_MESSAGE,
+                             (float(MAV.MAVLINK_MSG_ID_HOME_POSITION), 0, 0, 0, 0, 0, 0),
+                             "request HOME_POSITION")
+
+    # ------------------------------------------------------------------ receiving
+    def poll(self, now_wall_s: float) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        for _ in range(512):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            if self._remote is None or self.connection.startswith("udpin"):
+                self._remote = addr
+            self._handle(data, now_wall_s)
+        for pc in self._pending:
+            if pc.done:
+                continue
+            if now_wall_s - pc.sent_wall_s >= self.RETRY_INTERVAL_S:
+                if pc.attempts >= self.MAX_ATTEMPTS:
+                    pc.error = (f"{self.name}: {pc.description}: no COMMAND_ACK after "
+                                f"{pc.attempts} attempts")
+                else:
+                    self._transmit(pc)
+        self._pending = [pc for pc in self._pending if not pc.done]
+
+    def _handle(self, data: bytes, now: float) -> None:
+        p = self._parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:
+            self.bad_frames += 1
+            return
+        t_ns = time.time_ns()
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.bad_frames += 1
+                continue
+            if self._tap is not None:
+                self._tap(self.name, "rx", bytes(msg.get_msgbuf()), t_ns)
+            if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != 1:
+                continue
+            try:
+                self._update(msg, now)
+            except (ValueError, TypeError, OverflowError):
+                self.bad_frames += 1
+
+    def _update(self, msg: mavlink.MAVLink_message, now: float) -> None:
+        tel = self.telemetry
+        tel.last_rx_wall_s = now
+        mtype = msg.get_type()
+        tb = getattr(msg, "time_boot_ms", None)
+        if tb is not None:
+            tel.time_boot_ms = max(tel.time_boot_ms, int(tb))
+        if mtype == "HEARTBEAT":
+            tel.heartbeat_wall_s = now
+            tel.armed = bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+            tel.custom_mode = msg.custom_mode
+            tel.mode, tel.mode_name = self.flavour.decode_mode(msg.custom_mode)
+        elif mtype == "SYS_STATUS":
+            h = msg.onboard_control_sensors_health & msg.onboard_control_sensors_present
+            tel.healthy = (h & _HEALTH_BITS) == _HEALTH_BITS
+        elif mtype == "LOCAL_POSITION_NED":
+            tel.pos_local_ned_m = np.array([msg.x, msg.y, msg.z])
+            tel.vel_ned_m_s = np.array([msg.vx, msg.vy, msg.vz])
+            tel.local_time_boot_ms = int(msg.time_boot_ms)
+        elif mtype == "ATTITUDE":
+            tel.yaw_rad = float(msg.yaw)
+        elif mtype == "GLOBAL_POSITION_INT":
+            tel.global_lat_lon_alt = (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+        elif mtype == "HOME_POSITION":
+            tel.home_lat_lon_alt = (msg.latitude * 1e-7, msg.longitude * 1e-7,
+                                    msg.altitude * 1e-3)
+            tel.home_local_ned_m = (float(msg.x), float(msg.y), float(msg.z))
+            tel.home_received = True
+        elif mtype == "EXTENDED_SYS_STATE":
+            tel.landed_state = int(msg.landed_state)
+        elif mtype == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            tel.status_texts.append(text.rstrip("\x00"))
+            del tel.status_texts[:-50]
+        elif mtype == "OBSTACLE_DISTANCE_3D":
+            if msg.frame == MAV.MAV_FRAME_BODY_FRD:
+                tel.detections.append(Detection(int(msg.time_boot_ms), int(msg.obstacle_id),
+                                                (msg.x, msg.y, msg.z), float(msg.max_distance)))
+                del tel.detections[:-500]
+        elif mtype == "COMMAND_ACK":
+            for pc in self._pending:
+                if pc.command == msg.command and not pc.done:
+                    if msg.result == MAV.MAV_RESULT_IN_PROGRESS:
+                        continue
+                    pc.result = int(msg.result)
+                    if msg.result != MAV.MAV_RESULT_ACCEPTED:
+                        name = COMMAND_NAMES.get(pc.command, str(pc.command))
+                        pc.error = (f"{self.name}: {pc.description} ({name}) refused: "
+                                    f"{RESULT_NAMES.get(msg.result, msg.result)}")
+                    break
+
+    def local_origin_ned_m(self) -> NDArray[np.float64] | None:
+        """World NED of this vehicle's local-frame origin, from HOME_POSITION."""
+        home = self.telemetry.home_lat_lon_alt
+        if home is None:
+            return None
+        h = np.array(geodetic_to_ned(*self.origin, *home))
+        return h - np.array(self.telemetry.home_local_ned_m)

@@ -1,0 +1,593 @@
+"""Flight recorder: every MAVLink frame in or out, plus the planner's channels, in one MCAP.
+
+This module implements the log contract of ``DESIGN.md`` (public: users write tools
+against it). Topics, all ``log_time`` = ``publish_time`` = wall time in ns
+(``time.time_ns()``, given by the caller):
+
+* ``/mavlink/<vehicle>/rx`` and ``/mavlink/<vehicle>/tx``: message encoding
+  ``mavlink``, schema id 0 (no schema); the data is one frame's exact wire bytes.
+  Channel metadata: ``sysid``, ``compid``, ``direction`` (``rx``/``tx``), ``remote``.
+* ``/mavlink/<vehicle>/decoded``: JSON view of the same frames, decoded here with
+  pymavlink: ``direction``, ``type``, ``msgid``, ``sysid``, ``compid``, ``seq``,
+  ``fields``. Non-finite floats become ``null`` (JSON has no NaN); char arrays are
+  strings; a frame pymavlink rejects gets ``type`` ``BAD_DATA`` and ``fields.reason``.
+* ``/planner/setpoints``, ``/planner/phase``, ``/planner/tick``: JSON with schemas;
+  any other planner topic through :meth:`FlightRecorder.json` (permissive schema).
+* ``/scene`` (``foxglove.SceneUpdate``) and ``/tf`` (``foxglove.FrameTransforms``,
+  ``world`` -> ``ned``), JSON, so Foxglove shows the flight in 3D. ``/tf`` is written
+  with the first message and then at least once per second of log time.
+
+Metadata record ``offboard``: ``software_version``, ``mission_name``, ``started_utc``,
+``log_contract``. Attachment ``mission.toml`` (``application/toml``): the mission file.
+
+Crash safety: chunks are closed and the file flushed at least every
+``flush_interval_s`` of the injected clock (checked on every write and by a background
+thread while the recorder is quiet), so a crash of the process loses at most that much.
+The data is in the OS page cache, not fsynced: a power loss may lose more.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import threading
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, Callable, Mapping, Sequence
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+from numpy.typing import ArrayLike
+from pymavlink.dialects.v20 import ardupilotmega as _mavlink
+
+__all__ = [
+    "FlightRecorder",
+    "LOG_CONTRACT_VERSION",
+    "TOPIC_PHASE",
+    "TOPIC_SCENE",
+    "TOPIC_SETPOINTS",
+    "TOPIC_TF",
+    "TOPIC_TICK",
+    "mavlink_topic",
+    "force_chunk_boundary",
+]
+
+LOG_CONTRACT_VERSION = "1"
+
+TOPIC_SETPOINTS = "/planner/setpoints"
+TOPIC_PHASE = "/planner/phase"
+TOPIC_TICK = "/planner/tick"
+TOPIC_SCENE = "/scene"
+TOPIC_TF = "/tf"
+
+DIRECTIONS = ("rx", "tx")
+
+# NED -> Foxglove's z-up world: p_world = R p_ned with R = [[0,1,0],[1,0,0],[0,0,-1]],
+# a 180 deg rotation about u = (1,1,0)/sqrt(2): q = (u sin 90, cos 90) = (√½, √½, 0, 0).
+NED_IN_WORLD_XYZW = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
+TF_PERIOD_NS = 1_000_000_000
+# A cylinder obstacle of infinite height is drawn this tall.
+DRAWN_INFINITE_HEIGHT_M = 100.0
+
+
+def mavlink_topic(vehicle: str, kind: str) -> str:
+    """``/mavlink/<vehicle>/<kind>`` with kind ``rx``, ``tx`` or ``decoded``."""
+    return f"/mavlink/{vehicle}/{kind}"
+
+
+def force_chunk_boundary(writer: Writer, stream: IO[bytes]) -> None:
+    """Close the writer's open chunk (if it holds a message) and flush ``stream``.
+
+    mcap's Writer closes a chunk only when it outgrows ``chunk_size``. mcap >= 1.6 has
+    the public ``Writer.flush()`` for this. Older releases (pyproject allows >= 1.1)
+    only have the private, name-mangled ``Writer.__finalize_chunk``; we fall back to it
+    here and nowhere else. ``tests/unit/test_recording.py`` checks that, after this
+    call, every message written so far is readable from the bytes on disk, so a
+    change in either mcap method shows up there.
+    """
+    public_flush = getattr(writer, "flush", None)
+    if callable(public_flush):
+        public_flush()
+    else:  # pragma: no cover - exercised only with mcap < 1.6
+        writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
+    stream.flush()
+
+
+# --- JSON schemas ------------------------------------------------------------------------
+
+
+def _obj(props: dict[str, Any], required: Sequence[str] | None = None,
+         title: str | None = None) -> dict[str, Any]:
+    s: dict[str, Any] = {"type": "object", "properties": props,
+                         "required": list(props if required is None else required)}
+    if title is not None:
+        s["title"] = title
+    return s
+
+
+_NUM = {"type": "number"}
+_STR = {"type": "string"}
+_TIME = _obj({"sec": {"type": "integer", "minimum": 0},
+              "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}, title="time")
+_DURATION = _obj({"sec": {"type": "integer"},
+                  "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+                 title="duration")
+_VEC3 = _obj({"x": _NUM, "y": _NUM, "z": _NUM}, title="foxglove.Vector3")
+_QUAT = _obj({"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM}, title="foxglove.Quaternion")
+_POSE = _obj({"position": _VEC3, "orientation": _QUAT}, title="foxglove.Pose")
+_COLOR = _obj({"r": _NUM, "g": _NUM, "b": _NUM, "a": _NUM}, title="foxglove.Color")
+_ARRAY = {"type": "array"}
+
+# foxglove.SceneUpdate, reduced to the primitives written here (spheres, cylinders,
+# texts); the other primitive arrays are required by Foxglove's schema and always empty.
+SCHEMA_SCENE_UPDATE: dict[str, Any] = _obj({
+    "deletions": {"type": "array", "items": _obj(
+        {"timestamp": _TIME, "type": {"type": "integer", "enum": [0, 1]}, "id": _STR},
+        title="foxglove.SceneEntityDeletion")},
+    "entities": {"type": "array", "items": _obj({
+        "timestamp": _TIME, "frame_id": _STR, "id": _STR, "lifetime": _DURATION,
+        "frame_locked": {"type": "boolean"},
+        "metadata": {"type": "array", "items": _obj({"key": _STR, "value": _STR},
+                                                    title="foxglove.KeyValuePair")},
+        "arrows": _ARRAY, "cubes": _ARRAY,
+        "spheres": {"type": "array", "items": _obj(
+            {"pose": _POSE, "size": _VEC3, "color": _COLOR},
+            title="foxglove.SpherePrimitive")},
+        "cylinders": {"type": "array", "items": _obj(
+            {"pose": _POSE, "size": _VEC3, "bottom_scale": _NUM, "top_scale": _NUM,
+             "color": _COLOR}, title="foxglove.CylinderPrimitive")},
+        "lines": _ARRAY, "triangles": _ARRAY,
+        "texts": {"type": "array", "items": _obj(
+            {"pose": _POSE, "billboard": {"type": "boolean"}, "font_size": _NUM,
+             "scale_invariant": {"type": "boolean"}, "color": _COLOR, "text": _STR},
+            title="foxglove.TextPrimitive")},
+        "models": _ARRAY,
+    }, title="foxglove.SceneEntity")},
+}, title="foxglove.SceneUpdate")
+
+SCHEMA_FRAME_TRANSFORMS: dict[str, Any] = _obj({
+    "transforms": {"type": "array", "items": _obj({
+        "timestamp": _TIME, "parent_frame_id": _STR, "child_frame_id": _STR,
+        "translation": _VEC3, "rotation": _QUAT}, title="foxglove.FrameTransform")},
+}, title="foxglove.FrameTransforms")
+
+SCHEMA_DECODED: dict[str, Any] = _obj({
+    "direction": {"type": "string", "enum": list(DIRECTIONS)},
+    "type": _STR, "msgid": {"type": ["integer", "null"]},
+    "sysid": {"type": ["integer", "null"]}, "compid": {"type": ["integer", "null"]},
+    "seq": {"type": ["integer", "null"]}, "fields": {"type": "object"},
+}, required=["direction", "type", "fields"], title="offboard.MavlinkDecoded")
+
+_NUM_OR_NULL = {"type": ["number", "null"]}
+SCHEMA_SETPOINTS: dict[str, Any] = _obj({
+    "vehicle_time_s": _NUM,
+    "vehicles": {"type": "array", "items": _obj({
+        "name": _STR,
+        "vel_ned_m_s": {"type": "array", "items": _NUM_OR_NULL, "minItems": 3, "maxItems": 3},
+        "yaw_rad": _NUM_OR_NULL})},
+}, title="offboard.Setpoints")
+SCHEMA_PHASE: dict[str, Any] = _obj({"phase": _STR, "detail": _STR}, title="offboard.Phase")
+SCHEMA_TICK: dict[str, Any] = _obj({"compute_s": _NUM, "planner": _STR},
+                                   title="offboard.Tick")
+SCHEMA_GENERIC: dict[str, Any] = {"type": "object"}
+
+
+# --- JSON helpers ------------------------------------------------------------------------
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _jsonable(v: Any) -> Any:
+    """A MAVLink field value as JSON: NaN/inf -> None, char array -> str, bytes -> ints."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, bytes):
+        return v.decode(errors="backslashreplace").rstrip("\x00")
+    if isinstance(v, bytearray):
+        return list(v)
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+def _sanitize(v: Any) -> Any:
+    """Replace non-finite floats anywhere in a JSON-like value with None."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _sanitize(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_sanitize(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _sanitize(v.tolist())
+    if isinstance(v, np.generic):
+        return _sanitize(v.item())
+    return v
+
+
+def _dumps(payload: Any) -> bytes:
+    """Strict JSON (no NaN tokens); non-finite numbers are written as null."""
+    try:
+        return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+    except (ValueError, TypeError):
+        return json.dumps(_sanitize(payload), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _stamp(t_ns: int) -> dict[str, int]:
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def _vec3(v: Sequence[float]) -> dict[str, float]:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_VEHICLE_COLOR = {"r": 0.1, "g": 0.45, "b": 0.95, "a": 1.0}
+_OBSTACLE_COLOR = {"r": 0.9, "g": 0.2, "b": 0.15, "a": 0.5}
+_TEXT_COLOR = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
+
+
+def _entity(t_ns: int, entity_id: str, *, spheres: list[Any] | None = None,
+            cylinders: list[Any] | None = None, texts: list[Any] | None = None,
+            metadata: list[dict[str, str]] | None = None) -> dict[str, Any]:
+    return {"timestamp": _stamp(t_ns), "frame_id": "ned", "id": entity_id,
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+            "metadata": metadata or [], "arrows": [], "cubes": [],
+            "spheres": spheres or [], "cylinders": cylinders or [], "lines": [],
+            "triangles": [], "texts": texts or [], "models": []}
+
+
+# --- the recorder ------------------------------------------------------------------------
+
+
+class FlightRecorder:
+    """Writes one flight's MCAP log. Thread-safe: every write takes one lock.
+
+    Nothing touches the file until :meth:`open`; use ``with FlightRecorder(...) as rec``
+    or call :meth:`open` and :meth:`close`. ``clock`` (seconds, monotonic) paces the
+    crash-safety flushes only; message times are always the caller's ``t_ns``.
+    """
+
+    def __init__(self, path: str | Path, mission_text: str, software_version: str,
+                 flush_interval_s: float = 1.0, *, mission_name: str = "",
+                 clock: Callable[[], float] = time.monotonic,
+                 chunk_size: int = 1024 * 1024) -> None:
+        if not flush_interval_s > 0.0:
+            raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
+        self.path = Path(path)
+        self.mission_text = mission_text
+        self.software_version = software_version
+        self.mission_name = mission_name
+        self.flush_interval_s = float(flush_interval_s)
+        self._clock = clock
+        self._chunk_size = chunk_size
+        self._lock = threading.Lock()
+        self._file: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._vehicles: dict[str, tuple[int, int, int]] = {}  # name -> (rx, tx, decoded)
+        self._decoder = _mavlink.MAVLink(None)
+        self._last_flush_s = 0.0
+        self._next_tf_ns: int | None = None
+        self._n_flushes = 0
+        self._stop = threading.Event()
+        self._flusher: threading.Thread | None = None
+        self._flusher_error: BaseException | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Create the file and write the header, metadata, mission attachment, schemas."""
+        if self._writer is not None:
+            raise RuntimeError("recorder is already open")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        f = open(self.path, "wb")
+        try:
+            w = Writer(f, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+            w.start(profile="", library=f"offboard/{self.software_version}")
+            started_ns = time.time_ns()
+            started = _dt.datetime.fromtimestamp(started_ns / 1e9, tz=_dt.timezone.utc)
+            w.add_metadata("offboard", {
+                "software_version": self.software_version,
+                "mission_name": self.mission_name,
+                "started_utc": started.isoformat(timespec="microseconds"),
+                "log_contract": LOG_CONTRACT_VERSION,
+            })
+            w.add_attachment(started_ns, started_ns, "mission.toml", "application/toml",
+                             self.mission_text.encode())
+        except BaseException:
+            f.close()
+            raise
+        with self._lock:
+            self._file, self._writer = f, w
+            self._schemas.clear()
+            self._channels.clear()
+            self._vehicles.clear()
+            self._next_tf_ns = None
+            for topic, name, schema in (
+                    (TOPIC_SETPOINTS, "offboard.Setpoints", SCHEMA_SETPOINTS),
+                    (TOPIC_PHASE, "offboard.Phase", SCHEMA_PHASE),
+                    (TOPIC_TICK, "offboard.Tick", SCHEMA_TICK),
+                    (TOPIC_SCENE, "foxglove.SceneUpdate", SCHEMA_SCENE_UPDATE),
+                    (TOPIC_TF, "foxglove.FrameTransforms", SCHEMA_FRAME_TRANSFORMS)):
+                self._register_json_locked(topic, name, schema)
+            self._flush_locked(self._clock())
+        self._stop.clear()
+        self._flusher_error = None
+        self._flusher = threading.Thread(target=self._flush_loop, name="FlightRecorder-flush",
+                                         daemon=True)
+        self._flusher.start()
+
+    def close(self) -> None:
+        """Write the summary and footer and close the file. Safe to call twice."""
+        if self._flusher is not None:
+            self._stop.set()
+            self._flusher.join()
+            self._flusher = None
+        with self._lock:
+            w, f = self._writer, self._file
+            self._writer, self._file = None, None
+        try:
+            if w is not None:
+                w.finish()
+        finally:
+            if f is not None:
+                f.close()
+
+    def __enter__(self) -> FlightRecorder:
+        self.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._writer is not None
+
+    @property
+    def flush_count(self) -> int:
+        """Number of forced chunk boundaries so far (for tests and diagnostics)."""
+        return self._n_flushes
+
+    # -- MAVLink -------------------------------------------------------------------------
+
+    def add_vehicle(self, name: str, sysid: int, compid: int, remote: str) -> None:
+        """Register ``/mavlink/<name>/rx``, ``/tx`` and ``/decoded``.
+
+        ``remote`` is the peer address as text, e.g. ``"udp:127.0.0.1:14580"``.
+        """
+        if not name or "/" in name:
+            raise ValueError(f"vehicle name must be non-empty and contain no '/': {name!r}")
+        with self._lock:
+            w = self._require_open()
+            if name in self._vehicles:
+                raise ValueError(f"vehicle {name!r} is already registered")
+            ids = []
+            for direction in DIRECTIONS:
+                topic = mavlink_topic(name, direction)
+                cid = w.register_channel(topic=topic, message_encoding="mavlink", schema_id=0,
+                                         metadata={"sysid": str(int(sysid)),
+                                                   "compid": str(int(compid)),
+                                                   "direction": direction,
+                                                   "remote": str(remote)})
+                self._channels[topic] = cid
+                ids.append(cid)
+            dec = self._register_json_locked(mavlink_topic(name, "decoded"),
+                                             "offboard.MavlinkDecoded", SCHEMA_DECODED,
+                                             metadata={"sysid": str(int(sysid)),
+                                                       "compid": str(int(compid)),
+                                                       "remote": str(remote)})
+            self._vehicles[name] = (ids[0], ids[1], dec)
+
+    def frame(self, name: str, direction: str, data: bytes, t_ns: int) -> None:
+        """Record one MAVLink frame's exact wire bytes, and its decoded JSON view.
+
+        ``direction`` is ``"rx"`` (received from the vehicle) or ``"tx"`` (sent to it);
+        ``t_ns`` is the receive or send wall time, ``time.time_ns()``.
+        """
+        try:
+            rx, tx, dec = self._vehicles[name]
+        except KeyError:
+            raise ValueError(f"unknown vehicle {name!r}; call add_vehicle first") from None
+        if direction == "rx":
+            raw_id = rx
+        elif direction == "tx":
+            raw_id = tx
+        else:
+            raise ValueError(f"direction must be 'rx' or 'tx', got {direction!r}")
+        raw = bytes(data)
+        t_ns = int(t_ns)
+        with self._lock:
+            w = self._require_open()
+            self._before_write_locked(w, t_ns)
+            w.add_message(raw_id, log_time=t_ns, data=raw, publish_time=t_ns)
+            w.add_message(dec, log_time=t_ns, data=self._decoded_view(direction, raw),
+                          publish_time=t_ns)
+            self._after_write_locked()
+
+    def _decoded_view(self, direction: str, raw: bytes) -> bytes:
+        try:
+            msg = self._decoder.decode(bytearray(raw))
+        except (_mavlink.MAVError, IndexError, TypeError, ValueError) as e:
+            reason = e.message if isinstance(e, _mavlink.MAVError) else str(e)
+            return _dumps({"direction": direction, "type": "BAD_DATA", "msgid": None,
+                           "sysid": None, "compid": None, "seq": None,
+                           "fields": {"reason": reason, "data": list(raw)}})
+        hdr = msg.get_header()
+        fields = {fn: _jsonable(getattr(msg, fn)) for fn in msg.get_fieldnames()}
+        return _dumps({"direction": direction, "type": msg.get_type(), "msgid": hdr.msgId,
+                       "sysid": hdr.srcSystem, "compid": hdr.srcComponent, "seq": hdr.seq,
+                       "fields": fields})
+
+    # -- planner channels ------------------------------------------------------------------
+
+    def setpoints(self, t_ns: int, vehicle_time_s: float, names: Sequence[str],
+                  vel_ned_m_s: ArrayLike, yaw_rad: ArrayLike) -> None:
+        """Velocity setpoints of one tick: ``vel_ned_m_s`` (N, 3) m/s, ``yaw_rad`` (N,)."""
+        vel = np.asarray(vel_ned_m_s, dtype=float)
+        yaw = np.asarray(yaw_rad, dtype=float)
+        n = len(names)
+        if vel.shape != (n, 3) or yaw.shape != (n,):
+            raise ValueError(f"expected vel_ned_m_s ({n}, 3) and yaw_rad ({n},) for {n} names, "
+                             f"got {vel.shape} and {yaw.shape}")
+        vel_l, yaw_l = vel.tolist(), yaw.tolist()
+        self._write_json(TOPIC_SETPOINTS, t_ns, {
+            "vehicle_time_s": float(vehicle_time_s),
+            "vehicles": [{"name": str(names[i]), "vel_ned_m_s": vel_l[i], "yaw_rad": yaw_l[i]}
+                         for i in range(n)]})
+
+    def phase(self, t_ns: int, phase: str, detail: str = "") -> None:
+        """A mission phase change (connect, arm, takeoff, ...), with free text."""
+        self._write_json(TOPIC_PHASE, t_ns, {"phase": str(phase), "detail": str(detail)})
+
+    def tick(self, t_ns: int, compute_s: float, planner: str) -> None:
+        """One planner tick's compute time (s) and the planner's name."""
+        self._write_json(TOPIC_TICK, t_ns, {"compute_s": float(compute_s),
+                                            "planner": str(planner)})
+
+    def json(self, topic: str, t_ns: int, payload: Mapping[str, Any]) -> None:
+        """A JSON message on any other planner topic (tracks, solver statistics, ...).
+
+        The channel is registered on first use with a permissive schema. Topics under
+        ``/mavlink/`` belong to :meth:`frame` and are refused.
+        """
+        if not topic.startswith("/") or topic.startswith("/mavlink/"):
+            raise ValueError(f"topic must start with '/' and not with '/mavlink/': {topic!r}")
+        with self._lock:
+            self._require_open()
+            if topic not in self._channels:
+                self._register_json_locked(topic, topic.strip("/").replace("/", "."),
+                                           SCHEMA_GENERIC)
+        self._write_json(topic, t_ns, dict(payload))
+
+    # -- Foxglove views --------------------------------------------------------------------
+
+    def scene(self, t_ns: int, positions: Mapping[str, Sequence[float]],
+              obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = (),
+              vehicle_radius_m: float = 0.25) -> None:
+        """A ``foxglove.SceneUpdate`` in frame ``ned``: the whole scene, replacing the last.
+
+        ``positions``: vehicle name -> (n, e, d) m; a vehicle with a non-finite
+        coordinate is left out. ``obstacles``: (id, kind, center_ned_m, radius_m,
+        height_m) with kind ``sphere`` or ``cylinder``; a cylinder stands on the ground
+        (d = 0) and is ``height_m`` tall (inf is drawn ``DRAWN_INFINITE_HEIGHT_M``).
+        """
+        entities = []
+        d = 2.0 * float(vehicle_radius_m)
+        for name, p in positions.items():
+            pos = [float(x) for x in p]
+            if not all(math.isfinite(x) for x in pos):
+                continue
+            pose = {"position": _vec3(pos), "orientation": _IDENTITY}
+            label = {"position": _vec3((pos[0], pos[1], pos[2] - d)), "orientation": _IDENTITY}
+            entities.append(_entity(
+                t_ns, f"vehicle/{name}",
+                spheres=[{"pose": pose, "size": {"x": d, "y": d, "z": d},
+                          "color": _VEHICLE_COLOR}],
+                texts=[{"pose": label, "billboard": True, "font_size": 14.0,
+                        "scale_invariant": True, "color": _TEXT_COLOR, "text": str(name)}]))
+        for ob_id, kind, center, radius_m, height_m in obstacles:
+            c = [float(x) for x in center]
+            r2 = 2.0 * float(radius_m)
+            meta = [{"key": "kind", "value": str(kind)}]
+            if kind == "sphere":
+                entities.append(_entity(t_ns, f"obstacle/{ob_id}", metadata=meta, spheres=[{
+                    "pose": {"position": _vec3(c), "orientation": _IDENTITY},
+                    "size": {"x": r2, "y": r2, "z": r2}, "color": _OBSTACLE_COLOR}]))
+            elif kind == "cylinder":
+                h = float(height_m) if math.isfinite(height_m) else DRAWN_INFINITE_HEIGHT_M
+                entities.append(_entity(t_ns, f"obstacle/{ob_id}", metadata=meta, cylinders=[{
+                    "pose": {"position": _vec3((c[0], c[1], -0.5 * h)),
+                             "orientation": _IDENTITY},
+                    "size": {"x": r2, "y": r2, "z": h}, "bottom_scale": 1.0, "top_scale": 1.0,
+                    "color": _OBSTACLE_COLOR}]))
+            else:
+                raise ValueError(f"obstacle {ob_id}: kind must be 'sphere' or 'cylinder', "
+                                 f"got {kind!r}")
+        # Delete everything older than this update first, so dropped tracks disappear.
+        self._write_json(TOPIC_SCENE, t_ns, {
+            "deletions": [{"timestamp": _stamp(t_ns), "type": 1, "id": ""}],
+            "entities": entities})
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _require_open(self) -> Writer:
+        if self._flusher_error is not None:
+            raise RuntimeError("the recorder's background flush failed") from self._flusher_error
+        if self._writer is None:
+            raise RuntimeError("recorder is not open; call open() first")
+        return self._writer
+
+    def _register_json_locked(self, topic: str, schema_name: str, schema: dict[str, Any],
+                              metadata: dict[str, str] | None = None) -> int:
+        w = self._require_open()
+        sid = self._schemas.get(schema_name)
+        if sid is None:
+            sid = w.register_schema(name=schema_name, encoding="jsonschema",
+                                    data=json.dumps(schema).encode())
+            self._schemas[schema_name] = sid
+        cid = w.register_channel(topic=topic, message_encoding="json", schema_id=sid,
+                                 metadata=metadata or {})
+        self._channels[topic] = cid
+        return cid
+
+    def _write_json(self, topic: str, t_ns: int, payload: Any) -> None:
+        data = _dumps(payload)
+        t_ns = int(t_ns)
+        with self._lock:
+            w = self._require_open()
+            self._before_write_locked(w, t_ns)
+            w.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+            self._after_write_locked()
+
+    def _before_write_locked(self, w: Writer, t_ns: int) -> None:
+        """Write ``/tf`` with the first message and then once per second of log time."""
+        if self._next_tf_ns is not None and t_ns < self._next_tf_ns:
+            return
+        self._next_tf_ns = t_ns + TF_PERIOD_NS
+        x, y, z, qw = NED_IN_WORLD_XYZW
+        tf = {"transforms": [{"timestamp": _stamp(t_ns), "parent_frame_id": "world",
+                              "child_frame_id": "ned",
+                              "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
+                              "rotation": {"x": x, "y": y, "z": z, "w": qw}}]}
+        w.add_message(self._channels[TOPIC_TF], log_time=t_ns, data=_dumps(tf),
+                      publish_time=t_ns)
+
+    def _after_write_locked(self) -> None:
+        now = self._clock()
+        if now - self._last_flush_s >= self.flush_interval_s:
+            self._flush_locked(now)
+
+    def _flush_locked(self, now_s: float) -> None:
+        assert self._writer is not None and self._file is not None
+        force_chunk_boundary(self._writer, self._file)
+        self._last_flush_s = now_s
+        self._n_flushes += 1
+
+    def _flush_loop(self) -> None:
+        """Flush while no one writes, so quiet periods are on disk within the interval."""
+        while True:
+            with self._lock:
+                if self._writer is None:
+                    return
+                now = self._clock()
+                remaining = self._last_flush_s + self.flush_interval_s - now
+                if remaining <= 0.0:
+                    try:
+                        self._flush_locked(now)
+                    except Exception as e:  # surfaced by the next write
+                        self._flusher_error = e
+                        return
+                    remaining = self.flush_interval_s
+            # An injected clock may not follow real time: re-check at least 4 times per
+            # interval of real time.
+            if self._stop.wait(min(remaining, self.flush_interval_s / 4.0)):
+                return

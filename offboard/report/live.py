@@ -1,0 +1,52 @@
+"""The live terminal view of a flight (rich): one row per vehicle, refreshed 4 times a second."""
+
+from __future__ import annotations
+
+import math
+
+from rich.console import Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from offboard.fleet import FleetSnapshot
+from offboard.mission import Mission
+
+__all__ = ["LiveView", "render"]
+
+
+def _f(x: float, fmt: str = "{:.2f}") -> str:
+    return fmt.format(x) if math.isfinite(x) else "-"
+
+
+def render(snap: FleetSnapshot, mission_name: str) -> Group:
+    table = Table(title=f"{mission_name}  phase {snap.phase}  t = {snap.t_s:.1f} s")
+    for col in ("vehicle", "mode", "armed", "north", "east", "down", "to goal"):
+        table.add_column(col, justify="right" if col not in ("vehicle", "mode") else "left")
+    for v in snap.vehicles:
+        table.add_row(v.name + (" (LOST)" if v.lost else ""), v.mode, "yes" if v.armed else "no",
+                      _f(v.pos_ned_m[0]), _f(v.pos_ned_m[1]), _f(v.pos_ned_m[2]),
+                      _f(v.dist_to_goal_m))
+    foot = Text(f"min separation {_f(snap.min_separation_m)} m   "
+                f"min obstacle clearance {_f(snap.min_obstacle_clearance_m)} m   "
+                f"formation error {_f(snap.formation_error_m)} m")
+    return Group(table, foot)
+
+
+class LiveView:
+    def __init__(self, mission: Mission) -> None:
+        self.mission = mission
+        self._live: Live | None = None
+
+    def start(self) -> None:
+        self._live = Live(Text("connecting..."), refresh_per_second=4, transient=False)
+        self._live.start()
+
+    def update(self, snap: FleetSnapshot) -> None:
+        if self._live is not None:
+            self._live.update(render(snap, self.mission.name))
+
+    def stop(self) -> None:
+        if self._live is not None:
+            self._live.stop()
+            self._live = None
