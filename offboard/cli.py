@@ -122,11 +122,7 @@ def fly(args: argparse.Namespace) -> int:
     sim = None
     try:
         if args.sitl:
-            for link in links:  # listen before the simulator starts sending
-                link.open()
             sim = _start_sitl(mission, args.speed, truth_path)
-            for link in links:
-                link.close()
         if live is not None:
             live.start()
         result = fleet.run()

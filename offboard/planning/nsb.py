@@ -77,6 +77,8 @@ RCOND = 1e-6
 """Relative singular-value cut-off of the task pseudo-inverses (as ``np.linalg.pinv``)."""
 
 _UP_NED = np.array([0.0, 0.0, -1.0])
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 
 
 # --------------------------------------------------------------------------- NSB algebra
@@ -88,11 +90,17 @@ def _pinv(J: Array, rcond: float) -> Array:
     if J.shape[-2] == 0:
         return np.zeros(J.shape[:-2] + (J.shape[-1], 0))
     if J.ndim == 2:
+        if J.shape == (3, 3) and np.array_equal(J, _EYE3):
+            return _EYE3  # I^+ = I (the formation and goal tasks), no SVD
         return np.linalg.pinv(J, rcond=rcond)
     out = np.zeros(J.shape[:-2] + (J.shape[-1], J.shape[-2]))
     nz = np.any(J != 0.0, axis=(-2, -1))
     if nz.any():
-        out[nz] = np.linalg.pinv(J[nz], rcond=rcond)
+        # J = U S V^T  ->  J^+ = V S^+ U^T, dropping s <= rcond * s_max (as np.linalg.pinv)
+        u, s, vt = np.linalg.svd(J[nz], full_matrices=False)
+        keep = s > rcond * s[:, :1]
+        s_inv = np.divide(1.0, s, out=np.zeros_like(s), where=keep)
+        out[nz] = np.swapaxes(vt, -1, -2) @ (s_inv[:, :, None] * np.swapaxes(u, -1, -2))
     return out
 
 
@@ -449,9 +457,6 @@ class NsbParams:
         if self.saturation not in ("scale", "priority"):
             raise ValueError(f"NsbParams.saturation must be 'scale' or 'priority', "
                              f"got {self.saturation!r}")
-
-
-_EYE3 = np.eye(3)
 
 
 class NsbPlanner:

@@ -1,0 +1,162 @@
+"""Mission sequencing with the in-process fake link: all or nothing, and nothing left armed."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offboard.fleet import Fleet
+from offboard.link.base import Mode
+from offboard.link.fake import FakeClock, FakeFaults, FakeLink
+from offboard.mission import Mission, parse_mission
+from offboard.planning.base import FleetState, Setpoints, World
+
+MISSION = """
+[mission]
+name = "fake"
+takeoff_alt_m = 3.0
+time_limit_s = 60.0
+[[vehicles]]
+name = "a"
+spawn_ned_m = [0.0, -4.0, 0.0]
+[[vehicles]]
+name = "b"
+spawn_ned_m = [0.0, 0.0, 0.0]
+[[vehicles]]
+name = "c"
+spawn_ned_m = [0.0, 4.0, 0.0]
+[formation]
+shape = "line"
+size_m = 3.0
+[goal]
+point_ned_m = [20.0, 0.0, -4.0]
+radius_m = 0.5
+hold_s = 1.0
+[safety]
+v_max_m_s = 3.0
+"""
+
+
+class SlotPlanner:
+    """Reference planner for sequencing tests: fly straight to the goal slot."""
+
+    name = "slot"
+
+    def reset(self, fleet: FleetState, world: World) -> None:
+        pass
+
+    def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
+        slot = world.goal.final_ned_m + world.formation_offsets_ned_m
+        v = 1.0 * (slot - fleet.pos_ned_m)
+        n = np.linalg.norm(v, axis=1, keepdims=True)
+        v = np.where(n > world.v_max_m_s, v * world.v_max_m_s / np.maximum(n, 1e-9), v)
+        return Setpoints(v, np.full(fleet.n, np.nan))
+
+
+def mission() -> Mission:
+    return parse_mission(tomllib.loads(MISSION), "fake.toml", MISSION)
+
+
+def make_fleet(faults: dict[int, FakeFaults] | None = None, speed: float = 1.0,
+               on_update=None) -> tuple[Fleet, list[FakeLink], FakeClock]:  # type: ignore[no-untyped-def]
+    m = mission()
+    clock = FakeClock()
+    links = [FakeLink(v.name, v.sysid, v.spawn_ned_m, clock.now, speed=speed,
+                      faults=(faults or {}).get(i)) for i, v in enumerate(m.vehicles)]
+    fleet = Fleet(m, links, SlotPlanner(), speed=speed, clock=clock.now, sleep=clock.sleep,
+                  on_update=on_update)
+    return fleet, links, clock
+
+
+def assert_all_safe(links: list[FakeLink]) -> None:
+    for lk in links:
+        if lk.faults.link_lost_at_s == float("inf"):
+            assert not lk.armed, f"{lk.name} left armed"
+            assert lk.true_pos_ned_m[2] == pytest.approx(0.0, abs=1e-9), f"{lk.name} not on ground"
+
+
+def test_mission_flies_end_to_end_and_everyone_lands() -> None:
+    fleet, links, _ = make_fleet()
+    result = fleet.run()
+    assert result.success, result.reason
+    for lk, off in zip(links, ([0.0, -3.0], [0.0, 0.0], [0.0, 3.0])):
+        assert lk.true_pos_ned_m[0:2] == pytest.approx([20.0 + off[0], off[1]], abs=0.6)
+    assert_all_safe(links)
+    descs = [d for d, _ in links[0].commands]
+    assert descs[:3] == ["request HOME_POSITION", "arm", "takeoff to 3.0 m"]
+    assert "set mode offboard" in descs and descs[-1] == "land"
+    assert links[0].velocity_setpoints > 20 * 1.0  # pre-streamed and streamed
+    assert 0 < result.mission_time_s < 60
+    assert result.min_separation_m > 2.0
+
+
+def test_a_vehicle_that_refuses_to_arm_aborts_the_whole_fleet_safely() -> None:
+    fleet, links, _ = make_fleet({1: FakeFaults(refuse_arm=True)})
+    result = fleet.run()
+    assert not result.success
+    assert "b: arm refused: DENIED" in result.reason
+    assert_all_safe(links)
+    # the two that armed were disarmed on the ground; nobody took off
+    for lk in (links[0], links[2]):
+        descs = [d for d, _ in lk.commands]
+        assert "arm" in descs and "disarm" in descs
+        assert not any(d.startswith("takeoff") for d in descs)
+    assert result.left_armed == []
+
+
+def test_a_vehicle_that_refuses_offboard_makes_everyone_land() -> None:
+    fleet, links, _ = make_fleet({2: FakeFaults(refuse_offboard=True)})
+    result = fleet.run()
+    assert not result.success and "c: set mode offboard refused" in result.reason
+    assert_all_safe(links)
+
+
+def test_a_vehicle_that_loses_its_link_is_reported_and_the_others_hold_and_land() -> None:
+    fleet, links, _ = make_fleet({1: FakeFaults(link_lost_at_s=6.0)})
+    result = fleet.run()
+    assert not result.success
+    assert result.lost_vehicles == ["b"]
+    assert "b: link lost" in result.reason
+    assert math.isnan(result.mission_time_s)  # lost mid-mission, before the goal
+    assert_all_safe(links)
+    for lk in (links[0], links[2]):
+        descs = [d for d, t in lk.commands if t >= 6.0]
+        assert descs[:2] == ["set mode hold", "land"]
+
+
+def test_ctrl_c_lands_every_vehicle() -> None:
+    calls = {"n": 0}
+    box: dict[str, Fleet] = {}
+
+    def on_update(snap) -> None:  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if snap.phase == "mission" and calls["n"] == 80:
+            box["fleet"].request_stop()  # what the SIGINT handler does
+
+    fleet, links, _ = make_fleet(on_update=on_update)
+    box["fleet"] = fleet
+    result = fleet.run()
+    assert not result.success and "stop requested" in result.reason
+    assert_all_safe(links)
+    assert all(any(d == "land" for d, _ in lk.commands) for lk in links)
+
+
+def test_command_timeout_is_an_error_naming_the_vehicle() -> None:
+    fleet, links, _ = make_fleet({0: FakeFaults(ignore_commands=True)})
+    result = fleet.run()
+    assert not result.success and "a: request HOME_POSITION: no COMMAND_ACK" in result.reason
+    assert_all_safe(links)
+
+
+def test_sequencing_runs_on_vehicle_time_at_any_speed() -> None:
+    slow, _, c1 = make_fleet(speed=1.0)
+    fast, _, c10 = make_fleet(speed=10.0)
+    t1, t10 = c1.now(), c10.now()
+    r1, r10 = slow.run(), fast.run()
+    assert r1.success and r10.success
+    assert r10.mission_time_s == pytest.approx(r1.mission_time_s, rel=0.05)
+    assert (c10.now() - t10) < 0.2 * (c1.now() - t1)
