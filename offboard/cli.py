@@ -87,7 +87,7 @@ def fly(args: argparse.Namespace) -> int:
     from offboard.fleet import Fleet
     from offboard.link.flavours import flavour
     from offboard.link.mavlink_link import MavlinkLink
-    from offboard.planning.nsb import NsbPlanner
+    from offboard.planning import make_planner
     from offboard.recording.writer import FlightRecorder
 
     log_path = args.log or Path(mission.log_path)
@@ -103,7 +103,7 @@ def fly(args: argparse.Namespace) -> int:
         recorder.add_vehicle(v.name, v.sysid, 1, v.connection)
         links.append(MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot), origin,
                                  tap=recorder.frame))
-    planner = NsbPlanner.from_mission(mission)
+    planner = make_planner(mission)
     live = None
     on_update = None
     if not args.no_live and sys.stdout.isatty():

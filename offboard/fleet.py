@@ -135,6 +135,8 @@ class Fleet:
             d_safe_obstacle_m=mission.safety.d_safe_obstacle_m,
             d_safe_vehicle_m=mission.safety.d_safe_vehicle_m)
         self._formation_samples: list[tuple[float, float]] = []
+        self._poll_started = time.perf_counter()
+        self._last_scene_t = -math.inf
 
     # ------------------------------------------------------------------ control
     def request_stop(self) -> None:
@@ -168,6 +170,7 @@ class Fleet:
         else:
             time.sleep(timeout_wall_s)
         now = self._clock()
+        self._poll_started = time.perf_counter()  # a tick's latency counts from telemetry in
         for i, link in enumerate(self.links):
             if self._lost[i]:
                 continue
@@ -266,11 +269,11 @@ class Fleet:
 
     # ------------------------------------------------------------------ ticks
     def _tick(self, t: float) -> None:
-        t0 = time.perf_counter()
+        t0 = self._poll_started
         fleet = self.fleet_state(t)
         if self._stream_mode == "plan":
             world = self._world(t)
-            sp = self.planner.plan(t - self._mission_t0, fleet, world)
+            sp = self.planner.plan(t, fleet, world)
             vel = np.where(fleet.active[:, None], sp.vel_ned_m_s, 0.0)
             yaw = sp.yaw_rad
         else:
@@ -289,7 +292,20 @@ class Fleet:
             self.recorder.setpoints(now_ns, t, self.names, vel, yaw)
             if self._stream_mode == "plan":
                 self.recorder.tick(now_ns, compute, self.planner.name)
+            if t - self._last_scene_t >= 0.1:  # the Foxglove 3D view at 10 Hz
+                self._last_scene_t = t
+                self._record_scene(now_ns, fleet, world)
         self._update_metrics(t, fleet, world)
+
+    def _record_scene(self, t_ns: int, fleet: FleetState, world: World | None) -> None:
+        scene = getattr(self.recorder, "scene", None)
+        if scene is None:
+            return
+        obstacles = [] if world is None else [
+            (o.obstacle_id, o.kind, tuple(float(c) for c in o.center_ned_m), o.radius_m,
+             o.height_m) for o in world.obstacles]
+        scene(t_ns, {n: tuple(float(c) for c in p) for n, p in zip(self.names, fleet.pos_ned_m)},
+              obstacles)
 
     def _update_metrics(self, t: float, fleet: FleetState, world: World | None) -> None:
         pos = fleet.pos_ned_m

@@ -213,6 +213,8 @@ class MavlinkLink:
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.bad_frames += 1
+                if self._tap is not None:  # every byte in is recorded, garbage included
+                    self._tap(self.name, "rx", bytes(msg.data), t_ns)
                 continue
             if self._tap is not None:
                 self._tap(self.name, "rx", bytes(msg.get_msgbuf()), t_ns)

@@ -92,7 +92,7 @@ def _pinv(J: Array, rcond: float) -> Array:
     if J.ndim == 2:
         if J.shape == (3, 3) and np.array_equal(J, _EYE3):
             return _EYE3  # I^+ = I (the formation and goal tasks), no SVD
-        return np.linalg.pinv(J, rcond=rcond)
+        return _pinv(J[None], rcond)[0]
     out = np.zeros(J.shape[:-2] + (J.shape[-1], J.shape[-2]))
     nz = np.any(J != 0.0, axis=(-2, -1))
     if nz.any():

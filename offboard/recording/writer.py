@@ -177,10 +177,6 @@ SCHEMA_GENERIC: dict[str, Any] = {"type": "object"}
 # --- JSON helpers ------------------------------------------------------------------------
 
 
-def _finite_or_none(x: float) -> float | None:
-    return x if math.isfinite(x) else None
-
-
 def _jsonable(v: Any) -> Any:
     """A MAVLink field value as JSON: NaN/inf -> None, char array -> str, bytes -> ints."""
     if isinstance(v, float):

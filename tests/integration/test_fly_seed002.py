@@ -1,0 +1,89 @@
+"""Seed 002's mission flown end to end: ``offboard fly --sitl --speed 10``, judged on the truth log."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from offboard.mission import load_mission
+from sitl_sim.world import obstacle_clearance_m
+
+REPO = Path(__file__).resolve().parents[2]
+MISSION = REPO / "config" / "missions" / "seed002_tetrahedron.toml"
+
+
+def read_truth(path: Path) -> tuple[np.ndarray, np.ndarray, list[list[str]], np.ndarray, np.ndarray]:
+    """(t (T,), pos (T, N, 3), modes [T][N], armed (T, N), on_ground (T, N))."""
+    ts, pos, modes, armed, ground = [], [], [], [], []
+    with open(path, "rb") as f:
+        for _s, ch, msg in make_reader(f).iter_messages(topics=["/truth/vehicles"]):
+            d = json.loads(msg.data)
+            ts.append(d["t_s"])
+            pos.append([v["pos_ned_m"] for v in d["vehicles"]])
+            modes.append([v["mode"] for v in d["vehicles"]])
+            armed.append([v["armed"] for v in d["vehicles"]])
+            ground.append([v["on_ground"] for v in d["vehicles"]])
+    return np.array(ts), np.array(pos), modes, np.array(armed), np.array(ground)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_seed002_tetrahedron_flies_end_to_end_at_speed_10(tmp_path: Path) -> None:
+    text = MISSION.read_text().replace("[mission]\n", "[mission]\nclient_base_port = 30540\n", 1)
+    mission_path = tmp_path / "seed002_tetrahedron.toml"
+    mission_path.write_text(text)
+    mission = load_mission(mission_path)
+    log = tmp_path / "flight.mcap"
+    r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(mission_path), "--sitl",
+                        "--speed", "10", "--log", str(log), "--no-live"],
+                       capture_output=True, text=True, timeout=220, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "SUCCESS" in r.stdout
+    truth = tmp_path / "flight.truth.mcap"
+    t, pos, modes, armed, ground = read_truth(truth)
+    n = len(mission.vehicles)
+    slots = np.array(mission.goal.waypoints_ned_m[-1]) + mission.offsets_array
+
+    # 1. every vehicle reached its goal slot, then landed and disarmed
+    dist_goal = np.linalg.norm(pos - slots[None], axis=2).min(axis=0)
+    assert np.all(dist_goal <= mission.goal.radius_m), dist_goal
+    assert not armed[-1].any() and ground[-1].all()
+
+    # 2. the safety distances held throughout, from ground truth
+    clear = obstacle_clearance_m(pos.reshape(-1, 3), mission.scenario.obstacles, 0.0)
+    min_clear = float(clear.min())
+    assert min_clear >= mission.safety.min_obstacle_clearance_m, min_clear
+    d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=3)
+    iu = np.triu_indices(n, 1)
+    min_sep = float(d[:, iu[0], iu[1]].min())
+    assert min_sep >= mission.safety.min_separation_m, min_sep
+    # the obstacles really were in the way: the avoidance task had to act
+    assert min_clear < mission.safety.d_safe_obstacle_m
+
+    # 3. after the obstacles the formation error falls back below the mission's bound
+    offboard = np.array([all(m == "OFFBOARD" for m in row) for row in modes])
+    near = (clear.reshape(len(t), n, -1) < mission.safety.d_safe_obstacle_m).any(axis=(1, 2))
+    last_near = t[near].max()
+    window = offboard & (t >= last_near + mission.safety.settle_s)
+    assert window.sum() > 50, "the mission must continue after the obstacles"
+    rel = pos - pos.mean(axis=1, keepdims=True)
+    want = mission.offsets_array - mission.offsets_array.mean(axis=0)
+    err = np.linalg.norm(rel - want[None], axis=2).max(axis=1)
+    assert err[window].max() <= mission.safety.max_formation_error_m, err[window].max()
+    assert err[offboard & near].max() > err[window].max()  # the obstacles did disturb it
+
+    # the flight log exists and holds raw frames of every vehicle
+    with open(log, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    topics = {c.topic for c in summary.channels.values()}
+    for v in mission.vehicles:
+        assert f"/mavlink/{v.name}/rx" in topics and f"/mavlink/{v.name}/tx" in topics
+    assert not math.isnan(float(err[window].max()))

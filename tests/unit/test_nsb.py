@@ -1,0 +1,517 @@
+"""NSB planner (seed 002) against the seed's equations and a closed-loop kinematic flight.
+
+Seed 002: v_NSB = v_1 + N(J_1)[v_2 + N(J_2) v_3], v_k = J_k^+ sigma_dot_k, N(J) = I - J^+ J,
+sigma_dot_o = lambda_o (d_safe - D), J_o = dD/dp; sigma_dot_f = lambda_f (d_f - (p - p_c)),
+J_f = I; sigma_dot_d = lambda_d (p_d - p), lambda_d = v_max / sqrt(|p_d - p|^2 + r_d^2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Planner, World
+from offboard.planning.nsb import (
+    NsbParams,
+    NsbPlanner,
+    avoidance_task,
+    fuse,
+    fuse_terms,
+    goal_gain,
+    goal_task,
+    leader_velocity,
+    lower_id_rule,
+    null_space_projector,
+    obstacle_task,
+    pinv_task,
+    saturate,
+    surface_distance,
+    timed_leader,
+)
+
+EYE = np.eye(3)
+
+
+def sphere(i: int, c: tuple[float, float, float], r: float,
+           vel: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> ObstacleEstimate:
+    return ObstacleEstimate(i, "sphere", np.array(c, dtype=float), r, np.array(vel, dtype=float))
+
+
+def fleet(pos: np.ndarray, t_s: float = 0.0, active: np.ndarray | None = None) -> FleetState:
+    n = pos.shape[0]
+    return FleetState(t_s, tuple(f"uav{i}" for i in range(n)), np.asarray(pos, dtype=float),
+                      np.zeros((n, 3)), np.zeros(n),
+                      np.ones(n, dtype=bool) if active is None else active)
+
+
+def world(offsets: np.ndarray, obstacles: tuple[ObstacleEstimate, ...] = (),
+          goal: np.ndarray = np.array([[100.0, 0.0, -10.0]]), times: np.ndarray | None = None,
+          v_max: float = 8.0, d_obs: float = 7.0, d_veh: float = 3.0,
+          radius: float = 1.0) -> World:
+    return World(obstacles, Goal(np.asarray(goal, dtype=float), times, radius),
+                 np.asarray(offsets, dtype=float), v_max, d_obs, d_veh)
+
+
+def random_unit_rows(rng: np.random.Generator, k: int, max_cond: float = 1e3) -> np.ndarray:
+    """k random unit rows (k <= 3) with condition number below max_cond (full row rank)."""
+    while True:
+        J = rng.standard_normal((k, 3))
+        J /= np.linalg.norm(J, axis=1, keepdims=True)
+        if np.linalg.cond(J) < max_cond:
+            return J
+
+
+# ----------------------------------------------------------------------- 1. task 1 is exact
+
+
+@pytest.mark.parametrize("stacked", [False, True])
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_fused_velocity_meets_the_highest_task_exactly(k: int, stacked: bool) -> None:
+    # J_1 v_NSB = sigma_dot_1,d for any lower tasks (seed 002, below the fusion formula)
+    rng = np.random.default_rng(100 + k)
+    for _ in range(200):
+        J1 = random_unit_rows(rng, k)
+        s1 = rng.uniform(0.0, 10.0, k)
+        J2 = rng.standard_normal((int(rng.integers(1, 4)), 3))
+        tasks = [(J1, s1), (J2, rng.standard_normal(J2.shape[0])), (EYE, rng.standard_normal(3))]
+        v = fuse(tasks, stacked=stacked)
+        np.testing.assert_allclose(J1 @ v, s1, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_planner_setpoint_meets_the_avoidance_rates_when_unsaturated(k: int) -> None:
+    # vehicle 0 inside the shells of k obstacles (spheres around it), v_max high so the
+    # fused velocity is not saturated: J_o v = lambda_o (d_safe - D) row by row
+    rng = np.random.default_rng(7 + k)
+    prm = NsbParams()
+    for _ in range(50):
+        p0 = rng.uniform(-5, 5, 3)
+        J_dirs = random_unit_rows(rng, k)
+        obs = tuple(sphere(m, tuple(p0 - (1.0 + rng.uniform(1, 5)) * J_dirs[m]), 1.0)
+                    for m in range(k))
+        pos = np.array([p0, p0 + [50.0, 0, 0]])
+        w = world(rng.uniform(-3, 3, (2, 3)), obs, v_max=1e4, d_obs=7.0)
+        planner = NsbPlanner(prm)
+        f = fleet(pos)
+        planner.reset(f, w)
+        planner.leader_pos_ned_m = planner.leader_pos_ned_m + rng.normal(0, 2, 3)  # off-slot
+        vel = planner.plan(0.0, f, w).vel_ned_m_s
+        J, s = obstacle_task(p0, obs, np.zeros((0, 3)), 7.0, 3.0, prm.lambda_o)
+        assert J.shape == (k, 3)
+        np.testing.assert_allclose(J, J_dirs, atol=1e-12)  # unit normals from centre to drone
+        np.testing.assert_allclose(J @ vel[0], s, rtol=0, atol=1e-9)
+
+
+# ----------------------------------------------------------------------- 2. projectors
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 6])
+def test_projectors_are_symmetric_idempotent_and_annihilated_by_J(k: int) -> None:
+    rng = np.random.default_rng(200 + k)
+    J = rng.standard_normal((64, k, 3))
+    J[::4, -1] = J[::4, 0]  # every fourth stack rank deficient (a repeated row)
+    N = null_space_projector(J)
+    np.testing.assert_allclose(N @ N, N, atol=1e-12)  # N N = N
+    np.testing.assert_allclose(N, np.swapaxes(N, -1, -2), atol=1e-12)  # N = N^T
+    np.testing.assert_allclose(J @ N, 0.0, atol=1e-12)  # J N = 0
+    # rank-nullity: trace N = 3 - rank J
+    rank = np.linalg.matrix_rank(J)
+    np.testing.assert_allclose(np.trace(N, axis1=-2, axis2=-1), 3 - rank, atol=1e-9)
+
+
+def test_projector_edge_cases_and_full_row_rank_formula() -> None:
+    np.testing.assert_allclose(null_space_projector(EYE), 0.0, atol=1e-15)  # N(J_f = I) = {0}
+    np.testing.assert_allclose(null_space_projector(np.zeros((2, 3))), EYE)  # inactive task
+    np.testing.assert_allclose(null_space_projector(np.zeros((0, 3))), EYE)  # no rows at all
+    rng = np.random.default_rng(3)
+    J = rng.standard_normal((2, 3))
+    s = rng.standard_normal(2)
+    # full row rank: J^+ = J^T (J J^T)^-1
+    np.testing.assert_allclose(pinv_task(J, s), J.T @ np.linalg.solve(J @ J.T, s), atol=1e-12)
+    # batched equals per-matrix
+    Js = rng.standard_normal((5, 3, 3))
+    ss = rng.standard_normal((5, 3))
+    np.testing.assert_allclose(pinv_task(Js, ss),
+                               [np.linalg.pinv(a) @ b for a, b in zip(Js, ss)], atol=1e-12)
+
+
+def test_nested_and_stacked_fusion_agree_when_the_middle_task_is_identity() -> None:
+    rng = np.random.default_rng(4)
+    J1 = random_unit_rows(rng, 2)
+    tasks = [(J1, rng.standard_normal(2)), (EYE, rng.standard_normal(3)),
+             (EYE, rng.standard_normal(3))]
+    np.testing.assert_allclose(fuse(tasks), fuse(tasks, stacked=True), atol=1e-12)
+    # seed 002's three-task formula, written out
+    v1, v2, v3 = (np.linalg.pinv(J) @ s for J, s in tasks)
+    N1 = EYE - np.linalg.pinv(J1) @ J1
+    np.testing.assert_allclose(fuse(tasks), v1 + N1 @ (v2 + 0.0 * v3), atol=1e-12)
+    # with J_f = I the goal task contributes nothing: N(J_f) = 0
+    np.testing.assert_allclose(fuse_terms(tasks)[2], 0.0, atol=1e-15)
+
+
+# ----------------------------------------------------------------------- 3. never towards
+
+
+@pytest.mark.parametrize("saturation", ["scale", "priority"])
+def test_lower_tasks_never_push_along_an_active_obstacle_normal(saturation: str) -> None:
+    rng = np.random.default_rng(300)
+    prm = NsbParams(saturation=saturation)  # type: ignore[arg-type]
+    checked = 0
+    for _ in range(300):
+        n = 3
+        pos = rng.uniform(-6, 6, (n, 3))
+        obs = (sphere(0, tuple(rng.uniform(-6, 6, 3)), rng.uniform(0.5, 2.0)),
+               ObstacleEstimate(1, "cylinder", np.array([*rng.uniform(-6, 6, 2), 0.0]),
+                                float(rng.uniform(0.5, 2.0)), height_m=float(rng.uniform(2, 12))))
+        w = world(rng.uniform(-4, 4, (n, 3)), obs, goal=rng.uniform(-50, 50, (1, 3)),
+                  v_max=float(rng.uniform(0.5, 8.0)), d_obs=4.0, d_veh=3.0)
+        f = fleet(pos)
+        planner = NsbPlanner(prm)
+        planner.reset(f, w)
+        vel = planner.plan(0.0, f, w).vel_ned_m_s
+        J_all, s_all = avoidance_task(pos, obs, lower_id_rule(f.active), 4.0, 3.0, prm.lambda_o)
+        s_f = planner.leader_vel_ned_m_s + prm.lambda_f * (w.formation_offsets_ned_m
+                                                            - (pos - planner.leader_pos_ned_m))
+        for i in range(n):
+            rows = np.any(J_all[i] != 0.0, axis=1)
+            J, s = J_all[i, rows], s_all[i, rows]
+            if J.shape[0] == 0 or J.shape[0] > 3 or np.linalg.cond(J) > 1e3:
+                continue  # task 1 inactive, or least-squares (inconsistent) rows
+            checked += 1
+            terms = fuse_terms([(J, s), (EYE, s_f[i]), (EYE, np.zeros(3))])
+            # the lower tasks add nothing along the normals: J_o (v_NSB - v_1) = 0
+            np.testing.assert_allclose(J @ (terms[1] + terms[2]), 0.0, atol=1e-9)
+            np.testing.assert_allclose(J @ terms[0], s, atol=1e-9)  # J_o v_1 = sigma_dot_o
+            # after v_max saturation: still moving away from (or along) every active surface
+            assert np.all(J @ vel[i] >= -1e-9)
+            assert np.linalg.norm(vel[i]) <= w.v_max_m_s * (1 + 1e-12)
+    assert checked > 100
+
+
+# ----------------------------------------------------------------------- 4. lower-ID rule
+
+
+def test_lower_id_rule_drone0_ignores_drone1_and_drone1_avoids_drone0() -> None:
+    prm = NsbParams()
+    pos = np.array([[0.0, 0.0, -10.0], [1.0, 0.0, -10.0]])  # 1 m apart, d_safe_vehicle 3 m
+    offsets = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])  # slots pull them together
+    # only vehicle-vehicle rows here
+    J0, _ = obstacle_task(pos[0], (), np.zeros((0, 3)), 7.0, 3.0, prm.lambda_o)
+    J1, s1 = obstacle_task(pos[1], (), pos[:1], 7.0, 3.0, prm.lambda_o)
+    assert J0.shape == (0, 3)
+    np.testing.assert_allclose(J1, [[1.0, 0.0, 0.0]])  # from drone 0 to drone 1
+    np.testing.assert_allclose(s1, [prm.lambda_o * (3.0 - 1.0)])
+    J, s = avoidance_task(pos, (), lower_id_rule(np.array([True, True])), 7.0, 3.0, prm.lambda_o)
+    assert not np.any(J[0]) and np.allclose(J[1, 0], [1.0, 0.0, 0.0])
+
+    w = world(offsets, goal=np.array([[0.0, 0.0, -10.0]]), v_max=1e3)
+    f = fleet(pos)
+    planner = NsbPlanner(prm)
+    planner.reset(f, w)
+    vel = planner.plan(0.0, f, w).vel_ned_m_s
+    p_c = planner.leader_pos_ned_m
+    v_c = planner.leader_vel_ned_m_s
+    # drone 0: pure formation keeping, as if drone 1 were not there
+    np.testing.assert_allclose(vel[0], v_c + prm.lambda_f * (offsets[0] - (pos[0] - p_c)),
+                               atol=1e-12)
+    # drone 1: moves away from drone 0 at exactly lambda_o (d_safe - D) = 10 m/s
+    assert vel[1, 0] == pytest.approx(prm.lambda_o * 2.0, abs=1e-12)
+
+
+def test_inactive_vehicle_gets_zero_setpoint_and_is_avoided_by_everyone() -> None:
+    pos = np.array([[0.0, 0.0, -10.0], [2.0, 0.0, -10.0]])
+    act = np.array([True, False])
+    avoids = lower_id_rule(act)
+    assert avoids[0, 1] and not avoids[1, 0]  # drone 0 avoids the inactive drone 1
+    w = world(np.array([[0.0, 0.0, 0.0], [-2.0, 0.0, 0.0]]), v_max=1e3)
+    planner = NsbPlanner()
+    f = fleet(pos, active=act)
+    planner.reset(f, w)
+    np.testing.assert_allclose(planner.leader_pos_ned_m, pos[0])  # mean over active only
+    sp = planner.plan(0.0, f, w)
+    np.testing.assert_array_equal(sp.vel_ned_m_s[1], 0.0)
+    assert sp.vel_ned_m_s[0, 0] == pytest.approx(-5.0 * (3.0 - 2.0), abs=1e-9)
+    assert np.all(np.isnan(sp.yaw_rad))
+
+
+# ----------------------------------------------------------------------- 5. goal gain
+
+
+def test_goal_gain_tends_to_vmax_far_away_and_is_vmax_over_sqrt2_at_r_d() -> None:
+    v_max, r_d = 8.0, 1.0
+    u = np.array([0.6, 0.0, -0.8])
+    far = goal_task(np.zeros(3), 1e4 * u, v_max, r_d)
+    # |v| = v_max d / sqrt(d^2 + r_d^2) = v_max (1 - r_d^2/(2 d^2) + ...)
+    assert np.linalg.norm(far) == pytest.approx(v_max, rel=1e-8)
+    np.testing.assert_allclose(far / np.linalg.norm(far), u, atol=1e-12)
+    at_rd = goal_task(np.zeros(3), r_d * u, v_max, r_d)
+    assert np.linalg.norm(at_rd) == pytest.approx(v_max / math.sqrt(2.0), rel=1e-12)
+    assert goal_gain(0.0, v_max, r_d) == pytest.approx(v_max / r_d)  # finite at the goal
+    d = np.linspace(0.0, 100.0, 1001)
+    speed = d * goal_gain(d, v_max, r_d)
+    assert np.all(np.diff(speed) > 0) and np.all(speed < v_max)  # monotone, never above v_max
+    # the virtual leader uses the same law, slowed by 1 / (1 + (e_max / e_wait)^2)
+    v_c = leader_velocity(np.zeros(3), r_d * u, 0.0, v_max, r_d, 1.5)
+    assert np.linalg.norm(v_c) == pytest.approx(v_max / math.sqrt(2.0), rel=1e-12)
+    v_c = leader_velocity(np.zeros(3), 1e4 * u, 1.5, v_max, r_d, 1.5)
+    assert np.linalg.norm(v_c) == pytest.approx(v_max / 2.0, rel=1e-8)
+
+
+# ----------------------------------------------------------------------- 6. closed loop
+
+
+TET_R_M = 4.0  # circumradius of the tetrahedron formation; edge = R sqrt(8/3) = 6.53 m
+
+
+def tetrahedron() -> np.ndarray:
+    return TET_R_M * np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / math.sqrt(3)
+
+
+@pytest.mark.parametrize("saturation", ["scale", "priority"])
+def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturation: str) -> None:
+    """Seed 002's simulation: 4 drones, tetrahedron, two spheres; lambda_o = 5, d_safe = 7 m,
+    lambda_f = 5, v_max = 8 m/s, r_d = 1 m; kinematic vehicles p += v dt at 20 Hz.
+
+    Bounds (derived):
+    * obstacle surface: while a row is active, J v >= 0 (test 3) and a sphere is convex, so
+      |x + v dt| >= |x| + x.v dt >= |x|: D does not decrease. Inactive, D >= d_safe and one
+      step lowers it by at most v_max dt. Hence D >= d_safe - v_max dt = 6.6 m always.
+    * vehicles (i > j, row active): with |v_1| <= v_max kept (priority saturation),
+      dD/dt = lambda_o (d_v - D) - J v_j >= lambda_o (d_v - D) - v_max, so D cannot fall
+      below d_v - v_max / lambda_o, plus one step of both vehicles: d_v - v_max/lambda_o -
+      2 v_max dt = 2.6 m. (With "scale" saturation J v_i = s lambda_o (d_v - D), s <= 1, and
+      the bound is not guaranteed; it is checked empirically.)
+    * formation error once no avoidance row is active: with u = v_c - lambda_f e and
+      |v_c| <= v_max, d|e|^2/dt = -2 lambda_f |e|^2 unsaturated and
+      <= -(2/lambda_f)(v_max - |v_c|)(|u| - |v_c|) <= 0 saturated: |e_i| never grows.
+      Trailing the leader far from the goal, v_c = v_max / (1 + (e/w)^2), so
+      de/dt = -(v_max - |v_c|) <= -v_max e^2 / (2 w^2) for e <= w, i.e. after e_max <= w at
+      t_w, e_max(t) <= w / (1 + v_max (t - t_w) / (2 w)); at the goal e -> 0.
+    """
+    dt, v_max, d_obs, d_veh, lam_o = 0.05, 8.0, 7.0, 5.0, 5.0
+    w_wait = 1.5
+    offsets = tetrahedron()
+    start = np.array([0.0, 0.0, -15.0])
+    goal = np.array([120.0, 0.0, -15.0])
+    obs = (sphere(0, (40.0, 7.0, -15.0), 2.0), sphere(1, (80.0, -6.0, -14.0), 2.0))
+    w = world(offsets, obs, goal=goal[None], v_max=v_max, d_obs=d_obs, d_veh=d_veh, radius=1.0)
+    rng = np.random.default_rng(2002)
+    pos = start + offsets + rng.normal(0.0, 0.3, (4, 3))
+    planner: Planner = NsbPlanner(NsbParams(lambda_o=lam_o, lambda_f=5.0, r_d_m=1.0,
+                                            leader_wait_error_m=w_wait,
+                                            saturation=saturation))  # type: ignore[arg-type]
+    assert isinstance(planner, NsbPlanner)
+    planner.reset(fleet(pos), w)
+    i_low = np.tril_indices(4, -1)
+    d_obs_min = d_veh_min = np.inf
+    e_hist, any_row = [], []
+    steps = int(60.0 / dt)
+    for k in range(steps):
+        t = k * dt
+        f = fleet(pos, t)
+        J, _ = avoidance_task(pos, obs, lower_id_rule(f.active), d_obs, d_veh, lam_o)
+        any_row.append(bool(np.any(J)))
+        vel = planner.plan(t, f, w).vel_ned_m_s
+        e_hist.append(np.linalg.norm(pos - planner.leader_pos_ned_m - offsets, axis=1).max())
+        assert np.all(np.linalg.norm(vel, axis=1) <= v_max * (1 + 1e-12))
+        pos = pos + vel * dt  # kinematic integrator
+        clear = np.array([surface_distance(pos, ob)[0] for ob in obs])
+        d_obs_min = min(d_obs_min, float(clear.min()))
+        gaps = np.linalg.norm(pos[:, None] - pos[None, :], axis=2)[i_low]
+        d_veh_min = min(d_veh_min, float(gaps.min()))
+    e = np.array(e_hist)
+    rows = np.array(any_row)
+
+    # reached: every vehicle within the goal radius of its own goal point, and at rest
+    assert np.all(np.linalg.norm(pos - goal - offsets, axis=1) < w.goal.radius_m * 1e-3)
+    # the obstacles were met (rows active) and respected
+    assert rows.sum() > 50
+    assert d_obs_min >= d_obs - v_max * dt - 1e-9  # 6.6 m; measured 6.6008 m
+    assert d_obs_min < d_obs  # ... and the shells were entered, so the bound is tight
+    assert d_veh_min >= d_veh - v_max / lam_o - 2 * v_max * dt  # 2.6 m; measured ~4.7 m
+    # formation error after the last avoidance row switched off
+    k_off = int(np.nonzero(rows)[0].max()) + 1
+    after = e[k_off:]
+    assert np.all(np.diff(after) <= 1e-9)  # never grows
+    k_w = k_off + int(np.argmax(after <= w_wait))
+    t_rel = (np.arange(k_w, steps) - k_w) * dt
+    bound = w_wait / (1.0 + v_max * t_rel / (2.0 * w_wait))
+    assert np.all(e[k_w:] <= bound + 1e-9)
+    assert (k_w - k_off) * dt < 1.0  # from up to ~5 m back below w within a second
+    assert e[-1] < 1e-6
+
+
+# ----------------------------------------------------------------------- 7. many rows
+
+
+def test_two_obstacles_and_a_neighbour_at_once_are_all_respected() -> None:
+    # drone 1's slot lies between two spheres and next to drone 0: k = 3 rows at once
+    prm = NsbParams()
+    d_obs, d_veh, v_max, dt = 3.0, 3.0, 8.0, 0.05
+    obs = (sphere(0, (10.0, 3.0, -10.0), 1.0), sphere(1, (11.0, -2.5, -9.0), 1.0))
+    pos = np.array([[10.0, 0.0, -12.0], [0.0, 0.0, -10.0]])
+    offsets = np.array([[0.0, 0.0, -2.0], [0.0, 0.0, 0.0]])
+    w = world(offsets, obs, goal=np.array([[10.0, 0.0, -10.0]]), v_max=v_max, d_obs=d_obs,
+              d_veh=d_veh)
+    planner = NsbPlanner(prm)
+    planner.reset(fleet(pos), w)
+    planner.leader_pos_ned_m = np.array([10.0, 0.0, -10.0])  # drone 1's slot: between the two
+    max_rows = 0
+    for k in range(400):
+        f = fleet(pos, k * dt)
+        J, s = avoidance_task(pos, obs, lower_id_rule(f.active), d_obs, d_veh, prm.lambda_o)
+        vel = planner.plan(k * dt, f, w).vel_ned_m_s
+        rows1 = np.any(J[1] != 0.0, axis=1)
+        max_rows = max(max_rows, int(rows1.sum()))
+        # every active row of drone 1 is obeyed: moving away or along each surface
+        assert np.all(J[1, rows1] @ vel[1] >= -1e-9)
+        pos = pos + vel * dt
+        for ob in obs:
+            assert np.all(surface_distance(pos, ob)[0] >= d_obs - v_max * dt - 1e-9)
+        assert np.linalg.norm(pos[1] - pos[0]) >= d_veh - v_max * dt - 1e-9
+    assert max_rows == 3
+
+
+def test_more_rows_than_dimensions_are_fused_by_least_squares() -> None:
+    # k = 5 > 3 rows (4 spheres and a neighbour): v_1 = J^+ sigma_dot minimises |J v - s|
+    prm = NsbParams()
+    p = np.array([0.0, 0.0, -10.0])
+    dirs = np.array([[1, 0, 0], [-1, 0.1, 0], [0, 1, 0], [0, -1, 0.2]], dtype=float)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    obs = tuple(sphere(m, tuple(p - 2.5 * dirs[m]), 1.0) for m in range(4))
+    J, s = obstacle_task(p, obs, np.array([p + [0.3, 0.3, 1.0]]), 2.0, 3.0, prm.lambda_o)
+    assert J.shape == (5, 3)
+    v1 = pinv_task(J, s)
+    np.testing.assert_allclose(v1, np.linalg.lstsq(J, s, rcond=None)[0], atol=1e-12)
+    np.testing.assert_allclose(J.T @ (J @ v1 - s), 0.0, atol=1e-9)  # normal equations
+    np.testing.assert_allclose(null_space_projector(J), 0.0, atol=1e-12)  # nothing left below
+
+
+# ----------------------------------------------------------------------- geometry, batching
+
+
+def test_cylinder_distance_is_horizontal_below_the_top_and_to_the_rim_above() -> None:
+    cyl = ObstacleEstimate(1, "cylinder", np.array([0.0, 0.0, -99.0]), 2.0, height_m=10.0)
+    pos = np.array([[5.0, 0.0, -3.0], [0.0, 1.0, -14.0], [6.0, 0.0, -13.0], [0.0, 0.0, -5.0]])
+    D, G = surface_distance(pos, cyl)
+    np.testing.assert_allclose(D, [3.0, 4.0, 5.0, -2.0], atol=1e-12)  # centre's down ignored
+    np.testing.assert_allclose(G[:3], [[1, 0, 0], [0, 0, -1], [0.8, 0, -0.6]], atol=1e-12)
+    # gradient = finite difference of D (away from the axis and the rim circle)
+    rng = np.random.default_rng(5)
+    obstacles = (cyl, sphere(2, (1.0, 2.0, -3.0), 1.5),
+                 ObstacleEstimate(3, "cylinder", np.array([4.0, -1.0, 0.0]), 1.0))
+    for ob in obstacles:
+        p = rng.uniform(-12, 12, (200, 3))
+        D, G = surface_distance(p, ob)
+        h = 1e-6
+        fd = np.stack([(surface_distance(p + h * e, ob)[0] - surface_distance(p - h * e, ob)[0])
+                       / (2 * h) for e in EYE], axis=1)
+        np.testing.assert_allclose(G, fd, atol=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(G, axis=1), 1.0, atol=1e-12)
+
+
+def test_batched_avoidance_task_equals_the_per_vehicle_task() -> None:
+    rng = np.random.default_rng(6)
+    n = 12
+    pos = rng.uniform(-8, 8, (n, 3))
+    obs = (sphere(0, (0.0, 0.0, 0.0), 2.0),
+           ObstacleEstimate(1, "cylinder", np.array([3.0, 3.0, 0.0]), 1.0, height_m=4.0))
+    act = rng.random(n) > 0.2
+    avoids = lower_id_rule(act)
+    J, s = avoidance_task(pos, obs, avoids, 3.0, 4.0, 5.0)
+    for i in range(n):
+        Ji, si = obstacle_task(pos[i], obs, pos[avoids[i]], 3.0, 4.0, 5.0)
+        k = Ji.shape[0]
+        np.testing.assert_allclose(J[i, :k], Ji, atol=1e-12)
+        np.testing.assert_allclose(s[i, :k], si, atol=1e-12)
+        assert not np.any(J[i, k:]) and not np.any(s[i, k:])
+
+
+def test_moving_obstacle_velocity_is_fed_forward_in_its_row() -> None:
+    # dD/dt = J (v_i - v_obs) = lambda_o (d_safe - D)
+    ob = sphere(0, (5.0, 0.0, 0.0), 1.0, vel=(-3.0, 1.0, 0.0))
+    J, s = obstacle_task(np.zeros(3), (ob,), np.zeros((0, 3)), 7.0, 3.0, 5.0)
+    np.testing.assert_allclose(J, [[-1.0, 0.0, 0.0]])
+    np.testing.assert_allclose(s, [5.0 * (7.0 - 4.0) + 3.0])
+    J, s = obstacle_task(np.zeros(3), (ob,), np.zeros((0, 3)), 7.0, 3.0, 5.0,
+                         feedforward_obstacle_velocity=False)
+    np.testing.assert_allclose(s, [15.0])
+
+
+# ----------------------------------------------------------------------- leader, saturation
+
+
+def test_leader_starts_at_mean_slot_and_integrates_with_tick_dt() -> None:
+    rng = np.random.default_rng(8)
+    offsets = rng.uniform(-3, 3, (5, 3))
+    pos = rng.uniform(-3, 3, (5, 3))
+    w = world(offsets, goal=np.array([[30.0, 40.0, -10.0]]))
+    planner = NsbPlanner()
+    planner.reset(fleet(pos), w)
+    p0 = np.mean(pos - offsets, axis=0)
+    np.testing.assert_allclose(planner.leader_pos_ned_m, p0)
+    planner.plan(10.0, fleet(pos, 10.0), w)  # first tick: dt = 0, the leader does not move
+    np.testing.assert_allclose(planner.leader_pos_ned_m, p0)
+    v_c = planner.leader_vel_ned_m_s.copy()
+    e_max = np.linalg.norm(pos - p0 - offsets, axis=1).max()
+    np.testing.assert_allclose(v_c, leader_velocity(p0, w.goal.final_ned_m, e_max, 8.0, 1.0, 1.5))
+    planner.plan(10.25, fleet(pos, 10.25), w)
+    np.testing.assert_allclose(planner.leader_pos_ned_m, p0 + 0.25 * v_c)  # p_c += v_c dt
+
+
+def test_untimed_leader_visits_waypoints_in_turn() -> None:
+    wps = np.array([[10.0, 0.0, -10.0], [10.0, 10.0, -10.0], [0.0, 10.0, -10.0]])
+    offsets = np.zeros((1, 3))
+    w = world(offsets, goal=wps, radius=0.5)
+    planner = NsbPlanner()
+    pos = np.array([[0.0, 0.0, -10.0]])
+    planner.reset(fleet(pos), w)
+    visited = []
+    for k in range(1200):
+        f = fleet(pos, k * 0.05)
+        pos = pos + planner.plan(k * 0.05, f, w).vel_ned_m_s * 0.05
+        if not visited or visited[-1] != planner.waypoint_index:
+            visited.append(planner.waypoint_index)
+    assert visited == [0, 1, 2]
+    np.testing.assert_allclose(pos[0], wps[-1], atol=1e-3)
+
+
+def test_timed_leader_is_piecewise_linear_and_clamped() -> None:
+    times = np.array([2.0, 6.0])
+    pts = np.array([[4.0, 0.0, 0.0], [4.0, 8.0, 0.0]])
+    p, v, k = timed_leader(4.0, times, pts)
+    np.testing.assert_allclose(p, [4.0, 4.0, 0.0])
+    np.testing.assert_allclose(v, [0.0, 2.0, 0.0])
+    assert k == 1
+    p, v, _ = timed_leader(9.0, times, pts)
+    np.testing.assert_allclose(p, pts[-1])
+    np.testing.assert_allclose(v, 0.0)
+    # in the planner: times are since mission start (reset), from the initial centre
+    w = world(np.zeros((1, 3)), goal=pts, times=times)
+    planner = NsbPlanner()
+    planner.reset(fleet(np.zeros((1, 3)), t_s=100.0), w)
+    planner.plan(101.0, fleet(np.zeros((1, 3)), t_s=101.0), w)
+    np.testing.assert_allclose(planner.leader_pos_ned_m, [2.0, 0.0, 0.0])  # half way to wp 0
+    np.testing.assert_allclose(planner.leader_vel_ned_m_s, [2.0, 0.0, 0.0])
+    planner.plan(107.0, fleet(np.zeros((1, 3)), t_s=107.0), w)
+    np.testing.assert_allclose(planner.leader_pos_ned_m, pts[-1])
+
+
+def test_saturation_scales_the_vector_and_keeps_its_direction() -> None:
+    v = np.array([[30.0, 40.0, 0.0], [1.0, 2.0, 2.0], [0.0, 0.0, 0.0]])
+    out = saturate(v, 10.0)
+    np.testing.assert_allclose(out, [[6.0, 8.0, 0.0], [1.0, 2.0, 2.0], [0.0, 0.0, 0.0]])
+
+
+def test_params_are_frozen_and_checked() -> None:
+    prm = NsbParams()
+    assert (prm.lambda_o, prm.lambda_f, prm.r_d_m, prm.leader_wait_error_m) == (5, 5, 1, 1.5)
+    with pytest.raises(AttributeError):
+        prm.lambda_o = 1.0  # type: ignore[misc]
+    with pytest.raises(ValueError, match="lambda_f"):
+        NsbParams(lambda_f=0.0)
+    with pytest.raises(ValueError, match="saturation"):
+        NsbParams(saturation="clip")  # type: ignore[arg-type]
+    assert NsbPlanner.name == "nsb"
