@@ -439,19 +439,31 @@ class NsbParams:
     :func:`saturate_priority`). ``stacked_projectors``: see :func:`fuse_terms` (identical
     output here because ``J_f = I``). ``feedforward_obstacle_velocity``: add ``J v_obs`` to
     a moving obstacle's row.
+
+    ``integrate_reference`` (default): as seed 002 says, the NSB velocity "is then
+    integrated and processed through a PID controller". The tasks act on a kinematic
+    reference p_ref (p_ref += v_NSB dt), and the vehicle is sent
+    ``v_NSB + tracking_gain (p_ref - p)``, so the seed's gains (lambda_f = 5) act on the
+    reference and not through the autopilot's velocity-loop lag, which they would
+    destabilise. p_ref is kept within ``reference_leash_m`` of the vehicle. With
+    ``integrate_reference = False`` the tasks act on the measured positions directly.
     """
 
     lambda_o: float = 5.0
     lambda_f: float = 5.0
     r_d_m: float = 1.0
     leader_wait_error_m: float = 1.5
+    tracking_gain: float = 1.0
+    reference_leash_m: float = 2.0
+    integrate_reference: bool = True
     rcond: float = RCOND
     saturation: Literal["scale", "priority"] = "scale"
     stacked_projectors: bool = False
     feedforward_obstacle_velocity: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("lambda_o", "lambda_f", "r_d_m", "leader_wait_error_m", "rcond"):
+        for name in ("lambda_o", "lambda_f", "r_d_m", "leader_wait_error_m", "rcond",
+                     "tracking_gain", "reference_leash_m"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"NsbParams.{name} must be > 0, got {getattr(self, name)!r}")
         if self.saturation not in ("scale", "priority"):
@@ -484,6 +496,8 @@ class NsbPlanner:
         self._t0_s = 0.0
         self._path: tuple[Array, Array] | None = None
         self._ready = False
+        self.reference_ned_m: Array = np.zeros((0, 3))
+        self._reference_vel: Array = np.zeros((0, 3))
 
     # -- Planner protocol ----------------------------------------------------------------
 
@@ -497,6 +511,8 @@ class NsbPlanner:
         self._t_prev_s = None
         self._t0_s = float(fleet.t_s)
         self._path = self._timed_path(world.goal, self.leader_pos_ned_m)
+        self.reference_ned_m = np.array(fleet.pos_ned_m, dtype=float)
+        self._reference_vel = np.zeros_like(self.reference_ned_m)
         self._ready = True
 
     def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
@@ -504,13 +520,27 @@ class NsbPlanner:
             self.reset(fleet, world)
         prm = self.params
         v_max = float(world.v_max_m_s)
-        pos = np.asarray(fleet.pos_ned_m, dtype=float)
+        measured = np.asarray(fleet.pos_ned_m, dtype=float)
         act = np.asarray(fleet.active, dtype=bool)
         offsets = self._offsets(fleet, world)
-        n = pos.shape[0]
+        n = measured.shape[0]
 
         dt = 0.0 if self._t_prev_s is None else max(float(t_s) - self._t_prev_s, 0.0)
         self._t_prev_s = float(t_s)
+        if prm.integrate_reference:
+            if self.reference_ned_m.shape != measured.shape:
+                self.reference_ned_m = measured.copy()
+                self._reference_vel = np.zeros_like(measured)
+            # p_ref += v_NSB dt, with last tick's NSB velocity over this tick's dt
+            ref = self.reference_ned_m + self._reference_vel * dt
+            ref = np.where(act[:, None], ref, measured)
+            lag = ref - measured  # keep p_ref on a leash of the vehicle it leads
+            dist = np.linalg.norm(lag, axis=1, keepdims=True)
+            leash = prm.reference_leash_m
+            ref = np.where(dist > leash, measured + lag * (leash / np.maximum(dist, 1e-12)), ref)
+            pos = ref
+        else:
+            pos = measured
         target = self._advance_leader(float(t_s), dt, pos, act, offsets, world, v_max)
         p_c, v_c = self.leader_pos_ned_m, self.leader_vel_ned_m_s
 
@@ -532,6 +562,12 @@ class NsbPlanner:
         else:
             vel = saturate_priority(v_o, rest, v_max)
         vel = np.where(act[:, None], vel, 0.0)
+        if prm.integrate_reference:
+            # the vehicle tracks the reference: v = v_NSB + k (p_ref - p)
+            cmd = saturate(vel + prm.tracking_gain * (pos - measured), v_max)
+            self.reference_ned_m = pos
+            self._reference_vel = vel
+            vel = np.where(act[:, None], cmd, 0.0)
         return Setpoints(vel_ned_m_s=vel, yaw_rad=np.full(n, np.nan))
 
     # -- leader --------------------------------------------------------------------------

@@ -288,7 +288,10 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
       <= -(2/lambda_f)(v_max - |v_c|)(|u| - |v_c|) <= 0 saturated: |e_i| never grows.
       Trailing the leader far from the goal, v_c = v_max / (1 + (e/w)^2), so
       de/dt = -(v_max - |v_c|) <= -v_max e^2 / (2 w^2) for e <= w, i.e. after e_max <= w at
-      t_w, e_max(t) <= w / (1 + v_max (t - t_w) / (2 w)); at the goal e -> 0.
+      t_w, e_max(t) <= w / (1 + v_max (t - t_w) / (2 w)); for e >= w the rate is at least
+      v_max / 2, so t_w - t_off <= 2 (e(t_off) - w) / v_max. At the goal e -> 0.
+    Measured (scale / priority): D_min 6.6005 / 6.6008 m, vehicle gap 4.68 / 4.68 m, e/bound
+    at most 0.25 / 0.96, all vehicles in their goal regions at t = 38.2 / 39.1 s.
     """
     dt, v_max, d_obs, d_veh, lam_o = 0.05, 8.0, 7.0, 5.0, 5.0
     w_wait = 1.5
@@ -339,7 +342,8 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
     t_rel = (np.arange(k_w, steps) - k_w) * dt
     bound = w_wait / (1.0 + v_max * t_rel / (2.0 * w_wait))
     assert np.all(e[k_w:] <= bound + 1e-9)
-    assert (k_w - k_off) * dt < 1.0  # from up to ~5 m back below w within a second
+    # while e >= w the trailing vehicle gains at >= v_max / 2: back below w in 2 (e - w)/v_max
+    assert (k_w - k_off) * dt <= 2.0 * max(e[k_off] - w_wait, 0.0) / v_max + dt
     assert e[-1] < 1e-6
 
 
@@ -367,6 +371,8 @@ def test_two_obstacles_and_a_neighbour_at_once_are_all_respected() -> None:
         max_rows = max(max_rows, int(rows1.sum()))
         # every active row of drone 1 is obeyed: moving away or along each surface
         assert np.all(J[1, rows1] @ vel[1] >= -1e-9)
+        if rows1.sum() == 3 and np.linalg.norm(vel[1]) < v_max:  # square, full rank, exact
+            np.testing.assert_allclose(J[1, rows1] @ vel[1], s[1, rows1], atol=1e-9)
         pos = pos + vel * dt
         for ob in obs:
             assert np.all(surface_distance(pos, ob)[0] >= d_obs - v_max * dt - 1e-9)
