@@ -292,6 +292,8 @@ class MavlinkEndpoint:
         except Exception:  # pymavlink raises on some malformed input despite robust mode
             link.stats.bad_frames += 1
             return
+        if len(parser.buf) > parser.buf_index:  # a truncated frame at the end of the datagram
+            link.stats.bad_frames += 1
         for msg in msgs:
             if msg.get_type() == "BAD_DATA" or msg.get_msgId() < 0:
                 link.stats.bad_frames += 1

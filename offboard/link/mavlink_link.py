@@ -210,6 +210,11 @@ class MavlinkLink:
             self.bad_frames += 1
             return
         t_ns = time.time_ns()
+        leftover = bytes(p.buf[p.buf_index:])
+        if leftover:  # a truncated frame at the end of the datagram
+            self.bad_frames += 1
+            if self._tap is not None:
+                self._tap(self.name, "rx", leftover, t_ns)
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.bad_frames += 1

@@ -79,11 +79,49 @@ def test_seed002_tetrahedron_flies_end_to_end_at_speed_10(tmp_path: Path) -> Non
     assert err[window].max() <= mission.safety.max_formation_error_m, err[window].max()
     assert err[offboard & near].max() > err[window].max()  # the obstacles did disturb it
 
-    # the flight log exists and holds raw frames of every vehicle
-    with open(log, "rb") as f:
-        summary = make_reader(f).get_summary()
-    assert summary is not None
-    topics = {c.topic for c in summary.channels.values()}
-    for v in mission.vehicles:
-        assert f"/mavlink/{v.name}/rx" in topics and f"/mavlink/{v.name}/tx" in topics
     assert not math.isnan(float(err[window].max()))
+    check_flight_log(log, mission)
+
+
+def check_flight_log(log: Path, mission) -> None:  # type: ignore[no-untyped-def]
+    """The raw frames decode with plain pymavlink into what was sent and received."""
+    from pymavlink.dialects.v20 import ardupilotmega as plain
+
+    frames: dict[str, list[tuple[int, object]]] = {}
+    setpoint_ticks = 0
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages():
+            if channel.topic == "/planner/setpoints":
+                setpoint_ticks += 1
+            if channel.message_encoding != "mavlink":
+                continue
+            assert channel.topic.endswith("/" + channel.metadata["direction"])
+            assert int(channel.metadata["sysid"]) >= 1
+            parser = plain.MAVLink(None)
+            msgs = parser.parse_buffer(message.data)
+            assert msgs is not None and len(msgs) == 1, message.data
+            frames.setdefault(channel.topic, []).append((message.log_time, msgs[0]))
+        attachments = [a.name for a in reader.iter_attachments()]
+    assert attachments == ["mission.toml"]
+    for v in mission.vehicles:
+        rx = [m for _, m in frames[f"/mavlink/{v.name}/rx"]]
+        tx = [m for _, m in frames[f"/mavlink/{v.name}/tx"]]
+        # received: the vehicle's own telemetry, PX4 heartbeats from its system id
+        hb = [m for m in rx if m.get_type() == "HEARTBEAT"]
+        assert hb and all(m.get_srcSystem() == v.sysid and m.autopilot == 12 for m in hb)
+        assert {"ATTITUDE", "LOCAL_POSITION_NED", "COMMAND_ACK", "HOME_POSITION"} <= {
+            m.get_type() for m in rx}
+        # sent: velocity setpoints in LOCAL_NED to this vehicle, one per planner tick
+        sp = [m for m in tx if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert all(m.target_system == v.sysid and m.coordinate_frame == 1 for m in sp)
+        assert abs(len(sp) - setpoint_ticks) <= 2
+        cmds = [m.command for m in tx if m.get_type() == "COMMAND_LONG"]
+        assert {400, 22, 176, 21} <= set(cmds)  # arm, takeoff, set mode, land
+        acks = [m for m in rx if m.get_type() == "COMMAND_ACK"]
+        assert all(a.result == 0 for a in acks)
+        # sequence numbers of each direction run on without gaps on loopback
+        seqs = [m.get_seq() for m in tx]
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))
+        times = [t for t, _ in frames[f"/mavlink/{v.name}/rx"]]
+        assert times == sorted(times)
