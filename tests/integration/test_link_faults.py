@@ -31,16 +31,29 @@ def drain(conn) -> None:  # type: ignore[no-untyped-def]
         pass
 
 
-def count(conn, msg_type: str, seconds: float) -> int:  # type: ignore[no-untyped-def]
-    """Messages of ``msg_type`` that arrive in the next ``seconds`` (after a drain)."""
+def rate_hz(conn, msg_type: str, seconds: float, clock_conn=None) -> float:  # type: ignore[no-untyped-def]
+    """Rate of ``msg_type`` in vehicle time over the next ``seconds`` of wall time.
+
+    Vehicle time comes from the messages' own ``time_boot_ms`` (or, for a lossy link,
+    from ``clock_conn``'s), so the figure does not depend on how loaded the machine is.
+    """
     drain(conn)
-    n = 0
+    if clock_conn is not None:
+        drain(clock_conn)
+    stamps = []
+    clock = []
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:
-        m = conn.recv_match(type=msg_type, blocking=True, timeout=0.05)
+        m = conn.recv_match(type=msg_type, blocking=True, timeout=0.02)
         if m is not None:
-            n += 1
-    return n
+            stamps.append(m.time_boot_ms)
+        if clock_conn is not None:
+            c = clock_conn.recv_match(type="ATTITUDE", blocking=False)
+            if c is not None:
+                clock.append(c.time_boot_ms)
+    span_ms = (max(clock) - min(clock)) if clock_conn is not None else (stamps[-1] - stamps[0])
+    n = len(stamps) if clock_conn is not None else len(stamps) - 1
+    return 1000.0 * n / span_ms if span_ms > 0 else 0.0
 
 
 @pytest.mark.slow
@@ -51,32 +64,39 @@ def test_loss_and_latency_knobs_and_default_rates(tmp_path: Path) -> None:
     with sitl("--mission", str(mission), base_port=29580, speed=1.0, vehicles=None,
               tmp_path=tmp_path) as sim:
         clean, lossy, slow = (sim.connect(i, timeout_s=15) for i in range(3))
-        # default rates over 2 s: LOCAL_POSITION_NED 30 Hz; half of it over the lossy link
-        n_clean = count(clean, "LOCAL_POSITION_NED", 2.0)
-        n_lossy = count(lossy, "LOCAL_POSITION_NED", 2.0)
-        assert 54 <= n_clean <= 62
-        assert 0.35 * n_clean <= n_lossy <= 0.65 * n_clean
-        # latency applies in both directions: a command round trip takes ~2 x 150 ms
+        # default rates: LOCAL_POSITION_NED 30 Hz; about half of it over the lossy link
+        assert rate_hz(clean, "LOCAL_POSITION_NED", 2.0) == pytest.approx(30.0, rel=0.05)
+        lossy_rate = rate_hz(lossy, "LOCAL_POSITION_NED", 3.0, clock_conn=clean)
+        assert 0.35 * 30.0 <= lossy_rate <= 0.65 * 30.0, lossy_rate
+        # latency applies in both directions, in vehicle time: the telemetry we see is
+        # 150 ms old, and the request takes 150 ms to arrive, so the reply is stamped
+        # ~300 ms after the newest stamp we had seen when we sent it
         drain(slow)
-        t0 = time.monotonic()
-        ack = command_long(slow, 3, MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_HOME_POSITION,
-                           timeout_s=6.0, retries=1)
-        rtt = time.monotonic() - t0
-        assert ack.result == MAV.MAV_RESULT_ACCEPTED
-        assert 0.29 <= rtt <= 0.45, rtt
-        t0 = time.monotonic()
-        command_long(clean, 1, MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_HOME_POSITION)
-        assert time.monotonic() - t0 < 0.1
+        seen = wait_for(slow, "ATTITUDE").time_boot_ms
+        while (m := slow.recv_match(type="ATTITUDE", blocking=False)) is not None:
+            seen = m.time_boot_ms
+        slow.mav.command_long_send(3, 1, MAV.MAV_CMD_REQUEST_MESSAGE, 0,
+                                   MAV.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+        hp = wait_for(slow, "HOME_POSITION", timeout_s=5)
+        delay_s = hp.time_usec / 1e6 - seen / 1e3
+        assert 0.29 <= delay_s <= 0.34, delay_s
+        drain(clean)
+        seen = wait_for(clean, "ATTITUDE").time_boot_ms
+        clean.mav.command_long_send(1, 1, MAV.MAV_CMD_REQUEST_MESSAGE, 0,
+                                    MAV.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+        hp = wait_for(clean, "HOME_POSITION", timeout_s=5)
+        assert hp.time_usec / 1e6 - seen / 1e3 < 0.05
         # SET_MESSAGE_INTERVAL changes a rate; -1 stops a stream; 0 restores the default
         ack = command_long(clean, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
                            MAV.MAVLINK_MSG_ID_ATTITUDE, 100_000)
         assert ack.result == MAV.MAV_RESULT_ACCEPTED
-        assert 18 <= count(clean, "ATTITUDE", 2.0) <= 22
+        assert rate_hz(clean, "ATTITUDE", 2.0) == pytest.approx(10.0, rel=0.05)
         command_long(clean, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, -1)
         time.sleep(0.1)
-        assert count(clean, "ATTITUDE", 1.0) == 0
+        drain(clean)
+        assert clean.recv_match(type="ATTITUDE", blocking=True, timeout=1.0) is None
         command_long(clean, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_ATTITUDE, 0)
-        assert 95 <= count(clean, "ATTITUDE", 2.0) <= 103
+        assert rate_hz(clean, "ATTITUDE", 2.0) == pytest.approx(50.0, rel=0.05)
         ack = command_long(clean, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000)
         assert ack.result == MAV.MAV_RESULT_DENIED
         # the parameter list is complete and typed

@@ -1,0 +1,800 @@
+"""Benchmark of the offboard planner service: tick latency in real flights, NSB alone, recording.
+
+For each fleet size (``--sizes``, default 4,20,100) it measures, in one run:
+
+1. **Tick latency in flight**: a generated mission (vehicles on a 4 m spawn grid, a
+   ``polygon`` formation with ``--spacing`` m between neighbours (> d_safe_vehicle_m),
+   goal 40 m north, two spherical obstacles near the path, v_max 4 m/s, planner at
+   25 Hz) flown against ``python -m sitl_sim --mission FILE --speed S`` with
+   ``Fleet(...).run()`` in-process, ``MavlinkLink``s, ``NsbPlanner`` and a
+   ``FlightRecorder`` to a temporary file, wired exactly as ``offboard fly`` does. The
+   figure is ``FlightResult.tick_compute_s``: from the start of the poll that received
+   the telemetry to after the last setpoint was sent, for every mission-phase tick
+   (median and p99, ms). The column "plan()" is the part of it spent in
+   ``NsbPlanner.plan`` during the same flight (timed by a thin wrapper).
+   ``S`` is 2 below 50 vehicles and 1 from 50 on (the simulator manages ~2.5x at 100).
+   At >= 50 vehicles the mission's ``time_limit_s`` is ``--time-limit-large`` (default
+   20 s), so the mission phase ends by timeout and the fleet lands everyone; the
+   "mission ticks" column tells how many ticks each case produced.
+2. **NSB alone**: ``NsbPlanner.plan`` on synthetic, flight-like FleetState/World of the
+   same mission: the fleet starts on its spawn grid at take-off height and is moved
+   kinematically by the planner's own setpoints (p += v dt at 25 Hz, plus 2 cm noise),
+   restarted (``reset``) every ``--nsb-episode`` ticks; ``--nsb-calls`` timed calls after
+   10 untimed ones. This is the baseline: tick minus NSB = what the link layer (MAVLink
+   parse and send, and the recorder's tap on every frame) adds.
+3. **Recording overhead**: the ``--record-size`` (default 20) flight flown again with
+   ``recorder=None`` (no tap on the links either); tick median/p99 both ways and ratio.
+   Note that only the recorder's per-frame tap (inside the poll) is inside the tick
+   latency; ``recorder.setpoints``/``tick``/``scene`` run after the latency is taken.
+
+Target (issue): tick p99 < 5 ms at 20 vehicles, recording on (as ``offboard fly`` flies).
+
+Each case runs in a fresh child process (``--flight N`` / ``--nsb N``) pinned to one CPU
+(``os.sched_setaffinity``); a flight child starts the simulator pinned to another CPU
+when there is one. The parent prints medians over ``--repeats`` (default 1 for flights,
+because a flight takes 20-60 s; NSB-only uses ``--nsb-repeats``, default 3) and a
+markdown table for the README with the machine line. The default run takes ~4-5 minutes.
+
+Ports: the fleet's links bind ``--client-base-port``+i (default 40540..), the simulator
+binds ``--sim-base-port``+i (default 40700..), sends the GCS copy to ``--gcs-port``
+(40690, nobody listens) from ``--gcs-bind-port`` (40695). These are passed to the
+simulator explicitly instead of ``offboard fly --sitl``'s layout (sim at client+40, GCS at
+client+10), which overlaps the client range beyond 10 vehicles. They are checked for
+overlap at the largest size and for being free before each flight.
+
+Run from the repository root::
+
+    python tools/bench_offboard.py                       # 4,20,100 vehicles, ~5 min
+    python tools/bench_offboard.py --sizes 20 --repeats 3
+    python tools/bench_offboard.py --flight 20 --profile /tmp/tick20.pstats   # one flight, profiled
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+HOST = "127.0.0.1"
+TARGET_P99_MS = 5.0
+TARGET_N = 20
+LARGE_N = 50  # from this size on: speed 1 and the short mission time limit
+PLANNER_RATE_HZ = 25.0
+SPAWN_SPACING_M = 4.0
+TAKEOFF_ALT_M = 3.0
+GOAL_NORTH_M = 40.0
+GOAL_DOWN_M = -4.0
+D_SAFE_VEHICLE_M = 2.0
+V_MAX_M_S = 4.0
+
+
+# ---------------------------------------------------------------------------- the mission
+def polygon_radius_m(n: int, spacing_m: float) -> float:
+    """Circumradius of a regular n-gon whose neighbours are ``spacing_m`` apart."""
+    return spacing_m / (2.0 * math.sin(math.pi / n))
+
+
+def spawn_grid(n: int) -> list[tuple[float, float]]:
+    """(north, east) of n cells of a square-ish grid, SPAWN_SPACING_M apart, centred on 0,
+    ordered by bearing (from north through east) so that vehicle i spawns on the side of
+    the formation where its polygon slot is (polygon slot i is at bearing 2 pi i / n)."""
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    cells = [((r - (rows - 1) / 2.0) * SPAWN_SPACING_M, (c - (cols - 1) / 2.0) * SPAWN_SPACING_M)
+             for r in range(rows) for c in range(cols)][:n]
+    cn = sum(c[0] for c in cells) / n
+    ce = sum(c[1] for c in cells) / n
+    cells = [(a - cn, b - ce) for a, b in cells]
+    return sorted(cells, key=lambda c: (math.atan2(c[1], c[0]) % (2 * math.pi),
+                                        math.hypot(*c)))
+
+
+def mission_toml(n: int, client_base_port: int, time_limit_s: float, spacing_m: float) -> str:
+    r = polygon_radius_m(n, spacing_m) if n > 1 else 1.0
+    lines = [
+        f"# generated by tools/bench_offboard.py: {n} vehicles, polygon R = {r:.2f} m",
+        "[mission]",
+        f'name = "bench_offboard_{n}"',
+        "origin = { lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }",
+        f"takeoff_alt_m = {TAKEOFF_ALT_M}",
+        f"time_limit_s = {time_limit_s}",
+        f"client_base_port = {client_base_port}",
+        "",
+    ]
+    for i, (north, east) in enumerate(spawn_grid(n)):
+        lines += ["[[vehicles]]", f'name = "uav{i + 1}"',
+                  f"spawn_ned_m = [{north:.3f}, {east:.3f}, 0.0]"]
+    lines += [
+        "",
+        "[formation]",
+        'shape = "polygon"',
+        f"size_m = {r:.6f}",
+        "",
+        "[goal]",
+        f"point_ned_m = [{GOAL_NORTH_M}, 0.0, {GOAL_DOWN_M}]",
+        "radius_m = 1.0",
+        "hold_s = 1.0",
+        "",
+        "[planner]",
+        'kind = "nsb"',
+        f"rate_hz = {PLANNER_RATE_HZ:g}",
+        "",
+        "[planner.nsb]",
+        "lambda_o = 5.0",
+        "lambda_f = 4.0",
+        "r_d_m = 1.0",
+        "",
+        "[safety]",
+        f"v_max_m_s = {V_MAX_M_S}",
+        "d_safe_obstacle_m = 3.0",
+        f"d_safe_vehicle_m = {D_SAFE_VEHICLE_M}",
+        "min_obstacle_clearance_m = 0.5",
+        "min_separation_m = 1.0",
+        "max_formation_error_m = 1.0",
+        "settle_s = 6.0",
+        "",
+        # one obstacle north-east of the path, one south-west, both at flight height
+        "[[world.obstacles]]",
+        'kind = "sphere"',
+        f"center_ned_m = [18.0, {0.3 * r + 1.0:.3f}, {GOAL_DOWN_M}]",
+        "radius_m = 1.5",
+        "[[world.obstacles]]",
+        'kind = "sphere"',
+        f"center_ned_m = [28.0, {-0.5 * r:.3f}, {GOAL_DOWN_M + 1.0}]",
+        "radius_m = 1.0",
+        "",
+        "[sim]",
+        'airframe = "seed002_1p4kg"',
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def speed_for(n: int, args: argparse.Namespace) -> float:
+    if args.speed is not None:
+        return float(args.speed)
+    return 2.0 if n < LARGE_N else 1.0
+
+
+def time_limit_for(n: int, args: argparse.Namespace) -> float:
+    return float(args.time_limit if n < LARGE_N else args.time_limit_large)
+
+
+# ---------------------------------------------------------------------------- ports
+def port_ranges(args: argparse.Namespace, n: int) -> dict[str, range]:
+    return {
+        "fleet links (client)": range(args.client_base_port, args.client_base_port + n),
+        "sim bind": range(args.sim_base_port, args.sim_base_port + n),
+        "gcs": range(args.gcs_port, args.gcs_port + 1),
+        "gcs bind": range(args.gcs_bind_port, args.gcs_bind_port + 1),
+    }
+
+
+def check_ports(args: argparse.Namespace, n: int) -> None:
+    """The port ranges must not overlap at ``n`` vehicles (and must fit below 65536)."""
+    ranges = port_ranges(args, n)
+    names = list(ranges)
+    for name, rg in ranges.items():
+        if rg.start < 1024 or rg.stop > 65536:
+            raise SystemExit(f"bench_offboard: {name} ports {rg.start}..{rg.stop - 1} "
+                             f"out of 1024..65535")
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            ra, rb = ranges[a], ranges[b]
+            if ra.start < rb.stop and rb.start < ra.stop:
+                raise SystemExit(f"bench_offboard: {a} ports {ra.start}..{ra.stop - 1} overlap "
+                                 f"{b} ports {rb.start}..{rb.stop - 1} at {n} vehicles")
+
+
+def check_ports_free(args: argparse.Namespace, n: int) -> None:
+    """Every UDP port the flight binds must be free now (clearer than a failed bind later)."""
+    ranges = port_ranges(args, n)
+    for name in ("fleet links (client)", "sim bind", "gcs bind"):
+        for port in ranges[name]:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                s.bind((HOST, port))
+            except OSError as exc:
+                raise SystemExit(f"bench_offboard: UDP {HOST}:{port} ({name}) is taken: "
+                                 f"{exc.strerror}; choose other ports") from None
+            finally:
+                s.close()
+
+
+# ---------------------------------------------------------------------------- results
+def _pct(sorted_vals: list[float], q: float) -> float:
+    """Nearest-rank percentile as ``offboard fly`` prints it (index int(q * n))."""
+    if not sorted_vals:
+        return math.nan
+    return sorted_vals[min(len(sorted_vals) - 1, int(q * len(sorted_vals)))]
+
+
+@dataclass
+class FlightRun:
+    """One flight (one child); times in ms unless named otherwise."""
+
+    n: int
+    record: bool
+    speed: float
+    time_limit_s: float
+    ticks: int
+    tick_median_ms: float
+    tick_p99_ms: float
+    tick_max_ms: float
+    plan_median_ms: float
+    plan_p99_ms: float
+    tick_rate_hz: float  # mission ticks per second of wall time x speed (~ rate_hz if kept)
+    success: bool
+    reason: str
+    mission_time_s: float
+    wall_s: float
+    min_separation_m: float
+    min_obstacle_clearance_m: float
+    lost: int
+    left_armed: int
+    log_mib: float
+    sim_summary: str
+    sim_collisions: int
+    sim_collision_lines: list[str]
+    cpu: int | None
+    sim_cpu: int | None
+    profiled: bool = False
+
+
+@dataclass
+class NsbRun:
+    n: int
+    calls: int
+    median_ms: float
+    p99_ms: float
+    max_ms: float
+    mean_active_rows: float  # avoidance rows per vehicle per call (how busy task 1 was)
+    cpu: int | None
+
+
+def _pin(cpu: int | None) -> None:
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+
+
+# ---------------------------------------------------------------------------- flight (child)
+class _TimedPlanner:
+    """Passes through to the planner and times each ``plan`` call."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.plan_s: list[float] = []
+
+    def reset(self, fleet: Any, world: Any) -> None:
+        self.inner.reset(fleet, world)
+
+    def plan(self, t_s: float, fleet: Any, world: Any) -> Any:
+        t0 = time.perf_counter()
+        sp = self.inner.plan(t_s, fleet, world)
+        self.plan_s.append(time.perf_counter() - t0)
+        return sp
+
+
+def _start_sim(mission_path: Path, n: int, speed: float, args: argparse.Namespace,
+               sim_cpu: int | None, stderr_path: Path) -> subprocess.Popen[str]:
+    cmd = [sys.executable, "-m", "sitl_sim", "--mission", str(mission_path),
+           "--speed", f"{speed:g}", "--host", HOST,
+           "--client-base-port", str(args.client_base_port),
+           "--base-port", str(args.sim_base_port),
+           "--gcs-port", str(args.gcs_port), "--gcs-bind-port", str(args.gcs_bind_port)]
+
+    def pin_sim() -> None:
+        if sim_cpu is not None:
+            os.sched_setaffinity(0, {sim_cpu})
+
+    err = open(stderr_path, "w")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True,
+                            preexec_fn=pin_sim)
+    err.close()
+    assert proc.stdout is not None
+    deadline = time.monotonic() + 120.0
+    line = proc.stdout.readline()
+    while "sitl-sim ready" not in line:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            raise RuntimeError(f"the simulator did not start ({line.strip() or 'no output'}):\n"
+                               f"{stderr_path.read_text()[-2000:]}")
+        line = proc.stdout.readline()
+    return proc
+
+
+def _stop_sim(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+    if proc.stdout is not None:
+        proc.stdout.close()
+
+
+def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
+    """Fly one generated mission against the simulator (the ``--flight N`` child)."""
+    _pin(args.cpu)
+    check_ports(args, n)
+    check_ports_free(args, n)
+    from offboard import __version__
+    from offboard.fleet import Fleet
+    from offboard.link.flavours import flavour
+    from offboard.link.mavlink_link import MavlinkLink
+    from offboard.mission import load_mission
+    from offboard.planning import make_planner
+    from offboard.recording.writer import FlightRecorder
+
+    speed = speed_for(n, args)
+    limit = time_limit_for(n, args)
+    record = not args.no_record
+    with tempfile.TemporaryDirectory(prefix="bench_offboard_") as tmp:
+        tmpd = Path(tmp)
+        mpath = tmpd / f"bench_{n}.toml"
+        mpath.write_text(mission_toml(n, args.client_base_port, limit, args.spacing))
+        mission = load_mission(mpath)
+
+        # as offboard.cli.fly does it
+        log_path = tmpd / f"bench_{n}.mcap"
+        recorder = None
+        if record:
+            recorder = FlightRecorder(log_path, mission_text=mission.text,
+                                      software_version=__version__, mission_name=mission.name)
+            recorder.open()
+        origin = (mission.scenario.origin.lat_deg, mission.scenario.origin.lon_deg,
+                  mission.scenario.origin.alt_m)
+        links = []
+        for v in mission.vehicles:
+            if recorder is not None:
+                recorder.add_vehicle(v.name, v.sysid, 1, v.connection)
+            links.append(MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot), origin,
+                                     tap=recorder.frame if recorder is not None else None))
+        planner = _TimedPlanner(make_planner(mission))
+        fleet = Fleet(mission, links, planner, recorder=recorder, speed=speed)
+
+        prof = None
+        if args.profile is not None:  # profile every spin of the mission phase
+            import cProfile
+
+            prof = cProfile.Profile()
+            spin = fleet._spin
+
+            def profiled_spin(timeout_wall_s: float = 0.005) -> None:
+                if fleet.phase != "mission":
+                    return spin(timeout_wall_s)
+                prof.enable()
+                try:
+                    return spin(timeout_wall_s)
+                finally:
+                    prof.disable()
+
+            fleet._spin = profiled_spin  # type: ignore[method-assign]
+
+        def _on_signal(signum: int, frame: FrameType | None) -> None:
+            fleet.request_stop()
+
+        old_int = signal.signal(signal.SIGINT, _on_signal)
+        old_term = signal.signal(signal.SIGTERM, _on_signal)
+        sim_err = tmpd / "sim.stderr"
+        sim = None
+        try:
+            sim = _start_sim(mpath, n, speed, args, args.sim_cpu, sim_err)
+            w0 = time.perf_counter()
+            result = fleet.run()
+            wall = time.perf_counter() - w0
+        finally:
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
+            if sim is not None:
+                _stop_sim(sim)
+            if recorder is not None:
+                recorder.close()
+        sim_lines = sim_err.read_text().splitlines() if sim_err.exists() else []
+        summary = next((ln for ln in reversed(sim_lines) if "stopped at" in ln), "")
+        collision_lines = [ln.removeprefix("sitl-sim: ") for ln in sim_lines
+                           if "collision t=" in ln]
+        log_mib = log_path.stat().st_size / 2**20 if log_path.exists() else 0.0
+        if prof is not None:
+            prof.dump_stats(str(args.profile))
+
+    ticks = sorted(result.tick_compute_s)
+    plans = sorted(planner.plan_s)
+    ticks_ms = [t * 1e3 for t in ticks]
+    plans_ms = [t * 1e3 for t in plans]
+    mission_vs = len(ticks) / PLANNER_RATE_HZ
+    return FlightRun(
+        n=n, record=record, speed=speed, time_limit_s=limit, ticks=len(ticks),
+        tick_median_ms=statistics.median(ticks_ms) if ticks_ms else math.nan,
+        tick_p99_ms=_pct(ticks_ms, 0.99), tick_max_ms=max(ticks_ms, default=math.nan),
+        plan_median_ms=statistics.median(plans_ms) if plans_ms else math.nan,
+        plan_p99_ms=_pct(plans_ms, 0.99),
+        tick_rate_hz=(len(ticks) / result.mission_time_s
+                      if math.isfinite(result.mission_time_s) and result.mission_time_s > 0
+                      else math.nan),
+        success=result.success, reason=result.reason,
+        mission_time_s=(result.mission_time_s if math.isfinite(result.mission_time_s)
+                        else mission_vs),
+        wall_s=wall, min_separation_m=result.min_separation_m,
+        min_obstacle_clearance_m=result.min_obstacle_clearance_m,
+        lost=len(result.lost_vehicles), left_armed=len(result.left_armed), log_mib=log_mib,
+        sim_summary=summary.removeprefix("sitl-sim: "), sim_collisions=len(collision_lines),
+        sim_collision_lines=collision_lines[:20],
+        cpu=args.cpu, sim_cpu=args.sim_cpu, profiled=prof is not None,
+    )
+
+
+# ---------------------------------------------------------------------------- NSB alone (child)
+def measure_nsb(n: int, args: argparse.Namespace) -> NsbRun:
+    """Time ``NsbPlanner.plan`` alone on flight-like synthetic states (the ``--nsb N`` child)."""
+    _pin(args.cpu)
+    import tomllib
+
+    import numpy as np
+
+    from offboard.mission import parse_mission
+    from offboard.planning import make_planner
+    from offboard.planning.base import FleetState, Goal, ObstacleEstimate, World
+    from offboard.planning.nsb import avoidance_task, lower_id_rule
+
+    text = mission_toml(n, args.client_base_port, time_limit_for(n, args), args.spacing)
+    mission = parse_mission(tomllib.loads(text), f"<bench {n}>", text)
+    planner = make_planner(mission)
+    goal = Goal(np.array(mission.goal.waypoints_ned_m, dtype=float), None, mission.goal.radius_m)
+    obstacles = tuple(
+        ObstacleEstimate(o.obstacle_id, o.kind, np.asarray(o.centre_at(0.0), dtype=float),
+                         o.radius_m, np.asarray(o.velocity_ned_m_s, dtype=float), o.height_m)
+        for o in mission.known_obstacles)
+    s = mission.safety
+    world = World(obstacles, goal, mission.offsets_array, s.v_max_m_s, s.d_safe_obstacle_m,
+                  s.d_safe_vehicle_m)
+    names = tuple(v.name for v in mission.vehicles)
+    spawn = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
+    spawn[:, 2] = -mission.takeoff_alt_m
+    rng = np.random.default_rng(0)
+    dt = 1.0 / mission.planner.rate_hz
+    active = np.ones(n, dtype=bool)
+    yaw = np.zeros(n)
+
+    times: list[float] = []
+    rows = 0
+    samples = 0
+    pos = spawn.copy()
+    vel = np.zeros((n, 3))
+    t = 0.0
+    total = args.nsb_calls + 10
+    for k in range(total):
+        if k % args.nsb_episode == 0:  # a new mission phase from the spawn grid
+            pos = spawn + rng.normal(0.0, 0.05, spawn.shape)
+            vel = np.zeros((n, 3))
+            t = 0.0
+            planner.reset(FleetState(t, names, pos.copy(), vel.copy(), yaw, active), world)
+        fleet = FleetState(t, names, pos + rng.normal(0.0, 0.02, pos.shape), vel.copy(), yaw,
+                           active)
+        t0 = time.perf_counter()
+        sp = planner.plan(t, fleet, world)
+        el = time.perf_counter() - t0
+        if k >= 10:
+            times.append(el)
+            if k % 50 == 0:  # sample how many avoidance rows were active (untimed)
+                J, _ = avoidance_task(fleet.pos_ned_m, obstacles, lower_id_rule(active),
+                                      s.d_safe_obstacle_m, s.d_safe_vehicle_m, 5.0)
+                rows += int(np.count_nonzero(np.any(J != 0.0, axis=2)))
+                samples += 1
+        # the vehicles follow the setpoint with a first-order lag (tau 0.3 s)
+        vel = vel + (sp.vel_ned_m_s - vel) * min(1.0, dt / 0.3)
+        pos = pos + vel * dt
+        t += dt
+    ms = sorted(x * 1e3 for x in times)
+    return NsbRun(n=n, calls=len(ms), median_ms=statistics.median(ms), p99_ms=_pct(ms, 0.99),
+                  max_ms=ms[-1], mean_active_rows=rows / max(1, samples) / n, cpu=args.cpu)
+
+
+# ---------------------------------------------------------------------------- parent
+def _cpus() -> tuple[int | None, int | None]:
+    """CPU for the fleet / NSB children and CPU for the simulator (same on a 1-CPU box)."""
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return None, None
+    return allowed[0], allowed[1] if len(allowed) > 1 else allowed[0]
+
+
+def _common_args(args: argparse.Namespace) -> list[str]:
+    out = ["--spacing", str(args.spacing), "--time-limit", str(args.time_limit),
+           "--time-limit-large", str(args.time_limit_large),
+           "--client-base-port", str(args.client_base_port),
+           "--sim-base-port", str(args.sim_base_port), "--gcs-port", str(args.gcs_port),
+           "--gcs-bind-port", str(args.gcs_bind_port), "--nsb-calls", str(args.nsb_calls),
+           "--nsb-episode", str(args.nsb_episode)]
+    if args.speed is not None:
+        out += ["--speed", str(args.speed)]
+    return out
+
+
+def _run_child(cmd: list[str], timeout_s: float) -> dict[str, Any]:
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    if proc.returncode != 0:
+        raise SystemExit(f"bench_offboard: child failed ({proc.returncode}): {' '.join(cmd)}\n"
+                         f"{proc.stderr[-4000:]}")
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if not lines:
+        raise SystemExit(f"bench_offboard: child printed no result\n{proc.stdout}\n"
+                         f"{proc.stderr[-4000:]}")
+    return dict(json.loads(lines[-1]))
+
+
+def machine_line() -> str:
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:
+        affinity = os.cpu_count() or 0
+    versions = [f"Python {platform.python_version()}"]
+    for mod in ("numpy", "numba", "pymavlink", "mcap"):
+        try:
+            m = __import__(mod)
+            versions.append(f"{mod} {getattr(m, '__version__', '?')}")
+        except ImportError:
+            pass
+    return (f"Machine: nproc {affinity} (cpu_count {os.cpu_count()}), {model}, "
+            f"{', '.join(versions)}, {platform.system()} {platform.release()}")
+
+
+def _fmt(x: float, nd: int = 2) -> str:
+    return "n/a" if not math.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _med(vals: list[float]) -> float:
+    vals = [v for v in vals if math.isfinite(v)]
+    return statistics.median(vals) if vals else math.nan
+
+
+def render(flights: dict[tuple[int, bool], list[FlightRun]], nsb: dict[int, list[NsbRun]],
+           args: argparse.Namespace) -> str:
+    out: list[str] = []
+    reps = max((len(v) for v in flights.values()), default=0)
+    nreps = max((len(v) for v in nsb.values()), default=0)
+    out.append(f"### Offboard planner tick latency: telemetry in to setpoints out, medians of "
+               f"{reps} flight(s) and {nreps} NSB-only run(s) per size, one core")
+    out.append("")
+    out.append("| vehicles | sim speed | recording | mission ticks | tick median ms "
+               "| tick p99 ms | tick max ms | plan() in flight median ms "
+               "| NSB alone median ms | NSB alone p99 ms | tick / NSB median | target "
+               "| result |")
+    out.append("|---:|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|")
+    for (n, rec), runs in sorted(flights.items(), key=lambda kv: (kv[0][0], not kv[0][1])):
+        med = _med([r.tick_median_ms for r in runs])
+        p99 = _med([r.tick_p99_ms for r in runs])
+        nb = nsb.get(n, [])
+        nmed = _med([r.median_ms for r in nb])
+        np99 = _med([r.p99_ms for r in nb])
+        is_target = n == TARGET_N and rec
+        verdict = ("PASS" if p99 < TARGET_P99_MS else "FAIL") if is_target else ""
+        out.append(
+            f"| {n} | {runs[0].speed:g}x | {'on' if rec else 'off'} "
+            f"| {sum(r.ticks for r in runs) // len(runs)} | {_fmt(med)} | {_fmt(p99)} "
+            f"| {_fmt(_med([r.tick_max_ms for r in runs]))} "
+            f"| {_fmt(_med([r.plan_median_ms for r in runs]))} "
+            f"| {_fmt(nmed)} | {_fmt(np99)} "
+            f"| {_fmt(med / nmed, 1) + 'x' if math.isfinite(med / nmed) else 'n/a'} "
+            f"| {f'p99 < {TARGET_P99_MS:g} ms' if is_target else ''} | {verdict} |")
+    rec_n = args.record_size
+    on, off = flights.get((rec_n, True)), flights.get((rec_n, False))
+    if on and off:
+        out.append("")
+        out.append(f"Recording overhead at {rec_n} vehicles (same flight, recorder=None and no "
+                   f"link tap vs FlightRecorder to a temporary MCAP):")
+        out.append("")
+        out.append("| recording | tick median ms | tick p99 ms | mission ticks | log MiB |")
+        out.append("|---|---:|---:|---:|---:|")
+        vals = {}
+        for label, runs in (("on", on), ("off", off)):
+            vals[label] = (_med([r.tick_median_ms for r in runs]),
+                           _med([r.tick_p99_ms for r in runs]))
+            out.append(f"| {label} | {_fmt(vals[label][0])} | {_fmt(vals[label][1])} "
+                       f"| {sum(r.ticks for r in runs) // len(runs)} "
+                       f"| {_fmt(_med([r.log_mib for r in runs]), 1) if label == 'on' else '-'} |")
+        out.append(f"| ratio on/off | {_fmt(vals['on'][0] / vals['off'][0])}x "
+                   f"| {_fmt(vals['on'][1] / vals['off'][1])}x | | |")
+    out.append("")
+    out.append("Flights (every run):")
+    out.append("")
+    out.append("| vehicles | recording | outcome | mission s (vehicle) | wall s | tick rate Hz "
+               "| min separation m | min obstacle clearance m | sim collisions | simulator |")
+    out.append("|---:|:---:|---|---:|---:|---:|---:|---:|---:|---|")
+    for (n, rec), runs in sorted(flights.items(), key=lambda kv: (kv[0][0], not kv[0][1])):
+        for r in runs:
+            outcome = "success" if r.success else f"FAILED: {r.reason}"
+            if r.left_armed:
+                outcome += f"; {r.left_armed} LEFT ARMED"
+            if r.lost:
+                outcome += f"; {r.lost} links lost"
+            out.append(f"| {n} | {'on' if rec else 'off'} | {outcome} | {_fmt(r.mission_time_s, 1)} "
+                       f"| {r.wall_s:.0f} | {_fmt(r.tick_rate_hz, 1)} "
+                       f"| {_fmt(r.min_separation_m)} | {_fmt(r.min_obstacle_clearance_m)} "
+                       f"| {r.sim_collisions} | {r.sim_summary} |")
+    out.append("")
+    some = next(iter(flights.values()))[0] if flights else None
+    out.append(
+        f"Mission: vehicles on a {SPAWN_SPACING_M:g} m grid, polygon formation with "
+        f"{args.spacing:g} m between neighbours (d_safe_vehicle {D_SAFE_VEHICLE_M:g} m), goal "
+        f"{GOAL_NORTH_M:g} m north, two spheres near the path, v_max {V_MAX_M_S:g} m/s, NSB at "
+        f"{PLANNER_RATE_HZ:g} Hz of vehicle time; sim speed 2x below {LARGE_N} vehicles, 1x from "
+        f"{LARGE_N} (mission time limit {args.time_limit_large:g} s there, so the mission phase "
+        f"ends by timeout and the fleet lands everyone: FAILED 'timed out ... waiting for the "
+        f"goal' is expected for those). Tick = FlightResult.tick_compute_s (poll start to last "
+        f"setpoint sent); p99 is nearest-rank as `offboard fly` prints it. NSB alone: "
+        f"{args.nsb_calls} calls of NsbPlanner.plan on kinematic flight-like states, reset "
+        f"every {args.nsb_episode} ticks.")
+    if some is not None:
+        out.append(f"Fleet child on CPU {some.cpu}, simulator on CPU {some.sim_cpu}.")
+    out.append(machine_line())
+    return "\n".join(out)
+
+
+def run_all(args: argparse.Namespace) -> int:
+    sizes: list[int] = args.sizes
+    check_ports(args, max(sizes))
+    cpu, sim_cpu = _cpus()
+    me = [sys.executable, str(Path(__file__).resolve())]
+    pin = (["--cpu", str(cpu)] if cpu is not None else []) + (
+        ["--sim-cpu", str(sim_cpu)] if sim_cpu is not None else [])
+    common = _common_args(args)
+    flights: dict[tuple[int, bool], list[FlightRun]] = {}
+    nsb: dict[int, list[NsbRun]] = {n: [] for n in sizes}
+    t_start = time.monotonic()
+
+    def log(msg: str) -> None:
+        print(f"bench_offboard: {msg} [{time.monotonic() - t_start:.0f} s]", file=sys.stderr,
+              flush=True)
+
+    for rep in range(args.nsb_repeats):
+        for n in sizes:
+            r = NsbRun(**_run_child([*me, "--nsb", str(n), *common, *pin], 600))
+            nsb[n].append(r)
+            log(f"NSB alone n={n:<4d} run {rep + 1}/{args.nsb_repeats}: median "
+                f"{r.median_ms:.3f} ms, p99 {r.p99_ms:.3f} ms, {r.mean_active_rows:.2f} "
+                f"avoidance rows/vehicle")
+    cases = [(n, True) for n in sizes]
+    if args.record_size in sizes and not args.no_record_compare:
+        cases.insert(cases.index((args.record_size, True)) + 1, (args.record_size, False))
+    for rep in range(args.repeats):  # interleave cases so slow phases of the box spread out
+        for n, rec in cases:
+            cmd = [*me, "--flight", str(n), *common, *pin, *([] if rec else ["--no-record"])]
+            r = FlightRun(**_run_child(cmd, 1800))
+            flights.setdefault((n, rec), []).append(r)
+            log(f"flight n={n:<4d} rec={'on ' if rec else 'off'} run {rep + 1}/{args.repeats}: "
+                f"{r.ticks} ticks, median {r.tick_median_ms:.2f} ms, p99 {r.tick_p99_ms:.2f} "
+                f"ms (plan {r.plan_median_ms:.2f} ms), "
+                f"{'success' if r.success else 'failed: ' + r.reason}, wall {r.wall_s:.0f} s")
+    if args.json is not None:
+        args.json.write_text(
+            "".join(json.dumps({"kind": "flight", **asdict(r)}) + "\n"
+                    for rs in flights.values() for r in rs)
+            + "".join(json.dumps({"kind": "nsb", **asdict(r)}) + "\n"
+                      for rs in nsb.values() for r in rs))
+    print(render(flights, nsb, args))
+    return 0
+
+
+# ---------------------------------------------------------------------------- CLI
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected e.g. 4,20,100, got {text!r}") from None
+    if not sizes or min(sizes) < 2:
+        raise argparse.ArgumentTypeError(f"sizes must be >= 2 (a polygon), got {text!r}")
+    return sizes
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n", 1)[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sizes", type=_sizes, default=[4, 20, 100], metavar="N,N,...")
+    p.add_argument("--repeats", type=int, default=1, metavar="R",
+                   help="flights per case (default 1: a flight takes 20-60 s)")
+    p.add_argument("--nsb-repeats", type=int, default=3, metavar="R",
+                   help="NSB-only runs per size (default 3)")
+    p.add_argument("--nsb-calls", type=int, default=2000, metavar="K",
+                   help="timed NsbPlanner.plan calls per NSB-only run (default 2000)")
+    p.add_argument("--nsb-episode", type=int, default=500, metavar="K",
+                   help="NSB-only: restart from the spawn grid every K ticks (default 500)")
+    p.add_argument("--record-size", type=int, default=TARGET_N, metavar="N",
+                   help=f"size flown again without recording (default {TARGET_N})")
+    p.add_argument("--no-record-compare", action="store_true",
+                   help="skip the flight without recording")
+    p.add_argument("--speed", type=_positive, default=None, metavar="S",
+                   help=f"simulation speed for every size (default 2 below {LARGE_N} vehicles, "
+                        f"1 from {LARGE_N})")
+    p.add_argument("--spacing", type=_positive, default=2.5, metavar="M",
+                   help="polygon neighbour spacing, > d_safe_vehicle_m = 2 (default 2.5)")
+    p.add_argument("--time-limit", type=_positive, default=60.0, metavar="S",
+                   help=f"mission time_limit_s below {LARGE_N} vehicles (default 60)")
+    p.add_argument("--time-limit-large", type=_positive, default=20.0, metavar="S",
+                   help=f"mission time_limit_s from {LARGE_N} vehicles on (default 20)")
+    p.add_argument("--client-base-port", type=int, default=40540,
+                   help="the fleet's links bind CLIENT_BASE+i (mission client_base_port)")
+    p.add_argument("--sim-base-port", type=int, default=40700, help="the simulator binds BASE+i")
+    p.add_argument("--gcs-port", type=int, default=40690, help="the simulator's GCS copy goes here")
+    p.add_argument("--gcs-bind-port", type=int, default=40695)
+    p.add_argument("--json", type=Path, default=None, metavar="PATH",
+                   help="also write every run's raw result as JSON lines")
+    child = p.add_argument_group("child mode (used by the parent, or by hand for profiling)")
+    child.add_argument("--flight", type=int, default=None, metavar="N",
+                       help="fly N vehicles once in this process and print one JSON line")
+    child.add_argument("--nsb", type=int, default=None, metavar="N",
+                       help="time NsbPlanner.plan for N vehicles and print one JSON line")
+    child.add_argument("--no-record", action="store_true", help="with --flight: recorder=None")
+    child.add_argument("--cpu", type=int, default=None, help="pin this process to CPU")
+    child.add_argument("--sim-cpu", type=int, default=None, help="pin the simulator to CPU")
+    child.add_argument("--profile", type=Path, default=None, metavar="PATH.pstats",
+                       help="with --flight: cProfile every mission-phase spin, write stats, "
+                            "print the top 25 by tottime")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.repeats < 1 or args.nsb_repeats < 1 or args.nsb_calls < 1 or args.nsb_episode < 1:
+        raise SystemExit("bench_offboard: --repeats, --nsb-repeats, --nsb-calls and "
+                         "--nsb-episode must be >= 1")
+    if args.spacing <= D_SAFE_VEHICLE_M:
+        raise SystemExit(f"bench_offboard: --spacing must exceed d_safe_vehicle_m = "
+                         f"{D_SAFE_VEHICLE_M:g}")
+    if args.flight is not None and args.nsb is not None:
+        raise SystemExit("bench_offboard: give --flight or --nsb, not both")
+    if args.flight is None and args.nsb is None:
+        if args.profile is not None:
+            raise SystemExit("bench_offboard: --profile needs --flight N")
+        return run_all(args)
+    if args.nsb is not None:
+        print(json.dumps(asdict(measure_nsb(args.nsb, args))), flush=True)
+        return 0
+    if args.flight < 2:
+        raise SystemExit("bench_offboard: --flight must be >= 2")
+    result = measure_flight(args.flight, args)
+    print(json.dumps(asdict(result)), flush=True)
+    if args.profile is not None:
+        import pstats
+
+        print(f"bench_offboard: {result.ticks} mission ticks under cProfile, median "
+              f"{result.tick_median_ms:.2f} ms, p99 {result.tick_p99_ms:.2f} ms",
+              file=sys.stderr)
+        pstats.Stats(str(args.profile), stream=sys.stderr).sort_stats("tottime").print_stats(25)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
