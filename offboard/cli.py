@@ -46,7 +46,10 @@ def _start_sitl(mission: Mission, speed: float, truth_log: Path) -> subprocess.P
            "--client-base-port", str(base), "--base-port", str(base + 40),
            "--gcs-port", str(base + 10), "--gcs-bind-port", str(base + 4030),
            "--truth-log", str(truth_log)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True)
+    # its own session: a Ctrl-C in the terminal reaches only this service, which then
+    # lands the fleet before it stops the simulator
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True,
+                            start_new_session=True)
     assert proc.stdout is not None
     deadline = time.monotonic() + 60.0
     line = proc.stdout.readline()

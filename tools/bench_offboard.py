@@ -74,7 +74,7 @@ TARGET_N = 20
 LARGE_N = 50  # from this size on: speed 1 and the short mission time limit
 PLANNER_RATE_HZ = 25.0
 SPAWN_SPACING_M = 4.0
-TAKEOFF_ALT_M = 3.0
+TAKEOFF_ALT_M = 4.0  # = flight height, so the spheres' normals are horizontal
 GOAL_NORTH_M = 40.0
 GOAL_DOWN_M = -4.0
 D_SAFE_VEHICLE_M = 2.0
@@ -153,7 +153,7 @@ def mission_toml(n: int, client_base_port: int, time_limit_s: float, spacing_m: 
         "radius_m = 1.5",
         "[[world.obstacles]]",
         'kind = "sphere"',
-        f"center_ned_m = [28.0, {-0.5 * r:.3f}, {GOAL_DOWN_M + 1.0}]",
+        f"center_ned_m = [28.0, {-0.5 * r:.3f}, {GOAL_DOWN_M}]",
         "radius_m = 1.0",
         "",
         "[sim]",
@@ -738,8 +738,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_positive, default=None, metavar="S",
                    help=f"simulation speed for every size (default 2 below {LARGE_N} vehicles, "
                         f"1 from {LARGE_N})")
-    p.add_argument("--spacing", type=_positive, default=2.5, metavar="M",
-                   help="polygon neighbour spacing, > d_safe_vehicle_m = 2 (default 2.5)")
+    p.add_argument("--spacing", type=_positive, default=3.0, metavar="M",
+                   help="polygon neighbour spacing, > d_safe_vehicle_m = 2 (default 3)")
     p.add_argument("--time-limit", type=_positive, default=60.0, metavar="S",
                    help=f"mission time_limit_s below {LARGE_N} vehicles (default 60)")
     p.add_argument("--time-limit-large", type=_positive, default=20.0, metavar="S",
