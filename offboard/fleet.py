@@ -21,6 +21,7 @@ import select
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -79,7 +80,7 @@ class FlightResult:
     tick_compute_s: list[float] = field(default_factory=list)
 
 
-class _Recorder:
+class _Recorder(Protocol):
     """What the fleet needs of a flight recorder (see offboard.recording.writer)."""
 
     def phase(self, t_ns: int, phase: str, detail: str = "") -> None: ...
@@ -214,10 +215,9 @@ class Fleet:
             if self._clock() - w0 > wall_limit:
                 raise FleetError(f"timed out waiting for {what} ({wall_limit:.0f} s wall)")
 
-    def _command_all(self, what: str, send: Callable[[VehicleLink], PendingCommand],
-                     only: Sequence[int] | None = None) -> None:
-        """Send to every (or the given) vehicle and wait for every ACK; raise on any refusal."""
-        idx = [i for i in (only if only is not None else range(self.n)) if not self._lost[i]]
+    def _command_all(self, what: str, send: Callable[[VehicleLink], PendingCommand]) -> None:
+        """Send to every reachable vehicle and wait for every ACK; raise on any refusal."""
+        idx = [i for i in range(self.n) if not self._lost[i]]
         pending = [(i, send(self.links[i])) for i in idx]
         self._wait(what, lambda: all(pc.done for _, pc in pending), 10.0, wall_floor_s=5.0)
         errors = [pc.error for _, pc in pending if pc.error]

@@ -20,6 +20,7 @@ import select
 import socket
 import time
 from collections.abc import Callable
+from struct import error as struct_error
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -303,12 +304,8 @@ class MavlinkEndpoint:
                 self._tap(link.vehicle, "rx", bytes(msg.get_msgbuf()))
             try:
                 self._dispatch(link, msg, addr)
-            except (ValueError, TypeError, OverflowError, struct_error) as exc:
-                link.stats.bad_frames += 1
-                self._note_bad(link, exc)
-
-    def _note_bad(self, link: _Link, exc: Exception) -> None:
-        del link, exc  # counted; a malformed field never stops the simulator
+            except (ValueError, TypeError, OverflowError, struct_error):
+                link.stats.bad_frames += 1  # a malformed field never stops the simulator
 
     def _targets(self, link: _Link, target_system: int) -> list[int]:
         """Vehicles a message addressed to ``target_system`` reaches on this link."""
@@ -652,12 +649,6 @@ class MavlinkEndpoint:
         return None
 
 
-try:
-    from struct import error as struct_error
-except ImportError:  # pragma: no cover
-    struct_error = ValueError  # type: ignore[misc,assignment]
-
-
 def _param_name(raw: str | bytes) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", errors="replace")
@@ -702,7 +693,6 @@ def run(endpoint: MavlinkEndpoint, speed: float | None, duration_s: float | None
     """
     sim = endpoint.sim
     chunk = max(1, round(0.01 / sim.dt_s))
-    chunk_s = chunk * sim.dt_s
     wall0 = time.monotonic()
     t0 = sim.t_s
     while not should_stop():
@@ -721,7 +711,5 @@ def run(endpoint: MavlinkEndpoint, speed: float | None, duration_s: float | None
         endpoint.emit_due()
         if on_tick is not None:
             on_tick()
-        del chunk_s
-        chunk_s = chunk * sim.dt_s
     elapsed = time.monotonic() - wall0
     return (sim.t_s - t0) / elapsed if elapsed > 0 else math.inf
