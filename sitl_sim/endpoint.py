@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl_sim.autopilot import Autopilot, CommandResult, FlightMode, MainMode
 from sitl_sim.core import Simulation
 from sitl_sim.geo import ned_to_geodetic
+from sitl_sim.mavwire import FrameSink, new_parser, parse_datagram
 
 __all__ = ["PortConfig", "LinkStats", "MavlinkEndpoint", "DEFAULT_RATES_HZ", "run"]
 
@@ -135,16 +136,6 @@ class _Delayed:
     incoming: bool = field(compare=False)
 
 
-class _Sink:
-    """File-like target for pymavlink's send(): keeps the last frame."""
-
-    def __init__(self) -> None:
-        self.frame = b""
-
-    def write(self, data: bytes) -> None:
-        self.frame = bytes(data)
-
-
 class MavlinkEndpoint:
     """MAVLink adapter of a :class:`Simulation`. Open with :meth:`open`, close with :meth:`close`.
 
@@ -159,7 +150,7 @@ class MavlinkEndpoint:
         self._rng = np.random.default_rng(seed)
         self._delayed: list[_Delayed] = []
         self._order = 0
-        self._sinks = [_Sink() for _ in range(sim.n)]
+        self._sinks = [FrameSink() for _ in range(sim.n)]
         self._enc = [mavlink.MAVLink(self._sinks[i], srcSystem=i + 1, srcComponent=1)
                      for i in range(sim.n)]
         self._interval_s = [
@@ -204,9 +195,7 @@ class MavlinkEndpoint:
 
     @staticmethod
     def _parser() -> mavlink.MAVLink:
-        p = mavlink.MAVLink(None)
-        p.robust_parsing = True
-        return p
+        return new_parser()
 
     def close(self) -> None:
         for link in self.links:
@@ -282,18 +271,12 @@ class MavlinkEndpoint:
         link = self.links[idx]
         if addr != link.remote:
             link.peers.add(addr)
-        parser = link.parser
-        # each datagram carries whole frames: never let a garbage tail spill into the next
-        parser.buf = bytearray()
-        parser.buf_index = 0
-        parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-        parser.have_prefix_error = False
         try:
-            msgs = parser.parse_buffer(data) or []
+            msgs, tail = parse_datagram(link.parser, data)
         except Exception:  # pymavlink raises on some malformed input despite robust mode
             link.stats.bad_frames += 1
             return
-        if len(parser.buf) > parser.buf_index:  # a truncated frame at the end of the datagram
+        if tail:  # a truncated frame at the end of the datagram
             link.stats.bad_frames += 1
         for msg in msgs:
             if msg.get_type() == "BAD_DATA" or msg.get_msgId() < 0:

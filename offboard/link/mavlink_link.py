@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from offboard.link.base import Detection, Mode, PendingCommand, Telemetry
 from offboard.link.flavours import Flavour
 from sitl_sim.geo import geodetic_to_ned  # pure geodesy shared with the simulator
+from sitl_sim.mavwire import FrameSink, new_parser, parse_datagram
 
 __all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
 
@@ -37,14 +38,6 @@ COMMAND_NAMES = {
 }
 _HEALTH_BITS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                 | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG | MAV.MAV_SYS_STATUS_SENSOR_GPS)
-
-
-class _Sink:
-    def __init__(self) -> None:
-        self.frame = b""
-
-    def write(self, data: bytes) -> None:
-        self.frame = bytes(data)
 
 
 class MavlinkLink:
@@ -65,10 +58,9 @@ class MavlinkLink:
         self.telemetry = Telemetry()
         self._tap = tap
         self._clock = clock
-        self._sink = _Sink()
+        self._sink = FrameSink()
         self._enc = mavlink.MAVLink(self._sink, srcSystem=own_sysid, srcComponent=own_compid)
-        self._parser = mavlink.MAVLink(None)
-        self._parser.robust_parsing = True
+        self._parser = new_parser()
         self._sock: socket.socket | None = None
         self._remote: tuple[str, int] | None = None
         self._pending: list[PendingCommand] = []
@@ -199,18 +191,12 @@ class MavlinkLink:
         self._pending = [pc for pc in self._pending if not pc.done]
 
     def _handle(self, data: bytes, now: float) -> None:
-        p = self._parser
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
         try:
-            msgs = p.parse_buffer(data) or []
-        except Exception:
+            msgs, leftover = parse_datagram(self._parser, data)
+        except Exception:  # pymavlink raises on some malformed input despite robust mode
             self.bad_frames += 1
             return
         t_ns = time.time_ns()
-        leftover = bytes(p.buf[p.buf_index:])
         if leftover:  # a truncated frame at the end of the datagram
             self.bad_frames += 1
             if self._tap is not None:
