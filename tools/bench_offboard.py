@@ -2,12 +2,13 @@
 
 For each fleet size (``--sizes``, default 4,20,100) it measures, in one run:
 
-1. **Tick latency in flight**: a generated mission (vehicles on a 4 m spawn grid, a
-   ``polygon`` formation with ``--spacing`` m between neighbours (> d_safe_vehicle_m),
-   goal 40 m north, two spherical obstacles near the path, v_max 4 m/s, planner at
-   25 Hz) flown against ``python -m sitl_sim --mission FILE --speed S`` with
-   ``Fleet(...).run()`` in-process, ``MavlinkLink``s, ``NsbPlanner`` and a
-   ``FlightRecorder`` to a temporary file, wired exactly as ``offboard fly`` does. The
+1. **Tick latency in flight**: a generated mission (vehicles on the border of a square
+   grid, 4 m apart, see :func:`spawn_grid`; a ``polygon`` formation with ``--spacing`` m
+   (default 3) between neighbours, > d_safe_vehicle_m = 2; goal 40 m north; two spherical
+   obstacles on the tracks of two vehicles; v_max 4 m/s; planner at rate_hz 25) flown
+   against ``python -m sitl_sim --mission FILE --speed S`` with ``Fleet(...).run()``
+   in-process, ``MavlinkLink``s, ``NsbPlanner`` and a ``FlightRecorder`` to a temporary
+   file, wired exactly as ``offboard fly`` does. The
    figure is ``FlightResult.tick_compute_s``: from the start of the poll that received
    the telemetry to after the last setpoint was sent, for every mission-phase tick
    (median and p99, ms). The column "plan()" is the part of it spent in
@@ -20,12 +21,16 @@ For each fleet size (``--sizes``, default 4,20,100) it measures, in one run:
    same mission: the fleet starts on its spawn grid at take-off height and is moved
    kinematically by the planner's own setpoints (p += v dt at 25 Hz, plus 2 cm noise),
    restarted (``reset``) every ``--nsb-episode`` ticks; ``--nsb-calls`` timed calls after
-   10 untimed ones. This is the baseline: tick minus NSB = what the link layer (MAVLink
-   parse and send, and the recorder's tap on every frame) adds.
+   10 untimed ones, back to back; then ``--nsb-paced-calls`` (150) more with a
+   ``--nsb-paced-gap-ms`` (25 ms) sleep before each, as between ticks in flight, because
+   an idle core runs the same call 2-3x slower than a busy one (cold caches, clocks).
+   This is the baseline: tick minus NSB = what the link layer (MAVLink parse and send,
+   and the recorder's tap on every frame) adds.
 3. **Recording overhead**: the ``--record-size`` (default 20) flight flown again with
    ``recorder=None`` (no tap on the links either); tick median/p99 both ways and ratio.
-   Note that only the recorder's per-frame tap (inside the poll) is inside the tick
-   latency; ``recorder.setpoints``/``tick``/``scene`` run after the latency is taken.
+   Inside the tick latency are the recorder's tap on every frame in (during the poll) and
+   out (the setpoints, sent inside the tick); ``recorder.setpoints``/``tick``/``scene``
+   run after the latency is taken and are not in it.
 
 Target (issue): tick p99 < 5 ms at 20 vehicles, recording on (as ``offboard fly`` flies).
 
@@ -33,7 +38,13 @@ Each case runs in a fresh child process (``--flight N`` / ``--nsb N``) pinned to
 (``os.sched_setaffinity``); a flight child starts the simulator pinned to another CPU
 when there is one. The parent prints medians over ``--repeats`` (default 1 for flights,
 because a flight takes 20-60 s; NSB-only uses ``--nsb-repeats``, default 3) and a
-markdown table for the README with the machine line. The default run takes ~4-5 minutes.
+markdown table for the README with the machine line. By default the ``--record-size``
+case is also flown at 1x (``--no-realtime-row`` skips it), since at 2x the link carries
+twice the telemetry per wall second that a real flight does. The default run takes about
+4 minutes on a 2-CPU machine (NSB alone ~45 s; flights: 4 and 20 vehicles ~25-30 s each
+at 2x, 100 vehicles ~40 s, 20 vehicles at 1x ~60 s). With one flight per case the
+loaded cases (20 vehicles recording, 100 vehicles) vary by up to 2x between runs; use
+``--repeats 3`` (~12 minutes) for figures to publish.
 
 Ports: the fleet's links bind ``--client-base-port``+i (default 40540..), the simulator
 binds ``--sim-base-port``+i (default 40700..), sends the GCS copy to ``--gcs-port``
@@ -44,7 +55,7 @@ overlap at the largest size and for being free before each flight.
 
 Run from the repository root::
 
-    python tools/bench_offboard.py                       # 4,20,100 vehicles, ~5 min
+    python tools/bench_offboard.py                       # 4,20,100 vehicles, ~4 min
     python tools/bench_offboard.py --sizes 20 --repeats 3
     python tools/bench_offboard.py --flight 20 --profile /tmp/tick20.pstats   # one flight, profiled
 """
@@ -88,18 +99,34 @@ def polygon_radius_m(n: int, spacing_m: float) -> float:
 
 
 def spawn_grid(n: int) -> list[tuple[float, float]]:
-    """(north, east) of n cells of a square-ish grid, SPAWN_SPACING_M apart, centred on 0,
-    ordered by bearing (from north through east) so that vehicle i spawns on the side of
-    the formation where its polygon slot is (polygon slot i is at bearing 2 pi i / n)."""
-    cols = math.ceil(math.sqrt(n))
-    rows = math.ceil(n / cols)
-    cells = [((r - (rows - 1) / 2.0) * SPAWN_SPACING_M, (c - (cols - 1) / 2.0) * SPAWN_SPACING_M)
-             for r in range(rows) for c in range(cols)][:n]
-    cn = sum(c[0] for c in cells) / n
-    ce = sum(c[1] for c in cells) / n
-    cells = [(a - cn, b - ce) for a, b in cells]
-    return sorted(cells, key=lambda c: (math.atan2(c[1], c[0]) % (2 * math.pi),
-                                        math.hypot(*c)))
+    """(north, east) spawn points: cells on the border of a k x k grid SPAWN_SPACING_M apart,
+    centred on 0, k the smallest with 4 (k - 1) >= n (4, 20 and 100 vehicles fill the border
+    of a 2 x 2, 6 x 6 and 26 x 26 grid exactly; otherwise n cells evenly along it).
+
+    Ordered by bearing (from north through east), so vehicle i spawns on the side where
+    its polygon slot is (slot i is at bearing 2 pi i / n): every vehicle has a clear,
+    roughly radial path to its slot. (With the interior of the grid filled, inner and
+    outer vehicles must pass each other and NSB's avoidance deadlocks some of them short
+    of their slots, so the goal is reached in some runs and not in others.)
+    """
+    k = max(2, math.ceil(n / 4) + 1)
+    half = (k - 1) / 2.0
+    cells = [((r - half) * SPAWN_SPACING_M, (c - half) * SPAWN_SPACING_M)
+             for r in range(k) for c in range(k) if r in (0, k - 1) or c in (0, k - 1)]
+    cells.sort(key=lambda c: math.atan2(c[1], c[0]) % (2 * math.pi))
+    if len(cells) > n:
+        cells = [cells[int(i * len(cells) / n)] for i in range(n)]
+
+    def misfit(start: int) -> float:  # how far, in bearing, vehicles spawn from their slots
+        tot = 0.0
+        for i in range(n):
+            north, east = cells[(start + i) % n]
+            d = math.atan2(east, north) - 2 * math.pi * i / n
+            tot += abs(math.atan2(math.sin(d), math.cos(d)))
+        return tot
+
+    best = min(range(n), key=misfit)
+    return cells[best:] + cells[:best]
 
 
 def mission_toml(n: int, client_base_port: int, time_limit_s: float, spacing_m: float) -> str:
@@ -114,9 +141,19 @@ def mission_toml(n: int, client_base_port: int, time_limit_s: float, spacing_m: 
         f"client_base_port = {client_base_port}",
         "",
     ]
-    for i, (north, east) in enumerate(spawn_grid(n)):
+    grid = spawn_grid(n)
+    for i, (north, east) in enumerate(grid):
         lines += ["[[vehicles]]", f'name = "uav{i + 1}"',
                   f"spawn_ned_m = [{north:.3f}, {east:.3f}, 0.0]"]
+    # Two spheres at flight height on the tracks of the vehicles at bearings 60 and 220 deg
+    # (1 m off them): met when the formation centre is 20 and 28 m north.
+    track_a, track_b = math.radians(60.0), math.radians(220.0)
+    obs_a = (20.0 + r * math.cos(track_a), r * math.sin(track_a) + 1.0)
+    obs_b = (28.0 + r * math.cos(track_b), r * math.sin(track_b) - 1.0)
+    for north, east in grid:
+        for on, oe in (obs_a, obs_b):
+            if math.hypot(north - on, east - oe) < 1.5 + 2.0:
+                raise ValueError(f"obstacle at ({on:.1f}, {oe:.1f}) too close to a spawn point")
     lines += [
         "",
         "[formation]",
@@ -146,14 +183,13 @@ def mission_toml(n: int, client_base_port: int, time_limit_s: float, spacing_m: 
         "max_formation_error_m = 1.0",
         "settle_s = 6.0",
         "",
-        # one obstacle north-east of the path, one south-west, both at flight height
         "[[world.obstacles]]",
         'kind = "sphere"',
-        f"center_ned_m = [18.0, {0.3 * r + 1.0:.3f}, {GOAL_DOWN_M}]",
+        f"center_ned_m = [{obs_a[0]:.3f}, {obs_a[1]:.3f}, {GOAL_DOWN_M}]",
         "radius_m = 1.5",
         "[[world.obstacles]]",
         'kind = "sphere"',
-        f"center_ned_m = [28.0, {-0.5 * r:.3f}, {GOAL_DOWN_M}]",
+        f"center_ned_m = [{obs_b[0]:.3f}, {obs_b[1]:.3f}, {GOAL_DOWN_M}]",
         "radius_m = 1.0",
         "",
         "[sim]",
@@ -235,11 +271,12 @@ class FlightRun:
     tick_max_ms: float
     plan_median_ms: float
     plan_p99_ms: float
-    tick_rate_hz: float  # mission ticks per second of wall time x speed (~ rate_hz if kept)
+    tick_rate_hz: float  # mission ticks per vehicle second of the mission phase (rate_hz if kept)
     success: bool
     reason: str
-    mission_time_s: float
+    mission_time_s: float  # vehicle time of the mission phase (to hold, or to the abort)
     wall_s: float
+    cpu_busy: float  # CPU time of the fleet process / wall time of Fleet.run (1.0 = saturated)
     min_separation_m: float
     min_obstacle_clearance_m: float
     lost: int
@@ -260,6 +297,9 @@ class NsbRun:
     median_ms: float
     p99_ms: float
     max_ms: float
+    paced_calls: int  # calls with --nsb-paced-gap-ms of sleep before each, as between ticks
+    paced_median_ms: float
+    paced_p99_ms: float
     mean_active_rows: float  # avoidance rows per vehicle per call (how busy task 1 was)
     cpu: int | None
 
@@ -301,8 +341,10 @@ def _start_sim(mission_path: Path, n: int, speed: float, args: argparse.Namespac
             os.sched_setaffinity(0, {sim_cpu})
 
     err = open(stderr_path, "w")
+    # its own session, as offboard fly does: a terminal Ctrl-C reaches only the fleet, which
+    # lands everyone and then stops the simulator
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True,
-                            preexec_fn=pin_sim)
+                            preexec_fn=pin_sim, start_new_session=True)
     err.close()
     assert proc.stdout is not None
     deadline = time.monotonic() + 120.0
@@ -387,6 +429,15 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
 
             fleet._spin = profiled_spin  # type: ignore[method-assign]
 
+        phases: list[tuple[str, float]] = []  # (phase, fleet vehicle time) at each change
+        set_phase = fleet._set_phase
+
+        def timed_set_phase(phase: str, detail: str = "") -> None:
+            phases.append((phase, fleet.vehicle_time_s()))
+            set_phase(phase, detail)
+
+        fleet._set_phase = timed_set_phase  # type: ignore[method-assign]
+
         def _on_signal(signum: int, frame: FrameType | None) -> None:
             fleet.request_stop()
 
@@ -397,8 +448,10 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
         try:
             sim = _start_sim(mpath, n, speed, args, args.sim_cpu, sim_err)
             w0 = time.perf_counter()
+            c0 = time.process_time()
             result = fleet.run()
             wall = time.perf_counter() - w0
+            busy = (time.process_time() - c0) / wall
         finally:
             signal.signal(signal.SIGINT, old_int)
             signal.signal(signal.SIGTERM, old_term)
@@ -418,20 +471,18 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
     plans = sorted(planner.plan_s)
     ticks_ms = [t * 1e3 for t in ticks]
     plans_ms = [t * 1e3 for t in plans]
-    mission_vs = len(ticks) / PLANNER_RATE_HZ
+    starts = [i for i, (ph, _) in enumerate(phases) if ph == "mission"]
+    mission_vs = (phases[starts[0] + 1][1] - phases[starts[0]][1]
+                  if starts and starts[0] + 1 < len(phases) else math.nan)
     return FlightRun(
         n=n, record=record, speed=speed, time_limit_s=limit, ticks=len(ticks),
         tick_median_ms=statistics.median(ticks_ms) if ticks_ms else math.nan,
         tick_p99_ms=_pct(ticks_ms, 0.99), tick_max_ms=max(ticks_ms, default=math.nan),
         plan_median_ms=statistics.median(plans_ms) if plans_ms else math.nan,
         plan_p99_ms=_pct(plans_ms, 0.99),
-        tick_rate_hz=(len(ticks) / result.mission_time_s
-                      if math.isfinite(result.mission_time_s) and result.mission_time_s > 0
-                      else math.nan),
-        success=result.success, reason=result.reason,
-        mission_time_s=(result.mission_time_s if math.isfinite(result.mission_time_s)
-                        else mission_vs),
-        wall_s=wall, min_separation_m=result.min_separation_m,
+        tick_rate_hz=len(ticks) / mission_vs if mission_vs > 0 else math.nan,
+        success=result.success, reason=result.reason, mission_time_s=mission_vs,
+        wall_s=wall, cpu_busy=busy, min_separation_m=result.min_separation_m,
         min_obstacle_clearance_m=result.min_obstacle_clearance_m,
         lost=len(result.lost_vehicles), left_armed=len(result.left_armed), log_mib=log_mib,
         sim_summary=summary.removeprefix("sitl-sim: "), sim_collisions=len(collision_lines),
@@ -473,13 +524,17 @@ def measure_nsb(n: int, args: argparse.Namespace) -> NsbRun:
     yaw = np.zeros(n)
 
     times: list[float] = []
+    paced: list[float] = []
     rows = 0
     samples = 0
     pos = spawn.copy()
     vel = np.zeros((n, 3))
     t = 0.0
-    total = args.nsb_calls + 10
+    back_to_back = args.nsb_calls + 10
+    total = back_to_back + args.nsb_paced_calls
     for k in range(total):
+        if k >= back_to_back:
+            time.sleep(args.nsb_paced_gap_ms / 1e3)
         if k % args.nsb_episode == 0:  # a new mission phase from the spawn grid
             pos = spawn + rng.normal(0.0, 0.05, spawn.shape)
             vel = np.zeros((n, 3))
@@ -490,11 +545,13 @@ def measure_nsb(n: int, args: argparse.Namespace) -> NsbRun:
         t0 = time.perf_counter()
         sp = planner.plan(t, fleet, world)
         el = time.perf_counter() - t0
-        if k >= 10:
+        if k >= back_to_back:
+            paced.append(el)
+        elif k >= 10:
             times.append(el)
             if k % 50 == 0:  # sample how many avoidance rows were active (untimed)
                 J, _ = avoidance_task(fleet.pos_ned_m, obstacles, lower_id_rule(active),
-                                      s.d_safe_obstacle_m, s.d_safe_vehicle_m, 5.0)
+                                      s.d_safe_obstacle_m, s.d_safe_vehicle_m, 1.0)
                 rows += int(np.count_nonzero(np.any(J != 0.0, axis=2)))
                 samples += 1
         # the vehicles follow the setpoint with a first-order lag (tau 0.3 s)
@@ -502,8 +559,12 @@ def measure_nsb(n: int, args: argparse.Namespace) -> NsbRun:
         pos = pos + vel * dt
         t += dt
     ms = sorted(x * 1e3 for x in times)
+    pms = sorted(x * 1e3 for x in paced)
     return NsbRun(n=n, calls=len(ms), median_ms=statistics.median(ms), p99_ms=_pct(ms, 0.99),
-                  max_ms=ms[-1], mean_active_rows=rows / max(1, samples) / n, cpu=args.cpu)
+                  max_ms=ms[-1], paced_calls=len(pms),
+                  paced_median_ms=statistics.median(pms) if pms else math.nan,
+                  paced_p99_ms=_pct(pms, 0.99),
+                  mean_active_rows=rows / max(1, samples) / n, cpu=args.cpu)
 
 
 # ---------------------------------------------------------------------------- parent
@@ -522,21 +583,43 @@ def _common_args(args: argparse.Namespace) -> list[str]:
            "--client-base-port", str(args.client_base_port),
            "--sim-base-port", str(args.sim_base_port), "--gcs-port", str(args.gcs_port),
            "--gcs-bind-port", str(args.gcs_bind_port), "--nsb-calls", str(args.nsb_calls),
-           "--nsb-episode", str(args.nsb_episode)]
-    if args.speed is not None:
-        out += ["--speed", str(args.speed)]
-    return out
+           "--nsb-episode", str(args.nsb_episode),
+           "--nsb-paced-calls", str(args.nsb_paced_calls),
+           "--nsb-paced-gap-ms", str(args.nsb_paced_gap_ms)]
+    return out  # --speed is given per case
 
 
 def _run_child(cmd: list[str], timeout_s: float) -> dict[str, Any]:
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    """Run one child and return its JSON line. On Ctrl-C (which the child gets too, from the
+    terminal) wait for it to land its fleet and stop its simulator instead of killing it."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except KeyboardInterrupt:
+        try:
+            out, _ = proc.communicate(timeout=120)
+        except (subprocess.TimeoutExpired, KeyboardInterrupt):
+            proc.terminate()  # the flight child stops its simulator on SIGTERM too
+            out, _ = proc.communicate(timeout=30)
+        res = [ln for ln in (out or "").splitlines() if ln.startswith("{")]
+        detail = ""
+        if res:
+            r = json.loads(res[-1])
+            if "reason" in r:
+                detail = (f"; the flight child ended with: {r['reason']}, "
+                          f"{r['left_armed']} vehicles left armed")
+        raise SystemExit(f"bench_offboard: interrupted{detail}") from None
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        out, err = proc.communicate(timeout=120)
+        raise SystemExit(f"bench_offboard: child timed out after {timeout_s:.0f} s: "
+                         f"{' '.join(cmd)}\n{err[-4000:]}") from None
     if proc.returncode != 0:
         raise SystemExit(f"bench_offboard: child failed ({proc.returncode}): {' '.join(cmd)}\n"
-                         f"{proc.stderr[-4000:]}")
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+                         f"{err[-4000:]}")
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
     if not lines:
-        raise SystemExit(f"bench_offboard: child printed no result\n{proc.stdout}\n"
-                         f"{proc.stderr[-4000:]}")
+        raise SystemExit(f"bench_offboard: child printed no result\n{out}\n{err[-4000:]}")
     return dict(json.loads(lines[-1]))
 
 
@@ -573,83 +656,124 @@ def _med(vals: list[float]) -> float:
     return statistics.median(vals) if vals else math.nan
 
 
-def render(flights: dict[tuple[int, bool], list[FlightRun]], nsb: dict[int, list[NsbRun]],
+Case = tuple[int, bool, float]  # (vehicles, recording, sim speed)
+
+
+def _case_order(case: Case) -> tuple[int, bool, float]:
+    n, rec, speed = case
+    return n, not rec, -speed
+
+
+def _fmt_ratio(a: float, b: float) -> str:
+    return f"{a / b:.1f}x" if math.isfinite(a) and math.isfinite(b) and b > 0 else "n/a"
+
+
+def render(flights: dict[Case, list[FlightRun]], nsb: dict[int, list[NsbRun]],
            args: argparse.Namespace) -> str:
+    """The markdown report: the tick table, the recording overhead, every flight, notes."""
     out: list[str] = []
     reps = max((len(v) for v in flights.values()), default=0)
     nreps = max((len(v) for v in nsb.values()), default=0)
-    out.append(f"### Offboard planner tick latency: telemetry in to setpoints out, medians of "
-               f"{reps} flight(s) and {nreps} NSB-only run(s) per size, one core")
+    out.append(f"### Offboard planner tick latency, telemetry in to setpoints out: medians of "
+               f"{reps} flight(s) and {nreps} NSB-only run(s) per case, one core")
     out.append("")
     out.append("| vehicles | sim speed | recording | mission ticks | tick median ms "
-               "| tick p99 ms | tick max ms | plan() in flight median ms "
-               "| NSB alone median ms | NSB alone p99 ms | tick / NSB median | target "
-               "| result |")
-    out.append("|---:|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|")
-    for (n, rec), runs in sorted(flights.items(), key=lambda kv: (kv[0][0], not kv[0][1])):
+               "| tick p99 ms | tick max ms | plan() in flight, median ms "
+               "| NSB alone median ms | NSB alone p99 ms | NSB alone, paced, median ms "
+               "| tick / NSB alone (median) "
+               "| fleet CPU busy | target | result |")
+    out.append("|---:|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|")
+    for case in sorted(flights, key=_case_order):
+        n, rec, speed = case
+        runs = flights[case]
         med = _med([r.tick_median_ms for r in runs])
         p99 = _med([r.tick_p99_ms for r in runs])
         nb = nsb.get(n, [])
         nmed = _med([r.median_ms for r in nb])
         np99 = _med([r.p99_ms for r in nb])
-        is_target = n == TARGET_N and rec
-        verdict = ("PASS" if p99 < TARGET_P99_MS else "FAIL") if is_target else ""
+        target = n == TARGET_N and rec
+        official = target and speed == speed_for(n, args)
+        verdict = ""
+        if target:
+            verdict = "PASS" if p99 < TARGET_P99_MS else "FAIL"
+            if not official:
+                verdict = f"({verdict})"
         out.append(
-            f"| {n} | {runs[0].speed:g}x | {'on' if rec else 'off'} "
+            f"| {n} | {speed:g}x | {'on' if rec else 'off'} "
             f"| {sum(r.ticks for r in runs) // len(runs)} | {_fmt(med)} | {_fmt(p99)} "
             f"| {_fmt(_med([r.tick_max_ms for r in runs]))} "
             f"| {_fmt(_med([r.plan_median_ms for r in runs]))} "
-            f"| {_fmt(nmed)} | {_fmt(np99)} "
-            f"| {_fmt(med / nmed, 1) + 'x' if math.isfinite(med / nmed) else 'n/a'} "
-            f"| {f'p99 < {TARGET_P99_MS:g} ms' if is_target else ''} | {verdict} |")
+            f"| {_fmt(nmed, 3)} | {_fmt(np99, 3)} "
+            f"| {_fmt(_med([r.paced_median_ms for r in nb]), 3)} | {_fmt_ratio(med, nmed)} "
+            f"| {_fmt(100 * _med([r.cpu_busy for r in runs]), 0)} % "
+            f"| {f'p99 < {TARGET_P99_MS:g} ms' if target else ''} | {verdict} |")
     rec_n = args.record_size
-    on, off = flights.get((rec_n, True)), flights.get((rec_n, False))
+    on = flights.get((rec_n, True, speed_for(rec_n, args)))
+    off = flights.get((rec_n, False, speed_for(rec_n, args)))
     if on and off:
         out.append("")
-        out.append(f"Recording overhead at {rec_n} vehicles (same flight, recorder=None and no "
-                   f"link tap vs FlightRecorder to a temporary MCAP):")
+        out.append(f"Recording overhead at {rec_n} vehicles, {speed_for(rec_n, args):g}x (the same "
+                   f"flight with FlightRecorder to a temporary MCAP and tap=recorder.frame, vs "
+                   f"recorder=None and no tap):")
         out.append("")
-        out.append("| recording | tick median ms | tick p99 ms | mission ticks | log MiB |")
-        out.append("|---|---:|---:|---:|---:|")
+        out.append("| recording | tick median ms | tick p99 ms | mission ticks | tick rate Hz "
+                   "| fleet CPU busy | log MiB |")
+        out.append("|---|---:|---:|---:|---:|---:|---:|")
         vals = {}
         for label, runs in (("on", on), ("off", off)):
             vals[label] = (_med([r.tick_median_ms for r in runs]),
-                           _med([r.tick_p99_ms for r in runs]))
+                           _med([r.tick_p99_ms for r in runs]),
+                           _med([r.cpu_busy for r in runs]))
             out.append(f"| {label} | {_fmt(vals[label][0])} | {_fmt(vals[label][1])} "
                        f"| {sum(r.ticks for r in runs) // len(runs)} "
+                       f"| {_fmt(_med([r.tick_rate_hz for r in runs]), 1)} "
+                       f"| {_fmt(100 * vals[label][2], 0)} % "
                        f"| {_fmt(_med([r.log_mib for r in runs]), 1) if label == 'on' else '-'} |")
-        out.append(f"| ratio on/off | {_fmt(vals['on'][0] / vals['off'][0])}x "
-                   f"| {_fmt(vals['on'][1] / vals['off'][1])}x | | |")
+        out.append(f"| ratio on/off | {_fmt_ratio(vals['on'][0], vals['off'][0])} "
+                   f"| {_fmt_ratio(vals['on'][1], vals['off'][1])} | | "
+                   f"| {_fmt_ratio(vals['on'][2], vals['off'][2])} | |")
     out.append("")
     out.append("Flights (every run):")
     out.append("")
-    out.append("| vehicles | recording | outcome | mission s (vehicle) | wall s | tick rate Hz "
-               "| min separation m | min obstacle clearance m | sim collisions | simulator |")
-    out.append("|---:|:---:|---|---:|---:|---:|---:|---:|---:|---|")
-    for (n, rec), runs in sorted(flights.items(), key=lambda kv: (kv[0][0], not kv[0][1])):
-        for r in runs:
+    out.append("| vehicles | speed | recording | outcome | mission phase s (vehicle) "
+               "| tick rate Hz | wall s | min separation m | min obstacle clearance m "
+               "| sim collisions | simulator |")
+    out.append("|---:|---:|:---:|---|---:|---:|---:|---:|---:|---|---|")
+    for case in sorted(flights, key=_case_order):
+        n, rec, speed = case
+        for r in flights[case]:
             outcome = "success" if r.success else f"FAILED: {r.reason}"
             if r.left_armed:
                 outcome += f"; {r.left_armed} LEFT ARMED"
             if r.lost:
                 outcome += f"; {r.lost} links lost"
-            out.append(f"| {n} | {'on' if rec else 'off'} | {outcome} | {_fmt(r.mission_time_s, 1)} "
-                       f"| {r.wall_s:.0f} | {_fmt(r.tick_rate_hz, 1)} "
-                       f"| {_fmt(r.min_separation_m)} | {_fmt(r.min_obstacle_clearance_m)} "
-                       f"| {r.sim_collisions} | {r.sim_summary} |")
+            coll = str(r.sim_collisions)
+            if r.sim_collision_lines:
+                coll += " (" + "; ".join(r.sim_collision_lines[:3]) + (
+                    "; ..." if r.sim_collisions > 3 else "") + ")"
+            out.append(f"| {n} | {speed:g}x | {'on' if rec else 'off'} | {outcome} "
+                       f"| {_fmt(r.mission_time_s, 1)} | {_fmt(r.tick_rate_hz, 1)} "
+                       f"| {r.wall_s:.0f} | {_fmt(r.min_separation_m)} "
+                       f"| {_fmt(r.min_obstacle_clearance_m)} | {coll} | {r.sim_summary} |")
     out.append("")
-    some = next(iter(flights.values()))[0] if flights else None
     out.append(
-        f"Mission: vehicles on a {SPAWN_SPACING_M:g} m grid, polygon formation with "
+        f"Mission: vehicles on the border of a square grid {SPAWN_SPACING_M:g} m apart, "
+        f"polygon formation with "
         f"{args.spacing:g} m between neighbours (d_safe_vehicle {D_SAFE_VEHICLE_M:g} m), goal "
-        f"{GOAL_NORTH_M:g} m north, two spheres near the path, v_max {V_MAX_M_S:g} m/s, NSB at "
-        f"{PLANNER_RATE_HZ:g} Hz of vehicle time; sim speed 2x below {LARGE_N} vehicles, 1x from "
-        f"{LARGE_N} (mission time limit {args.time_limit_large:g} s there, so the mission phase "
-        f"ends by timeout and the fleet lands everyone: FAILED 'timed out ... waiting for the "
-        f"goal' is expected for those). Tick = FlightResult.tick_compute_s (poll start to last "
-        f"setpoint sent); p99 is nearest-rank as `offboard fly` prints it. NSB alone: "
+        f"{GOAL_NORTH_M:g} m north at {-GOAL_DOWN_M:g} m, two spheres near the path, v_max "
+        f"{V_MAX_M_S:g} m/s, NSB at rate_hz {PLANNER_RATE_HZ:g} of vehicle time. Sim speed 2x "
+        f"below {LARGE_N} vehicles, 1x from {LARGE_N}, where the mission time limit is "
+        f"{args.time_limit_large:g} s: the mission phase ends by timeout and the fleet lands "
+        f"everyone, so 'FAILED: timed out ... waiting for the goal' is expected there. "
+        f"Tick = FlightResult.tick_compute_s (start of the poll that received the telemetry to "
+        f"the last setpoint sent), mission phase only; p99 is nearest-rank, as `offboard fly` "
+        f"prints it. plan() in flight = NsbPlanner.plan inside those ticks. NSB alone: "
         f"{args.nsb_calls} calls of NsbPlanner.plan on kinematic flight-like states, reset "
-        f"every {args.nsb_episode} ticks.")
+        f"every {args.nsb_episode} ticks; 'paced': {args.nsb_paced_calls} more, each after a "
+        f"{args.nsb_paced_gap_ms:g} ms sleep as between ticks in flight (an idle core runs the "
+        f"same call several times slower). Fleet CPU busy = CPU time / wall time of Fleet.run. "
+        f"A row in parentheses is a cross-check at another sim speed, not the target case.")
+    some = next(iter(flights.values()))[0] if flights else None
     if some is not None:
         out.append(f"Fleet child on CPU {some.cpu}, simulator on CPU {some.sim_cpu}.")
     out.append(machine_line())
@@ -664,7 +788,7 @@ def run_all(args: argparse.Namespace) -> int:
     pin = (["--cpu", str(cpu)] if cpu is not None else []) + (
         ["--sim-cpu", str(sim_cpu)] if sim_cpu is not None else [])
     common = _common_args(args)
-    flights: dict[tuple[int, bool], list[FlightRun]] = {}
+    flights: dict[Case, list[FlightRun]] = {}
     nsb: dict[int, list[NsbRun]] = {n: [] for n in sizes}
     t_start = time.monotonic()
 
@@ -679,18 +803,24 @@ def run_all(args: argparse.Namespace) -> int:
             log(f"NSB alone n={n:<4d} run {rep + 1}/{args.nsb_repeats}: median "
                 f"{r.median_ms:.3f} ms, p99 {r.p99_ms:.3f} ms, {r.mean_active_rows:.2f} "
                 f"avoidance rows/vehicle")
-    cases = [(n, True) for n in sizes]
-    if args.record_size in sizes and not args.no_record_compare:
-        cases.insert(cases.index((args.record_size, True)) + 1, (args.record_size, False))
+    cases: list[Case] = [(n, True, speed_for(n, args)) for n in sizes]
+    rn = args.record_size
+    if rn in sizes and not args.no_record_compare:
+        cases.insert(cases.index((rn, True, speed_for(rn, args))) + 1,
+                     (rn, False, speed_for(rn, args)))
+    if rn in sizes and args.realtime_row and speed_for(rn, args) != 1.0:
+        cases.append((rn, True, 1.0))
     for rep in range(args.repeats):  # interleave cases so slow phases of the box spread out
-        for n, rec in cases:
-            cmd = [*me, "--flight", str(n), *common, *pin, *([] if rec else ["--no-record"])]
+        for n, rec, speed in cases:
+            cmd = [*me, "--flight", str(n), *common, *pin, "--speed", f"{speed:g}",
+                   *([] if rec else ["--no-record"])]
             r = FlightRun(**_run_child(cmd, 1800))
-            flights.setdefault((n, rec), []).append(r)
-            log(f"flight n={n:<4d} rec={'on ' if rec else 'off'} run {rep + 1}/{args.repeats}: "
-                f"{r.ticks} ticks, median {r.tick_median_ms:.2f} ms, p99 {r.tick_p99_ms:.2f} "
-                f"ms (plan {r.plan_median_ms:.2f} ms), "
-                f"{'success' if r.success else 'failed: ' + r.reason}, wall {r.wall_s:.0f} s")
+            flights.setdefault((n, rec, speed), []).append(r)
+            log(f"flight n={n:<4d} {speed:g}x rec={'on ' if rec else 'off'} run "
+                f"{rep + 1}/{args.repeats}: {r.ticks} ticks, median {r.tick_median_ms:.2f} ms, "
+                f"p99 {r.tick_p99_ms:.2f} ms (plan {r.plan_median_ms:.2f} ms), CPU busy "
+                f"{100 * r.cpu_busy:.0f} %, {'success' if r.success else 'failed: ' + r.reason}"
+                f", wall {r.wall_s:.0f} s")
     if args.json is not None:
         args.json.write_text(
             "".join(json.dumps({"kind": "flight", **asdict(r)}) + "\n"
@@ -729,12 +859,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="NSB-only runs per size (default 3)")
     p.add_argument("--nsb-calls", type=int, default=2000, metavar="K",
                    help="timed NsbPlanner.plan calls per NSB-only run (default 2000)")
+    p.add_argument("--nsb-paced-calls", type=int, default=150, metavar="K",
+                   help="NSB-only: then K more calls, each after a sleep (default 150)")
+    p.add_argument("--nsb-paced-gap-ms", type=float, default=25.0, metavar="MS",
+                   help="NSB-only: the sleep before each paced call, the wall time between "
+                        "ticks at 2x (default 25)")
     p.add_argument("--nsb-episode", type=int, default=500, metavar="K",
                    help="NSB-only: restart from the spawn grid every K ticks (default 500)")
     p.add_argument("--record-size", type=int, default=TARGET_N, metavar="N",
                    help=f"size flown again without recording (default {TARGET_N})")
     p.add_argument("--no-record-compare", action="store_true",
                    help="skip the flight without recording")
+    p.add_argument("--realtime-row", action=argparse.BooleanOptionalAction, default=True,
+                   help="also fly the --record-size case at 1x, as in a real flight, where "
+                        "the link carries half the telemetry per wall second (default on)")
     p.add_argument("--speed", type=_positive, default=None, metavar="S",
                    help=f"simulation speed for every size (default 2 below {LARGE_N} vehicles, "
                         f"1 from {LARGE_N})")
@@ -770,6 +908,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats < 1 or args.nsb_repeats < 1 or args.nsb_calls < 1 or args.nsb_episode < 1:
         raise SystemExit("bench_offboard: --repeats, --nsb-repeats, --nsb-calls and "
                          "--nsb-episode must be >= 1")
+    if args.nsb_paced_calls < 0 or args.nsb_paced_gap_ms < 0:
+        raise SystemExit("bench_offboard: --nsb-paced-calls and --nsb-paced-gap-ms must be >= 0")
     if args.spacing <= D_SAFE_VEHICLE_M:
         raise SystemExit(f"bench_offboard: --spacing must exceed d_safe_vehicle_m = "
                          f"{D_SAFE_VEHICLE_M:g}")
