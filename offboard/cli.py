@@ -40,11 +40,38 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def sitl_ports(mission: Mission) -> tuple[int, int, int]:
+    """(vehicle bind base, GCS port, GCS bind port) for the bundled simulator.
+
+    Up to 10 vehicles this is PX4 SITL's layout about ``client_base_port`` (14580+i,
+    14550, 18570). Larger fleets would overlap it, so the simulator's ports move past
+    the links' range.
+    """
+    c, n = mission.client_base_port, len(mission.vehicles)
+    if n <= 10:
+        return c + 40, c + 10, c + 4030
+    return c + n + 100, c + n + 50, c + 2 * n + 200
+
+
+def _sitl_problem(mission: Mission) -> str | None:
+    """Why ``--sitl`` cannot fly this mission (its connections must be the defaults)."""
+    c = mission.client_base_port
+    for v in mission.vehicles:
+        want = f"udpin:127.0.0.1:{c + v.index}"
+        if v.connection != want:
+            return (f"{mission.source}: vehicles[{v.index}].connection: with --sitl it must be "
+                    f"{want!r} (the simulator sends vehicle i to client_base_port + i)")
+    if max(sitl_ports(mission)) + len(mission.vehicles) > 65535:
+        return f"{mission.source}: mission.client_base_port: too high for {len(mission.vehicles)} vehicles"
+    return None
+
+
 def _start_sitl(mission: Mission, speed: float, truth_log: Path) -> subprocess.Popen[str]:
     base = mission.client_base_port
+    bind, gcs, gcs_bind = sitl_ports(mission)
     cmd = [sys.executable, "-m", "sitl_sim", "--mission", mission.source, "--speed", str(speed),
-           "--client-base-port", str(base), "--base-port", str(base + 40),
-           "--gcs-port", str(base + 10), "--gcs-bind-port", str(base + 4030),
+           "--client-base-port", str(base), "--base-port", str(bind),
+           "--gcs-port", str(gcs), "--gcs-bind-port", str(gcs_bind),
            "--truth-log", str(truth_log)]
     # its own session: a Ctrl-C in the terminal reaches only this service, which then
     # lands the fleet before it stops the simulator
@@ -85,6 +112,9 @@ def fly(args: argparse.Namespace) -> int:
         return 2
     if not (math.isfinite(args.speed) and args.speed > 0):
         print(f"offboard: error: --speed: must be > 0, got {args.speed}", file=sys.stderr)
+        return 2
+    if args.sitl and (problem := _sitl_problem(mission)) is not None:
+        print(f"offboard: error: {problem}", file=sys.stderr)
         return 2
 
     from offboard.fleet import Fleet

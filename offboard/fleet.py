@@ -124,7 +124,7 @@ class Fleet:
         self._last_hb_sent = -math.inf
         self._streaming = False
         self._stream_mode = "zero"  # "zero" | "plan"
-        self._last_tick_t = -math.inf
+        self._next_tick_t = -math.inf
         self._mission_t0 = math.nan
         self._in_goal_since: float | None = None
         self._last_setpoints: Setpoints | None = None
@@ -185,8 +185,11 @@ class Fleet:
                     link.send_heartbeat()
         self._check_links(now)
         t = self.vehicle_time_s()
-        if self._streaming and t - self._last_tick_t >= 1.0 / self.mission.planner.rate_hz:
-            self._last_tick_t = t
+        if self._streaming and t >= self._next_tick_t - 1e-4:
+            # a fixed schedule in vehicle time: telemetry stamps are whole milliseconds, so
+            # "t - last >= period" would reject exact steps by rounding and drift late
+            period = 1.0 / self.mission.planner.rate_hz
+            self._next_tick_t = max(self._next_tick_t + period, t + 0.5 * period)
             self._tick(t)
         if self._stop:
             raise StopRequested("stop requested (Ctrl-C)")
@@ -369,8 +372,10 @@ class Fleet:
             except OSError as exc:
                 raise FleetError(str(exc)) from exc
             self._sequence()
-            self.result.success = True
-            self.result.reason = "mission complete: every vehicle reached the goal and landed"
+            breach = self._safety_breach()
+            self.result.success = breach is None
+            self.result.reason = (breach if breach is not None else
+                                  "mission complete: every vehicle reached the goal and landed")
         except (FleetError, CommandError, LinkLost, StopRequested) as exc:
             self.result.success = False
             self.result.reason = str(exc)
@@ -442,6 +447,18 @@ class Fleet:
         self._wait("every vehicle landed and disarmed",
                    lambda: all(not lk.telemetry.armed for lk in self.links), 60.0 + 3.0 * alt)
         self._set_phase("done")
+
+    def _safety_breach(self) -> str | None:
+        """The mission's hard bounds, judged on the estimated states of the mission phase."""
+        r, s = self.result, self.mission.safety
+        if r.min_separation_m < s.min_separation_m:
+            return (f"safety bound violated: min separation {r.min_separation_m:.2f} m "
+                    f"< min_separation_m {s.min_separation_m} m")
+        if r.min_obstacle_clearance_m < s.min_obstacle_clearance_m:
+            return (f"safety bound violated: min obstacle clearance "
+                    f"{r.min_obstacle_clearance_m:.2f} m < min_obstacle_clearance_m "
+                    f"{s.min_obstacle_clearance_m} m")
+        return None
 
     def _safe_stop(self) -> None:
         """Hold then land every airborne vehicle; disarm armed ones on the ground."""

@@ -176,9 +176,9 @@ class MavlinkLink:
                 break
             except OSError:
                 break
-            if self._remote is None or self.connection.startswith("udpin"):
+            # a listening link answers whoever speaks for its vehicle, and nobody else
+            if self._handle(data, now_wall_s) and self.connection.startswith("udpin"):
                 self._remote = addr
-            self._handle(data, now_wall_s)
         for pc in self._pending:
             if pc.done:
                 continue
@@ -190,13 +190,15 @@ class MavlinkLink:
                     self._transmit(pc)
         self._pending = [pc for pc in self._pending if not pc.done]
 
-    def _handle(self, data: bytes, now: float) -> None:
+    def _handle(self, data: bytes, now: float) -> bool:
+        """Parse one datagram; True if it held a message from this link's vehicle."""
         try:
             msgs, leftover = parse_datagram(self._parser, data)
         except Exception:  # pymavlink raises on some malformed input despite robust mode
             self.bad_frames += 1
-            return
+            return False
         t_ns = time.time_ns()
+        ours = False
         if leftover:  # a truncated frame at the end of the datagram
             self.bad_frames += 1
             if self._tap is not None:
@@ -211,10 +213,12 @@ class MavlinkLink:
                 self._tap(self.name, "rx", bytes(msg.get_msgbuf()), t_ns)
             if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != 1:
                 continue
+            ours = True
             try:
                 self._update(msg, now)
             except (ValueError, TypeError, OverflowError):
                 self.bad_frames += 1
+        return ours
 
     def _update(self, msg: mavlink.MAVLink_message, now: float) -> None:
         tel = self.telemetry

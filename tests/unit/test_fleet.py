@@ -160,3 +160,32 @@ def test_sequencing_runs_on_vehicle_time_at_any_speed() -> None:
     assert r1.success and r10.success
     assert r10.mission_time_s == pytest.approx(r1.mission_time_s, rel=0.05)
     assert (c10.now() - t10) < 0.2 * (c1.now() - t1)
+
+
+class ConvergingPlanner(SlotPlanner):
+    """A bad planner: everyone to the goal point itself, ignoring the formation."""
+
+    def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
+        v = np.clip(world.goal.final_ned_m - fleet.pos_ned_m, -2.0, 2.0)
+        return Setpoints(v, np.full(fleet.n, np.nan))
+
+
+def test_a_flight_that_breaks_a_safety_bound_is_a_failure_even_if_it_lands() -> None:
+    m = mission()
+    clock = FakeClock()
+    links = [FakeLink(v.name, v.sysid, v.spawn_ned_m, clock.now) for v in m.vehicles]
+    fleet = Fleet(m, links, ConvergingPlanner(), clock=clock.now, sleep=clock.sleep)
+    # the goal is never "reached" (the slots are not), so the time limit ends it; either
+    # way the separation bound must be what the result reports
+    result = fleet.run()
+    assert not result.success
+    assert result.min_separation_m < m.safety.min_separation_m
+    assert_all_safe(links)
+
+
+def test_setpoints_stream_at_the_planner_rate_in_vehicle_time() -> None:
+    fleet, links, _ = make_fleet(speed=1.0)
+    result = fleet.run()
+    assert result.success
+    ticks = len(result.tick_compute_s)
+    assert ticks / result.mission_time_s == pytest.approx(fleet.mission.planner.rate_hz, rel=0.05)
