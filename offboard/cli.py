@@ -118,24 +118,15 @@ def fly(args: argparse.Namespace) -> int:
         return 2
 
     from offboard.fleet import Fleet
-    from offboard.link.flavours import flavour
-    from offboard.link.mavlink_link import MavlinkLink
     from offboard.planning import make_planner
-    from offboard.recording.writer import FlightRecorder
+    from offboard.service import build_links, open_recorder, tune_for_latency
 
     log_path = args.log or Path(mission.log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     truth_path = log_path.with_name(log_path.stem + ".truth.mcap")
-    recorder = FlightRecorder(log_path, mission_text=mission.text, software_version=__version__,
-                              mission_name=mission.name)
-    recorder.open()
-    origin = (mission.scenario.origin.lat_deg, mission.scenario.origin.lon_deg,
-              mission.scenario.origin.alt_m)
-    links = []
-    for v in mission.vehicles:
-        recorder.add_vehicle(v.name, v.sysid, 1, v.connection)
-        links.append(MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot), origin,
-                                 tap=recorder.frame))
+    recorder = open_recorder(mission, log_path)
+    links = build_links(mission, recorder)
+    tune_for_latency()
     planner = make_planner(mission)
     live = None
     on_update = None
@@ -169,7 +160,10 @@ def fly(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, old_term)
         if sim is not None:
             _stop_sitl(sim)
-        recorder.close()
+        try:
+            recorder.close()
+        except RuntimeError as exc:
+            print(f"offboard: error: {exc}; the flight log may be incomplete", file=sys.stderr)
 
     ticks = sorted(result.tick_compute_s)
     p99 = ticks[min(len(ticks) - 1, int(0.99 * len(ticks)))] * 1e3 if ticks else math.nan

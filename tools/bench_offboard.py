@@ -376,13 +376,10 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
     _pin(args.cpu)
     check_ports(args, n)
     check_ports_free(args, n)
-    from offboard import __version__
     from offboard.fleet import Fleet
-    from offboard.link.flavours import flavour
-    from offboard.link.mavlink_link import MavlinkLink
     from offboard.mission import load_mission
     from offboard.planning import make_planner
-    from offboard.recording.writer import FlightRecorder
+    from offboard.service import build_links, open_recorder, tune_for_latency
 
     speed = speed_for(n, args)
     limit = time_limit_for(n, args)
@@ -395,19 +392,9 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
 
         # as offboard.cli.fly does it
         log_path = tmpd / f"bench_{n}.mcap"
-        recorder = None
-        if record:
-            recorder = FlightRecorder(log_path, mission_text=mission.text,
-                                      software_version=__version__, mission_name=mission.name)
-            recorder.open()
-        origin = (mission.scenario.origin.lat_deg, mission.scenario.origin.lon_deg,
-                  mission.scenario.origin.alt_m)
-        links = []
-        for v in mission.vehicles:
-            if recorder is not None:
-                recorder.add_vehicle(v.name, v.sysid, 1, v.connection)
-            links.append(MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot), origin,
-                                     tap=recorder.frame if recorder is not None else None))
+        recorder = open_recorder(mission, log_path) if record else None
+        links = build_links(mission, recorder)
+        tune_for_latency()
         planner = _TimedPlanner(make_planner(mission))
         fleet = Fleet(mission, links, planner, recorder=recorder, speed=speed)
 

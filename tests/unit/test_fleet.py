@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import math
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from offboard.fleet import Fleet
-from offboard.link.base import Mode
 from offboard.link.fake import FakeClock, FakeFaults, FakeLink
 from offboard.mission import Mission, parse_mission
 from offboard.planning.base import FleetState, Setpoints, World

@@ -519,3 +519,32 @@ def test_frames_from_several_threads_are_all_recorded_in_order_per_channel(
         msgs = decode_frames(flight.frames[(name, "rx")])
         assert [m.tc1 for m in msgs] == list(range(per_thread))
         assert {m.get_srcSystem() for m in msgs} == {i + 1}
+
+
+def test_background_recorder_process_writes_the_same_log(tmp_path: Path) -> None:
+    """The recorder process gets every call, in order, and finishes the file on close."""
+    from offboard.recording.background import BackgroundRecorder
+    from offboard.recording.reader import decode_frames, read_flight
+
+    path = tmp_path / "bg.mcap"
+    rec = BackgroundRecorder(path, mission_text="[mission]\nname = 'bg'\n",
+                             software_version="9.9", mission_name="bg")
+    rec.open()
+    rec.add_vehicle("uav1", 1, 1, "udpin:127.0.0.1:14540")
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    sent = []
+    for i in range(2000):  # several batches
+        msg = mavlink2.MAVLink_attitude_message(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+        frame = bytes(msg.pack(mav))
+        mav.seq = (mav.seq + 1) % 256
+        sent.append(frame)
+        rec.frame("uav1", "rx", frame, 1_000_000 + i)
+    rec.phase(5_000_000, "mission")
+    rec.close()
+    flight = read_flight(path)
+    got = flight.frames[("uav1", "rx")]
+    assert [d for _, d in got] == sent
+    assert [t for t, _ in got] == [1_000_000 + i for i in range(2000)]
+    assert [m.time_boot_ms for m in decode_frames(got)] == list(range(2000))
+    assert [p.phase for p in flight.phases] == ["mission"]
+    assert flight.mission_text.startswith("[mission]") and flight.complete

@@ -1,0 +1,121 @@
+"""A flight recorder that writes in a separate process.
+
+The fleet's loop only appends raw frames to a list and, a few times a second, hands
+the batch to the recorder process through a pipe. Decoding the JSON views, building
+chunks, zstd compression and the disk all happen there, on the other core and
+outside this process's GIL, so none of it sits on the path from telemetry in to
+setpoints out. Order is kept. If this process dies, the recorder process sees the
+pipe close and finishes the file, so nothing already handed over is lost.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import time
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from offboard.recording.writer import FlightRecorder
+
+__all__ = ["BackgroundRecorder"]
+
+_BATCH_FRAMES = 512
+_BATCH_PERIOD_S = 0.1
+
+
+def _serve(conn: Connection, path: str, mission_text: str, version: str, name: str) -> None:
+    # Ctrl-C in a terminal signals the whole process group; the service decides when
+    # recording ends (it lands the fleet first), so this process ignores it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(os, "sched_setaffinity"):  # free to run on any core, whatever the parent's pinning
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    rec = FlightRecorder(path, mission_text=mission_text, software_version=version,
+                         mission_name=name)
+    rec.open()
+    try:
+        while True:
+            try:
+                batch = conn.recv()
+            except (EOFError, OSError):
+                return  # the service is gone: finish the file with what arrived
+            for method, args in batch:
+                if method == "close":
+                    return
+                getattr(rec, method)(*args)
+    finally:
+        rec.close()
+        conn.close()
+
+
+class BackgroundRecorder:
+    """The :class:`FlightRecorder` API, served by a recorder process."""
+
+    def __init__(self, path: str | Path, mission_text: str, software_version: str,
+                 mission_name: str = "") -> None:
+        self.path = Path(path)
+        self._args = (str(self.path), mission_text, software_version, mission_name)
+        self._conn: Connection | None = None
+        self._proc: mp.process.BaseProcess | None = None
+        self._batch: list[tuple[str, tuple[Any, ...]]] = []
+        self._last_send = 0.0
+
+    def open(self) -> None:
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, *self._args),
+                                 name="offboard-recorder", daemon=True)
+        self._proc.start()
+        child.close()
+        self._conn = parent
+        self._last_send = time.monotonic()
+
+    def _send(self) -> None:
+        if self._conn is not None and self._batch:
+            batch, self._batch = self._batch, []
+            self._conn.send(batch)
+        self._last_send = time.monotonic()
+
+    def _put(self, method: str, *args: Any) -> None:
+        if self._conn is None:
+            raise RuntimeError("recorder is not open")
+        self._batch.append((method, args))
+        if len(self._batch) >= _BATCH_FRAMES or time.monotonic() - self._last_send > _BATCH_PERIOD_S:
+            self._send()
+
+    def close(self) -> None:
+        """Hand over what is left, let the recorder process finish the file, and wait."""
+        if self._conn is None:
+            return
+        self._batch.append(("close", ()))
+        self._send()
+        assert self._proc is not None
+        self._proc.join(timeout=60)
+        self._conn.close()
+        self._conn = None
+        if self._proc.exitcode != 0:
+            raise RuntimeError(f"flight recorder process failed (exit code {self._proc.exitcode})")
+
+    def add_vehicle(self, name: str, sysid: int, compid: int, remote: str) -> None:
+        self._put("add_vehicle", name, sysid, compid, remote)
+
+    def frame(self, name: str, direction: str, data: bytes, t_ns: int) -> None:
+        self._put("frame", name, direction, data, t_ns)
+
+    def setpoints(self, *args: Any) -> None:
+        self._put("setpoints", *args)
+
+    def phase(self, t_ns: int, phase: str, detail: str = "") -> None:
+        self._put("phase", t_ns, phase, detail)
+        self._send()  # phases are rare and worth having on disk promptly
+
+    def tick(self, t_ns: int, compute_s: float, planner: str) -> None:
+        self._put("tick", t_ns, compute_s, planner)
+
+    def json(self, topic: str, t_ns: int, payload: Any) -> None:
+        self._put("json", topic, t_ns, payload)
+
+    def scene(self, *args: Any) -> None:
+        self._put("scene", *args)

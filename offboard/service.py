@@ -1,0 +1,43 @@
+"""Wiring of the planner service: links, recorder and latency tuning, for the CLI and tools."""
+
+from __future__ import annotations
+
+import gc
+from pathlib import Path
+
+from offboard import __version__
+from offboard.link.flavours import flavour
+from offboard.link.mavlink_link import MavlinkLink
+from offboard.mission import Mission
+from offboard.recording.background import BackgroundRecorder
+
+__all__ = ["open_recorder", "build_links", "tune_for_latency"]
+
+
+def open_recorder(mission: Mission, log_path: Path) -> BackgroundRecorder:
+    """An open flight recorder (a separate process) with every vehicle registered."""
+    rec = BackgroundRecorder(log_path, mission_text=mission.text,
+                             software_version=__version__, mission_name=mission.name)
+    rec.open()
+    for v in mission.vehicles:
+        rec.add_vehicle(v.name, v.sysid, 1, v.connection)
+    return rec
+
+
+def build_links(mission: Mission, recorder: BackgroundRecorder | None) -> list[MavlinkLink]:
+    """One MAVLink link per vehicle, in mission order, recording every frame if asked."""
+    o = mission.scenario.origin
+    tap = recorder.frame if recorder is not None else None
+    return [MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot),
+                        (o.lat_deg, o.lon_deg, o.alt_m), tap=tap)
+            for v in mission.vehicles]
+
+
+def tune_for_latency() -> None:
+    """Process settings for the tick loop's latency.
+
+    Full garbage collections, which take tens of ms once a flight has allocated a
+    lot, are made rare; what exists at start-up is moved out of the collector's way.
+    """
+    gc.freeze()
+    gc.set_threshold(20_000, 50, 100)
