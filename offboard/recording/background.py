@@ -22,8 +22,8 @@ from offboard.recording.writer import FlightRecorder
 
 __all__ = ["BackgroundRecorder"]
 
-_BATCH_FRAMES = 512
-_BATCH_PERIOD_S = 0.1
+_BATCH_FRAMES = 4096  # a backstop; batches normally go out once per planner tick
+_BATCH_PERIOD_S = 0.25  # ... or at this period when no ticks run (connect, takeoff, land)
 
 
 def _serve(conn: Connection, path: str, mission_text: str, version: str, name: str) -> None:
@@ -105,7 +105,9 @@ class BackgroundRecorder:
         self._put("frame", name, direction, data, t_ns)
 
     def setpoints(self, *args: Any) -> None:
+        """Setpoints of a tick, sent after the tick's latency was measured: hand over the batch."""
         self._put("setpoints", *args)
+        self._send()
 
     def phase(self, t_ns: int, phase: str, detail: str = "") -> None:
         self._put("phase", t_ns, phase, detail)
