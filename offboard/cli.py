@@ -88,18 +88,6 @@ def _start_sitl(mission: Mission, speed: float, truth_log: Path) -> subprocess.P
     return proc
 
 
-def _stop_sitl(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-    if proc.stdout is not None:
-        proc.stdout.close()
-
-
 def _fmt(x: float, unit: str = " m") -> str:
     return "n/a" if not math.isfinite(x) else f"{x:.2f}{unit}"
 
@@ -119,7 +107,7 @@ def fly(args: argparse.Namespace) -> int:
 
     from offboard.fleet import Fleet
     from offboard.planning import make_planner
-    from offboard.service import build_links, open_recorder, tune_for_latency
+    from offboard.service import build_links, open_recorder, stop_sitl, tune_for_latency
 
     log_path = args.log or Path(mission.log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -159,7 +147,7 @@ def fly(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
         if sim is not None:
-            _stop_sitl(sim)
+            stop_sitl(sim)
         try:
             recorder.close()
         except RuntimeError as exc:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import gc
+import signal
+import subprocess
 from pathlib import Path
 
 from offboard import __version__
@@ -11,7 +13,7 @@ from offboard.link.mavlink_link import MavlinkLink
 from offboard.mission import Mission
 from offboard.recording.background import BackgroundRecorder
 
-__all__ = ["open_recorder", "build_links", "tune_for_latency"]
+__all__ = ["open_recorder", "build_links", "tune_for_latency", "stop_sitl"]
 
 
 def open_recorder(mission: Mission, log_path: Path) -> BackgroundRecorder:
@@ -41,3 +43,16 @@ def tune_for_latency() -> None:
     """
     gc.freeze()
     gc.set_threshold(20_000, 50, 100)
+
+
+def stop_sitl(proc: subprocess.Popen[str]) -> None:
+    """Stop a simulator child: SIGTERM (it closes its truth log), then kill after 15 s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+    if proc.stdout is not None:
+        proc.stdout.close()

@@ -359,18 +359,6 @@ def _start_sim(mission_path: Path, n: int, speed: float, args: argparse.Namespac
     return proc
 
 
-def _stop_sim(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-    if proc.stdout is not None:
-        proc.stdout.close()
-
-
 def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
     """Fly one generated mission against the simulator (the ``--flight N`` child)."""
     _pin(args.cpu)
@@ -379,7 +367,7 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
     from offboard.fleet import Fleet
     from offboard.mission import load_mission
     from offboard.planning import make_planner
-    from offboard.service import build_links, open_recorder, tune_for_latency
+    from offboard.service import build_links, open_recorder, stop_sitl, tune_for_latency
 
     speed = speed_for(n, args)
     limit = time_limit_for(n, args)
@@ -443,7 +431,7 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
             signal.signal(signal.SIGINT, old_int)
             signal.signal(signal.SIGTERM, old_term)
             if sim is not None:
-                _stop_sim(sim)
+                stop_sitl(sim)
             if recorder is not None:
                 recorder.close()
         sim_lines = sim_err.read_text().splitlines() if sim_err.exists() else []
