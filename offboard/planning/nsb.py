@@ -297,8 +297,14 @@ def avoidance_task(
     d_safe_vehicle_m: float,
     lambda_o: float,
     feedforward_obstacle_velocity: bool = True,
+    vel_ned_m_s: Array | None = None,
 ) -> tuple[Array, Array]:
     """Task 1 of the whole fleet: ``(J (N, K, 3), sigma_dot (N, K))``, zero-padded.
+
+    With ``vel_ned_m_s`` (N, 3), a neighbour's velocity is fed forward in its row,
+    ``sigma_dot = lambda_o (d_safe - D) + J v_j``, as a moving obstacle's is: the
+    distance then follows seed 002's law even while the lower-ID neighbour, which does
+    not avoid, closes in.
 
     Vehicle i's active rows (obstacles first, then neighbours j with ``avoids[i, j]``, in
     index order; see :func:`obstacle_task`) fill ``J[i, :k_i]``; rows ``k_i..K-1`` are zero,
@@ -317,11 +323,15 @@ def avoidance_task(
     d = p[own_v] - p[idx_v]
     dist = np.sqrt(np.einsum("mi,mi->m", d, d))
     keep = dist < d_safe_vehicle_m
-    own_v, d, dist = own_v[keep], d[keep], dist[keep]
+    own_v, idx_v, d, dist = own_v[keep], idx_v[keep], d[keep], dist[keep]
 
     owner = np.concatenate([own_o, own_v])
-    rows = np.concatenate([G[own_o, idx_o], _unit_rows(d, dist)], axis=0)
-    rates = np.concatenate([sd_o[own_o, idx_o], lambda_o * (d_safe_vehicle_m - dist)])
+    units = _unit_rows(d, dist)
+    rows = np.concatenate([G[own_o, idx_o], units], axis=0)
+    rate_v = lambda_o * (d_safe_vehicle_m - dist)
+    if vel_ned_m_s is not None and units.size:
+        rate_v = rate_v + np.einsum("mi,mi->m", units, np.asarray(vel_ned_m_s)[idx_v])
+    rates = np.concatenate([sd_o[own_o, idx_o], rate_v])
     if owner.size == 0:
         return np.zeros((n, 0, 3)), np.zeros((n, 0))
     order = np.argsort(owner, kind="stable")
@@ -460,6 +470,7 @@ class NsbParams:
     saturation: Literal["scale", "priority"] = "scale"
     stacked_projectors: bool = False
     feedforward_obstacle_velocity: bool = True
+    feedforward_neighbour_velocity: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lambda_o", "lambda_f", "r_d_m", "leader_wait_error_m", "rcond",
@@ -545,9 +556,15 @@ class NsbPlanner:
         p_c, v_c = self.leader_pos_ned_m, self.leader_vel_ned_m_s
 
         # task 1: stacked avoidance rows, J_o (N, K, 3), sigma_dot_o (N, K)
+        neighbour_vel = None
+        if prm.feedforward_neighbour_velocity:
+            neighbour_vel = (self._reference_vel if prm.integrate_reference
+                             else np.asarray(fleet.vel_ned_m_s, dtype=float))
+            neighbour_vel = np.where(act[:, None], neighbour_vel, 0.0)
         J_o, s_o = avoidance_task(pos, world.obstacles, lower_id_rule(act),
                                   world.d_safe_obstacle_m, world.d_safe_vehicle_m,
-                                  prm.lambda_o, prm.feedforward_obstacle_velocity)
+                                  prm.lambda_o, prm.feedforward_obstacle_velocity,
+                                  neighbour_vel)
         # task 2: J_f = I, sigma_dot_f = v_c + lambda_f (d_f,i - (p_i - p_c))
         s_f = formation_task(pos, p_c, v_c, offsets, prm.lambda_f)
         # task 3: J_d = I, sigma_dot_d = lambda_d (p_d,i - p_i), p_d,i = goal + d_f,i

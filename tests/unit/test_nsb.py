@@ -351,8 +351,9 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
 
 
 def test_two_obstacles_and_a_neighbour_at_once_are_all_respected() -> None:
-    # drone 1's slot lies between two spheres and next to drone 0: k = 3 rows at once
-    prm = NsbParams()
+    # drone 1's slot lies between two spheres and next to drone 0: k = 3 rows at once;
+    # the seed's equations exactly, so without the neighbour-velocity feed-forward
+    prm = NsbParams(feedforward_neighbour_velocity=False)
     d_obs, d_veh, v_max, dt = 3.0, 3.0, 8.0, 0.05
     obs = (sphere(0, (10.0, 3.0, -10.0), 1.0), sphere(1, (11.0, -2.5, -9.0), 1.0))
     pos = np.array([[10.0, 0.0, -12.0], [0.0, 0.0, -10.0]])
@@ -521,3 +522,20 @@ def test_params_are_frozen_and_checked() -> None:
     with pytest.raises(ValueError, match="saturation"):
         NsbParams(saturation="clip")  # type: ignore[arg-type]
     assert NsbPlanner.name == "nsb"
+
+
+def test_neighbour_velocity_feedforward_makes_the_distance_follow_the_seed_law() -> None:
+    """A lower-ID neighbour that does not avoid closes in at 3 m/s; with its velocity fed
+    forward, the higher-ID drone's relative distance rate is lambda_o (d_safe - D)."""
+    prm = NsbParams()
+    d_veh = 3.0
+    pos = np.array([[0.0, 0.0, -10.0], [2.0, 0.0, -10.0]])
+    vel_j = np.array([[3.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # drone 0 heads at drone 1
+    J, s = avoidance_task(pos, (), lower_id_rule(np.array([True, True])), 1.0, d_veh,
+                          prm.lambda_o, vel_ned_m_s=vel_j)
+    assert J.shape[1] == 1 and not np.any(J[0] != 0)  # drone 0 has no row
+    u = J[1, 0]
+    np.testing.assert_allclose(u, [1.0, 0.0, 0.0])
+    v1 = pinv_task(J[1], s[1])
+    # dD/dt = u . (v_1 - v_0) = lambda_o (d_safe - D)
+    assert u @ (v1 - vel_j[0]) == pytest.approx(prm.lambda_o * (d_veh - 2.0), rel=1e-12)
