@@ -32,6 +32,8 @@ def _serve(conn: Connection, path: str, mission_text: str, version: str, name: s
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(os, "sched_setaffinity"):  # free to run on any core, whatever the parent's pinning
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    if hasattr(os, "nice"):  # recording is not latency-critical: the tick loop goes first
+        os.nice(10)
     rec = FlightRecorder(path, mission_text=mission_text, software_version=version,
                          mission_name=name)
     rec.open()
