@@ -155,7 +155,6 @@ class Autopilot:
         self._hold_yaw_rad = home_yaw_rad
         self._takeoff_target_d_m = self.home_ned_m[2]
         self._last_setpoint_t: float | None = None
-        self._setpoint_times: deque[float] = deque(maxlen=64)
         self._offboard_sp: AutopilotSetpoint | None = None
         self._failsafe_since: float | None = None
         self._t = 0.0
@@ -251,11 +250,15 @@ class Autopilot:
         return CommandResult.ACCEPTED
 
     def offboard_stream_ok(self) -> bool:
-        """PX4 needs setpoints at >= 2 Hz before and while in OFFBOARD."""
+        """PX4 needs a live setpoint stream (2 Hz or more) before and while in OFFBOARD.
+
+        A stream at 2 Hz or more has no gap longer than 0.5 s, so the newest setpoint
+        must be at most 0.5 s old. One fresh setpoint is enough, as on PX4, where
+        MAVSDK sends one and starts offboard at once.
+        """
         if self._last_setpoint_t is None:
             return False
-        recent = [t for t in self._setpoint_times if self._t - t <= 1.0]
-        return len(recent) >= 2 and self._t - self._last_setpoint_t <= 0.5
+        return self._t - self._last_setpoint_t <= 0.5
 
     def handle_position_target(
         self, t_s: float, type_mask: int, pos_local_m: tuple[float, float, float],
@@ -284,7 +287,6 @@ class Autopilot:
         self._offboard_sp = AutopilotSetpoint(True, pos, vel, acc, yaw, yaw_rate)
         self._t = max(self._t, t_s)
         self._last_setpoint_t = t_s
-        self._setpoint_times.append(t_s)
 
     # ------------------------------------------------------------------ update
     @property

@@ -53,7 +53,6 @@ class _State:
     target_d: float = 0.0
     vel_sp: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     last_sp_t: float = -math.inf
-    sp_times: list[float] = field(default_factory=list)
     hold_pos: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
 
@@ -136,8 +135,7 @@ class FakeLink:
     def set_mode(self, mode: Mode) -> PendingCommand:
         s = self._s
         if mode == Mode.OFFBOARD:
-            recent = [t for t in s.sp_times if self._t - t <= 1.0]
-            if self.faults.refuse_offboard or len(recent) < 2:
+            if self.faults.refuse_offboard or self._t - s.last_sp_t > 0.5:
                 return self._reply("set mode offboard", 1)
         if mode == Mode.LAND:
             return self.land()
@@ -177,8 +175,6 @@ class FakeLink:
         s = self._s
         s.vel_sp = np.asarray(vel_ned_m_s, dtype=float).copy()
         s.last_sp_t = self._t
-        s.sp_times.append(self._t)
-        del s.sp_times[:-40]
 
     def local_origin_ned_m(self) -> NDArray[np.float64] | None:
         return self._home.copy() if self.telemetry.home_received else None

@@ -102,6 +102,9 @@ def test_takeoff_is_refused_when_disarmed_and_offboard_without_stream() -> None:
         ap.handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0.0, 0.0)
         sim.step(int(1.0 / sim.dt_s))
     assert ap.set_mode(OFFBOARD) == CommandResult.TEMPORARILY_REJECTED
+    ap.handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0.0, 0.0)
+    sim.step(int(0.6 / sim.dt_s))  # a gap longer than a 2 Hz stream has
+    assert ap.set_mode(OFFBOARD) == CommandResult.TEMPORARILY_REJECTED
     for _ in range(4):
         ap.handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0.0, 0.0)
         sim.step(int(0.25 / sim.dt_s))
