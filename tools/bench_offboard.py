@@ -66,7 +66,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import signal
 import socket
 import statistics
@@ -78,6 +77,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any
+
+from benchlib import machine_line, positive, sizes_type, two_cpus
 
 HOST = "127.0.0.1"
 TARGET_P99_MS = 5.0
@@ -543,15 +544,6 @@ def measure_nsb(n: int, args: argparse.Namespace) -> NsbRun:
 
 
 # ---------------------------------------------------------------------------- parent
-def _cpus() -> tuple[int | None, int | None]:
-    """CPU for the fleet / NSB children and CPU for the simulator (same on a 1-CPU box)."""
-    try:
-        allowed = sorted(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return None, None
-    return allowed[0], allowed[1] if len(allowed) > 1 else allowed[0]
-
-
 def _common_args(args: argparse.Namespace) -> list[str]:
     out = ["--spacing", str(args.spacing), "--time-limit", str(args.time_limit),
            "--time-limit-large", str(args.time_limit_large),
@@ -596,30 +588,6 @@ def _run_child(cmd: list[str], timeout_s: float) -> dict[str, Any]:
     if not lines:
         raise SystemExit(f"bench_offboard: child printed no result\n{out}\n{err[-4000:]}")
     return dict(json.loads(lines[-1]))
-
-
-def machine_line() -> str:
-    model = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = os.cpu_count() or 0
-    versions = [f"Python {platform.python_version()}"]
-    for mod in ("numpy", "numba", "pymavlink", "mcap"):
-        try:
-            m = __import__(mod)
-            versions.append(f"{mod} {getattr(m, '__version__', '?')}")
-        except ImportError:
-            pass
-    return (f"Machine: nproc {affinity} (cpu_count {os.cpu_count()}), {model}, "
-            f"{', '.join(versions)}, {platform.system()} {platform.release()}")
 
 
 def _fmt(x: float, nd: int = 2) -> str:
@@ -751,14 +719,14 @@ def render(flights: dict[Case, list[FlightRun]], nsb: dict[int, list[NsbRun]],
     some = next(iter(flights.values()))[0] if flights else None
     if some is not None:
         out.append(f"Fleet child on CPU {some.cpu}, simulator on CPU {some.sim_cpu}.")
-    out.append(machine_line())
+    out.append(machine_line(("numpy", "numba", "pymavlink", "mcap")))
     return "\n".join(out)
 
 
 def run_all(args: argparse.Namespace) -> int:
     sizes: list[int] = args.sizes
     check_ports(args, max(sizes))
-    cpu, sim_cpu = _cpus()
+    cpu, sim_cpu = two_cpus()
     me = [sys.executable, str(Path(__file__).resolve())]
     pin = (["--cpu", str(cpu)] if cpu is not None else []) + (
         ["--sim-cpu", str(sim_cpu)] if sim_cpu is not None else [])
@@ -807,27 +775,10 @@ def run_all(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- CLI
-def _sizes(text: str) -> list[int]:
-    try:
-        sizes = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected e.g. 4,20,100, got {text!r}") from None
-    if not sizes or min(sizes) < 2:
-        raise argparse.ArgumentTypeError(f"sizes must be >= 2 (a polygon), got {text!r}")
-    return sizes
-
-
-def _positive(text: str) -> float:
-    v = float(text)
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n", 1)[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--sizes", type=_sizes, default=[4, 20, 100], metavar="N,N,...")
+    p.add_argument("--sizes", type=sizes_type(2, '4,20,100'), default=[4, 20, 100], metavar="N,N,...")
     p.add_argument("--repeats", type=int, default=1, metavar="R",
                    help="flights per case (default 1: a flight takes 20-60 s)")
     p.add_argument("--nsb-repeats", type=int, default=3, metavar="R",
@@ -848,14 +799,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime-row", action=argparse.BooleanOptionalAction, default=True,
                    help="also fly the --record-size case at 1x, as in a real flight, where "
                         "the link carries half the telemetry per wall second (default on)")
-    p.add_argument("--speed", type=_positive, default=None, metavar="S",
+    p.add_argument("--speed", type=positive, default=None, metavar="S",
                    help=f"simulation speed for every size (default 2 below {LARGE_N} vehicles, "
                         f"1 from {LARGE_N})")
-    p.add_argument("--spacing", type=_positive, default=3.0, metavar="M",
+    p.add_argument("--spacing", type=positive, default=3.0, metavar="M",
                    help="polygon neighbour spacing, > d_safe_vehicle_m = 2 (default 3)")
-    p.add_argument("--time-limit", type=_positive, default=60.0, metavar="S",
+    p.add_argument("--time-limit", type=positive, default=60.0, metavar="S",
                    help=f"mission time_limit_s below {LARGE_N} vehicles (default 60)")
-    p.add_argument("--time-limit-large", type=_positive, default=20.0, metavar="S",
+    p.add_argument("--time-limit-large", type=positive, default=20.0, metavar="S",
                    help=f"mission time_limit_s from {LARGE_N} vehicles on (default 20)")
     p.add_argument("--client-base-port", type=int, default=40540,
                    help="the fleet's links bind CLIENT_BASE+i (mission client_base_port)")

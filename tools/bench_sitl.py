@@ -43,7 +43,6 @@ import json
 import math
 import multiprocessing as mp
 import os
-import platform
 import resource
 import selectors
 import socket
@@ -56,6 +55,8 @@ from multiprocessing.connection import Connection
 from multiprocessing.context import SpawnProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from benchlib import machine_line, positive, sizes_type, two_cpus
 
 if TYPE_CHECKING:  # sitl_sim is imported lazily: the drain process must stay light
     from sitl_sim.core import Simulation
@@ -356,15 +357,6 @@ def _check_ports(ports: PortConfig, n: int) -> None:
 
 
 # ---------------------------------------------------------------------------- parent
-def _cpus() -> tuple[int | None, int | None]:
-    """CPU for the sim children and CPU for the drain (the same one on a single-CPU box)."""
-    try:
-        allowed = sorted(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return None, None
-    return allowed[0], allowed[1] if len(allowed) > 1 else allowed[0]
-
-
 def _child_cmd(n: int, args: argparse.Namespace, cpu: int | None,
                drain_cpu: int | None) -> list[str]:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--one", str(n),
@@ -388,29 +380,6 @@ def _run_child(cmd: list[str]) -> Result:
     if not lines:
         raise SystemExit(f"bench_sitl: child printed no result\n{proc.stdout}\n{proc.stderr}")
     return Result(**json.loads(lines[-1]))
-
-
-def machine_line() -> str:
-    model = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = os.cpu_count() or 0
-    versions = [f"Python {platform.python_version()}"]
-    for mod in ("numpy", "numba", "pymavlink"):
-        try:
-            versions.append(f"{mod} {__import__(mod).__version__}")
-        except (ImportError, AttributeError):
-            pass
-    return (f"Machine: nproc {affinity} (cpu_count {os.cpu_count()}), {model}, "
-            f"{', '.join(versions)}, {platform.system()} {platform.release()}")
 
 
 def _fmt(x: float, nd: int = 2) -> str:
@@ -475,7 +444,7 @@ def render(by_size: dict[int, list[Result]], args: argparse.Namespace) -> str:
     out.append(f"Sim on CPU {r0.cpu}, drain process on CPU {r0.drain_cpu}; vehicles armed and "
                f"hovering; peak RSS includes the interpreter, numpy, numba and pymavlink "
                f"(after imports and JIT: {_median(_all(by_size), 'rss_import_mib'):.0f} MiB).")
-    out.append(machine_line())
+    out.append(machine_line(("numpy", "numba", "pymavlink")))
     return "\n".join(out)
 
 
@@ -487,7 +456,7 @@ def run_all(args: argparse.Namespace) -> int:
     sizes: list[int] = args.sizes
     for n in sizes:
         _check_ports(_ports_of(args), n)
-    cpu, drain_cpu = _cpus()
+    cpu, drain_cpu = two_cpus()
     by_size: dict[int, list[Result]] = {n: [] for n in sizes}
     t_start = time.monotonic()
     for rep in range(args.repeats):  # interleave sizes so slow phases of the box spread out
@@ -516,33 +485,16 @@ def _ports_of(args: argparse.Namespace) -> PortConfig:
 
 
 # ---------------------------------------------------------------------------- CLI
-def _sizes(text: str) -> list[int]:
-    try:
-        sizes = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected e.g. 1,10,50,100, got {text!r}") from None
-    if not sizes or min(sizes) < 1:
-        raise argparse.ArgumentTypeError(f"sizes must be >= 1, got {text!r}")
-    return sizes
-
-
-def _positive(text: str) -> float:
-    v = float(text)
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n", 1)[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--sizes", type=_sizes, default=[1, 10, 50, 100], metavar="N,N,...")
+    p.add_argument("--sizes", type=sizes_type(1, '1,10,50,100'), default=[1, 10, 50, 100], metavar="N,N,...")
     p.add_argument("--repeats", type=int, default=3, metavar="R")
-    p.add_argument("--duration", type=_positive, default=5.0, metavar="D",
+    p.add_argument("--duration", type=positive, default=5.0, metavar="D",
                    help="vehicle seconds of the telemetry run (default 5)")
-    p.add_argument("--physics-duration", type=_positive, default=10.0, metavar="D",
+    p.add_argument("--physics-duration", type=positive, default=10.0, metavar="D",
                    help="vehicle seconds of the physics-only run (default 10)")
-    p.add_argument("--warmup", type=_positive, default=3.0, metavar="S",
+    p.add_argument("--warmup", type=positive, default=3.0, metavar="S",
                    help="vehicle seconds from takeoff to the start of the clock (default 3)")
     p.add_argument("--tracemalloc-duration", type=float, default=1.0, metavar="S",
                    help="vehicle seconds of the traced heap pass; 0 skips it (default 1)")
