@@ -127,6 +127,7 @@ class Fleet:
         self._next_tick_t = -math.inf
         self._mission_t0 = math.nan
         self._in_goal_since: float | None = None
+        self._goal_done = False
         self._last_setpoints: Setpoints | None = None
         self._last_near_obstacle_t = -math.inf
         self.result = FlightResult(False, "not flown")
@@ -298,6 +299,8 @@ class Fleet:
             if t - self._last_scene_t >= 0.1:  # the Foxglove 3D view at 10 Hz
                 self._last_scene_t = t
                 self._record_scene(now_ns, fleet, world)
+        if self._stream_mode == "plan":
+            self._update_goal(t, fleet)
         self._update_metrics(t, fleet, world)
 
     def _record_scene(self, t_ns: int, fleet: FleetState, world: World | None) -> None:
@@ -348,17 +351,18 @@ class Fleet:
                                           r.min_obstacle_clearance_m, form_err))
 
     def _goal_reached(self) -> bool:
-        t = self.vehicle_time_s()
-        fleet = self.fleet_state(t)
+        """Judged at the planner ticks (see :meth:`_update_goal`), not on every spin."""
+        return self._goal_done
+
+    def _update_goal(self, t: float, fleet: FleetState) -> None:
         slots = self.goal.final_ned_m + self.offsets
         err = np.linalg.norm(fleet.pos_ned_m - slots, axis=1)
-        inside = bool(np.all((err <= self.goal.radius_m) | self._lost))
-        if not inside:
+        if not bool(np.all((err <= self.goal.radius_m) | self._lost)):
             self._in_goal_since = None
-            return False
+            return
         if self._in_goal_since is None:
             self._in_goal_since = t
-        return t - self._in_goal_since >= self.mission.goal.hold_s
+        self._goal_done = t - self._in_goal_since >= self.mission.goal.hold_s
 
     # ------------------------------------------------------------------ sequence
     def run(self) -> FlightResult:
