@@ -245,19 +245,16 @@ class Fleet:
             self._origins[i] = origin
 
     def fleet_state(self, t_s: float) -> FleetState:
-        pos = np.empty((self.n, 3))
-        vel = np.empty((self.n, 3))
-        yaw = np.empty(self.n)
-        for i, link in enumerate(self.links):
-            tel = link.telemetry
-            b0 = self._boot0_ms[i] or 0
-            # extrapolate the 30 Hz position to this tick's vehicle time
-            age = max(0.0, min(0.1, t_s - (tel.local_time_boot_ms - b0) / 1000.0))
-            v = np.nan_to_num(tel.vel_ned_m_s)
-            pos[i] = self._origins[i] + tel.pos_local_ned_m + v * age
-            vel[i] = v
-            yaw[i] = tel.yaw_rad
-        active = ~self._lost & np.array([lk.telemetry.armed for lk in self.links])
+        tels = [link.telemetry for link in self.links]
+        b0 = np.array([b or 0 for b in self._boot0_ms], dtype=float)
+        local_t = (np.array([tel.local_time_boot_ms for tel in tels], dtype=float) - b0) / 1000.0
+        pos_local = np.array([tel.pos_local_ned_m for tel in tels], dtype=float)
+        vel = np.nan_to_num(np.array([tel.vel_ned_m_s for tel in tels], dtype=float))
+        yaw = np.array([tel.yaw_rad for tel in tels], dtype=float)
+        # extrapolate the 30 Hz position to this tick's vehicle time
+        age = np.clip(t_s - local_t, 0.0, 0.1)
+        pos = self._origins + pos_local + vel * age[:, None]
+        active = ~self._lost & np.array([tel.armed for tel in tels], dtype=bool)
         return FleetState(t_s, self.names, pos, vel, yaw, active)
 
     def _world(self, fleet_t_s: float) -> World:

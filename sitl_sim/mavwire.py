@@ -6,9 +6,31 @@ counted and dropped, never allowed to corrupt the next datagram.
 
 from __future__ import annotations
 
+import struct
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["FrameSink", "new_parser", "parse_datagram"]
+__all__ = ["FrameSink", "new_parser", "parse_datagram", "split_frames", "frame_crc",
+           "encode_frame"]
+
+_CRC_EXTRA: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
+_V2_MAGIC = mavlink.PROTOCOL_MARKER_V2
+_V2_OVERHEAD = mavlink.HEADER_LEN_V2 + 2  # header (magic included) and checksum
+
+try:  # the C CRC that pymavlink itself uses when it is installed (a pymavlink dependency)
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - pure-Python fallback, same result
+    _mcrf4xx = None
+
+
+def frame_crc(body: bytes, crc_extra: int) -> int:
+    """MAVLink's CRC-16/MCRF4XX over ``body`` (the frame without magic and checksum),
+    then the message's CRC_EXTRA byte."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(body, 0xFFFF))
+    crc = mavlink.x25crc(body)
+    crc.accumulate(bytes((crc_extra,)))
+    return crc.crc
 
 
 class FrameSink:
@@ -39,3 +61,53 @@ def parse_datagram(parser: mavlink.MAVLink,
     parser.have_prefix_error = False
     msgs = parser.parse_buffer(data) or []
     return msgs, bytes(parser.buf[parser.buf_index:])
+
+
+def split_frames(data: bytes) -> list[tuple[int, int, int, bytes]] | None:
+    """The fast path for clean input: ``(msgid, sysid, compid, frame)`` of each frame.
+
+    Returns a list only if ``data`` is exactly a run of whole, unsigned MAVLink 2
+    frames of known message ids with valid checksums, the common case on a UDP
+    link, at about a fifth of the cost of pymavlink's byte-wise parser. For anything
+    else (MAVLink 1, signing, garbage, a truncated tail, an unknown id) it returns
+    None and the caller runs :func:`parse_datagram`, which counts and isolates the
+    bad bytes. The payload is not decoded here.
+    """
+    out: list[tuple[int, int, int, bytes]] = []
+    i = 0
+    n = len(data)
+    while i < n:
+        if n - i < _V2_OVERHEAD or data[i] != _V2_MAGIC or data[i + 2] != 0:
+            return None
+        end = i + _V2_OVERHEAD + data[i + 1]
+        if end > n:
+            return None
+        msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        extra = _CRC_EXTRA.get(msgid)
+        if extra is None or frame_crc(data[i + 1:end - 2], extra) != (
+                data[end - 2] | data[end - 1] << 8):
+            return None
+        out.append((msgid, data[i + 5], data[i + 6], data[i:end]))
+        i = end
+    return out
+
+
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic len incompat compat seq sys comp msgid(24)
+
+
+def encode_frame(mav: mavlink.MAVLink, msgid: int, payload: bytes) -> bytes:
+    """The bytes ``mav.send`` would write for message ``msgid`` with this full-length
+    ``payload`` (fields in wire order, as ``cls.unpacker.pack`` gives them): unsigned
+    MAVLink 2, trailing zeros stripped, ``mav``'s ids and sequence number (advanced).
+
+    For the per-tick setpoint stream, where building a pymavlink message object for
+    every vehicle costs more than the encoding itself. Signing is pymavlink's job.
+    """
+    if mav.signing.sign_outgoing:
+        raise ValueError("encode_frame does not sign; use pymavlink's MAVLink.send")
+    body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 keeps at least one byte
+    head = _V2_HEADER.pack(_V2_MAGIC, len(body), 0, 0, mav.seq, mav.srcSystem,
+                           mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
+    mav.seq = (mav.seq + 1) % 256
+    crc = frame_crc(head[1:] + body, _CRC_EXTRA[msgid])
+    return head + body + crc.to_bytes(2, "little")

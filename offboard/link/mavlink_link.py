@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import socket
+import struct
 import time
 from collections.abc import Callable
 
@@ -20,7 +21,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from offboard.link.base import Detection, Mode, PendingCommand, Telemetry
 from offboard.link.flavours import Flavour
 from sitl_sim.geo import geodetic_to_ned  # pure geodesy shared with the simulator
-from sitl_sim.mavwire import FrameSink, new_parser, parse_datagram
+from sitl_sim.mavwire import (FrameSink, encode_frame, new_parser, parse_datagram,
+                              split_frames)
 
 __all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
 
@@ -36,6 +38,10 @@ COMMAND_NAMES = {
     MAV.MAV_CMD_NAV_LAND: "NAV_LAND",
     MAV.MAV_CMD_REQUEST_MESSAGE: "REQUEST_MESSAGE",
 }
+# SET_POSITION_TARGET_LOCAL_NED in wire order: time_boot_ms x y z vx vy vz afx afy afz yaw
+# yaw_rate type_mask target_system target_component coordinate_frame
+_SPTLN_ID = MAV.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_SPTLN = MAV.MAVLink_set_position_target_local_ned_message.unpacker
 _HEALTH_BITS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                 | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG | MAV.MAV_SYS_STATUS_SENSOR_GPS)
 
@@ -98,7 +104,10 @@ class MavlinkLink:
         if self._sock is None or self._remote is None:
             return  # udpin: nothing heard yet, nowhere to send
         self._enc.send(msg)
-        frame = self._sink.frame
+        self._send_frame(self._sink.frame)
+
+    def _send_frame(self, frame: bytes) -> None:
+        assert self._sock is not None and self._remote is not None
         try:
             self._sock.sendto(frame, self._remote)
         except OSError:
@@ -113,16 +122,19 @@ class MavlinkLink:
 
     def send_velocity(self, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, velocity (+ yaw unless NaN), in LOCAL_NED."""
+        if self._sock is None or self._remote is None:
+            return
         mask = self.flavour.velocity_type_mask
         if not math.isfinite(yaw_rad):
             mask |= 0x400  # ignore yaw; yaw rate stays ignored too -> hold heading
             yaw_rad = 0.0
-        self._send(MAV.MAVLink_set_position_target_local_ned_message(
-            time_boot_ms=self.telemetry.time_boot_ms & 0xFFFFFFFF, target_system=self.sysid,
-            target_component=1, coordinate_frame=MAV.MAV_FRAME_LOCAL_NED, type_mask=mask,
-            x=0.0, y=0.0, z=0.0, vx=float(vel_ned_m_s[0]), vy=float(vel_ned_m_s[1]),
-            vz=float(vel_ned_m_s[2]), afx=0.0, afy=0.0, afz=0.0, yaw=float(yaw_rad),
-            yaw_rate=0.0))
+        # encoded directly (the same bytes as pymavlink's message object, a unit test
+        # holds them equal): this goes out for every vehicle on every tick
+        payload = _SPTLN.pack(self.telemetry.time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0,
+                              float(vel_ned_m_s[0]), float(vel_ned_m_s[1]),
+                              float(vel_ned_m_s[2]), 0.0, 0.0, 0.0, float(yaw_rad), 0.0,
+                              mask, self.sysid, 1, MAV.MAV_FRAME_LOCAL_NED)
+        self._send_frame(encode_frame(self._enc, _SPTLN_ID, payload))
 
     def _command(self, command: int, params: tuple[float, ...], what: str) -> PendingCommand:
         pc = PendingCommand(command, params, what)
@@ -192,6 +204,29 @@ class MavlinkLink:
 
     def _handle(self, data: bytes, now: float) -> bool:
         """Parse one datagram; True if it held a message from this link's vehicle."""
+        frames = split_frames(data)
+        if frames is None:  # not a run of clean MAVLink 2 frames: the full parser
+            return self._handle_slow(data, now)
+        t_ns = time.time_ns()
+        ours = False
+        for msgid, sysid, compid, frame in frames:
+            if self._tap is not None:
+                self._tap(self.name, "rx", frame, t_ns)
+            if sysid != self.sysid or compid != 1:
+                continue
+            ours = True
+            try:
+                fast = _FAST_DECODERS.get(msgid)
+                if fast is not None:
+                    fast(self.telemetry, frame, now)
+                else:
+                    self._update(self._parser.decode(bytearray(frame)), now)
+            except (ValueError, TypeError, OverflowError, struct.error, mavlink.MAVError):
+                self.bad_frames += 1
+        return ours
+
+    def _handle_slow(self, data: bytes, now: float) -> bool:
+        """pymavlink's byte-wise parser: isolates and counts garbage, truncation, MAVLink 1."""
         try:
             msgs, leftover = parse_datagram(self._parser, data)
         except Exception:  # pymavlink raises on some malformed input despite robust mode
@@ -278,3 +313,69 @@ class MavlinkLink:
             return None
         h = np.array(geodetic_to_ned(*self.origin, *home))
         return h - np.array(self.telemetry.home_local_ned_m)
+
+
+# ---------------------------------------------------------------------------- fast decoders
+# The three telemetry streams that make up ~90 % of the traffic (ATTITUDE 50 Hz,
+# LOCAL_POSITION_NED 30 Hz, GLOBAL_POSITION_INT 10 Hz on PX4) are unpacked straight from
+# the frame with pymavlink's own struct layouts; the effect on Telemetry is exactly that
+# of MavlinkLink._update on the decoded message (a unit test holds them equal).
+def _payload_reader(cls: type) -> Callable[[bytes], tuple]:
+    unpacker = cls.unpacker
+    size = unpacker.size
+    if any(n != 1 for n in cls.lengths):
+        raise ValueError(f"{cls.__name__}: array fields need pymavlink's reordering")
+
+    def read(frame: bytes) -> tuple:
+        payload = frame[mavlink.HEADER_LEN_V2:-2]
+        if len(payload) < size:  # MAVLink 2 drops trailing zero bytes of the payload
+            payload = payload + bytes(size - len(payload))
+        return unpacker.unpack(payload[:size])
+
+    return read
+
+
+def _fields(cls: type, *names: str) -> tuple[int, ...]:
+    # wire order is cls.ordered_fieldnames (no arrays, so no reordering in between)
+    return tuple(cls.ordered_fieldnames.index(n) for n in names)
+
+
+_read_lpn = _payload_reader(MAV.MAVLink_local_position_ned_message)
+_LPN = _fields(MAV.MAVLink_local_position_ned_message, "time_boot_ms", "x", "y", "z",
+               "vx", "vy", "vz")
+_read_att = _payload_reader(MAV.MAVLink_attitude_message)
+_ATT = _fields(MAV.MAVLink_attitude_message, "time_boot_ms", "yaw")
+_read_gpi = _payload_reader(MAV.MAVLink_global_position_int_message)
+_GPI = _fields(MAV.MAVLink_global_position_int_message, "time_boot_ms", "lat", "lon", "alt")
+
+
+def _fast_lpn(tel: Telemetry, frame: bytes, now: float) -> None:
+    v = _read_lpn(frame)
+    tb, x, y, z, vx, vy, vz = (v[k] for k in _LPN)
+    tel.last_rx_wall_s = now
+    tel.time_boot_ms = max(tel.time_boot_ms, tb)
+    tel.pos_local_ned_m = np.array([x, y, z])
+    tel.vel_ned_m_s = np.array([vx, vy, vz])
+    tel.local_time_boot_ms = tb
+
+
+def _fast_att(tel: Telemetry, frame: bytes, now: float) -> None:
+    v = _read_att(frame)
+    tel.last_rx_wall_s = now
+    tel.time_boot_ms = max(tel.time_boot_ms, v[_ATT[0]])
+    tel.yaw_rad = float(v[_ATT[1]])
+
+
+def _fast_gpi(tel: Telemetry, frame: bytes, now: float) -> None:
+    v = _read_gpi(frame)
+    tb, lat, lon, alt = (v[k] for k in _GPI)
+    tel.last_rx_wall_s = now
+    tel.time_boot_ms = max(tel.time_boot_ms, tb)
+    tel.global_lat_lon_alt = (lat * 1e-7, lon * 1e-7, alt * 1e-3)
+
+
+_FAST_DECODERS: dict[int, Callable[[Telemetry, bytes, float], None]] = {
+    MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _fast_lpn,
+    MAV.MAVLINK_MSG_ID_ATTITUDE: _fast_att,
+    MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _fast_gpi,
+}

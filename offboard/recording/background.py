@@ -26,14 +26,32 @@ _BATCH_FRAMES = 4096  # a backstop; batches normally go out once per planner tic
 _BATCH_PERIOD_S = 0.25  # ... or at this period when no ticks run (connect, takeoff, land)
 
 
+def _yield_cpu() -> None:
+    """Recording is not latency-critical: the tick loop and the simulator go first.
+
+    On Linux the process takes SCHED_IDLE, so a waking tick loop preempts it at once
+    instead of waiting for the end of its time slice, as it would under a nice value.
+    The recorder still gets every idle cycle, and the fleet's loop leaves most of a
+    core idle (it sleeps between ticks), so the batches keep flowing. Elsewhere it
+    falls back to nice 10.
+    """
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            return
+        except OSError:
+            pass
+    if hasattr(os, "nice"):
+        os.nice(10)
+
+
 def _serve(conn: Connection, path: str, mission_text: str, version: str, name: str) -> None:
     # Ctrl-C in a terminal signals the whole process group; the service decides when
     # recording ends (it lands the fleet first), so this process ignores it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(os, "sched_setaffinity"):  # free to run on any core, whatever the parent's pinning
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
-    if hasattr(os, "nice"):  # recording is not latency-critical: the tick loop goes first
-        os.nice(10)
+    _yield_cpu()
     rec = FlightRecorder(path, mission_text=mission_text, software_version=version,
                          mission_name=name)
     rec.open()

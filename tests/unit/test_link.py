@@ -146,3 +146,124 @@ def test_telemetry_is_decoded_and_others_and_garbage_are_ignored(ardupilot) -> N
     # home is 2 m above the mission origin and at local (0.5, 0, -0.2)
     assert origin == pytest.approx([-0.5, 0.0, -2.0 + 0.2], abs=1e-6)
     assert link.bad_frames >= 1
+
+
+def _telemetry_fields(link: MavlinkLink) -> dict[str, object]:
+    tel = link.telemetry
+    return {"time_boot_ms": tel.time_boot_ms, "pos": tuple(tel.pos_local_ned_m),
+            "vel": tuple(tel.vel_ned_m_s), "local_tb": tel.local_time_boot_ms,
+            "yaw": tel.yaw_rad, "global": tel.global_lat_lon_alt, "armed": tel.armed,
+            "mode": tel.mode_name, "healthy": tel.healthy, "landed": tel.landed_state,
+            "last_rx": tel.last_rx_wall_s, "bad": link.bad_frames}
+
+
+def test_fast_frame_path_matches_pymavlink_parser(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The split-and-unpack fast path gives the same telemetry and recorded bytes as
+    pymavlink's byte-wise parser, on clean datagrams, trailing-zero payloads, several
+    frames per datagram, other systems, MAVLink 1 and garbage."""
+    import offboard.link.mavlink_link as ml
+
+    rng = np.random.default_rng(7)
+    own = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+    other = MAV.MAVLink(None, srcSystem=2, srcComponent=1)
+
+    def pack(msg: MAV.MAVLink_message, mav: MAV.MAVLink = own, v1: bool = False) -> bytes:
+        data = msg.pack(mav, force_mavlink1=v1)
+        mav.seq = (mav.seq + 1) % 256
+        return data
+
+    datagrams: list[bytes] = []
+    for k in range(300):
+        tb = 1000 + 10 * k
+        f = rng.normal(0.0, 5.0, 6)
+        if k % 3 == 0:
+            f[3:] = 0.0  # zero velocity: MAVLink 2 truncates the trailing payload bytes
+        lpn = MAV.MAVLink_local_position_ned_message(tb, *f)
+        att = MAV.MAVLink_attitude_message(tb + 1, *rng.uniform(-3.1, 3.1, 3), 0.0, 0.0, 0.0)
+        gpi = MAV.MAVLink_global_position_int_message(
+            tb + 2, int(rng.integers(-900000000, 900000000)),
+            int(rng.integers(-1800000000, 1800000000)), int(rng.integers(0, 900000)),
+            0, 0, 0, 0, 0)
+        choice = k % 6
+        if choice == 0:
+            datagrams.append(pack(lpn) + pack(att))  # two frames in one datagram
+        elif choice == 1:
+            datagrams.append(pack(gpi))
+        elif choice == 2:
+            datagrams.append(pack(lpn, other))  # another system: recorded, not used
+        elif choice == 3:
+            datagrams.append(pack(att, v1=True))  # MAVLink 1: the full parser
+        elif choice == 4:
+            datagrams.append(pack(lpn) + b"\x00garbage")  # a clean frame, then junk
+        else:
+            datagrams.append(pack(MAV.MAVLink_heartbeat_message(2, 12, 128 | 1, 0, 4, 3))
+                             + pack(MAV.MAVLink_extended_sys_state_message(0, 2)))
+            datagrams.append(pack(att)[:-3])  # truncated
+
+    def run(force_slow: bool) -> tuple[list[dict[str, object]], list[tuple[str, bytes]]]:
+        taps: list[tuple[str, bytes]] = []
+        states: list[dict[str, object]] = []  # after every datagram
+        link = MavlinkLink("v", 1, "udpout:127.0.0.1:9", PX4, ORIGIN,
+                           tap=lambda name, d, frame, t: taps.append((d, frame)))
+        with monkeypatch.context() as m:
+            if force_slow:
+                m.setattr(ml, "split_frames", lambda data: None)
+            for i, data in enumerate(datagrams):
+                link._handle(data, float(i))
+                states.append(_telemetry_fields(link))
+        return states, taps
+
+    clean = [d for d in datagrams if ml.split_frames(d) is not None]
+    assert len(clean) >= len(datagrams) // 2  # the fast path is the one exercised
+    fast, fast_taps = run(False)
+    slow, slow_taps = run(True)
+    assert fast == slow
+    assert fast_taps == slow_taps
+    assert fast[-1]["bad"] > 0 and fast[-1]["armed"] and fast[-1]["landed"] == 2
+
+
+def test_split_frames_accepts_only_whole_clean_mavlink2() -> None:
+    from sitl_sim.mavwire import split_frames
+
+    mav = MAV.MAVLink(None, srcSystem=4, srcComponent=1)
+    frame = MAV.MAVLink_local_position_ned_message(5, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0).pack(mav)
+    assert split_frames(frame) == [(MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 4, 1, frame)]
+    assert split_frames(frame + frame) is not None and len(split_frames(frame + frame)) == 2
+    bad_crc = frame[:-1] + bytes([frame[-1] ^ 0xFF])
+    for data in (frame[:-1], frame + b"\x00", bad_crc, b"", b"\xfe" + frame[1:],
+                 frame[:2] + b"\x01" + frame[3:]):  # truncated, tail, CRC, ..., signed flag
+        assert (split_frames(data) is None) == (data != b"")
+    assert split_frames(b"") == []
+
+
+def test_setpoints_encode_to_the_bytes_pymavlink_sends() -> None:
+    """send_velocity's direct encoding equals pymavlink's SET_POSITION_TARGET_LOCAL_NED
+    frame for the same fields and sequence number, yaw or NaN yaw, over a seq wrap."""
+    rng = np.random.default_rng(11)
+    peer = Peer()
+    taps: list[bytes] = []
+    link = MavlinkLink("v", 3, f"udpout:127.0.0.1:{peer.port}", PX4, ORIGIN,
+                       tap=lambda name, d, frame, t: taps.append(frame) if d == "tx" else None)
+    link.open()
+    ref = MAV.MAVLink(None, srcSystem=255, srcComponent=191)
+    got: list[MAV.MAVLink_message] = []
+    try:
+        for k in range(300):  # > 256: the sequence number wraps
+            link.telemetry.time_boot_ms = int(rng.integers(0, 2**32 + 5))
+            vel = np.zeros(3) if k % 5 == 0 else rng.normal(0.0, 3.0, 3)
+            yaw = math.nan if k % 4 == 0 else float(rng.uniform(-math.pi, math.pi))
+            link.send_velocity(vel, yaw)
+            mask = PX4.velocity_type_mask | (0x400 if math.isnan(yaw) else 0)
+            ref.seq = k % 256
+            want = MAV.MAVLink_set_position_target_local_ned_message(
+                link.telemetry.time_boot_ms & 0xFFFFFFFF, 3, 1, MAV.MAV_FRAME_LOCAL_NED, mask,
+                0.0, 0.0, 0.0, *vel, 0.0, 0.0, 0.0, 0.0 if math.isnan(yaw) else yaw,
+                0.0).pack(ref)
+            assert taps[-1] == want, k
+            if k % 50 == 49:  # drain before the socket buffer fills
+                got += [m for m in peer.recv_all(0.05)
+                        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert len(got) == 300 and got[-1].target_system == 3
+    finally:
+        link.close()
+        peer.close()
