@@ -1,18 +1,24 @@
 """A flight recorder that writes in a separate process.
 
-The fleet's loop only appends raw frames to a list and, a few times a second, hands
-the batch to the recorder process through a pipe. Decoding the JSON views, building
-chunks, zstd compression and the disk all happen there, on the other core and
-outside this process's GIL, so none of it sits on the path from telemetry in to
-setpoints out. Order is kept. If this process dies, the recorder process sees the
-pipe close and finishes the file, so nothing already handed over is lost.
+The fleet's loop only appends raw frames to a list and, once per planner tick (or a
+few times a second between ticks), queues the batch. A sender thread pickles it into
+a pipe to the recorder process, so the loop never waits on the pipe, even when the
+recorder falls behind and the pipe is full: the batches then wait in memory, in
+order. Decoding the JSON views, building chunks, zstd compression and the disk all
+happen in the recorder process, outside this process's GIL, so none of it sits on
+the path from telemetry in to setpoints out. If this process dies, the recorder
+process sees the pipe close and finishes the file with what it was handed; what was
+still queued here (normally one tick's batch; more only while the recorder lags on
+a saturated machine) is lost with it.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import queue
 import signal
+import threading
 import time
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -29,11 +35,12 @@ _BATCH_PERIOD_S = 0.25  # ... or at this period when no ticks run (connect, take
 def _yield_cpu() -> None:
     """Recording is not latency-critical: the tick loop and the simulator go first.
 
-    On Linux the process takes SCHED_IDLE, so a waking tick loop preempts it at once
-    instead of waiting for the end of its time slice, as it would under a nice value.
-    The recorder still gets every idle cycle, and the fleet's loop leaves most of a
-    core idle (it sleeps between ticks), so the batches keep flowing. Elsewhere it
-    falls back to nice 10.
+    On Linux the process takes SCHED_IDLE: a waking tick loop preempts it at once
+    instead of at the end of a time slice, as under a nice value (measured at 20
+    vehicles: tick p99 2.2 ms against 3.2 ms with nice 10). It runs on every idle
+    cycle. On a machine with none to spare it falls behind; the sender thread then
+    queues the batches in memory, so the loop is never held up, and ``close`` waits
+    for the recorder to catch up. Elsewhere it falls back to nice 10.
     """
     if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
         try:
@@ -81,6 +88,15 @@ class BackgroundRecorder:
         self._proc: mp.process.BaseProcess | None = None
         self._batch: list[tuple[str, tuple[Any, ...]]] = []
         self._last_send = 0.0
+        self._queue: queue.SimpleQueue[list[tuple[str, tuple[Any, ...]]] | None] = (
+            queue.SimpleQueue())
+        self._sender: threading.Thread | None = None
+        self._sender_error: BaseException | None = None
+
+    @property
+    def backlog(self) -> int:
+        """Batches queued for the recorder process and not yet written into the pipe."""
+        return self._queue.qsize()
 
     def open(self) -> None:
         ctx = mp.get_context("spawn")
@@ -90,12 +106,31 @@ class BackgroundRecorder:
         self._proc.start()
         child.close()
         self._conn = parent
+        self._sender = threading.Thread(target=self._pump, name="offboard-recorder-pipe",
+                                        daemon=True)
+        self._sender.start()
         self._last_send = time.monotonic()
 
+    def _pump(self) -> None:
+        """The sender thread: blocking pipe writes, off the fleet's loop."""
+        assert self._conn is not None
+        while True:
+            batch = self._queue.get()
+            if batch is None:
+                return
+            try:
+                self._conn.send(batch)
+            except (OSError, ValueError) as exc:  # the recorder process is gone
+                self._sender_error = exc
+                return
+
     def _send(self) -> None:
+        if self._sender_error is not None:
+            raise RuntimeError(f"flight recorder process is gone "
+                               f"({type(self._sender_error).__name__}: {self._sender_error})")
         if self._conn is not None and self._batch:
             batch, self._batch = self._batch, []
-            self._conn.send(batch)
+            self._queue.put(batch)
         self._last_send = time.monotonic()
 
     def _put(self, method: str, *args: Any) -> None:
@@ -110,11 +145,17 @@ class BackgroundRecorder:
         if self._conn is None:
             return
         self._batch.append(("close", ()))
-        self._send()
-        assert self._proc is not None
+        if self._sender_error is None:
+            self._send()
+        self._queue.put(None)
+        assert self._sender is not None and self._proc is not None
+        while self._sender.is_alive() and self._proc.is_alive():  # a backlog drains first
+            self._sender.join(timeout=1.0)
         self._proc.join(timeout=60)
         self._conn.close()
         self._conn = None
+        if self._sender_error is not None:
+            raise RuntimeError(f"flight recorder process failed: {self._sender_error}")
         if self._proc.exitcode != 0:
             raise RuntimeError(f"flight recorder process failed (exit code {self._proc.exitcode})")
 

@@ -548,3 +548,47 @@ def test_background_recorder_process_writes_the_same_log(tmp_path: Path) -> None
     assert [m.time_boot_ms for m in decode_frames(got)] == list(range(2000))
     assert [p.phase for p in flight.phases] == ["mission"]
     assert flight.mission_text.startswith("[mission]") and flight.complete
+
+
+def test_background_recorder_never_blocks_the_caller_on_a_stalled_recorder(
+        tmp_path: Path) -> None:
+    """With the recorder process stopped (SIGSTOP), the pipe fills; the fleet's calls
+    still return (the batches wait in memory, in order) and nothing is lost after it
+    resumes."""
+    import os
+    import signal
+    import threading
+
+    from offboard.recording.background import BackgroundRecorder
+    from offboard.recording.reader import read_flight
+
+    path = tmp_path / "stall.mcap"
+    rec = BackgroundRecorder(path, mission_text="", software_version="9.9")
+    rec.open()
+    rec.add_vehicle("uav1", 1, 1, "udpin:127.0.0.1:14540")
+    assert rec._proc is not None and rec._proc.pid is not None
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    sent: list[bytes] = []
+    os.kill(rec._proc.pid, signal.SIGSTOP)
+    try:
+        def fly() -> None:  # ~4 MB of frames: far more than a pipe buffer holds
+            for i in range(40_000):
+                msg = mavlink2.MAVLink_attitude_message(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+                frame = bytes(msg.pack(mav))
+                mav.seq = (mav.seq + 1) % 256
+                sent.append(frame)
+                rec.frame("uav1", "rx", frame, 1_000_000 + i)
+                if i % 100 == 99:  # a tick: the batch is handed over
+                    rec.setpoints(1_000_000 + i, i / 100, ["uav1"], np.zeros((1, 3)),
+                                  np.zeros(1))
+        caller = threading.Thread(target=fly, daemon=True)
+        caller.start()
+        caller.join(timeout=30)
+        assert not caller.is_alive(), "a stalled recorder blocked the caller"
+        assert rec.backlog > 0  # the pipe is full; the rest waits in memory
+    finally:
+        os.kill(rec._proc.pid, signal.SIGCONT)
+    rec.close()
+    flight = read_flight(path)
+    assert [d for _, d in flight.frames[("uav1", "rx")]] == sent
+    assert len(flight.setpoints) == 400 and flight.complete
