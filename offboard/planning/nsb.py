@@ -33,6 +33,8 @@ Choices the seed leaves open, made here:
   rows are dependent (then ``J_1 v = sigma_dot`` holds only in the least-squares sense).
 * Seed 002's lower-ID rule: an active drone i avoids active drones j < i only. An
   inactive vehicle cannot avoid anyone, so every active drone avoids it regardless of ID.
+* With the reference integrated (below), a neighbour row acts on the closer of the
+  reference pair and the measured pair, so a lagging vehicle is still kept clear.
 * A moving obstacle's estimated velocity is fed forward in its row, so the *relative*
   distance obeys the seed's law: ``J (v_i - v_obs) = lambda_o (d_safe - D)``. For a static
   obstacle this is exactly the seed's row.
@@ -298,8 +300,15 @@ def avoidance_task(
     lambda_o: float,
     feedforward_obstacle_velocity: bool = True,
     vel_ned_m_s: Array | None = None,
+    actual_pos_ned_m: Array | None = None,
 ) -> tuple[Array, Array]:
     """Task 1 of the whole fleet: ``(J (N, K, 3), sigma_dot (N, K))``, zero-padded.
+
+    With ``actual_pos_ned_m`` (N, 3), the vehicles' measured positions when
+    ``pos_ned_m`` are the references they track, each neighbour row takes its distance
+    and direction from the closer of the reference pair and the vehicle pair: a vehicle
+    that lags its reference is kept clear by its own position, not only by a reference
+    that may be metres ahead of it. Obstacle rows stay on ``pos_ned_m``.
 
     With ``vel_ned_m_s`` (N, 3), a neighbour's velocity is fed forward in its row,
     ``sigma_dot = lambda_o (d_safe - D) + J v_j``, as a moving obstacle's is: the
@@ -313,15 +322,25 @@ def avoidance_task(
     """
     p = np.asarray(pos_ned_m, dtype=float)
     n = p.shape[0]
+    q = None if actual_pos_ned_m is None else np.asarray(actual_pos_ned_m, dtype=float)
     act_o, G, sd_o = _obstacle_rows(p, obstacles, d_safe_obstacle_m, lambda_o,
                                     feedforward_obstacle_velocity)
     own_o, idx_o = np.nonzero(act_o)
-    # pairs: |p_i - p_j|^2 = |p_i|^2 + |p_j|^2 - 2 p_i.p_j, then exact for the near ones
-    sq = np.einsum("ni,ni->n", p, p)
-    d2 = sq[:, None] + sq[None, :] - 2.0 * (p @ p.T)
+
+    def sq_dist(x: Array) -> Array:  # |x_i - x_j|^2 = |x_i|^2 + |x_j|^2 - 2 x_i.x_j
+        sq = np.einsum("ni,ni->n", x, x)
+        return sq[:, None] + sq[None, :] - 2.0 * (x @ x.T)
+
+    d2 = sq_dist(p) if q is None else np.minimum(sq_dist(p), sq_dist(q))
     own_v, idx_v = np.nonzero(avoids & (d2 < (d_safe_vehicle_m + 1e-6) ** 2))
-    d = p[own_v] - p[idx_v]
+    d = p[own_v] - p[idx_v]  # then exact for the near pairs
     dist = np.sqrt(np.einsum("mi,mi->m", d, d))
+    if q is not None:
+        dq = q[own_v] - q[idx_v]
+        dist_q = np.sqrt(np.einsum("mi,mi->m", dq, dq))
+        closer = dist_q < dist
+        d = np.where(closer[:, None], dq, d)
+        dist = np.where(closer, dist_q, dist)
     keep = dist < d_safe_vehicle_m
     own_v, idx_v, d, dist = own_v[keep], idx_v[keep], d[keep], dist[keep]
 
@@ -457,6 +476,15 @@ class NsbParams:
     reference and not through the autopilot's velocity-loop lag, which they would
     destabilise. p_ref is kept within ``reference_leash_m`` of the vehicle. With
     ``integrate_reference = False`` the tasks act on the measured positions directly.
+
+    ``avoid_closer_position`` (default, with ``integrate_reference``): each neighbour row
+    takes its distance and direction from the closer of the reference pair and the
+    vehicle pair. On the references alone, a vehicle that lagged its reference by up
+    to the leash came within 0.97-0.99 m of a neighbour whose reference was 2 m away
+    (20 vehicles, d_safe_vehicle 2 m); with the closer pair it keeps about 1.3 m.
+    Obstacle rows stay on the references: the same rule there made seed 002's mission
+    2-3 s longer and its formation error after the obstacles larger (0.68 and 0.74 m
+    against 0.30 and 0.66 m over two flights each), for no more clearance (4.0 m).
     """
 
     lambda_o: float = 5.0
@@ -471,6 +499,7 @@ class NsbParams:
     stacked_projectors: bool = False
     feedforward_obstacle_velocity: bool = True
     feedforward_neighbour_velocity: bool = True
+    avoid_closer_position: bool = True
 
     def __post_init__(self) -> None:
         for name in ("lambda_o", "lambda_f", "r_d_m", "leader_wait_error_m", "rcond",
@@ -561,10 +590,11 @@ class NsbPlanner:
             neighbour_vel = (self._reference_vel if prm.integrate_reference
                              else np.asarray(fleet.vel_ned_m_s, dtype=float))
             neighbour_vel = np.where(act[:, None], neighbour_vel, 0.0)
+        guard = measured if prm.integrate_reference and prm.avoid_closer_position else None
         J_o, s_o = avoidance_task(pos, world.obstacles, lower_id_rule(act),
                                   world.d_safe_obstacle_m, world.d_safe_vehicle_m,
                                   prm.lambda_o, prm.feedforward_obstacle_velocity,
-                                  neighbour_vel)
+                                  neighbour_vel, guard)
         # task 2: J_f = I, sigma_dot_f = v_c + lambda_f (d_f,i - (p_i - p_c))
         s_f = formation_task(pos, p_c, v_c, offsets, prm.lambda_f)
         # task 3: J_d = I, sigma_dot_d = lambda_d (p_d,i - p_i), p_d,i = goal + d_f,i

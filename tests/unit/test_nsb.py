@@ -539,3 +539,51 @@ def test_neighbour_velocity_feedforward_makes_the_distance_follow_the_seed_law()
     v1 = pinv_task(J[1], s[1])
     # dD/dt = u . (v_1 - v_0) = lambda_o (d_safe - D)
     assert u @ (v1 - vel_j[0]) == pytest.approx(prm.lambda_o * (d_veh - 2.0), rel=1e-12)
+
+
+def test_neighbour_rows_take_the_closer_of_reference_and_vehicle_pair() -> None:
+    """With the vehicles' measured positions given, a neighbour row's distance and normal
+    come from whichever of the reference pair and the vehicle pair is closer, so a
+    vehicle lagging its reference is still kept clear."""
+    lam, d_veh, d_obs = 5.0, 2.0, 2.0
+    avoids = lower_id_rule(np.array([True, True]))
+    # references 3 m apart (no row on them); the vehicles 1 m apart, along east
+    ref = np.array([[0.0, 0.0, -5.0], [3.0, 0.0, -5.0]])
+    veh = np.array([[0.0, 0.0, -5.0], [0.0, 1.0, -5.0]])
+    J, s = avoidance_task(ref, (), avoids, d_obs, d_veh, lam)
+    assert J.shape[1] == 0  # on the references alone nothing is near
+    J, s = avoidance_task(ref, (), avoids, d_obs, d_veh, lam, actual_pos_ned_m=veh)
+    assert not np.any(J[0])  # drone 0 avoids nobody (lower-ID rule)
+    np.testing.assert_allclose(J[1, 0], [0.0, 1.0, 0.0])
+    assert s[1, 0] == pytest.approx(lam * (d_veh - 1.0))
+    # and the other way round: the references are the closer pair
+    J, s = avoidance_task(veh[:, [1, 0, 2]] * [1, 3, 1], (), avoids, d_obs, d_veh, lam,
+                          actual_pos_ned_m=np.array([[0.0, 0.0, -5.0], [0.0, 3.0, -5.0]]))
+    np.testing.assert_allclose(J[1, 0], [1.0, 0.0, 0.0])
+    assert s[1, 0] == pytest.approx(lam * (d_veh - 1.0))
+    # obstacle rows stay on the references: 3 m off the surface, no row, whatever the vehicle
+    obs = (sphere(0, (0.0, 0.0, 0.0), 1.0),)
+    one = np.array([True])
+    J, s = avoidance_task(np.array([[4.0, 0.0, 0.0]]), obs, lower_id_rule(one), d_obs, d_veh,
+                          lam, actual_pos_ned_m=np.array([[0.0, 2.5, 0.0]]))
+    assert J.shape[1] == 0
+
+
+def test_planner_keeps_a_lagging_vehicle_clear_of_its_neighbour() -> None:
+    """The planner's reference of drone 1 is 2 m from drone 0's, but drone 1 itself lags
+    behind it, 0.8 m north of drone 0: with the guard, drone 1 moves away from drone 0
+    along the vehicles' own separation; on the references alone it closes in."""
+    offsets = np.array([[0.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+    w = world(offsets, goal=np.array([[0.0, 0.0, -5.0]]), d_veh=2.0, v_max=50.0)  # leader at rest
+    pos = np.array([[0.0, 0.0, -5.0], [0.0, 4.0, -5.0]])
+    measured = np.array([[0.0, 0.0, -5.0], [0.8, 0.0, -5.0]])
+
+    def separating_rate(guard: bool) -> float:
+        planner = NsbPlanner(NsbParams(avoid_closer_position=guard))
+        planner.reset(fleet(pos), w)
+        planner.reference_ned_m = np.array([[0.0, 0.0, -5.0], [0.0, 2.0, -5.0]])
+        vel = planner.plan(0.0, fleet(measured), w).vel_ned_m_s
+        return float((vel[1] - vel[0]) @ [1.0, 0.0, 0.0])  # d/dt of the north gap
+
+    assert separating_rate(True) > 1.0
+    assert separating_rate(False) < 0.0
