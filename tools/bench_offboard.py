@@ -58,6 +58,7 @@ Run from the repository root::
     python tools/bench_offboard.py                       # 4,20,100 vehicles, ~4 min
     python tools/bench_offboard.py --sizes 20 --repeats 3
     python tools/bench_offboard.py --flight 20 --profile /tmp/tick20.pstats   # one flight, profiled
+    python tools/bench_offboard.py --flight 20 --breakdown     # one flight, tick by parts
 """
 
 from __future__ import annotations
@@ -360,6 +361,75 @@ def _start_sim(mission_path: Path, n: int, speed: float, args: argparse.Namespac
     return proc
 
 
+class _Breakdown:
+    """Where a mission tick's latency goes (``--breakdown``): per tick, the time in the
+    links' polls, fleet_state, the world, plan() and the sends, timed by wrappers on this
+    fleet's and these links' methods (a few microseconds of overhead each)."""
+
+    PARTS = ("poll", "fleet_state", "world", "plan", "send", "tick")
+
+    def __init__(self, fleet: Any, links: list[Any]) -> None:
+        self.rows: list[dict[str, float]] = []
+        self.cur: dict[str, float] = dict.fromkeys(self.PARTS, 0.0)
+        self.datagrams = 0
+        self.per_tick_datagrams: list[int] = []
+
+        def timed(name: str, fn: Any) -> Any:
+            def wrapper(*a: Any, **kw: Any) -> Any:
+                t0 = time.perf_counter()
+                try:
+                    return fn(*a, **kw)
+                finally:
+                    self.cur[name] += time.perf_counter() - t0
+            return wrapper
+
+        for link in links:
+            link.poll = timed("poll", link.poll)
+            link.send_velocity = timed("send", link.send_velocity)
+            handle = link._handle
+
+            def counted(data: bytes, now: float, _h: Any = handle) -> bool:
+                self.datagrams += 1
+                return _h(data, now)
+
+            link._handle = counted
+        fleet.fleet_state = timed("fleet_state", fleet.fleet_state)
+        fleet._world = timed("world", fleet._world)
+        fleet.planner.plan = timed("plan", fleet.planner.plan)
+        spin, tick = fleet._spin, fleet._tick
+
+        def spin_wrapper(timeout_wall_s: float = 0.005) -> None:
+            self.cur = dict.fromkeys(self.PARTS, 0.0)  # a tick counts its own spin's poll
+            self.datagrams = 0
+            return spin(timeout_wall_s)
+
+        def tick_wrapper(t: float) -> None:
+            n_before = len(fleet.result.tick_compute_s)
+            tick(t)
+            if len(fleet.result.tick_compute_s) > n_before:  # a mission-phase tick
+                self.cur["tick"] = fleet.result.tick_compute_s[-1]
+                self.rows.append(dict(self.cur))
+                self.per_tick_datagrams.append(self.datagrams)
+
+        fleet._spin = spin_wrapper
+        fleet._tick = tick_wrapper
+
+    def report(self) -> str:
+        if not self.rows:
+            return "bench_offboard: breakdown: no mission ticks"
+        out = [f"bench_offboard: breakdown of {len(self.rows)} mission ticks (ms; 'tick' is "
+               f"the latency, the others its parts)",
+               "part          median     p90     p99"]
+        for name in self.PARTS:
+            vals = sorted(r[name] * 1e3 for r in self.rows)
+            out.append(f"{name:<12s} {statistics.median(vals):7.3f} {_pct(vals, 0.9):7.3f} "
+                       f"{_pct(vals, 0.99):7.3f}")
+        dg = sorted(float(d) for d in self.per_tick_datagrams)
+        out.append(f"datagrams parsed in a tick's poll: median {statistics.median(dg):.0f}, "
+                   f"p99 {_pct(dg, 0.99):.0f}")
+        return "\n".join(out)
+
+
 def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
     """Fly one generated mission against the simulator (the ``--flight N`` child)."""
     _pin(args.cpu)
@@ -405,6 +475,8 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
 
             fleet._spin = profiled_spin  # type: ignore[method-assign]
 
+        parts = _Breakdown(fleet, links) if args.breakdown else None
+
         phases: list[tuple[str, float]] = []  # (phase, fleet vehicle time) at each change
         set_phase = fleet._set_phase
 
@@ -442,6 +514,8 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
         log_mib = log_path.stat().st_size / 2**20 if log_path.exists() else 0.0
         if prof is not None:
             prof.dump_stats(str(args.profile))
+        if parts is not None:
+            print(parts.report(), file=sys.stderr)
 
     ticks = sorted(result.tick_compute_s)
     plans = sorted(planner.plan_s)
@@ -823,6 +897,9 @@ def build_parser() -> argparse.ArgumentParser:
     child.add_argument("--no-record", action="store_true", help="with --flight: recorder=None")
     child.add_argument("--cpu", type=int, default=None, help="pin this process to CPU")
     child.add_argument("--sim-cpu", type=int, default=None, help="pin the simulator to CPU")
+    child.add_argument("--breakdown", action="store_true",
+                       help="with --flight: print where the mission ticks' latency goes "
+                            "(poll, fleet_state, world, plan, send)")
     child.add_argument("--profile", type=Path, default=None, metavar="PATH.pstats",
                        help="with --flight: cProfile every mission-phase spin, write stats, "
                             "print the top 25 by tottime")
@@ -842,8 +919,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.flight is not None and args.nsb is not None:
         raise SystemExit("bench_offboard: give --flight or --nsb, not both")
     if args.flight is None and args.nsb is None:
-        if args.profile is not None:
-            raise SystemExit("bench_offboard: --profile needs --flight N")
+        if args.profile is not None or args.breakdown:
+            raise SystemExit("bench_offboard: --profile and --breakdown need --flight N")
         return run_all(args)
     if args.nsb is not None:
         print(json.dumps(asdict(measure_nsb(args.nsb, args))), flush=True)
