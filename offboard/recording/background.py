@@ -120,14 +120,14 @@ class BackgroundRecorder:
                 return
             try:
                 self._conn.send(batch)
-            except (OSError, ValueError) as exc:  # the recorder process is gone
+            except Exception as exc:  # the recorder process is gone, or a batch won't pickle
                 self._sender_error = exc
                 return
 
     def _send(self) -> None:
-        if self._sender_error is not None:
-            raise RuntimeError(f"flight recorder process is gone "
-                               f"({type(self._sender_error).__name__}: {self._sender_error})")
+        if self._sender_error is not None:  # the fleet's loop learns of it here, and aborts
+            raise RuntimeError(f"flight recorder failed: "
+                               f"{type(self._sender_error).__name__}: {self._sender_error}")
         if self._conn is not None and self._batch:
             batch, self._batch = self._batch, []
             self._queue.put(batch)
@@ -151,11 +151,14 @@ class BackgroundRecorder:
         assert self._sender is not None and self._proc is not None
         while self._sender.is_alive() and self._proc.is_alive():  # a backlog drains first
             self._sender.join(timeout=1.0)
-        self._proc.join(timeout=60)
+        # everything is in the pipe now; closing our end is the recorder's EOF even if
+        # the close marker never got through (a failed sender)
         self._conn.close()
         self._conn = None
+        self._proc.join(timeout=60)
         if self._sender_error is not None:
-            raise RuntimeError(f"flight recorder process failed: {self._sender_error}")
+            raise RuntimeError(f"flight recorder failed: "
+                               f"{type(self._sender_error).__name__}: {self._sender_error}")
         if self._proc.exitcode != 0:
             raise RuntimeError(f"flight recorder process failed (exit code {self._proc.exitcode})")
 

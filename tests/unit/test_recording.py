@@ -557,7 +557,6 @@ def test_background_recorder_never_blocks_the_caller_on_a_stalled_recorder(
     resumes."""
     import os
     import signal
-    import threading
 
     from offboard.recording.background import BackgroundRecorder
     from offboard.recording.reader import read_flight
@@ -592,3 +591,27 @@ def test_background_recorder_never_blocks_the_caller_on_a_stalled_recorder(
     flight = read_flight(path)
     assert [d for _, d in flight.frames[("uav1", "rx")]] == sent
     assert len(flight.setpoints) == 400 and flight.complete
+
+
+def test_background_recorder_reports_a_batch_that_cannot_be_handed_over(
+        tmp_path: Path) -> None:
+    """A batch that fails to go through the pipe (here: it will not pickle) is reported
+    to the caller with its cause on the next hand-over, and close() still finishes the
+    file with what arrived before, promptly."""
+    from offboard.recording.background import BackgroundRecorder
+    from offboard.recording.reader import read_flight
+
+    path = tmp_path / "bad.mcap"
+    rec = BackgroundRecorder(path, mission_text="", software_version="9.9")
+    rec.open()
+    rec.phase(1_000, "connect")  # handed over at once
+    rec.json("/planner/debug", 2_000, threading.Lock())  # cannot be pickled
+    rec.phase(3_000, "arm")  # hands over the bad batch
+    with pytest.raises(RuntimeError, match="flight recorder failed: .*pickle"):
+        for _ in range(200):  # the sender thread fails shortly after
+            time.sleep(0.01)
+            rec.phase(4_000, "takeoff")
+    with pytest.raises(RuntimeError, match="flight recorder failed"):
+        rec.close()
+    flight = read_flight(path)
+    assert [p.phase for p in flight.phases][:1] == ["connect"]
