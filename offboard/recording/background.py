@@ -92,6 +92,7 @@ class BackgroundRecorder:
             queue.SimpleQueue())
         self._sender: threading.Thread | None = None
         self._sender_error: BaseException | None = None
+        self._failure_reported = False
 
     @property
     def backlog(self) -> int:
@@ -125,9 +126,14 @@ class BackgroundRecorder:
                 return
 
     def _send(self) -> None:
-        if self._sender_error is not None:  # the fleet's loop learns of it here, and aborts
-            raise RuntimeError(f"flight recorder failed: "
-                               f"{type(self._sender_error).__name__}: {self._sender_error}")
+        if self._sender_error is not None:
+            self._batch = []  # nowhere to go
+            if not self._failure_reported:  # the fleet's loop learns of it once, and aborts;
+                self._failure_reported = True  # after that, recording is off (the safe stop
+                raise RuntimeError(           # must not trip over it); close() says it again
+                    f"flight recorder failed: "
+                    f"{type(self._sender_error).__name__}: {self._sender_error}")
+            return
         if self._conn is not None and self._batch:
             batch, self._batch = self._batch, []
             self._queue.put(batch)

@@ -596,7 +596,8 @@ def test_background_recorder_never_blocks_the_caller_on_a_stalled_recorder(
 def test_background_recorder_reports_a_batch_that_cannot_be_handed_over(
         tmp_path: Path) -> None:
     """A batch that fails to go through the pipe (here: it will not pickle) is reported
-    to the caller with its cause on the next hand-over, and close() still finishes the
+    to the caller with its cause on the next hand-over, once (then recording is off, so
+    a safe stop is not tripped by it), and close() says it again and still finishes the
     file with what arrived before, promptly."""
     from offboard.recording.background import BackgroundRecorder
     from offboard.recording.reader import read_flight
@@ -611,6 +612,9 @@ def test_background_recorder_reports_a_batch_that_cannot_be_handed_over(
         for _ in range(200):  # the sender thread fails shortly after
             time.sleep(0.01)
             rec.phase(4_000, "takeoff")
+    for _ in range(10):  # said once: after that recording is off and calls return
+        rec.phase(5_000, "abort")
+        rec.frame("uav1", "rx", b"\xfd", 6_000)
     with pytest.raises(RuntimeError, match="flight recorder failed"):
         rec.close()
     flight = read_flight(path)
