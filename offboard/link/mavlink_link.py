@@ -9,6 +9,7 @@ and turns DENIED or a timeout into a :class:`CommandError` naming the command.
 from __future__ import annotations
 
 import math
+import operator
 import socket
 import struct
 import time
@@ -257,11 +258,9 @@ class MavlinkLink:
 
     def _update(self, msg: mavlink.MAVLink_message, now: float) -> None:
         tel = self.telemetry
-        tel.last_rx_wall_s = now
         mtype = msg.get_type()
         tb = getattr(msg, "time_boot_ms", None)
-        if tb is not None:
-            tel.time_boot_ms = max(tel.time_boot_ms, int(tb))
+        _received(tel, None if tb is None else int(tb), now)
         if mtype == "HEARTBEAT":
             tel.heartbeat_wall_s = now
             tel.armed = bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -271,13 +270,12 @@ class MavlinkLink:
             h = msg.onboard_control_sensors_health & msg.onboard_control_sensors_present
             tel.healthy = (h & _HEALTH_BITS) == _HEALTH_BITS
         elif mtype == "LOCAL_POSITION_NED":
-            tel.pos_local_ned_m = np.array([msg.x, msg.y, msg.z])
-            tel.vel_ned_m_s = np.array([msg.vx, msg.vy, msg.vz])
-            tel.local_time_boot_ms = int(msg.time_boot_ms)
+            _set_local_position(tel, int(msg.time_boot_ms), msg.x, msg.y, msg.z,
+                                msg.vx, msg.vy, msg.vz)
         elif mtype == "ATTITUDE":
-            tel.yaw_rad = float(msg.yaw)
+            _set_attitude(tel, msg.yaw)
         elif mtype == "GLOBAL_POSITION_INT":
-            tel.global_lat_lon_alt = (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+            _set_global_position(tel, msg.lat, msg.lon, msg.alt)
         elif mtype == "HOME_POSITION":
             tel.home_lat_lon_alt = (msg.latitude * 1e-7, msg.longitude * 1e-7,
                                     msg.altitude * 1e-3)
@@ -315,63 +313,79 @@ class MavlinkLink:
         return h - np.array(self.telemetry.home_local_ned_m)
 
 
+# ---------------------------------------------------------------------------- telemetry
+# What a message does to Telemetry, shared by MavlinkLink._update (decoded messages) and
+# the fast decoders below (straight from the frame).
+def _received(tel: Telemetry, time_boot_ms: int | None, now: float) -> None:
+    tel.last_rx_wall_s = now
+    if time_boot_ms is not None:
+        tel.time_boot_ms = max(tel.time_boot_ms, time_boot_ms)
+
+
+def _set_local_position(tel: Telemetry, time_boot_ms: int, x: float, y: float, z: float,
+                        vx: float, vy: float, vz: float) -> None:
+    tel.pos_local_ned_m = np.array([x, y, z])
+    tel.vel_ned_m_s = np.array([vx, vy, vz])
+    tel.local_time_boot_ms = time_boot_ms
+
+
+def _set_attitude(tel: Telemetry, yaw: float) -> None:
+    tel.yaw_rad = float(yaw)
+
+
+def _set_global_position(tel: Telemetry, lat_e7: int, lon_e7: int, alt_mm: int) -> None:
+    tel.global_lat_lon_alt = (lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3)
+
+
 # ---------------------------------------------------------------------------- fast decoders
 # The three telemetry streams that make up ~90 % of the traffic (ATTITUDE 50 Hz,
 # LOCAL_POSITION_NED 30 Hz, GLOBAL_POSITION_INT 10 Hz on PX4) are unpacked straight from
-# the frame with pymavlink's own struct layouts; the effect on Telemetry is exactly that
-# of MavlinkLink._update on the decoded message (a unit test holds them equal).
-def _payload_reader(cls: type) -> Callable[[bytes], tuple]:
+# the frame with pymavlink's own struct layouts (a unit test holds the result equal to
+# that of pymavlink's parser and MavlinkLink._update).
+def _payload_reader(cls: type, *names: str) -> Callable[[bytes], tuple]:
+    """Reads ``names`` (two or more, so the result is a tuple) from a whole frame of
+    message class ``cls``."""
+    if len(names) < 2:
+        raise ValueError("_payload_reader needs two or more field names")
     unpacker = cls.unpacker
     size = unpacker.size
     if any(n != 1 for n in cls.lengths):
         raise ValueError(f"{cls.__name__}: array fields need pymavlink's reordering")
+    # wire order is cls.ordered_fieldnames (no arrays, so no reordering in between)
+    pick = operator.itemgetter(*(cls.ordered_fieldnames.index(n) for n in names))
 
     def read(frame: bytes) -> tuple:
         payload = frame[mavlink.HEADER_LEN_V2:-2]
         if len(payload) < size:  # MAVLink 2 drops trailing zero bytes of the payload
             payload = payload + bytes(size - len(payload))
-        return unpacker.unpack(payload[:size])
+        return pick(unpacker.unpack(payload[:size]))
 
     return read
 
 
-def _fields(cls: type, *names: str) -> tuple[int, ...]:
-    # wire order is cls.ordered_fieldnames (no arrays, so no reordering in between)
-    return tuple(cls.ordered_fieldnames.index(n) for n in names)
-
-
-_read_lpn = _payload_reader(MAV.MAVLink_local_position_ned_message)
-_LPN = _fields(MAV.MAVLink_local_position_ned_message, "time_boot_ms", "x", "y", "z",
-               "vx", "vy", "vz")
-_read_att = _payload_reader(MAV.MAVLink_attitude_message)
-_ATT = _fields(MAV.MAVLink_attitude_message, "time_boot_ms", "yaw")
-_read_gpi = _payload_reader(MAV.MAVLink_global_position_int_message)
-_GPI = _fields(MAV.MAVLink_global_position_int_message, "time_boot_ms", "lat", "lon", "alt")
+_read_lpn = _payload_reader(MAV.MAVLink_local_position_ned_message, "time_boot_ms",
+                            "x", "y", "z", "vx", "vy", "vz")
+_read_att = _payload_reader(MAV.MAVLink_attitude_message, "time_boot_ms", "yaw")
+_read_gpi = _payload_reader(MAV.MAVLink_global_position_int_message, "time_boot_ms",
+                            "lat", "lon", "alt")
 
 
 def _fast_lpn(tel: Telemetry, frame: bytes, now: float) -> None:
     v = _read_lpn(frame)
-    tb, x, y, z, vx, vy, vz = (v[k] for k in _LPN)
-    tel.last_rx_wall_s = now
-    tel.time_boot_ms = max(tel.time_boot_ms, tb)
-    tel.pos_local_ned_m = np.array([x, y, z])
-    tel.vel_ned_m_s = np.array([vx, vy, vz])
-    tel.local_time_boot_ms = tb
+    _received(tel, v[0], now)
+    _set_local_position(tel, *v)
 
 
 def _fast_att(tel: Telemetry, frame: bytes, now: float) -> None:
-    v = _read_att(frame)
-    tel.last_rx_wall_s = now
-    tel.time_boot_ms = max(tel.time_boot_ms, v[_ATT[0]])
-    tel.yaw_rad = float(v[_ATT[1]])
+    tb, yaw = _read_att(frame)
+    _received(tel, tb, now)
+    _set_attitude(tel, yaw)
 
 
 def _fast_gpi(tel: Telemetry, frame: bytes, now: float) -> None:
-    v = _read_gpi(frame)
-    tb, lat, lon, alt = (v[k] for k in _GPI)
-    tel.last_rx_wall_s = now
-    tel.time_boot_ms = max(tel.time_boot_ms, tb)
-    tel.global_lat_lon_alt = (lat * 1e-7, lon * 1e-7, alt * 1e-3)
+    tb, lat, lon, alt = _read_gpi(frame)
+    _received(tel, tb, now)
+    _set_global_position(tel, lat, lon, alt)
 
 
 _FAST_DECODERS: dict[int, Callable[[Telemetry, bytes, float], None]] = {

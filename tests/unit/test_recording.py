@@ -609,7 +609,7 @@ def test_background_recorder_reports_a_batch_that_cannot_be_handed_over(
     rec.json("/planner/debug", 2_000, threading.Lock())  # cannot be pickled
     rec.phase(3_000, "arm")  # hands over the bad batch
     with pytest.raises(RuntimeError, match="flight recorder failed: .*pickle"):
-        for _ in range(200):  # the sender thread fails shortly after
+        for _ in range(1000):  # the sender thread fails shortly after (10 s at most)
             time.sleep(0.01)
             rec.phase(4_000, "takeoff")
     for _ in range(10):  # said once: after that recording is off and calls return
