@@ -1,6 +1,7 @@
 """``offboard``: the formation planner service.
 
-    offboard fly MISSION.toml [--sitl] [--speed S] [--log PATH] [--no-live]
+    offboard fly MISSION.toml [--sitl | --lockstep] [--speed S] [--log PATH] [--no-live]
+                 [--seed K] [--loss P] [--latency-ms L]
 
 Exit codes: 0 the mission succeeded; 1 it failed or was stopped (the reason is
 printed, every vehicle was landed and disarmed); 2 the mission file is malformed
@@ -17,9 +18,13 @@ import sys
 import time
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from offboard import __version__
 from offboard.mission import Mission, MissionError, load_mission
+
+if TYPE_CHECKING:
+    from offboard.fleet import FlightResult
 
 __all__ = ["main", "build_parser"]
 
@@ -30,13 +35,24 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     fly = sub.add_parser("fly", help="fly a mission")
     fly.add_argument("mission", type=Path, help="mission file (TOML)")
-    fly.add_argument("--sitl", action="store_true",
-                     help="start the bundled simulator on the same mission and stop it after")
+    sim = fly.add_mutually_exclusive_group()
+    sim.add_argument("--sitl", action="store_true",
+                     help="start the bundled simulator on the same mission (UDP, a child "
+                          "process) and stop it after")
+    sim.add_argument("--lockstep", action="store_true",
+                     help="fly the bundled simulator in this process, in lockstep, as fast "
+                          "as the CPU allows (no network)")
     fly.add_argument("--speed", type=float, default=1.0,
                      help="simulation speed (with --sitl; or the speed of an external sim)")
     fly.add_argument("--log", type=Path, default=None,
                      help="flight log path (default: the mission's log_path)")
     fly.add_argument("--no-live", action="store_true", help="no live terminal view")
+    fly.add_argument("--seed", type=int, default=0,
+                     help="seed of the simulator's link faults (--sitl, --lockstep)")
+    fly.add_argument("--loss", type=float, default=None,
+                     help="packet loss probability on every simulated link (--sitl, --lockstep)")
+    fly.add_argument("--latency-ms", type=float, default=None,
+                     help="one-way latency on every simulated link (--sitl, --lockstep)")
     return p
 
 
@@ -66,13 +82,19 @@ def _sitl_problem(mission: Mission) -> str | None:
     return None
 
 
-def _start_sitl(mission: Mission, speed: float, truth_log: Path) -> subprocess.Popen[str]:
+def _start_sitl(mission: Mission, args: argparse.Namespace,
+                truth_log: Path) -> subprocess.Popen[str]:
     base = mission.client_base_port
     bind, gcs, gcs_bind = sitl_ports(mission)
-    cmd = [sys.executable, "-m", "sitl_sim", "--mission", mission.source, "--speed", str(speed),
+    cmd = [sys.executable, "-m", "sitl_sim", "--mission", mission.source,
+           "--speed", str(args.speed), "--seed", str(args.seed),
            "--client-base-port", str(base), "--base-port", str(bind),
            "--gcs-port", str(gcs), "--gcs-bind-port", str(gcs_bind),
            "--truth-log", str(truth_log)]
+    if args.loss is not None:
+        cmd += ["--loss", str(args.loss)]
+    if args.latency_ms is not None:
+        cmd += ["--latency-ms", str(args.latency_ms)]
     # its own session: a Ctrl-C in the terminal reaches only this service, which then
     # lands the fleet before it stops the simulator
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True,
@@ -92,6 +114,33 @@ def _fmt(x: float, unit: str = " m") -> str:
     return "n/a" if not math.isfinite(x) else f"{x:.2f}{unit}"
 
 
+def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | None,
+             extra: list[str] = ()) -> None:  # type: ignore[assignment]
+    ticks = sorted(result.tick_compute_s)
+    p99 = ticks[min(len(ticks) - 1, int(0.99 * len(ticks)))] * 1e3 if ticks else math.nan
+    print(f"offboard: {'SUCCESS' if result.success else 'FAILED'}: {result.reason}")
+    print(f"  mission time            {_fmt(result.mission_time_s, ' s')}")
+    print(f"  min separation          {_fmt(result.min_separation_m)}")
+    print(f"  min obstacle clearance  {_fmt(result.min_obstacle_clearance_m)}")
+    print(f"  worst formation error   {_fmt(result.worst_formation_error_after_settling_m)}"
+          f" (once settled, from t = {_fmt(result.settled_from_s, ' s')} after mission start)")
+    print(f"  planner tick p99        {_fmt(p99, ' ms')}")
+    print(f"  guard fallbacks         {result.fallbacks}"
+          + (f" (first: {result.first_fallback})" if result.fallbacks else ""))
+    for line in extra:
+        print(f"  {line}")
+    for line in result.truth_collisions:
+        print(f"  COLLISION (truth)       {line}")
+    if result.lost_vehicles:
+        print(f"  lost links              {', '.join(result.lost_vehicles)}")
+    for a in result.left_armed:
+        print(f"  STILL ARMED             {a.name}: {a.detail}")
+    if log_path is not None:
+        print(f"  flight log              {log_path}")
+    if truth_path is not None:
+        print(f"  truth log               {truth_path}")
+
+
 def fly(args: argparse.Namespace) -> int:
     try:
         mission = load_mission(args.mission)
@@ -101,21 +150,41 @@ def fly(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.speed) and args.speed > 0):
         print(f"offboard: error: --speed: must be > 0, got {args.speed}", file=sys.stderr)
         return 2
+    for name, value, hi in (("--loss", args.loss, 1.0), ("--latency-ms", args.latency_ms, 1e4)):
+        if value is not None and not (0.0 <= value <= hi):
+            print(f"offboard: error: {name}: must be in [0, {hi:g}], got {value}",
+                  file=sys.stderr)
+            return 2
+        if value is not None and not (args.sitl or args.lockstep):
+            print(f"offboard: error: {name} needs --sitl or --lockstep", file=sys.stderr)
+            return 2
     if args.sitl and (problem := _sitl_problem(mission)) is not None:
         print(f"offboard: error: {problem}", file=sys.stderr)
         return 2
+    simulated = args.sitl or args.lockstep
+    if simulated:
+        # the simulator's own tables, checked before anything starts
+        from offboard.harness.lockstep import load_sim_scenario
+
+        try:
+            scenario = load_sim_scenario(mission, args.loss, args.latency_ms)
+        except MissionError as exc:
+            print(f"offboard: error: {exc}", file=sys.stderr)
+            return 2
 
     from offboard.fleet import Fleet
-    from offboard.planning import make_planner
-    from offboard.service import build_links, open_recorder, stop_sitl, tune_for_latency
+    from offboard.service import (
+        build_links,
+        build_planner,
+        open_recorder,
+        stop_sitl,
+        tune_for_latency,
+    )
 
     log_path = args.log or Path(mission.log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    truth_path = log_path.with_name(log_path.stem + ".truth.mcap")
-    recorder = open_recorder(mission, log_path)
-    links = build_links(mission, recorder)
+    truth_path = log_path.with_name(log_path.stem + ".truth.mcap") if simulated else None
     tune_for_latency()
-    planner = make_planner(mission)
     live = None
     on_update = None
     if not args.no_live and sys.stdout.isatty():
@@ -123,6 +192,40 @@ def fly(args: argparse.Namespace) -> int:
 
         live = LiveView(mission)
         on_update = live.update
+
+    if args.lockstep:
+        from offboard.harness.lockstep import fly_lockstep
+
+        box: dict[str, Fleet] = {}
+
+        def _stop_lockstep(signum: int, frame: FrameType | None) -> None:
+            if "fleet" in box:
+                box["fleet"].request_stop()
+
+        old_int = signal.signal(signal.SIGINT, _stop_lockstep)
+        old_term = signal.signal(signal.SIGTERM, _stop_lockstep)
+        try:
+            if live is not None:
+                live.start()
+            flight = fly_lockstep(mission, log_path, seed=args.seed, scenario=scenario,
+                                  truth_path=truth_path, on_update=on_update,
+                                  fleet_hook=lambda f: box.update(fleet=f))
+        except RuntimeError as exc:
+            print(f"offboard: error: {exc}", file=sys.stderr)
+            return 1
+        finally:
+            if live is not None:
+                live.stop()
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
+        _summary(flight.result, log_path, truth_path,
+                 [f"lockstep                {flight.vehicle_time_s:.1f} s of vehicle time in "
+                  f"{flight.wall_s:.1f} s ({flight.real_time_factor:.1f}x real time)"])
+        return 0 if flight.result.success else 1
+
+    recorder = open_recorder(mission, log_path)
+    links = build_links(mission, recorder)
+    planner = build_planner(mission)
     fleet = Fleet(mission, links, planner, recorder=recorder, speed=args.speed,
                   on_update=on_update)
 
@@ -134,7 +237,7 @@ def fly(args: argparse.Namespace) -> int:
     sim = None
     try:
         if args.sitl:
-            sim = _start_sitl(mission, args.speed, truth_path)
+            sim = _start_sitl(mission, args, truth_path)  # type: ignore[arg-type]
         if live is not None:
             live.start()
         result = fleet.run()
@@ -152,23 +255,12 @@ def fly(args: argparse.Namespace) -> int:
             recorder.close()
         except RuntimeError as exc:
             print(f"offboard: error: {exc}; the flight log may be incomplete", file=sys.stderr)
-
-    ticks = sorted(result.tick_compute_s)
-    p99 = ticks[min(len(ticks) - 1, int(0.99 * len(ticks)))] * 1e3 if ticks else math.nan
-    print(f"offboard: {'SUCCESS' if result.success else 'FAILED'}: {result.reason}")
-    print(f"  mission time            {_fmt(result.mission_time_s, ' s')}")
-    print(f"  min separation          {_fmt(result.min_separation_m)}")
-    print(f"  min obstacle clearance  {_fmt(result.min_obstacle_clearance_m)}")
-    print(f"  worst formation error   {_fmt(result.worst_formation_error_after_settling_m)}"
-          f" (after settling, from t = {_fmt(result.settled_from_s, ' s')})")
-    print(f"  planner tick p99        {_fmt(p99, ' ms')}")
-    if result.lost_vehicles:
-        print(f"  lost links              {', '.join(result.lost_vehicles)}")
-    if result.left_armed:
-        print(f"  STILL ARMED             {', '.join(result.left_armed)}")
-    print(f"  flight log              {log_path}")
     if args.sitl:
-        print(f"  truth log               {truth_path}")
+        from offboard.harness.truth import judge, read_truth_collisions
+
+        assert truth_path is not None
+        judge(result, read_truth_collisions(truth_path), mission)
+    _summary(result, log_path, truth_path)
     return 0 if result.success else 1
 
 

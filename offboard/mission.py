@@ -1,24 +1,33 @@
 """Mission files (``config/missions/*.toml``) parsed once into frozen dataclasses.
 
-The file is shared with the simulator: ``sitl_sim.scenario`` parses the simulator's
-part (spawn points, world, sim) and this module the rest. Every check is here. A
-bad file raises :class:`MissionError` whose one-line message names the key::
+The file is shared with the simulator. The tables both programs read (origin,
+vehicles, world items) go through :mod:`offboard.common.missionfile`; this module reads
+the service's tables and checks every key. The simulator's own tables (``[sim]``,
+``[world.wind]``, a vehicle's ``spawn_yaw_deg`` and ``link``) are left to it; here they
+must only be tables. A bad file raises :class:`MissionError` whose one-line message
+names the key::
 
     [mission]    name, origin, takeoff_alt_m, time_limit_s, log_path, frame,
-                 client_base_port
-    [[vehicles]] name, spawn_ned_m, connection, autopilot ("px4" | "ardupilot")
+                 client_base_port, link_timeout_s
+    [[vehicles]] name, spawn_ned_m, connection, autopilot ("px4" | "ardupilot"), and a
+                 goal of its own: goal_ned_m, or waypoints_ned_m (+ times_s)
     [formation]  shape ("tetrahedron" | "line" | "polygon") and size_m, or offsets_ned_m
-    [goal]       point_ned_m, or waypoints_ned_m (+ times_s); radius_m, hold_s
-    [planner]    kind ("nsb"), rate_hz, [planner.nsb] gains
-    [safety]     v_max_m_s, d_safe_obstacle_m, d_safe_vehicle_m, and the bounds a
-                 flight must keep: min_obstacle_clearance_m, min_separation_m,
-                 max_formation_error_m
+    [goal]       the formation centre's point_ned_m, or waypoints_ned_m (+ times_s);
+                 radius_m, hold_s
+    [planner]    kind (a registered planner), rate_hz, budget_s, [planner.<kind>] its
+                 typed parameters
+    [safety]     v_max_m_s, d_safe_obstacle_m, d_safe_vehicle_m, max_setpoint_step_m_s,
+                 max_fallbacks, and the bounds a flight must keep:
+                 min_obstacle_clearance_m, min_separation_m, max_formation_error_m, settle_s
+    [world]      obstacles, no-fly zones and terrain (known ones are given to the planner)
+
+A mission either has a formation and a goal for its centre, or a goal per vehicle
+(and no formation).
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,12 +35,25 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.errors import ConfigError
-from sitl_sim.scenario import Scenario, TableReader, parse_scenario
-from sitl_sim.world import Obstacle
+from offboard.common.config import ConfigError, TableReader
+from offboard.common.geometry import NoFlyZone, Obstacle, Terrain
+from offboard.common.missionfile import (
+    MISSION_KEYS,
+    TOP_KEYS,
+    Origin,
+    WorldItems,
+    parse_origin,
+    parse_vehicle_name,
+    parse_world,
+    read_mission_toml,
+    vehicle_tables,
+)
+from offboard.planning import registry
+from offboard.planning.params import parse_params
 
 __all__ = [
     "MissionError",
+    "RouteConfig",
     "VehicleConfig",
     "GoalConfig",
     "PlannerConfig",
@@ -44,9 +66,20 @@ __all__ = [
 
 MissionError = ConfigError  # one error type for both halves of the file
 
-_TOP_KEYS = {"mission", "vehicles", "formation", "goal", "planner", "safety", "world", "sim"}
 _AUTOPILOTS = ("px4", "ardupilot")
-_PLANNERS = ("nsb",)
+_MIN_SPAWN_SPACING_M = 1.0  # closer, two airframes overlap before they take off
+
+
+@dataclass(frozen=True)
+class RouteConfig:
+    """Waypoints in world NED, flown in turn; optional times since mission start."""
+
+    waypoints_ned_m: tuple[tuple[float, float, float], ...]
+    times_s: tuple[float, ...] | None = None
+
+    @property
+    def final_ned_m(self) -> tuple[float, float, float]:
+        return self.waypoints_ned_m[-1]
 
 
 @dataclass(frozen=True)
@@ -57,12 +90,12 @@ class VehicleConfig:
     connection: str  # "udpin:HOST:PORT" (listen) or "udpout:HOST:PORT"
     autopilot: str  # "px4" | "ardupilot"
     spawn_ned_m: tuple[float, float, float]
+    route: RouteConfig | None = None  # the vehicle's own goal, when the mission has no formation
 
 
 @dataclass(frozen=True)
 class GoalConfig:
-    waypoints_ned_m: tuple[tuple[float, float, float], ...]
-    times_s: tuple[float, ...] | None
+    centre: RouteConfig | None  # the formation centre's route; None with per-vehicle goals
     radius_m: float
     hold_s: float
 
@@ -71,7 +104,8 @@ class GoalConfig:
 class PlannerConfig:
     kind: str
     rate_hz: float
-    params: tuple[tuple[str, float], ...]
+    budget_s: float  # wall time a tick's plan() may take before the guard falls back
+    params: Any  # the planner's own parameter dataclass (see offboard.planning.registry)
 
 
 @dataclass(frozen=True)
@@ -82,7 +116,9 @@ class SafetyConfig:
     min_obstacle_clearance_m: float
     min_separation_m: float
     max_formation_error_m: float
-    settle_s: float  # time allowed after the last obstacle before the formation bound applies
+    settle_s: float  # time after mission start and after each obstacle before the formation bound applies
+    max_setpoint_step_m_s: float  # largest change of a vehicle's velocity setpoint per tick
+    max_fallbacks: int  # consecutive guard fallbacks before the fleet aborts
 
 
 @dataclass(frozen=True)
@@ -90,25 +126,50 @@ class Mission:
     name: str
     source: str
     text: str
+    origin: Origin
     vehicles: tuple[VehicleConfig, ...]
-    formation_offsets_ned_m: tuple[tuple[float, float, float], ...]
+    formation_offsets_ned_m: tuple[tuple[float, float, float], ...] | None
     goal: GoalConfig
     planner: PlannerConfig
     safety: SafetyConfig
+    world: WorldItems
     takeoff_alt_m: float
     time_limit_s: float
     log_path: str
     frame: str  # "home_position" | "spawn"
     client_base_port: int
-    scenario: Scenario
+    link_timeout_s: float  # no valid frame from a vehicle for this long (vehicle time): lost
 
     @property
     def known_obstacles(self) -> tuple[Obstacle, ...]:
-        return tuple(o for o in self.scenario.obstacles if o.known)
+        return tuple(o for o in self.world.obstacles if o.known)
 
     @property
-    def offsets_array(self) -> NDArray[np.float64]:
+    def no_fly_zones(self) -> tuple[NoFlyZone, ...]:
+        return self.world.no_fly_zones
+
+    @property
+    def terrain(self) -> Terrain | None:
+        return self.world.terrain
+
+    @property
+    def has_formation(self) -> bool:
+        return self.formation_offsets_ned_m is not None
+
+    @property
+    def offsets_array(self) -> NDArray[np.float64] | None:
+        if self.formation_offsets_ned_m is None:
+            return None
         return np.array(self.formation_offsets_ned_m, dtype=float)
+
+    def final_slots_ned_m(self) -> NDArray[np.float64]:
+        """(N, 3) where each vehicle's goal region is centred."""
+        if self.goal.centre is not None:
+            offsets = self.offsets_array
+            assert offsets is not None
+            return np.asarray(self.goal.centre.final_ned_m, dtype=float) + offsets
+        finals = [v.route.final_ned_m for v in self.vehicles if v.route is not None]
+        return np.array(finals, dtype=np.float64)
 
 
 def formation_offsets(shape: str, n: int, size_m: float) -> list[tuple[float, float, float]]:
@@ -144,137 +205,179 @@ def _connection(r: TableReader, key: str, default: str) -> str:
     return c
 
 
+def _route(r: TableReader, point_key: str) -> RouteConfig | None:
+    """``point_key`` = [n, e, d], or ``waypoints_ned_m`` (+ ``times_s``); None if neither."""
+    has_point, has_wps = point_key in r.data, "waypoints_ned_m" in r.data
+    if has_point and has_wps:
+        raise r.fail(point_key, f"give either {point_key} or waypoints_ned_m, not both")
+    if has_point:
+        if "times_s" in r.data:
+            raise r.fail("times_s", "times_s goes with waypoints_ned_m")
+        return RouteConfig((r.vector(point_key, 3),))  # type: ignore[arg-type]
+    if not has_wps:
+        if "times_s" in r.data:
+            raise r.fail("times_s", "times_s goes with waypoints_ned_m")
+        return None
+    wps = r.points("waypoints_ned_m")
+    times = None
+    if "times_s" in r.data:
+        times = r.numbers("times_s", len(wps), lo=0.0)
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise r.fail("times_s", f"must increase strictly, got {list(times)}")
+    return RouteConfig(wps, times)  # type: ignore[arg-type]
+
+
+def _planner(root: TableReader, base_dir: Path | None) -> PlannerConfig:
+    p = root.table("planner")
+    kind = p.string("kind", "nsb")
+    try:
+        spec = registry.get_spec(kind)
+    except KeyError as exc:
+        raise p.fail("kind", str(exc.args[0])) from None
+    known = set(registry.kinds())
+    p.only({"kind", "rate_hz", "budget_s"} | known)
+    rate = p.number("rate_hz", 25.0, lo=20.0, hi=200.0)
+    budget = p.number("budget_s", 0.5 / rate, lo=0.0, lo_open=True, hi=1.0 / rate)
+    params = None
+    for k in sorted(known & set(p.data)):  # every planner's table is checked, the chosen one used
+        table = p.table(k)
+        other = registry.get_spec(k)
+        parsed = parse_params(other.params_type, table.data, p.src, table.prefix, base_dir)
+        if k == kind:
+            params = parsed
+    if params is None:
+        params = parse_params(spec.params_type, {}, p.src, p.key(kind), base_dir)
+    return PlannerConfig(kind, rate, budget, params)
+
+
 def parse_mission(data: dict[str, Any], src: str, text: str = "",
                   base_dir: Path | None = None) -> Mission:
     root = TableReader(src, data, "")
-    root.only(_TOP_KEYS)
-    scenario = parse_scenario(data, src, base_dir)
+    root.only(TOP_KEYS)
     m = root.table("mission")
-    m.only({"name", "origin", "takeoff_alt_m", "time_limit_s", "log_path", "frame",
-            "client_base_port"})
+    m.only(MISSION_KEYS)
+    origin = parse_origin(root)
+    world = parse_world(root)
+    root.table("sim")  # the simulator's own table: it checks the contents
     name = m.string("name", Path(src).stem)
-    client_base = m.integer("client_base_port", 14540)
-    if not 1024 <= client_base <= 65000:
-        raise m.fail("client_base_port", f"must be in 1024..65000, got {client_base}")
+    client_base = m.integer("client_base_port", 14540, lo=1024, hi=65000)
     frame = m.string("frame", "home_position")
     if frame not in ("home_position", "spawn"):
         raise m.fail("frame", f"must be 'home_position' or 'spawn', got {frame!r}")
 
     vehicles = []
-    for i, vr in enumerate(root.array_of_tables("vehicles")):
+    for i, vr in enumerate(vehicle_tables(root)):
         autopilot = vr.string("autopilot", "px4")
         if autopilot not in _AUTOPILOTS:
             raise vr.fail("autopilot", f"must be one of {_AUTOPILOTS}, got {autopilot!r}")
-        sv = scenario.vehicles[i]
+        vr.table("link")  # the simulator's link faults: a table
+        vr.number("spawn_yaw_deg", 0.0, lo=-360.0, hi=360.0)
         vehicles.append(VehicleConfig(
-            name=sv.name, index=i, sysid=i + 1,
+            name=parse_vehicle_name(vr, i), index=i, sysid=i + 1,
             connection=_connection(vr, "connection", f"udpin:127.0.0.1:{client_base + i}"),
-            autopilot=autopilot, spawn_ned_m=sv.spawn_ned_m))
+            autopilot=autopilot,
+            spawn_ned_m=vr.vector("spawn_ned_m", 3),  # type: ignore[arg-type]
+            route=_route(vr, "goal_ned_m")))
     n = len(vehicles)
     conns = [v.connection for v in vehicles]
     if len(set(conns)) != n:
         raise root.fail("vehicles", f"two vehicles share a connection: {conns}")
+    spawns = [v.spawn_ned_m for v in vehicles]
+    for i, a in enumerate(spawns):
+        for j in range(i):
+            if math.dist(a, spawns[j]) < _MIN_SPAWN_SPACING_M:
+                raise root.fail(f"vehicles[{i}].spawn_ned_m",
+                                f"{math.dist(a, spawns[j]):.2f} m from vehicles[{j}]; vehicles "
+                                f"must spawn at least {_MIN_SPAWN_SPACING_M} m apart")
+
+    g = root.table("goal")
+    g.only({"point_ned_m", "waypoints_ned_m", "times_s", "radius_m", "hold_s"})
+    centre = _route(g, "point_ned_m")
+    own = [v.route is not None for v in vehicles]
+    if centre is not None and any(own):
+        raise root.fail(f"vehicles[{own.index(True)}].goal_ned_m",
+                        "a mission has either a goal for the formation centre ([goal]) or a "
+                        "goal per vehicle, not both")
+    if centre is None and not all(own):
+        if not any(own):
+            raise g.fail("point_ned_m", "missing: give the formation centre's point_ned_m or "
+                                        "waypoints_ned_m, or a goal_ned_m for every vehicle")
+        raise root.fail(f"vehicles[{own.index(False)}].goal_ned_m",
+                        "missing: with per-vehicle goals every vehicle needs one")
+    goal = GoalConfig(centre=centre, radius_m=g.number("radius_m", 2.0, lo=0.0, lo_open=True),
+                      hold_s=g.number("hold_s", 2.0, lo=0.0))
 
     f = root.table("formation")
     f.only({"shape", "size_m", "offsets_ned_m"})
-    if "offsets_ned_m" in f.data:
+    offsets: list[tuple[float, ...]] | None
+    if centre is None:
+        if f.data:
+            raise f.fail(next(iter(f.data)), "a mission with per-vehicle goals has no formation")
+        offsets = None
+    elif "offsets_ned_m" in f.data:
         if "shape" in f.data:
             raise f.fail("shape", "give either shape or offsets_ned_m, not both")
-        raw = f.data["offsets_ned_m"]
-        if not isinstance(raw, list) or len(raw) != n:
-            raise f.fail("offsets_ned_m", f"expected {n} offsets (one per vehicle), got {raw!r}")
-        offsets = [TableReader(src, {"o": o}, f.key(f"offsets_ned_m[{i}]")).vector("o", 3)
-                   for i, o in enumerate(raw)]
+        offsets = list(f.points("offsets_ned_m"))
+        if len(offsets) != n:
+            raise f.fail("offsets_ned_m", f"expected {n} offsets (one per vehicle), "
+                                          f"got {len(offsets)}")
     else:
         shape = f.string("shape")
         size = f.number("size_m", lo=0.0, lo_open=True)
         try:
-            offsets = formation_offsets(shape, n, size)
+            offsets = [tuple(o) for o in formation_offsets(shape, n, size)]
         except ValueError as exc:
             raise f.fail("shape", str(exc)) from None
-    offsets = [tuple(float(x) for x in o) for o in offsets]
-
-    g = root.table("goal")
-    g.only({"point_ned_m", "waypoints_ned_m", "times_s", "radius_m", "hold_s"})
-    if ("point_ned_m" in g.data) == ("waypoints_ned_m" in g.data):
-        raise g.fail("point_ned_m", "give exactly one of point_ned_m or waypoints_ned_m")
-    times: tuple[float, ...] | None = None
-    if "point_ned_m" in g.data:
-        wps = (g.vector("point_ned_m", 3),)
-        if "times_s" in g.data:
-            raise g.fail("times_s", "times_s goes with waypoints_ned_m")
-    else:
-        raw = g.data["waypoints_ned_m"]
-        if not isinstance(raw, list) or not raw:
-            raise g.fail("waypoints_ned_m", "expected a non-empty list of [n, e, d]")
-        wps = tuple(TableReader(src, {"w": w}, g.key(f"waypoints_ned_m[{i}]")).vector("w", 3)
-                    for i, w in enumerate(raw))
-        if "times_s" in g.data:
-            traw = g.data["times_s"]
-            if not isinstance(traw, list) or len(traw) != len(wps):
-                raise g.fail("times_s", f"expected {len(wps)} times, one per waypoint")
-            times = tuple(TableReader(src, {"t": t}, g.key(f"times_s[{i}]")).number("t", lo=0.0)
-                          for i, t in enumerate(traw))
-            if any(b <= a for a, b in zip(times, times[1:])):
-                raise g.fail("times_s", f"must increase strictly, got {list(times)}")
-    goal = GoalConfig(
-        waypoints_ned_m=wps,  # type: ignore[arg-type]
-        times_s=times,
-        radius_m=g.number("radius_m", 2.0, lo=0.0, lo_open=True),
-        hold_s=g.number("hold_s", 2.0, lo=0.0),
-    )
-
-    p = root.table("planner")
-    p.only({"kind", "rate_hz", "nsb"})
-    kind = p.string("kind", "nsb")
-    if kind not in _PLANNERS:
-        raise p.fail("kind", f"must be one of {_PLANNERS}, got {kind!r}")
-    rate = p.number("rate_hz", 25.0, lo=20.0, hi=200.0)
-    gains_r = p.table(kind)
-    known_gains = {"nsb": {"lambda_o", "lambda_f", "r_d_m", "leader_wait_error_m"}}[kind]
-    gains_r.only(known_gains)
-    gains = tuple((k, gains_r.number(k, lo=0.0, lo_open=True)) for k in sorted(gains_r.data))
 
     s = root.table("safety")
     s.only({"v_max_m_s", "d_safe_obstacle_m", "d_safe_vehicle_m", "min_obstacle_clearance_m",
-            "min_separation_m", "max_formation_error_m", "settle_s"})
+            "min_separation_m", "max_formation_error_m", "settle_s", "max_setpoint_step_m_s",
+            "max_fallbacks"})
+    v_max = s.number("v_max_m_s", 5.0, lo=0.0, lo_open=True, hi=30.0)
     safety = SafetyConfig(
-        v_max_m_s=s.number("v_max_m_s", 5.0, lo=0.0, lo_open=True, hi=30.0),
+        v_max_m_s=v_max,
         d_safe_obstacle_m=s.number("d_safe_obstacle_m", 3.0, lo=0.0, lo_open=True),
         d_safe_vehicle_m=s.number("d_safe_vehicle_m", 2.0, lo=0.0, lo_open=True),
         min_obstacle_clearance_m=s.number("min_obstacle_clearance_m", 0.5, lo=0.0),
         min_separation_m=s.number("min_separation_m", 1.0, lo=0.0),
         max_formation_error_m=s.number("max_formation_error_m", 1.0, lo=0.0, lo_open=True),
         settle_s=s.number("settle_s", 10.0, lo=0.0),
+        max_setpoint_step_m_s=s.number("max_setpoint_step_m_s", v_max, lo=0.0, lo_open=True),
+        max_fallbacks=s.integer("max_fallbacks", 5, lo=1),
     )
     if safety.min_separation_m >= safety.d_safe_vehicle_m:
         raise s.fail("min_separation_m", "must be below d_safe_vehicle_m")
-    for i, a in enumerate(offsets):
-        for j in range(i):
-            d = math.dist(a, offsets[j])
-            if d < safety.d_safe_vehicle_m:
-                raise f.fail("offsets_ned_m" if "offsets_ned_m" in f.data else "size_m",
-                             f"vehicles {j} and {i} sit {d:.2f} m apart in the formation, "
-                             f"inside d_safe_vehicle_m = {safety.d_safe_vehicle_m}")
+    if offsets is not None:
+        for i, off in enumerate(offsets):
+            for j in range(i):
+                d = math.dist(off, offsets[j])
+                if d < safety.d_safe_vehicle_m:
+                    raise f.fail("offsets_ned_m" if "offsets_ned_m" in f.data else "size_m",
+                                 f"vehicles {j} and {i} sit {d:.2f} m apart in the formation, "
+                                 f"inside d_safe_vehicle_m = {safety.d_safe_vehicle_m}")
+    else:
+        finals = [v.route.final_ned_m for v in vehicles if v.route is not None]
+        for i, fin in enumerate(finals):
+            for j in range(i):
+                d = math.dist(fin, finals[j])
+                if d < safety.d_safe_vehicle_m:
+                    raise root.fail(f"vehicles[{i}].goal_ned_m",
+                                    f"{d:.2f} m from the goal of vehicles[{j}], inside "
+                                    f"d_safe_vehicle_m = {safety.d_safe_vehicle_m}")
 
     return Mission(
-        name=name, source=src, text=text, vehicles=tuple(vehicles),
-        formation_offsets_ned_m=tuple(offsets),  # type: ignore[arg-type]
-        goal=goal, planner=PlannerConfig(kind, rate, gains), safety=safety,
+        name=name, source=src, text=text, origin=origin, vehicles=tuple(vehicles),
+        formation_offsets_ned_m=None if offsets is None else tuple(
+            (float(o[0]), float(o[1]), float(o[2])) for o in offsets),
+        goal=goal, planner=_planner(root, base_dir), safety=safety, world=world,
         takeoff_alt_m=m.number("takeoff_alt_m", 5.0, lo=1.0, hi=120.0),
         time_limit_s=m.number("time_limit_s", 300.0, lo=1.0),
         log_path=m.string("log_path", f"logs/{name}.mcap"),
-        frame=frame, client_base_port=client_base, scenario=scenario,
+        frame=frame, client_base_port=client_base,
+        link_timeout_s=m.number("link_timeout_s", 3.0, lo=0.5, hi=60.0),
     )
 
 
 def load_mission(path: str | Path) -> Mission:
-    p = Path(path)
-    if not p.is_file():
-        raise MissionError(str(p), "<file>", "no such file")
-    text = p.read_text()
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MissionError(str(p), "<toml>", f"not valid TOML: {exc}") from exc
-    return parse_mission(data, str(p), text, p.parent)
+    data, text = read_mission_toml(path)
+    return parse_mission(data, str(path), text, Path(path).parent)

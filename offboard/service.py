@@ -1,19 +1,32 @@
-"""Wiring of the planner service: links, recorder and latency tuning, for the CLI and tools."""
+"""Wiring of the planner service: links, planner, recorder and latency tuning, for the CLI,
+the lockstep harness and the tools."""
 
 from __future__ import annotations
 
 import gc
 import signal
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 
 from offboard import __version__
+from offboard.clock import WallClock
 from offboard.link.flavours import flavour
 from offboard.link.mavlink_link import MavlinkLink
+from offboard.link.transport import Transport
 from offboard.mission import Mission
+from offboard.planning.base import Planner, PlannerContext
+from offboard.planning.registry import get_spec
 from offboard.recording.background import BackgroundRecorder
 
-__all__ = ["open_recorder", "build_links", "tune_for_latency", "stop_sitl"]
+__all__ = ["open_recorder", "build_links", "build_planner", "tune_for_latency", "stop_sitl"]
+
+
+def build_planner(mission: Mission) -> Planner:
+    """The planner the mission's ``[planner]`` asks for, with its typed parameters."""
+    spec = get_spec(mission.planner.kind)
+    ctx = PlannerContext(tuple(v.name for v in mission.vehicles), mission.planner.rate_hz)
+    return spec.build(mission.planner.params, ctx)
 
 
 def open_recorder(mission: Mission, log_path: Path) -> BackgroundRecorder:
@@ -26,12 +39,19 @@ def open_recorder(mission: Mission, log_path: Path) -> BackgroundRecorder:
     return rec
 
 
-def build_links(mission: Mission, recorder: BackgroundRecorder | None) -> list[MavlinkLink]:
-    """One MAVLink link per vehicle, in mission order, recording every frame if asked."""
-    o = mission.scenario.origin
+def build_links(mission: Mission, recorder: BackgroundRecorder | None,
+                clock: WallClock | None = None,
+                transport: Callable[[int, str], Transport] | None = None) -> list[MavlinkLink]:
+    """One MAVLink link per vehicle, in mission order, recording every frame if asked.
+
+    ``transport(index, connection)`` gives each link its transport (default: the UDP
+    socket its connection names).
+    """
     tap = recorder.frame if recorder is not None else None
     return [MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot),
-                        (o.lat_deg, o.lon_deg, o.alt_m), tap=tap)
+                        mission.origin.lat_lon_alt, tap=tap, clock=clock,
+                        transport=None if transport is None else transport(v.index,
+                                                                           v.connection))
             for v in mission.vehicles]
 
 

@@ -10,9 +10,9 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+from offboard.common.config import ConfigError
 from sitl_sim.core import Simulation
 from sitl_sim.endpoint import MavlinkEndpoint, PortConfig, run
-from sitl_sim.errors import ConfigError
 from sitl_sim.scenario import LinkFaults, default_scenario, load_scenario
 from sitl_sim.truth import TruthRecorder
 
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
             scenario = default_scenario(n)
             mission_text = None
         if args.airframe is not None:
-            from sitl_sim.airframe import load_airframe
+            from offboard.common.airframe import load_airframe
 
             scenario = replace(scenario, airframe=load_airframe(args.airframe))
         if args.loss is not None or args.latency_ms is not None:

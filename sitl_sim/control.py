@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.airframe import GRAVITY_M_S2
+from offboard.common.airframe import GRAVITY_M_S2
 from sitl_sim.dynamics import DynamicsParams, wrap_pi
 
 __all__ = ["Gains", "Setpoint", "ControllerState", "ControlOutput", "control", "hover_setpoint"]

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.airframe import GRAVITY_M_S2
+from offboard.common.airframe import GRAVITY_M_S2
 from sitl_sim.autopilot import Autopilot
 from sitl_sim.control import ControllerState, Gains, Setpoint, control
 from sitl_sim.dynamics import DynamicsParams, step, warm_up
@@ -189,6 +189,7 @@ class Simulation:
         contacts = find_collisions(
             self.t_s, self.x[:, 0:3], self.x[:, 3:6], self.on_ground, ground,
             self.scenario.obstacles, self.scenario.vehicle_radius_m,
+            no_fly_zones=self.scenario.no_fly_zones,
         )
         contacts = {c for c in contacts if c[0] != "terrain"}  # impacts come from _ground_contact
         for c in sorted(contacts - self._contacts):

@@ -32,7 +32,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.airframe import GRAVITY_M_S2, Airframe
+from offboard.common.airframe import GRAVITY_M_S2, Airframe
 
 __all__ = [
     "warm_up",
@@ -94,7 +94,7 @@ class DynamicsParams:
             drag_over_mass=np.array(af.drag_lin_N_s_m, dtype=float) / af.mass_kg,
             inertia_diff=np.array([iy - iz, iz - ix, ix - iy]),
             inv_inertia=1.0 / np.array(af.inertia_kg_m2, dtype=float),
-            mixer_inverse=np.linalg.inv(af.mixer),
+            mixer_inverse=np.asarray(np.linalg.inv(af.mixer), dtype=np.float64),
         )
 
 

@@ -17,19 +17,19 @@ from __future__ import annotations
 import heapq
 import math
 import select
-import socket
 import time
 from collections.abc import Callable
-from struct import error as struct_error
 from dataclasses import dataclass, field
+from struct import error as struct_error
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from offboard.common.geodesy import ned_to_geodetic
+from offboard.common.mavwire import FrameSink, new_parser, parse_datagram
 from sitl_sim.autopilot import Autopilot, CommandResult, FlightMode, MainMode
 from sitl_sim.core import Simulation
-from sitl_sim.geo import ned_to_geodetic
-from sitl_sim.mavwire import FrameSink, new_parser, parse_datagram
+from sitl_sim.transport import Address, DatagramPort, PortFactory, udp_port
 
 __all__ = ["PortConfig", "LinkStats", "MavlinkEndpoint", "DEFAULT_RATES_HZ", "run"]
 
@@ -79,15 +79,12 @@ _CAPABILITIES = (
 # PX4 v1.15.0, official release: major << 24 | minor << 16 | patch << 8 | type
 _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
 
-_MODE_FLAGS = {
+_MODE_FLAGS: dict[int, int] = {
     MainMode.POSCTL: MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED,
     MainMode.AUTO: MAV.MAV_MODE_FLAG_AUTO_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
     | MAV.MAV_MODE_FLAG_GUIDED_ENABLED,
     MainMode.OFFBOARD: MAV.MAV_MODE_FLAG_STABILIZE_ENABLED,  # as PX4 reports it: 17 / 145
 }
-
-Address = tuple[str, int]
-
 
 @dataclass(frozen=True)
 class PortConfig:
@@ -114,9 +111,9 @@ class LinkStats:
 
 @dataclass
 class _Link:
-    """One UDP socket and its peers. ``vehicle`` is None for the GCS link."""
+    """One bound port and its peers. ``vehicle`` is None for the GCS link."""
 
-    sock: socket.socket
+    sock: DatagramPort
     remote: Address
     vehicle: int | None
     parser: mavlink.MAVLink
@@ -140,12 +137,16 @@ class MavlinkEndpoint:
     """MAVLink adapter of a :class:`Simulation`. Open with :meth:`open`, close with :meth:`close`.
 
     ``tap`` (optional) is called with (vehicle, direction, frame bytes) for every frame.
+    ``port_factory`` binds the ports (UDP sockets by default; the lockstep harness passes
+    in-memory ones).
     """
 
     def __init__(self, sim: Simulation, ports: PortConfig = PortConfig(), seed: int = 0,
-                 tap: Callable[[int | None, str, bytes], None] | None = None) -> None:
+                 tap: Callable[[int | None, str, bytes], None] | None = None,
+                 port_factory: PortFactory = udp_port) -> None:
         self.sim = sim
         self.ports = ports
+        self._port_factory = port_factory
         self.links: list[_Link] = []
         self._rng = np.random.default_rng(seed)
         self._delayed: list[_Delayed] = []
@@ -181,17 +182,8 @@ class MavlinkEndpoint:
             self.close()
             raise
 
-    @staticmethod
-    def _bind(host: str, port: int) -> socket.socket:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        try:
-            sock.bind((host, port))
-        except OSError as exc:
-            sock.close()
-            raise OSError(exc.errno, f"cannot bind UDP {host}:{port}: {exc.strerror}") from exc
-        sock.setblocking(False)
-        return sock
+    def _bind(self, host: str, port: int) -> DatagramPort:
+        return self._port_factory(host, port)
 
     @staticmethod
     def _parser() -> mavlink.MAVLink:
@@ -210,9 +202,6 @@ class MavlinkEndpoint:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def fileno_list(self) -> list[socket.socket]:
-        return [link.sock for link in self.links]
-
     def stats(self) -> LinkStats:
         """Sum of every link's counters."""
         total = LinkStats()
@@ -226,19 +215,22 @@ class MavlinkEndpoint:
         """Read every pending datagram (waiting up to ``timeout_s``); returns how many."""
         if not self.links:
             return 0
-        readable, _, _ = select.select([lk.sock for lk in self.links], [], [], timeout_s)
+        fds = [lk.sock.fileno() for lk in self.links]
+        real = [fd for fd in fds if fd is not None]
+        if len(real) == len(fds):
+            readable_fds, _, _ = select.select(real, [], [], timeout_s)
+            ready = set(readable_fds)
+            readable = [i for i, fd in enumerate(fds) if fd in ready]
+        else:  # injected ports without descriptors: read them all, do not wait
+            readable = list(range(len(self.links)))
         count = 0
-        by_sock = {lk.sock: idx for idx, lk in enumerate(self.links)}
-        for sock in readable:
-            idx = by_sock[sock]
+        for idx in readable:
             link = self.links[idx]
             for _ in range(256):
-                try:
-                    data, addr = sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
+                got = link.sock.recv()
+                if got is None:
                     break
-                except OSError:
-                    break  # e.g. ICMP port unreachable surfaced as ECONNREFUSED
+                data, addr = got
                 count += 1
                 link.stats.rx_datagrams += 1
                 if link.loss > 0.0 and self._rng.random() < link.loss:
@@ -465,11 +457,8 @@ class MavlinkEndpoint:
         return self._sinks[v].frame
 
     def _sendto(self, link: _Link, frame: bytes, addr: Address) -> None:
-        try:
-            link.sock.sendto(frame, addr)
+        if link.sock.send(frame, addr):
             link.stats.tx_frames += 1
-        except OSError:
-            pass  # nobody listening (ECONNREFUSED) or buffer full: UDP semantics
 
     def _send_link(self, link: _Link, frame: bytes) -> None:
         if link.loss > 0.0 and self._rng.random() < link.loss:

@@ -22,7 +22,7 @@ __all__ = ["FakeClock", "FakeFaults", "FakeLink"]
 
 
 class FakeClock:
-    """Wall clock for tests: ``now()`` only moves when ``sleep(dt)`` is called."""
+    """A :class:`~offboard.clock.WallClock` for tests: time moves only in ``wait``/``sleep``."""
 
     def __init__(self, t0: float = 1000.0) -> None:
         self.t = t0
@@ -33,6 +33,18 @@ class FakeClock:
     def sleep(self, dt: float) -> None:
         self.t += max(dt, 1e-4)
 
+    def monotonic_s(self) -> float:
+        return self.t
+
+    def time_ns(self) -> int:
+        return int(round(self.t * 1e9))
+
+    def perf_s(self) -> float:
+        return self.t
+
+    def wait(self, timeout_s: float, fds: object = ()) -> None:
+        self.sleep(timeout_s)
+
 
 @dataclass
 class FakeFaults:
@@ -40,6 +52,9 @@ class FakeFaults:
     refuse_offboard: bool = False
     link_lost_at_s: float = math.inf  # vehicle time after which nothing comes back
     ignore_commands: bool = False  # never ACK (a command timeout)
+    heartbeat_only: bool = False  # report only once a second, as with heartbeats alone
+    loss: float = 0.0  # probability that a poll's telemetry update is lost
+    armed_at_start: bool = False  # already armed and flying when the service connects
 
 
 @dataclass
@@ -57,11 +72,15 @@ class _State:
 
 
 class FakeLink:
-    """A vehicle spawned at ``spawn_ned_m`` (world NED), flown in vehicle time = wall x speed."""
+    """A vehicle spawned at ``spawn_ned_m`` (world NED), flown in vehicle time = wall x speed.
+
+    ``clock`` is a function giving wall seconds (``FakeClock.now``).
+    """
 
     def __init__(self, name: str, sysid: int, spawn_ned_m: tuple[float, float, float],
                  clock: Callable[[], float], speed: float = 1.0,
-                 faults: FakeFaults | None = None, time_constant_s: float = 0.3) -> None:
+                 faults: FakeFaults | None = None, time_constant_s: float = 0.3,
+                 seed: int = 0) -> None:
         self.name = name
         self.sysid = sysid
         self.telemetry = Telemetry()
@@ -77,6 +96,12 @@ class FakeLink:
         self._t = 0.0
         self._replies: list[tuple[float, PendingCommand, int]] = []
         self.is_open = False
+        self._rng = np.random.default_rng(seed)
+        self._last_hb_t = -math.inf
+        if self.faults.armed_at_start:
+            self._s.armed, self._s.landed, self._s.mode = True, False, Mode.HOLD
+            self._s.pos[2] = self._home[2] - 3.0
+            self._s.hold_pos = self._s.pos.copy()
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -191,7 +216,13 @@ class FakeLink:
             dt -= h
         if self._silent():
             return
+        if self.faults.loss > 0.0 and self._rng.random() < self.faults.loss:
+            return  # this update's frames were lost on the way
         s, tel = self._s, self.telemetry
+        if self.faults.heartbeat_only:  # everything it says comes once a second
+            if self._t - self._last_hb_t < 1.0:
+                return
+            self._last_hb_t = self._t
         tel.heartbeat_wall_s = tel.last_rx_wall_s = now_wall_s
         tel.armed = s.armed
         tel.mode = s.mode

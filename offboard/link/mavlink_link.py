@@ -1,29 +1,37 @@
-"""The real link: one vehicle over UDP with pymavlink's MAVLink 2 codec.
+"""The real link: one vehicle over a datagram transport with pymavlink's MAVLink 2 codec.
 
-The link owns its socket so that it sees, and can record, the exact bytes of every
-frame in and out. It speaks as an onboard computer (MAV_TYPE_ONBOARD_CONTROLLER,
-component 191), keeps the latest telemetry, retries commands until they are ACKed
-and turns DENIED or a timeout into a :class:`CommandError` naming the command.
+The link owns the codec and its transport (UDP, or the lockstep harness's in-memory
+one), so that it sees, and can record, the exact bytes of every frame in and out. It
+speaks as an onboard computer (MAV_TYPE_ONBOARD_CONTROLLER, component 191), keeps the
+latest telemetry, retries commands until they are ACKed and turns DENIED or a timeout
+into a :class:`CommandError` naming the command. Time comes from an injected
+:class:`~offboard.clock.WallClock`.
 """
 
 from __future__ import annotations
 
 import math
 import operator
-import socket
 import struct
-import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from offboard.clock import SystemClock, WallClock
+from offboard.common.geodesy import geodetic_to_ned
+from offboard.common.mavwire import (
+    FrameSink,
+    encode_frame,
+    new_parser,
+    parse_datagram,
+    split_frames,
+)
 from offboard.link.base import Detection, Mode, PendingCommand, Telemetry
 from offboard.link.flavours import Flavour
-from sitl_sim.geo import geodetic_to_ned  # pure geodesy shared with the simulator
-from sitl_sim.mavwire import (FrameSink, encode_frame, new_parser, parse_datagram,
-                              split_frames)
+from offboard.link.transport import Address, Transport, UdpTransport
 
 __all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
 
@@ -47,8 +55,26 @@ _HEALTH_BITS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D
                 | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG | MAV.MAV_SYS_STATUS_SENSOR_GPS)
 
 
+def parse_connection(connection: str) -> tuple[str, Address]:
+    """("udpin" | "udpout", (host, port)) of a connection string."""
+    kind, host, port_s = connection.split(":")
+    return kind, (host, int(port_s))
+
+
+def udp_transport(connection: str) -> UdpTransport:
+    """The UDP socket a connection string asks for: bound to its address (udpin), or to
+    an ephemeral port on the interface that reaches its host (udpout)."""
+    kind, (host, port) = parse_connection(connection)
+    if kind == "udpin":
+        return UdpTransport((host, port))
+    return UdpTransport(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else host, 0))
+
+
 class MavlinkLink:
-    """One vehicle on ``connection`` ("udpin:HOST:PORT" listens, "udpout:HOST:PORT" dials)."""
+    """One vehicle on ``connection`` ("udpin:HOST:PORT" listens, "udpout:HOST:PORT" dials).
+
+    ``transport`` defaults to the UDP socket the connection names (:func:`udp_transport`).
+    """
 
     RETRY_INTERVAL_S = 0.5
     MAX_ATTEMPTS = 6
@@ -56,7 +82,7 @@ class MavlinkLink:
     def __init__(self, name: str, sysid: int, connection: str, flavour: Flavour,
                  origin: tuple[float, float, float], tap: FrameTap | None = None,
                  own_sysid: int = 255, own_compid: int = 191,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: WallClock | None = None, transport: Transport | None = None) -> None:
         self.name = name
         self.sysid = sysid
         self.connection = connection
@@ -64,57 +90,52 @@ class MavlinkLink:
         self.origin = origin
         self.telemetry = Telemetry()
         self._tap = tap
-        self._clock = clock
+        self._clock: WallClock = clock if clock is not None else SystemClock()
         self._sink = FrameSink()
         self._enc = mavlink.MAVLink(self._sink, srcSystem=own_sysid, srcComponent=own_compid)
         self._parser = new_parser()
-        self._sock: socket.socket | None = None
-        self._remote: tuple[str, int] | None = None
+        kind, addr = parse_connection(connection)
+        self._listening = kind == "udpin"
+        self._dial: Address | None = None if self._listening else addr
+        self._transport: Transport = transport if transport is not None else udp_transport(
+            connection)
+        self._open = False
+        self._remote: Address | None = None
         self._pending: list[PendingCommand] = []
         self.bad_frames = 0
         self.remote_desc = connection
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
-        kind, host, port_s = self.connection.split(":")
-        port = int(port_s)
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            if kind == "udpin":
-                sock.bind((host, port))
-            else:
-                sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else host, 0))
-                self._remote = (host, port)
+            self._transport.open()
         except OSError as exc:
-            sock.close()
-            raise OSError(exc.errno, f"{self.name}: cannot bind {self.connection}: "
-                                     f"{exc.strerror}") from exc
-        sock.setblocking(False)
-        self._sock = sock
+            raise OSError(exc.errno, f"{self.name}: cannot open {self.connection}: "
+                                     f"{exc.strerror or exc}") from exc
+        self._remote = self._dial
+        self._open = True
 
     def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        if self._open:
+            self._transport.close()
+            self._open = False
 
     def fileno(self) -> int | None:
-        return self._sock.fileno() if self._sock is not None else None
+        return self._transport.fileno() if self._open else None
 
     # ------------------------------------------------------------------ sending
     def _send(self, msg: mavlink.MAVLink_message) -> None:
-        if self._sock is None or self._remote is None:
+        if not self._open or self._remote is None:
             return  # udpin: nothing heard yet, nowhere to send
         self._enc.send(msg)
         self._send_frame(self._sink.frame)
 
     def _send_frame(self, frame: bytes) -> None:
-        assert self._sock is not None and self._remote is not None
-        try:
-            self._sock.sendto(frame, self._remote)
-        except OSError:
+        assert self._remote is not None
+        if not self._transport.send(frame, self._remote):
             return
         if self._tap is not None:
-            self._tap(self.name, "tx", frame, time.time_ns())
+            self._tap(self.name, "tx", frame, self._clock.time_ns())
 
     def send_heartbeat(self) -> None:
         self._send(MAV.MAVLink_heartbeat_message(
@@ -123,7 +144,7 @@ class MavlinkLink:
 
     def send_velocity(self, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, velocity (+ yaw unless NaN), in LOCAL_NED."""
-        if self._sock is None or self._remote is None:
+        if not self._open or self._remote is None:
             return
         mask = self.flavour.velocity_type_mask
         if not math.isfinite(yaw_rad):
@@ -145,7 +166,7 @@ class MavlinkLink:
 
     def _transmit(self, pc: PendingCommand) -> None:
         pc.attempts += 1
-        pc.sent_wall_s = self._clock()
+        pc.sent_wall_s = self._clock.monotonic_s()
         self._send(MAV.MAVLink_command_long_message(
             target_system=self.sysid, target_component=1, command=pc.command,
             confirmation=min(pc.attempts - 1, 255), param1=pc.params[0], param2=pc.params[1],
@@ -179,18 +200,16 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------ receiving
     def poll(self, now_wall_s: float) -> None:
-        sock = self._sock
-        if sock is None:
+        if not self._open:
             return
+        recv = self._transport.recv
         for _ in range(512):
-            try:
-                data, addr = sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
+            got = recv()
+            if got is None:
                 break
-            except OSError:
-                break
+            data, addr = got
             # a listening link answers whoever speaks for its vehicle, and nobody else
-            if self._handle(data, now_wall_s) and self.connection.startswith("udpin"):
+            if self._handle(data, now_wall_s) and self._listening:
                 self._remote = addr
         for pc in self._pending:
             if pc.done:
@@ -208,7 +227,7 @@ class MavlinkLink:
         frames = split_frames(data)
         if frames is None:  # not a run of clean MAVLink 2 frames: the full parser
             return self._handle_slow(data, now)
-        t_ns = time.time_ns()
+        t_ns = self._clock.time_ns()
         ours = False
         for msgid, sysid, compid, frame in frames:
             if self._tap is not None:
@@ -233,7 +252,7 @@ class MavlinkLink:
         except Exception:  # pymavlink raises on some malformed input despite robust mode
             self.bad_frames += 1
             return False
-        t_ns = time.time_ns()
+        t_ns = self._clock.time_ns()
         ours = False
         if leftover:  # a truncated frame at the end of the datagram
             self.bad_frames += 1
@@ -342,7 +361,7 @@ def _set_global_position(tel: Telemetry, lat_e7: int, lon_e7: int, alt_mm: int) 
 # LOCAL_POSITION_NED 30 Hz, GLOBAL_POSITION_INT 10 Hz on PX4) are unpacked straight from
 # the frame with pymavlink's own struct layouts (a unit test holds the result equal to
 # that of pymavlink's parser and MavlinkLink._update).
-def _payload_reader(cls: type, *names: str) -> Callable[[bytes], tuple]:
+def _payload_reader(cls: Any, *names: str) -> Callable[[bytes], tuple[Any, ...]]:
     """Reads ``names`` (two or more, so the result is a tuple) from a whole frame of
     message class ``cls``."""
     if len(names) < 2:
@@ -354,7 +373,7 @@ def _payload_reader(cls: type, *names: str) -> Callable[[bytes], tuple]:
     # wire order is cls.ordered_fieldnames (no arrays, so no reordering in between)
     pick = operator.itemgetter(*(cls.ordered_fieldnames.index(n) for n in names))
 
-    def read(frame: bytes) -> tuple:
+    def read(frame: bytes) -> tuple[Any, ...]:
         payload = frame[mavlink.HEADER_LEN_V2:-2]
         if len(payload) < size:  # MAVLink 2 drops trailing zero bytes of the payload
             payload = payload + bytes(size - len(payload))

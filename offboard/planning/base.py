@@ -8,22 +8,30 @@ same live, in replay and in an in-process evaluation.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from offboard.common.geometry import NoFlyZone, Terrain
+
 __all__ = [
     "FleetState",
     "ObstacleEstimate",
+    "SensedObstacle",
+    "Route",
     "Goal",
     "World",
     "Setpoints",
+    "Diagnostics",
+    "PlannerContext",
     "Planner",
 ]
 
 Array = NDArray[np.float64]
+Diagnostics = Mapping[str, float | int | str | bool]
 
 
 @dataclass(frozen=True)
@@ -59,17 +67,30 @@ class ObstacleEstimate:
 
 
 @dataclass(frozen=True)
-class Goal:
-    """Where the formation's centre goes: a point, or timed waypoints ending at a point.
+class SensedObstacle:
+    """One obstacle detection as a vehicle reported it (OBSTACLE_DISTANCE_3D), unprocessed.
 
-    ``waypoints_ned_m`` (K, 3) with ``times_s`` (K,) since mission start; the last
-    waypoint is the final goal. ``radius_m`` is the goal region around each vehicle's
-    own goal point (centre + formation offset).
+    ``rel_frd_m`` is the obstacle's nearest point relative to the vehicle, in its body
+    FRD frame, at the vehicle's ``t_s``; ``obstacle_id`` is 65535 when unknown.
+    """
+
+    vehicle: int
+    t_s: float
+    obstacle_id: int
+    rel_frd_m: tuple[float, float, float]
+    max_distance_m: float
+
+
+@dataclass(frozen=True)
+class Route:
+    """Waypoints ``(K, 3)``, flown in turn, with optional times ``(K,)`` since mission start.
+
+    Without times, the planner flies each waypoint as fast as it goes; the last one is
+    the final goal.
     """
 
     waypoints_ned_m: Array  # (K, 3)
-    times_s: Array | None  # (K,) or None for "as fast as the planner goes"
-    radius_m: float
+    times_s: Array | None = None  # (K,)
 
     @property
     def final_ned_m(self) -> Array:
@@ -77,23 +98,70 @@ class Goal:
 
 
 @dataclass(frozen=True)
+class Goal:
+    """Where the fleet goes: the formation centre's route, or one route per vehicle.
+
+    Exactly one of ``centre`` and ``vehicles`` is set. ``radius_m`` is the goal region
+    around each vehicle's final point (the centre's final point plus the vehicle's
+    formation offset, or the vehicle's own final waypoint).
+    """
+
+    radius_m: float
+    centre: Route | None = None
+    vehicles: tuple[Route, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if (self.centre is None) == (self.vehicles is None):
+            raise ValueError("a Goal has either a centre route or one route per vehicle")
+
+    def final_slots_ned_m(self, offsets_ned_m: Array | None) -> Array:
+        """(N, 3) final point of each vehicle."""
+        if self.vehicles is not None:
+            return np.array([r.final_ned_m for r in self.vehicles], dtype=float)
+        assert self.centre is not None and offsets_ned_m is not None
+        return self.centre.final_ned_m + np.asarray(offsets_ned_m, dtype=float)
+
+
+@dataclass(frozen=True)
 class World:
-    """What the planner knows of the world and the task at this tick."""
+    """What the planner knows of the world and the task at this tick.
+
+    ``obstacles`` are the ones known at this tick with their centre and velocity at
+    ``t_s`` (declared in the mission; later also sensor tracks). ``detections`` are the
+    raw sensor reports received since the last tick. ``formation_offsets_ned_m`` is None
+    when the mission has no formation (per-vehicle goals).
+    """
 
     obstacles: tuple[ObstacleEstimate, ...]
     goal: Goal
-    formation_offsets_ned_m: Array  # (N, 3) desired offset of each vehicle from the centre
+    formation_offsets_ned_m: Array | None  # (N, 3) desired offset of each vehicle from the centre
     v_max_m_s: float
     d_safe_obstacle_m: float  # activation distance of obstacle avoidance, from the surface
     d_safe_vehicle_m: float  # activation distance between vehicles, centre to centre
+    no_fly_zones: tuple[NoFlyZone, ...] = ()
+    terrain: Terrain | None = None
+    detections: tuple[SensedObstacle, ...] = ()
 
 
 @dataclass(frozen=True)
 class Setpoints:
-    """One velocity (world NED) and yaw per vehicle; NaN yaw = keep the current heading."""
+    """One velocity (world NED) and yaw per vehicle; NaN yaw = keep the current heading.
+
+    ``diagnostics`` carries the planner's own figures of this tick (solver iterations,
+    status, cost, ...); they are recorded with the setpoints.
+    """
 
     vel_ned_m_s: Array  # (N, 3)
     yaw_rad: Array  # (N,)
+    diagnostics: Diagnostics = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PlannerContext:
+    """What a planner is built with, besides its parameters."""
+
+    names: tuple[str, ...]
+    rate_hz: float
 
 
 class Planner(Protocol):

@@ -49,7 +49,9 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Setpoints, World
+from offboard.common.geometry import NoFlyZone
+from offboard.planning.base import FleetState, ObstacleEstimate, Route, Setpoints, World
+from offboard.planning.params import param
 
 __all__ = [
     "NsbParams",
@@ -227,7 +229,7 @@ def _obstacle_rows(
     d_safe_m: float,
     lambda_o: float,
     feedforward: bool,
-) -> tuple[Array, Array, Array]:
+) -> tuple[NDArray[np.bool_], Array, Array]:
     """(active (N, M), J rows (N, M, 3), sigma_dot (N, M)) for every vehicle/obstacle pair."""
     n, m = pos_ned_m.shape[0], len(obstacles)
     D = np.empty((n, m))
@@ -239,7 +241,8 @@ def _obstacle_rows(
             # dD/dt = J (v_i - v_obs) = lambda_o (d_safe - D)  =>  J v_i = ... + J v_obs
             ff[:, k] = G[:, k] @ np.asarray(ob.velocity_ned_m_s, dtype=float)
     sd = lambda_o * (d_safe_m - D) + ff  # sigma_dot_o,d = lambda_o (d_safe - D_o,i)
-    return D < d_safe_m, G, sd
+    active: NDArray[np.bool_] = D < d_safe_m
+    return active, G, sd
 
 
 def obstacle_task(
@@ -461,14 +464,6 @@ def saturate_priority(v1: Array, v_rest: Array, v_max_m_s: float) -> Array:
 class NsbParams:
     """Gains of seed 002 (defaults are its simulation values); ``v_max`` comes from World.
 
-    ``lambda_o``, ``lambda_f`` (1/s): avoidance and formation gains. ``r_d_m``: goal-gain
-    smoothing radius. ``leader_wait_error_m``: formation error at which the virtual leader
-    runs at half speed. ``rcond``: pseudo-inverse cut-off. ``saturation``: ``"scale"``
-    (the whole vector, keeping its direction) or ``"priority"`` (see
-    :func:`saturate_priority`). ``stacked_projectors``: see :func:`fuse_terms` (identical
-    output here because ``J_f = I``). ``feedforward_obstacle_velocity``: add ``J v_obs`` to
-    a moving obstacle's row.
-
     ``integrate_reference`` (default): as seed 002 says, the NSB velocity "is then
     integrated and processed through a PID controller". The tasks act on a kinematic
     reference p_ref (p_ref += v_NSB dt), and the vehicle is sent
@@ -487,19 +482,28 @@ class NsbParams:
     against 0.30 and 0.66 m over two flights each), for no more clearance (4.0 m).
     """
 
-    lambda_o: float = 5.0
-    lambda_f: float = 5.0
-    r_d_m: float = 1.0
-    leader_wait_error_m: float = 1.5
-    tracking_gain: float = 1.0
-    reference_leash_m: float = 2.0
-    integrate_reference: bool = True
-    rcond: float = RCOND
-    saturation: Literal["scale", "priority"] = "scale"
-    stacked_projectors: bool = False
-    feedforward_obstacle_velocity: bool = True
-    feedforward_neighbour_velocity: bool = True
-    avoid_closer_position: bool = True
+    lambda_o: float = param(5.0, gt=0.0, doc="avoidance gain (1/s), seed 002's lambda_o")
+    lambda_f: float = param(5.0, gt=0.0, doc="formation gain (1/s), seed 002's lambda_f")
+    r_d_m: float = param(1.0, gt=0.0, doc="goal-gain smoothing radius r_d (m)")
+    leader_wait_error_m: float = param(
+        1.5, gt=0.0, doc="formation error at which the virtual leader runs at half speed (m)")
+    tracking_gain: float = param(1.0, gt=0.0,
+                                 doc="gain on the reference error, v += k (p_ref - p) (1/s)")
+    reference_leash_m: float = param(2.0, gt=0.0,
+                                     doc="how far the reference may lead its vehicle (m)")
+    integrate_reference: bool = param(True, doc="tasks act on an integrated reference")
+    rcond: float = param(RCOND, gt=0.0, doc="relative cut-off of the pseudo-inverses")
+    saturation: Literal["scale", "priority"] = param(
+        "scale", doc="'scale' the whole velocity to v_max, or keep the avoidance part "
+                     "('priority')")
+    stacked_projectors: bool = param(
+        False, doc="augmented projector N([J_1; J_2]) instead of the nested product")
+    feedforward_obstacle_velocity: bool = param(
+        True, doc="add J v_obs to a moving obstacle's row")
+    feedforward_neighbour_velocity: bool = param(
+        True, doc="add J v_j to a neighbour's row")
+    avoid_closer_position: bool = param(
+        True, doc="neighbour rows use the closer of the reference and vehicle pairs")
 
     def __post_init__(self) -> None:
         for name in ("lambda_o", "lambda_f", "r_d_m", "leader_wait_error_m", "rcond",
@@ -514,15 +518,21 @@ class NsbParams:
 class NsbPlanner:
     """Seed 002's NSB planner behind the :class:`~offboard.planning.base.Planner` protocol.
 
-    State between ticks: the virtual leader (``leader_pos_ned_m``, ``leader_vel_ned_m_s``),
-    the waypoint it flies to and the last tick time. ``reset`` puts the leader at
-    ``mean_i(p_i - d_f,i)`` over active vehicles and takes ``fleet.t_s`` as mission start,
-    the origin of ``goal.times_s``. Untimed goals: the leader flies to each waypoint in
-    turn (switching within ``goal.radius_m``) with the goal law, slowed while the fleet is
-    off its slots, and is integrated with the tick's dt (explicit Euler; dt = 0 on the
-    first tick). Timed goals: the leader is the piecewise-linear path through
-    (mission start, reset point) and the waypoints, clamped at the last one; it does not
-    wait for the fleet. Yaw setpoints are NaN (keep heading); inactive vehicles get zero.
+    With a formation, the state between ticks is the virtual leader
+    (``leader_pos_ned_m``, ``leader_vel_ned_m_s``), the waypoint it flies to and the last
+    tick time. ``reset`` puts the leader at ``mean_i(p_i - d_f,i)`` over active vehicles
+    and takes ``fleet.t_s`` as mission start, the origin of the routes' ``times_s``.
+    Untimed routes: the leader flies to each waypoint in turn (switching within
+    ``goal.radius_m``) with the goal law, slowed while the fleet is off its slots, and is
+    integrated with the tick's dt (explicit Euler; dt = 0 on the first tick). Timed
+    routes: the leader is the piecewise-linear path through (mission start, reset
+    point) and the waypoints, clamped at the last one; it does not wait for the fleet.
+
+    Without a formation (a route per vehicle), the formation task is left out: the
+    tasks are avoidance, then each vehicle's own goal law towards its current waypoint
+    (switching within ``goal.radius_m``), or its timed path.
+
+    Yaw setpoints are NaN (keep heading); inactive vehicles get zero.
     """
 
     name = "nsb"
@@ -535,6 +545,8 @@ class NsbPlanner:
         self._t_prev_s: float | None = None
         self._t0_s = 0.0
         self._path: tuple[Array, Array] | None = None
+        self._vehicle_paths: list[tuple[Array, Array] | None] = []
+        self._vehicle_wp: NDArray[np.int_] = np.zeros(0, dtype=int)
         self._ready = False
         self.reference_ned_m: Array = np.zeros((0, 3))
         self._reference_vel: Array = np.zeros((0, 3))
@@ -542,16 +554,29 @@ class NsbPlanner:
     # -- Planner protocol ----------------------------------------------------------------
 
     def reset(self, fleet: FleetState, world: World) -> None:
-        offsets = self._offsets(fleet, world)
         act = np.asarray(fleet.active, dtype=bool)
         sel = act if act.any() else np.ones_like(act)
-        self.leader_pos_ned_m = np.mean(fleet.pos_ned_m[sel] - offsets[sel], axis=0)
-        self.leader_vel_ned_m_s = np.zeros(3)
-        self.waypoint_index = 0
+        pos = np.asarray(fleet.pos_ned_m, dtype=float)
         self._t_prev_s = None
         self._t0_s = float(fleet.t_s)
-        self._path = self._timed_path(world.goal, self.leader_pos_ned_m)
-        self.reference_ned_m = np.array(fleet.pos_ned_m, dtype=float)
+        self.leader_vel_ned_m_s = np.zeros(3)
+        self.waypoint_index = 0
+        goal = world.goal
+        if goal.centre is not None:
+            offsets = self._offsets(fleet, world)
+            self.leader_pos_ned_m = np.mean(pos[sel] - offsets[sel], axis=0)
+            self._path = _timed_path(goal.centre, self.leader_pos_ned_m)
+            self._vehicle_paths = []
+        else:
+            assert goal.vehicles is not None
+            if len(goal.vehicles) != fleet.n:
+                raise ValueError(f"world.goal has {len(goal.vehicles)} routes for "
+                                 f"{fleet.n} vehicles")
+            self.leader_pos_ned_m = np.mean(pos[sel], axis=0)
+            self._path = None
+            self._vehicle_paths = [_timed_path(r, pos[i]) for i, r in enumerate(goal.vehicles)]
+        self._vehicle_wp = np.zeros(fleet.n, dtype=int)
+        self.reference_ned_m = pos.copy()
         self._reference_vel = np.zeros_like(self.reference_ned_m)
         self._ready = True
 
@@ -562,7 +587,6 @@ class NsbPlanner:
         v_max = float(world.v_max_m_s)
         measured = np.asarray(fleet.pos_ned_m, dtype=float)
         act = np.asarray(fleet.active, dtype=bool)
-        offsets = self._offsets(fleet, world)
         n = measured.shape[0]
 
         dt = 0.0 if self._t_prev_s is None else max(float(t_s) - self._t_prev_s, 0.0)
@@ -581,8 +605,6 @@ class NsbPlanner:
             pos = ref
         else:
             pos = measured
-        target = self._advance_leader(float(t_s), dt, pos, act, offsets, world, v_max)
-        p_c, v_c = self.leader_pos_ned_m, self.leader_vel_ned_m_s
 
         # task 1: stacked avoidance rows, J_o (N, K, 3), sigma_dot_o (N, K)
         neighbour_vel = None
@@ -591,19 +613,32 @@ class NsbPlanner:
                              else np.asarray(fleet.vel_ned_m_s, dtype=float))
             neighbour_vel = np.where(act[:, None], neighbour_vel, 0.0)
         guard = measured if prm.integrate_reference and prm.avoid_closer_position else None
-        J_o, s_o = avoidance_task(pos, world.obstacles, lower_id_rule(act),
+        obstacles = tuple(world.obstacles) + tuple(_zone_obstacle(z) for z in world.no_fly_zones)
+        J_o, s_o = avoidance_task(pos, obstacles, lower_id_rule(act),
                                   world.d_safe_obstacle_m, world.d_safe_vehicle_m,
                                   prm.lambda_o, prm.feedforward_obstacle_velocity,
                                   neighbour_vel, guard)
-        # task 2: J_f = I, sigma_dot_f = v_c + lambda_f (d_f,i - (p_i - p_c))
-        s_f = formation_task(pos, p_c, v_c, offsets, prm.lambda_f)
-        # task 3: J_d = I, sigma_dot_d = lambda_d (p_d,i - p_i), p_d,i = goal + d_f,i
-        s_d = goal_task(pos, target + offsets, v_max, prm.r_d_m)
+        if world.formation_offsets_ned_m is not None:
+            offsets = self._offsets(fleet, world)
+            target = self._advance_leader(float(t_s), dt, pos, act, offsets, world, v_max)
+            p_c, v_c = self.leader_pos_ned_m, self.leader_vel_ned_m_s
+            # task 2: J_f = I, sigma_dot_f = v_c + lambda_f (d_f,i - (p_i - p_c))
+            s_f = formation_task(pos, p_c, v_c, offsets, prm.lambda_f)
+            # task 3: J_d = I, sigma_dot_d = lambda_d (p_d,i - p_i), p_d,i = goal + d_f,i
+            s_d = goal_task(pos, target + offsets, v_max, prm.r_d_m)
+            tasks = [(J_o, s_o), (_EYE3, s_f), (_EYE3, s_d)]
+        else:
+            # no formation: task 2 is each vehicle's own goal law (timed routes: their
+            # path's velocity fed forward, as the leader's in the formation task)
+            p_d, v_d = self._advance_vehicle_goals(float(t_s), pos, world)
+            s_d = v_d + goal_task(pos, p_d, v_max, prm.r_d_m)
+            tasks = [(J_o, s_o), (_EYE3, s_d)]
         # v = v_o + N(J_o) [v_f + N(J_f) v_d]
-        terms = fuse_terms([(J_o, s_o), (_EYE3, s_f), (_EYE3, s_d)], prm.rcond,
-                           prm.stacked_projectors)
+        terms = fuse_terms(tasks, prm.rcond, prm.stacked_projectors)
         v_o = np.broadcast_to(terms[0], (n, 3))
-        rest = terms[1] + terms[2]
+        rest = terms[1]
+        for extra in terms[2:]:
+            rest = rest + extra
         if prm.saturation == "scale":
             vel = saturate(v_o + rest, v_max)
         else:
@@ -615,15 +650,18 @@ class NsbPlanner:
             self.reference_ned_m = pos
             self._reference_vel = vel
             vel = np.where(act[:, None], cmd, 0.0)
-        return Setpoints(vel_ned_m_s=vel, yaw_rad=np.full(n, np.nan))
+        return Setpoints(vel_ned_m_s=vel, yaw_rad=np.full(n, np.nan),
+                         diagnostics={"avoidance_rows": int(np.count_nonzero(
+                             np.any(J_o != 0.0, axis=2)))})
 
-    # -- leader --------------------------------------------------------------------------
+    # -- goals ---------------------------------------------------------------------------
 
     def _advance_leader(self, t_s: float, dt: float, pos: Array, act: NDArray[np.bool_],
                         offsets: Array, world: World, v_max: float) -> Array:
         """Move the virtual leader to time t; returns the goal point of task 3."""
         goal = world.goal
-        wps = np.asarray(goal.waypoints_ned_m, dtype=float).reshape(-1, 3)
+        assert goal.centre is not None
+        wps = np.asarray(goal.centre.waypoints_ned_m, dtype=float).reshape(-1, 3)
         if self._path is not None:
             times, pts = self._path
             self.leader_pos_ned_m, self.leader_vel_ned_m_s, k = timed_leader(
@@ -646,25 +684,58 @@ class NsbPlanner:
                                                   self.params.leader_wait_error_m)
         return target
 
-    def _timed_path(self, goal: Goal, start_ned_m: Array) -> tuple[Array, Array] | None:
-        if goal.times_s is None:
-            return None
-        times = np.asarray(goal.times_s, dtype=float).reshape(-1)
-        pts = np.asarray(goal.waypoints_ned_m, dtype=float).reshape(-1, 3)
-        if times.shape[0] != pts.shape[0]:
-            raise ValueError(f"goal.times_s has {times.shape[0]} entries for "
-                             f"{pts.shape[0]} waypoints")
-        if np.any(np.diff(times) <= 0.0):
-            raise ValueError("goal.times_s must be strictly increasing")
-        if times[0] > 0.0:  # fly from where the formation is at mission start
-            times = np.concatenate([[0.0], times])
-            pts = np.concatenate([start_ned_m[None, :], pts], axis=0)
-        return times, pts
+    def _advance_vehicle_goals(self, t_s: float, pos: Array, world: World
+                               ) -> tuple[Array, Array]:
+        """(goal point (N, 3), feed-forward velocity (N, 3)) of each vehicle's own route."""
+        routes = world.goal.vehicles
+        assert routes is not None
+        n = pos.shape[0]
+        p_d = np.empty((n, 3))
+        v_d = np.zeros((n, 3))
+        for i, route in enumerate(routes):
+            path = self._vehicle_paths[i] if i < len(self._vehicle_paths) else None
+            if path is not None:
+                times, pts = path
+                p_d[i], v_d[i], _ = timed_leader(t_s - self._t0_s, times, pts)
+                continue
+            wps = np.asarray(route.waypoints_ned_m, dtype=float).reshape(-1, 3)
+            k = int(self._vehicle_wp[i])
+            while k < len(wps) - 1 and np.linalg.norm(wps[k] - pos[i]) <= world.goal.radius_m:
+                k += 1
+            self._vehicle_wp[i] = k
+            p_d[i] = wps[k]
+        return p_d, v_d
 
     @staticmethod
     def _offsets(fleet: FleetState, world: World) -> Array:
+        if world.formation_offsets_ned_m is None:
+            raise ValueError("this mission has no formation")
         off = np.asarray(world.formation_offsets_ned_m, dtype=float)
         if off.shape != (fleet.n, 3):
             raise ValueError(f"world.formation_offsets_ned_m has shape {off.shape}, "
                              f"expected ({fleet.n}, 3)")
         return off
+
+
+def _timed_path(route: Route, start_ned_m: Array) -> tuple[Array, Array] | None:
+    """A timed route as (times, points) from (0, start); None for an untimed one."""
+    if route.times_s is None:
+        return None
+    times = np.asarray(route.times_s, dtype=float).reshape(-1)
+    pts = np.asarray(route.waypoints_ned_m, dtype=float).reshape(-1, 3)
+    if times.shape[0] != pts.shape[0]:
+        raise ValueError(f"route times_s has {times.shape[0]} entries for "
+                         f"{pts.shape[0]} waypoints")
+    if np.any(np.diff(times) <= 0.0):
+        raise ValueError("route times_s must be strictly increasing")
+    if times[0] > 0.0:  # fly from where the vehicle (or formation) is at mission start
+        times = np.concatenate([[0.0], times])
+        pts = np.concatenate([np.asarray(start_ned_m, dtype=float)[None, :], pts], axis=0)
+    return times, pts
+
+
+def _zone_obstacle(zone: NoFlyZone) -> ObstacleEstimate:
+    """A no-fly zone avoided like a static cylinder obstacle."""
+    c = zone.center_ne_m
+    return ObstacleEstimate(zone.zone_id, "cylinder", np.array([c[0], c[1], 0.0]),
+                            zone.radius_m, np.zeros(3), zone.height_m)

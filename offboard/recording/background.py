@@ -183,8 +183,12 @@ class BackgroundRecorder:
         self._put("phase", t_ns, phase, detail)
         self._send()  # phases are rare and worth having on disk promptly
 
-    def tick(self, t_ns: int, compute_s: float, planner: str) -> None:
-        self._put("tick", t_ns, compute_s, planner)
+    def tick(self, t_ns: int, compute_s: float, planner: str,
+             extra: dict[str, Any] | None = None) -> None:
+        self._put("tick", t_ns, compute_s, planner, extra)
+
+    def inputs(self, t_ns: int, payload: dict[str, Any]) -> None:
+        self._put("inputs", t_ns, payload)
 
     def json(self, topic: str, t_ns: int, payload: Any) -> None:
         self._put("json", topic, t_ns, payload)

@@ -50,6 +50,7 @@ __all__ = [
     "TOPIC_SETPOINTS",
     "TOPIC_TF",
     "TOPIC_TICK",
+    "TOPIC_INPUTS",
     "mavlink_topic",
     "force_chunk_boundary",
 ]
@@ -59,6 +60,7 @@ LOG_CONTRACT_VERSION = "1"
 TOPIC_SETPOINTS = "/planner/setpoints"
 TOPIC_PHASE = "/planner/phase"
 TOPIC_TICK = "/planner/tick"
+TOPIC_INPUTS = "/planner/inputs"
 TOPIC_SCENE = "/scene"
 TOPIC_TF = "/tf"
 
@@ -169,8 +171,22 @@ SCHEMA_SETPOINTS: dict[str, Any] = _obj({
         "yaw_rad": _NUM_OR_NULL})},
 }, title="offboard.Setpoints")
 SCHEMA_PHASE: dict[str, Any] = _obj({"phase": _STR, "detail": _STR}, title="offboard.Phase")
-SCHEMA_TICK: dict[str, Any] = _obj({"compute_s": _NUM, "planner": _STR},
-                                   title="offboard.Tick")
+SCHEMA_TICK: dict[str, Any] = _obj({
+    "compute_s": _NUM, "planner": _STR, "plan_s": _NUM_OR_NULL,
+    "fallback": {"type": "boolean"}, "reason": _STR, "limited": {"type": "integer"},
+    "diagnostics": {"type": "object"}}, required=["compute_s", "planner"],
+    title="offboard.Tick")
+_NUM_ARRAY = {"type": "array", "items": _NUM_OR_NULL}
+SCHEMA_INPUTS: dict[str, Any] = _obj({
+    "vehicle_time_s": _NUM,
+    "names": {"type": "array", "items": _STR},
+    "pos_ned_m": {"type": "array", "items": _NUM_ARRAY},
+    "vel_ned_m_s": {"type": "array", "items": _NUM_ARRAY},
+    "yaw_rad": _NUM_ARRAY,
+    "active": {"type": "array", "items": {"type": "boolean"}},
+    "obstacles": {"type": "array", "items": {"type": "object"}},
+    "detections": {"type": "array", "items": {"type": "object"}},
+}, title="offboard.TickInputs")
 SCHEMA_GENERIC: dict[str, Any] = {"type": "object"}
 
 
@@ -310,6 +326,7 @@ class FlightRecorder:
                     (TOPIC_SETPOINTS, "offboard.Setpoints", SCHEMA_SETPOINTS),
                     (TOPIC_PHASE, "offboard.Phase", SCHEMA_PHASE),
                     (TOPIC_TICK, "offboard.Tick", SCHEMA_TICK),
+                    (TOPIC_INPUTS, "offboard.TickInputs", SCHEMA_INPUTS),
                     (TOPIC_SCENE, "foxglove.SceneUpdate", SCHEMA_SCENE_UPDATE),
                     (TOPIC_TF, "foxglove.FrameTransforms", SCHEMA_FRAME_TRANSFORMS)):
                 self._register_json_locked(topic, name, schema)
@@ -444,10 +461,20 @@ class FlightRecorder:
         """A mission phase change (connect, arm, takeoff, ...), with free text."""
         self._write_json(TOPIC_PHASE, t_ns, {"phase": str(phase), "detail": str(detail)})
 
-    def tick(self, t_ns: int, compute_s: float, planner: str) -> None:
-        """One planner tick's compute time (s) and the planner's name."""
-        self._write_json(TOPIC_TICK, t_ns, {"compute_s": float(compute_s),
-                                            "planner": str(planner)})
+    def tick(self, t_ns: int, compute_s: float, planner: str,
+             extra: Mapping[str, Any] | None = None) -> None:
+        """One planner tick: its latency ``compute_s`` (telemetry in to setpoints out, s),
+        the planner's name, and ``extra``: ``plan_s`` (plan() alone), the guard's
+        ``fallback``, ``reason`` and ``limited``, and the planner's ``diagnostics``."""
+        payload = {"compute_s": float(compute_s), "planner": str(planner)}
+        if extra:
+            payload.update(extra)
+        self._write_json(TOPIC_TICK, t_ns, payload)
+
+    def inputs(self, t_ns: int, payload: Mapping[str, Any]) -> None:
+        """One tick's inputs (vehicle time, fleet state, obstacles, detections), as the
+        planner saw them; with the mission in the log, enough to re-run the tick."""
+        self._write_json(TOPIC_INPUTS, t_ns, dict(payload))
 
     def json(self, topic: str, t_ns: int, payload: Mapping[str, Any]) -> None:
         """A JSON message on any other planner topic (tracks, solver statistics, ...).

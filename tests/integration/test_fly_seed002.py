@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from offboard.common.geometry import obstacle_clearance_m
 from offboard.mission import load_mission
-from sitl_sim.world import obstacle_clearance_m
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "seed002_tetrahedron.toml"
@@ -23,7 +23,7 @@ def read_truth(path: Path) -> tuple[np.ndarray, np.ndarray, list[list[str]], np.
     """(t (T,), pos (T, N, 3), modes [T][N], armed (T, N), on_ground (T, N))."""
     ts, pos, modes, armed, ground = [], [], [], [], []
     with open(path, "rb") as f:
-        for _s, ch, msg in make_reader(f).iter_messages(topics=["/truth/vehicles"]):
+        for _s, _ch, msg in make_reader(f).iter_messages(topics=["/truth/vehicles"]):
             d = json.loads(msg.data)
             ts.append(d["t_s"])
             pos.append([v["pos_ned_m"] for v in d["vehicles"]])
@@ -49,7 +49,7 @@ def test_seed002_tetrahedron_flies_end_to_end_at_speed_10(tmp_path: Path) -> Non
     truth = tmp_path / "flight.truth.mcap"
     t, pos, modes, armed, ground = read_truth(truth)
     n = len(mission.vehicles)
-    slots = np.array(mission.goal.waypoints_ned_m[-1]) + mission.offsets_array
+    slots = mission.final_slots_ned_m()
 
     # 1. every vehicle reached its goal slot, then landed and disarmed
     dist_goal = np.linalg.norm(pos - slots[None], axis=2).min(axis=0)
@@ -57,7 +57,7 @@ def test_seed002_tetrahedron_flies_end_to_end_at_speed_10(tmp_path: Path) -> Non
     assert not armed[-1].any() and ground[-1].all()
 
     # 2. the safety distances held throughout, from ground truth
-    clear = obstacle_clearance_m(pos.reshape(-1, 3), mission.scenario.obstacles, 0.0)
+    clear = obstacle_clearance_m(pos.reshape(-1, 3), mission.world.obstacles, 0.0)
     min_clear = float(clear.min())
     assert min_clear >= mission.safety.min_obstacle_clearance_m, min_clear
     d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=3)

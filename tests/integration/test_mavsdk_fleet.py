@@ -265,7 +265,7 @@ async def _arm(action: ActionAsync, mon: Monitor) -> None:
                 log(mon.name, f"arm denied ({exc}), retrying")
                 await asyncio.sleep(0.5)
                 continue
-            raise AssertionError(f"{mon.name}: arm() failed: {exc}\n  MAVSDK saw: {mon.summary()}")
+            raise AssertionError(f"{mon.name}: arm() failed: {exc}\n  MAVSDK saw: {mon.summary()}") from exc
 
 
 async def _wait_takeoff_settled(mon: Monitor) -> float:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from sitl_sim.geo import geodetic_to_ned
+from offboard.common.geodesy import geodetic_to_ned
 from tests.integration.sitl import mavutil, sitl, wait_for
 
 MAV = mavutil.mavlink

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sitl_sim.airframe import GRAVITY_M_S2, load_airframe
+from offboard.common.airframe import GRAVITY_M_S2, load_airframe
 from sitl_sim.autopilot import OFFBOARD
 from sitl_sim.control import ControllerState, Gains, Setpoint, control
 from sitl_sim.core import Simulation

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl_sim.airframe import GRAVITY_M_S2, load_airframe
+from offboard.common.airframe import GRAVITY_M_S2, load_airframe
 from sitl_sim.dynamics import DynamicsParams, derivative, rotation_body_to_ned, step
 
 AIRFRAMES = ["seed002_1p4kg", "seed003_0p625kg", "seed004_0p5kg"]

@@ -48,7 +48,7 @@ class SlotPlanner:
         pass
 
     def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
-        slot = world.goal.final_ned_m + world.formation_offsets_ned_m
+        slot = world.goal.final_slots_ned_m(world.formation_offsets_ned_m)
         v = 1.0 * (slot - fleet.pos_ned_m)
         n = np.linalg.norm(v, axis=1, keepdims=True)
         v = np.where(n > world.v_max_m_s, v * world.v_max_m_s / np.maximum(n, 1e-9), v)
@@ -65,7 +65,7 @@ def make_fleet(faults: dict[int, FakeFaults] | None = None, speed: float = 1.0,
     clock = FakeClock()
     links = [FakeLink(v.name, v.sysid, v.spawn_ned_m, clock.now, speed=speed,
                       faults=(faults or {}).get(i)) for i, v in enumerate(m.vehicles)]
-    fleet = Fleet(m, links, SlotPlanner(), speed=speed, clock=clock.now, sleep=clock.sleep,
+    fleet = Fleet(m, links, SlotPlanner(), speed=speed, clock=clock,
                   on_update=on_update)
     return fleet, links, clock
 
@@ -127,12 +127,10 @@ def test_a_vehicle_that_loses_its_link_is_reported_and_the_others_hold_and_land(
 
 
 def test_ctrl_c_lands_every_vehicle() -> None:
-    calls = {"n": 0}
     box: dict[str, Fleet] = {}
 
     def on_update(snap) -> None:  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if snap.phase == "mission" and calls["n"] == 80:
+        if snap.phase == "mission" and snap.t_s >= 2.0:
             box["fleet"].request_stop()  # what the SIGINT handler does
 
     fleet, links, _ = make_fleet(on_update=on_update)
@@ -164,7 +162,7 @@ class ConvergingPlanner(SlotPlanner):
     """A bad planner: everyone to the goal point itself, ignoring the formation."""
 
     def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
-        v = np.clip(world.goal.final_ned_m - fleet.pos_ned_m, -2.0, 2.0)
+        v = np.clip(world.goal.centre.final_ned_m - fleet.pos_ned_m, -2.0, 2.0)
         return Setpoints(v, np.full(fleet.n, np.nan))
 
 
@@ -172,7 +170,7 @@ def test_a_flight_that_breaks_a_safety_bound_is_a_failure_even_if_it_lands() -> 
     m = mission()
     clock = FakeClock()
     links = [FakeLink(v.name, v.sysid, v.spawn_ned_m, clock.now) for v in m.vehicles]
-    fleet = Fleet(m, links, ConvergingPlanner(), clock=clock.now, sleep=clock.sleep)
+    fleet = Fleet(m, links, ConvergingPlanner(), clock=clock)
     # the goal is never "reached" (the slots are not), so the time limit ends it; either
     # way the separation bound must be what the result reports
     result = fleet.run()

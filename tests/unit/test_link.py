@@ -223,7 +223,7 @@ def test_fast_frame_path_matches_pymavlink_parser(monkeypatch) -> None:  # type:
 
 
 def test_split_frames_accepts_only_whole_clean_mavlink2() -> None:
-    from sitl_sim.mavwire import split_frames
+    from offboard.common.mavwire import split_frames
 
     mav = MAV.MAVLink(None, srcSystem=4, srcComponent=1)
     frame = MAV.MAVLink_local_position_ned_message(5, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0).pack(mav)

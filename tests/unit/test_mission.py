@@ -28,10 +28,10 @@ def test_shipped_missions_load(path: Path) -> None:
 
 def test_seed002_mission_has_the_seeds_parameters() -> None:
     m = load_mission(SEED002)
-    gains = dict(m.planner.params)
-    assert gains["lambda_o"] == 5.0 and gains["lambda_f"] == 5.0 and gains["r_d_m"] == 1.0
+    gains = m.planner.params
+    assert gains.lambda_o == 5.0 and gains.lambda_f == 5.0 and gains.r_d_m == 1.0
     assert m.safety.d_safe_obstacle_m == 7.0 and m.safety.v_max_m_s == 8.0
-    assert len(m.vehicles) == 4 and [o.kind for o in m.scenario.obstacles] == ["sphere"] * 2
+    assert len(m.vehicles) == 4 and [o.kind for o in m.world.obstacles] == ["sphere"] * 2
     # a regular tetrahedron of edge 6 m, centroid at the formation centre
     offs = m.offsets_array
     d = [math.dist(offs[i], offs[j]) for i in range(4) for j in range(i)]
@@ -51,15 +51,16 @@ def test_formation_shapes() -> None:
 
 # (what to change in the seed 002 mission, the dotted key the error must name, words it must say)
 BAD = [
-    ("[planner]\nkind = \"nsb\"", "[planner]\nkind = \"magic\"", "planner.kind", "must be one of"),
+    ("[planner]\nkind = \"nsb\"", "[planner]\nkind = \"magic\"", "planner.kind",
+     "unknown planner kind 'magic' (known: nsb"),
     ("v_max_m_s = 8.0", "v_max_m_s = -8.0", "safety.v_max_m_s", "must be >"),
     ("v_max_m_s = 8.0", 'v_max_m_s = "fast"', "safety.v_max_m_s", "expected a number"),
     ("size_m = 6.0", "size_m = 1.0", "formation.size_m", "inside d_safe_vehicle_m"),
     ("shape = \"tetrahedron\"", "shape = \"cube\"", "formation.shape", "unknown shape"),
     ("point_ned_m = [120.0, 0.0, -9.0]", "point_ned_m = [120.0, 0.0]", "goal.point_ned_m",
      "list of 3"),
-    ("point_ned_m = [120.0, 0.0, -9.0]", "", "goal.point_ned_m", "exactly one"),
-    ("lambda_o = 5.0", "lambda_0 = 5.0", "planner.nsb.lambda_0", "unknown key"),
+    ("point_ned_m = [120.0, 0.0, -9.0]", "", "goal.point_ned_m", "missing"),
+    ("lambda_o = 5.0", "lambda_0 = 5.0", "planner.nsb.lambda_0", "unknown parameter"),
     ("takeoff_alt_m = 5.0", "takeoff_alt_m = 0.2", "mission.takeoff_alt_m", "must be >="),
     ("[[vehicles]]\nname = \"uav2\"", "[[vehicles]]\nname = \"uav2\"\nautopilot = \"inav\"",
      "vehicles[1].autopilot", "must be one of"),

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Planner, World
+from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Planner, Route, World
 from offboard.planning.nsb import (
     NsbParams,
     NsbPlanner,
@@ -47,10 +47,11 @@ def fleet(pos: np.ndarray, t_s: float = 0.0, active: np.ndarray | None = None) -
 
 
 def world(offsets: np.ndarray, obstacles: tuple[ObstacleEstimate, ...] = (),
-          goal: np.ndarray = np.array([[100.0, 0.0, -10.0]]), times: np.ndarray | None = None,
+          goal: np.ndarray | None = None, times: np.ndarray | None = None,
           v_max: float = 8.0, d_obs: float = 7.0, d_veh: float = 3.0,
           radius: float = 1.0) -> World:
-    return World(obstacles, Goal(np.asarray(goal, dtype=float), times, radius),
+    goal = np.array([[100.0, 0.0, -10.0]]) if goal is None else goal
+    return World(obstacles, Goal(radius, centre=Route(np.asarray(goal, dtype=float), times)),
                  np.asarray(offsets, dtype=float), v_max, d_obs, d_veh)
 
 
@@ -463,7 +464,7 @@ def test_leader_starts_at_mean_slot_and_integrates_with_tick_dt() -> None:
     np.testing.assert_allclose(planner.leader_pos_ned_m, p0)
     v_c = planner.leader_vel_ned_m_s.copy()
     e_max = np.linalg.norm(pos - p0 - offsets, axis=1).max()
-    np.testing.assert_allclose(v_c, leader_velocity(p0, w.goal.final_ned_m, e_max, 8.0, 1.0, 1.5))
+    np.testing.assert_allclose(v_c, leader_velocity(p0, w.goal.centre.final_ned_m, e_max, 8.0, 1.0, 1.5))
     planner.plan(10.25, fleet(pos, 10.25), w)
     np.testing.assert_allclose(planner.leader_pos_ned_m, p0 + 0.25 * v_c)  # p_c += v_c dt
 

@@ -168,7 +168,7 @@ def test_recorded_frames_decode_with_plain_pymavlink_into_the_packed_messages(
     for key, want in expected.items():
         assert [(t, t, buf) for t, _msg, buf in want] == got[key], key
         parser = mavlink2.MAVLink(None)  # plain pymavlink, nothing from this project
-        for (_t, msg, buf), (_lt, _pt, data) in zip(want, got[key]):
+        for (_t, msg, _buf), (_lt, _pt, data) in zip(want, got[key]):
             decoded = parser.parse_buffer(bytearray(data))
             assert decoded is not None and len(decoded) == 1
             _assert_same_message(decoded[0], msg)

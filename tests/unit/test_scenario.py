@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_sim.errors import ConfigError
+from offboard.common.config import ConfigError
 from sitl_sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]

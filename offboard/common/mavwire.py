@@ -7,6 +7,7 @@ counted and dropped, never allowed to corrupt the next datagram.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -17,6 +18,7 @@ _CRC_EXTRA: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink.mavlink
 _V2_MAGIC = mavlink.PROTOCOL_MARKER_V2
 _V2_OVERHEAD = mavlink.HEADER_LEN_V2 + 2  # header (magic included) and checksum
 
+_mcrf4xx: Callable[[bytes, int], int] | None
 try:  # the C CRC that pymavlink itself uses when it is installed (a pymavlink dependency)
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except ImportError:  # pragma: no cover - pure-Python fallback, same result

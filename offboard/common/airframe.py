@@ -1,4 +1,8 @@
-"""Airframe parameter sets (``config/airframes/*.toml``) as frozen dataclasses.
+"""Airframe parameter sets (``offboard/common/airframes/*.toml``) as frozen dataclasses.
+
+The bundled files are package data (``config/airframes`` links to them), so an
+installed package finds them. Pure: the simulator builds its dynamics from these, and
+a planner can read the same file for its model.
 
 The mixer is seed 003's plus configuration::
 
@@ -21,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.errors import ConfigError
+from offboard.common.config import ConfigError
 
 __all__ = ["Airframe", "load_airframe", "airframe_dir", "GRAVITY_M_S2"]
 
@@ -29,8 +33,8 @@ GRAVITY_M_S2 = 9.81
 
 
 def airframe_dir() -> Path:
-    """Folder of the bundled airframe files (``config/airframes``)."""
-    return Path(__file__).resolve().parent.parent / "config" / "airframes"
+    """Folder of the bundled airframe files (package data)."""
+    return Path(__file__).resolve().parent / "airframes"
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,44 @@
+"""The world a planner sees at a tick: known obstacles where they are now, and what was sensed.
+
+:class:`DeclaredWorld` gives the mission's known obstacles at the tick's vehicle time
+(centre and velocity, from one clock), its no-fly zones and terrain, and passes the
+vehicles' raw detections on unprocessed. Obstacle tracking replaces it behind the same
+:class:`WorldEstimator` interface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Protocol
+
+from offboard.common.geometry import Obstacle
+from offboard.planning.base import FleetState, ObstacleEstimate, SensedObstacle, World
+
+__all__ = ["WorldEstimator", "DeclaredWorld"]
+
+
+class WorldEstimator(Protocol):
+    def world(self, t_s: float, fleet: FleetState,
+              detections: tuple[SensedObstacle, ...]) -> World: ...
+
+
+class DeclaredWorld:
+    """``template`` (goal, formation, limits, zones, terrain) plus the known ``obstacles``
+    at each tick's time; detections pass through as they arrived."""
+
+    def __init__(self, template: World, obstacles: tuple[Obstacle, ...]) -> None:
+        self.template = template
+        self.obstacles = obstacles
+        # a static obstacle's estimate is the same at every tick: made once
+        self._fixed = [None if o.moving else self._estimate(o, 0.0) for o in obstacles]
+
+    @staticmethod
+    def _estimate(o: Obstacle, t_s: float) -> ObstacleEstimate:
+        return ObstacleEstimate(o.obstacle_id, o.kind, o.centre_at(t_s), o.radius_m,
+                                o.velocity_at(t_s), o.height_m)
+
+    def world(self, t_s: float, fleet: FleetState,
+              detections: tuple[SensedObstacle, ...] = ()) -> World:
+        obs = tuple(f if f is not None else self._estimate(o, t_s)
+                    for o, f in zip(self.obstacles, self._fixed))
+        return replace(self.template, obstacles=obs, detections=detections)

@@ -1,0 +1,21 @@
+"""The fleet: sequencing, the tick pipeline, the guard, the metrics and the live view's data.
+
+See :mod:`offboard.fleet.core` for the loop and the sequence.
+"""
+
+from offboard.fleet.core import (
+    ArmedReport,
+    Fleet,
+    FleetError,
+    FlightResult,
+    StopRequested,
+    TakeoverRefused,
+    TickInputs,
+    mission_world,
+)
+from offboard.fleet.guard import PlannerFault
+from offboard.fleet.view import FleetSnapshot, VehicleView
+
+__all__ = ["Fleet", "FlightResult", "ArmedReport", "FleetError", "StopRequested",
+           "TakeoverRefused", "PlannerFault", "TickInputs", "FleetSnapshot", "VehicleView",
+           "mission_world"]

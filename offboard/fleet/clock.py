@@ -1,0 +1,69 @@
+"""The fleet's one clock: vehicle time from the vehicles' own stamps, and the wall clock.
+
+Vehicle time (``time_boot_ms`` in telemetry) drives everything about the mission: the
+planner's ticks and ``t``, where declared moving obstacles are, phase timeouts and the
+mission time limit, so a simulation at ``--speed 10`` flies like one at ``--speed 1``.
+The wall clock (injected) drives what belongs to the network and the machine: command
+retries, link liveness and log timestamps.
+
+Each vehicle counts its own time since boot. The fleet's vehicle time is
+``epoch + median_i((t_i - t0_i))``: the median over reachable vehicles of the time each
+has counted since it was first heard (``t0_i``), on the clock of the first vehicle
+heard (``epoch``). The median keeps it steady when a vehicle is lost or its clock
+stalls. In a simulation all vehicles share one clock and this is the simulator's time,
+on which the mission's moving obstacles are declared.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.clock import WallClock
+from offboard.link.base import VehicleLink
+
+__all__ = ["FleetClock"]
+
+
+class FleetClock:
+    def __init__(self, wall: WallClock, links: Sequence[VehicleLink]) -> None:
+        self.wall = wall
+        self._links = list(links)
+        self._boot0_ms = np.full(len(self._links), np.nan)
+        self._epoch_s = float("nan")
+
+    @property
+    def started(self) -> bool:
+        """True once any vehicle has reported its time."""
+        return self._epoch_s == self._epoch_s  # not NaN
+
+    def observe(self) -> None:
+        """Note the first stamp of every vehicle heard for the first time."""
+        for i, link in enumerate(self._links):
+            if self._boot0_ms[i] != self._boot0_ms[i] and link.telemetry.time_boot_ms > 0:
+                tb = float(link.telemetry.time_boot_ms)
+                self._boot0_ms[i] = tb
+                if not self.started:
+                    self._epoch_s = tb / 1000.0
+
+    def vehicle_s(self, reachable: NDArray[np.bool_] | None = None) -> float:
+        """Fleet vehicle time (s); 0 before any vehicle has reported its time."""
+        if not self.started:
+            return 0.0
+        tb = np.array([lk.telemetry.time_boot_ms for lk in self._links], dtype=float)
+        since = (tb - self._boot0_ms) / 1000.0
+        ok = ~np.isnan(since)
+        if reachable is not None:
+            ok &= reachable
+        if not ok.any():
+            ok = ~np.isnan(since)
+        return self._epoch_s + float(np.median(since[ok]))
+
+    def to_fleet_s(self, time_boot_ms: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Each vehicle's own stamps (N,) on the fleet's clock (NaN before it was heard)."""
+        return self._epoch_s + (np.asarray(time_boot_ms, dtype=float) - self._boot0_ms) / 1000.0
+
+    def one_to_fleet_s(self, vehicle: int, time_boot_ms: int) -> float:
+        return self._epoch_s + (time_boot_ms - float(self._boot0_ms[vehicle])) / 1000.0

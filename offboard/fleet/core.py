@@ -1,0 +1,625 @@
+"""The fleet: one loop, the tick pipeline and the mission sequence.
+
+The loop (:meth:`Fleet.spin`) waits for input on the injected clock, reads every link,
+sends the service's heartbeats, checks link liveness and, while setpoints stream, runs a
+tick on a fixed schedule of vehicle time. A tick is a pipeline of small parts:
+
+    observe (telemetry -> Observation) -> estimate (FleetState, World)
+    -> plan (PlannerRunner, within its budget) -> guard (SetpointGuard)
+    -> send (one SET_POSITION_TARGET_LOCAL_NED per vehicle) -> record
+
+and then :class:`~offboard.fleet.metrics.FlightMetrics` takes the tick's fleet state and
+world. The live view is fed separately, four times a second of wall time, in every phase.
+
+Sequencing (:meth:`Fleet.run`) is all or nothing: connect, wait for health, arm, take
+off, pre-stream setpoints, enter offboard, run the mission, hold, land, disarm. If any
+step fails for any vehicle, if a link is lost, if the planner faults or if the user
+presses Ctrl-C, every airborne vehicle is put in Hold and landed, and every armed
+vehicle on the ground is disarmed. A fleet in which a vehicle is already armed or
+flying is refused before any command is sent, and left as it was.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.clock import SystemClock, WallClock
+from offboard.estimation import DeclaredWorld, FleetStateEstimator, Observation
+from offboard.estimation.world import WorldEstimator
+from offboard.fleet.clock import FleetClock
+from offboard.fleet.guard import GuardResult, PlannerFault, PlannerRunner, SetpointGuard
+from offboard.fleet.metrics import FlightMetrics
+from offboard.fleet.view import FleetSnapshot, VehicleView
+from offboard.link.base import CommandError, LinkLost, Mode, PendingCommand, VehicleLink
+from offboard.mission import Mission
+from offboard.planning.base import (
+    FleetState,
+    Goal,
+    Planner,
+    Route,
+    SensedObstacle,
+    World,
+)
+
+__all__ = ["Fleet", "FlightResult", "ArmedReport", "TickInputs", "StopRequested", "FleetError",
+           "TakeoverRefused", "mission_world"]
+
+Array = NDArray[np.float64]
+
+_LANDED_NAMES = {0: "?", 1: "on ground", 2: "in air", 3: "takeoff", 4: "landing"}
+
+
+class StopRequested(RuntimeError):
+    """The user asked the fleet to stop (Ctrl-C)."""
+
+
+class FleetError(RuntimeError):
+    """A sequencing step failed; the message names the vehicle and the step."""
+
+
+class TakeoverRefused(FleetError):
+    """A vehicle was already armed or flying: the service sends it nothing."""
+
+
+@dataclass(frozen=True)
+class TickInputs:
+    """Everything a tick's planner saw: vehicle time, the fleet's state and the world."""
+
+    t_s: float
+    fleet: FleetState
+    world: World
+
+
+@dataclass(frozen=True)
+class ArmedReport:
+    """A vehicle that was still armed (or last known armed) when the service finished."""
+
+    name: str
+    lost: bool
+    detail: str
+
+
+@dataclass
+class FlightResult:
+    success: bool
+    reason: str
+    mission_time_s: float = math.nan
+    min_separation_m: float = math.inf
+    min_obstacle_clearance_m: float = math.inf
+    worst_formation_error_after_settling_m: float = math.nan
+    settled_from_s: float = math.nan  # since mission start
+    lost_vehicles: list[str] = field(default_factory=list)
+    left_armed: list[ArmedReport] = field(default_factory=list)
+    tick_compute_s: list[float] = field(default_factory=list)  # telemetry in -> setpoints out
+    plan_compute_s: list[float] = field(default_factory=list)  # plan() alone
+    fallbacks: int = 0
+    first_fallback: str = ""
+    limited_ticks: int = 0
+    truth_collisions: list[str] = field(default_factory=list)  # filled by the harness
+
+    def fail(self, reason: str) -> None:
+        """Mark the flight failed; the first reason stays first."""
+        if self.success or not self.reason:
+            self.reason = reason
+        elif reason not in self.reason:
+            self.reason = f"{self.reason}; {reason}"
+        self.success = False
+
+
+class Recorder(Protocol):
+    """What the fleet needs of a flight recorder (see offboard.recording.writer)."""
+
+    def phase(self, t_ns: int, phase: str, detail: str = "") -> None: ...
+    def setpoints(self, t_ns: int, vehicle_time_s: float, names: Sequence[str],
+                  vel_ned_m_s: Array, yaw_rad: Array) -> None: ...
+    def tick(self, t_ns: int, compute_s: float, planner: str,
+             extra: dict[str, Any] | None = None) -> None: ...
+    def inputs(self, t_ns: int, payload: dict[str, Any]) -> None: ...
+    def scene(self, t_ns: int, positions: dict[str, tuple[float, float, float]],
+              obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = ...
+              ) -> None: ...
+
+
+def mission_world(mission: Mission) -> World:
+    """The static part of the world a planner sees, from the mission."""
+    if mission.goal.centre is not None:
+        c = mission.goal.centre
+        goal = Goal(mission.goal.radius_m, centre=Route(
+            np.array(c.waypoints_ned_m, dtype=float),
+            None if c.times_s is None else np.array(c.times_s, dtype=float)))
+    else:
+        goal = Goal(mission.goal.radius_m, vehicles=tuple(
+            Route(np.array(v.route.waypoints_ned_m, dtype=float),  # type: ignore[union-attr]
+                  None if v.route.times_s is None  # type: ignore[union-attr]
+                  else np.array(v.route.times_s, dtype=float))  # type: ignore[union-attr]
+            for v in mission.vehicles))
+    s = mission.safety
+    return World(obstacles=(), goal=goal, formation_offsets_ned_m=mission.offsets_array,
+                 v_max_m_s=s.v_max_m_s, d_safe_obstacle_m=s.d_safe_obstacle_m,
+                 d_safe_vehicle_m=s.d_safe_vehicle_m, no_fly_zones=mission.no_fly_zones,
+                 terrain=mission.terrain)
+
+
+def _jsonable_inputs(inputs: TickInputs) -> dict[str, Any]:
+    f, w = inputs.fleet, inputs.world
+    return {
+        "vehicle_time_s": inputs.t_s,
+        "names": list(f.names),
+        "pos_ned_m": f.pos_ned_m.tolist(),
+        "vel_ned_m_s": f.vel_ned_m_s.tolist(),
+        "yaw_rad": f.yaw_rad.tolist(),
+        "active": f.active.tolist(),
+        "obstacles": [{"id": o.obstacle_id, "kind": o.kind,
+                       "center_ned_m": np.asarray(o.center_ned_m).tolist(),
+                       "radius_m": o.radius_m,
+                       "velocity_ned_m_s": np.asarray(o.velocity_ned_m_s).tolist(),
+                       "height_m": o.height_m} for o in w.obstacles],
+        "detections": [{"vehicle": d.vehicle, "t_s": d.t_s, "obstacle_id": d.obstacle_id,
+                        "rel_frd_m": list(d.rel_frd_m), "max_distance_m": d.max_distance_m}
+                       for d in w.detections],
+    }
+
+
+class Fleet:
+    """Sequences ``links`` (one per mission vehicle, in order) through ``mission``.
+
+    ``clock`` is the wall clock (:class:`~offboard.clock.SystemClock` by default; the
+    lockstep harness passes one that steps the simulation). ``speed`` is how fast the
+    vehicles' time runs against it (a simulator's ``--speed``); it scales the wall-time
+    timeouts. ``world_estimator`` replaces the declared-obstacle world.
+    """
+
+    HEARTBEAT_PERIOD_S = 1.0
+    VIEW_PERIOD_S = 0.25
+
+    def __init__(self, mission: Mission, links: Sequence[VehicleLink], planner: Planner,
+                 recorder: Recorder | None = None, speed: float = 1.0,
+                 clock: WallClock | None = None,
+                 on_update: Callable[[FleetSnapshot], None] | None = None,
+                 world_estimator: WorldEstimator | None = None) -> None:
+        if len(links) != len(mission.vehicles):
+            raise ValueError("one link per mission vehicle")
+        self.mission = mission
+        self.links = list(links)
+        self.planner = planner
+        self.recorder = recorder
+        self.speed = speed
+        self.wall: WallClock = clock if clock is not None else SystemClock()
+        self.clock = FleetClock(self.wall, self.links)
+        self._on_update = on_update
+        self.n = len(self.links)
+        self.names = tuple(v.name for v in mission.vehicles)
+        self.phase = "init"
+        self.result = FlightResult(False, "not flown")
+        self.fleet_estimator = FleetStateEstimator()
+        self.world_estimator: WorldEstimator = (
+            world_estimator if world_estimator is not None
+            else DeclaredWorld(mission_world(mission), mission.known_obstacles))
+        self.guard = SetpointGuard(self.names, mission.safety.v_max_m_s,
+                                   mission.safety.max_setpoint_step_m_s,
+                                   mission.safety.max_fallbacks)
+        self.metrics = FlightMetrics(mission)
+        self.slots = mission.final_slots_ned_m()
+        self._runner: PlannerRunner | None = None
+        self._stop = False
+        self._lost = np.zeros(self.n, dtype=bool)
+        self._last_state: list[str] = [""] * self.n
+        self._origins = np.full((self.n, 3), np.nan)
+        self._last_hb_sent = -math.inf
+        self._last_view = -math.inf
+        self._streaming = False
+        self._stream_mode = "zero"  # "zero" | "plan"
+        self._next_tick_t = -math.inf
+        self._mission_t0 = math.nan
+        self._poll_started = 0.0
+        self._last_scene_t = -math.inf
+        self._last_fleet: FleetState | None = None
+
+    # ------------------------------------------------------------------ control
+    def request_stop(self) -> None:
+        """Ask for a safe stop (Hold, land, disarm). Safe to call from a signal handler."""
+        self._stop = True
+
+    def _set_phase(self, phase: str, detail: str = "") -> None:
+        self.phase = phase
+        if self.recorder is not None:
+            self.recorder.phase(self.wall.time_ns(), phase, detail)
+        self._update_view(force=True)
+
+    def vehicle_time_s(self) -> float:
+        return self.clock.vehicle_s(~self._lost)
+
+    def _wall_timeout(self, vehicle_s: float) -> float:
+        return vehicle_s / self.speed
+
+    # ------------------------------------------------------------------ the loop
+    def spin(self, timeout_wall_s: float = 0.005) -> None:
+        """One pass of every duty; waits up to ``timeout_wall_s`` for input first."""
+        fds = [fd for fd in (lk.fileno() for lk in self.links) if fd is not None]
+        self.wall.wait(timeout_wall_s, fds)
+        now = self.wall.monotonic_s()
+        self._poll_started = self.wall.perf_s()  # a tick's latency counts from telemetry in
+        for i, link in enumerate(self.links):
+            if not self._lost[i]:
+                link.poll(now)
+        self.clock.observe()
+        if now - self._last_hb_sent >= self.HEARTBEAT_PERIOD_S:
+            self._last_hb_sent = now
+            for i, link in enumerate(self.links):
+                if not self._lost[i]:
+                    link.send_heartbeat()
+        self._check_links(now)
+        t = self.vehicle_time_s()
+        if self._streaming and t >= self._next_tick_t - 1e-4:
+            # a fixed schedule in vehicle time: telemetry stamps are whole milliseconds, so
+            # "t - last >= period" would reject exact steps by rounding and drift late
+            period = 1.0 / self.mission.planner.rate_hz
+            self._next_tick_t = max(self._next_tick_t + period, t + 0.5 * period)
+            self._tick(t)
+        if now - self._last_view >= self.VIEW_PERIOD_S:
+            self._update_view()
+        if self._stop:
+            raise StopRequested("stop requested (Ctrl-C)")
+
+    def _describe(self, i: int) -> str:
+        tel = self.links[i].telemetry
+        pos = self._last_fleet.pos_ned_m[i] if self._last_fleet is not None else None
+        where = ("" if pos is None or not np.all(np.isfinite(pos))
+                 else f", at {pos[0]:.1f} {pos[1]:.1f} {pos[2]:.1f} m NED")
+        return (f"{'armed' if tel.armed else 'disarmed'}, "
+                f"{_LANDED_NAMES.get(tel.landed_state, '?')}, mode {tel.mode_name}{where}")
+
+    def _check_links(self, now: float) -> None:
+        """A vehicle is lost when no valid frame of it came for ``link_timeout_s`` (wall time
+        at the vehicles' speed). Any frame counts (telemetry streams at tens of Hz), so
+        packet loss alone does not end a flight; a vehicle that sends only heartbeats is
+        judged on those."""
+        timeout = max(self._wall_timeout(self.mission.link_timeout_s), 0.5)
+        for i, link in enumerate(self.links):
+            last = link.telemetry.last_rx_wall_s
+            if self._lost[i] or last == -math.inf:
+                continue
+            if now - last > timeout:
+                self._lost[i] = True
+                self._last_state[i] = self._describe(i)
+                self.result.lost_vehicles.append(link.name)
+                raise LinkLost(f"{link.name}: link lost (no valid frame for {timeout:.1f} s; "
+                               f"last known: {self._last_state[i]})")
+
+    def _wait(self, what: str, done: Callable[[], bool], timeout_vehicle_s: float,
+              wall_floor_s: float = 5.0) -> None:
+        """Spin until ``done()``; the timeout is in vehicle time, with a wall-time floor."""
+        t0 = self.vehicle_time_s()
+        w0 = self.wall.monotonic_s()
+        wall_limit = self._wall_timeout(timeout_vehicle_s) + wall_floor_s
+        while not done():
+            self.spin()
+            if (self.vehicle_time_s() - t0 > timeout_vehicle_s
+                    and self.wall.monotonic_s() - w0 > self._wall_timeout(timeout_vehicle_s)):
+                raise FleetError(f"timed out after {timeout_vehicle_s:.0f} s waiting for {what}")
+            if self.wall.monotonic_s() - w0 > wall_limit:
+                raise FleetError(f"timed out waiting for {what} ({wall_limit:.0f} s wall)")
+
+    def _command_all(self, what: str, send: Callable[[VehicleLink], PendingCommand]) -> None:
+        """Send to every reachable vehicle and wait for every ACK; raise on any refusal."""
+        idx = [i for i in range(self.n) if not self._lost[i]]
+        pending = [(i, send(self.links[i])) for i in idx]
+        self._wait(what, lambda: all(pc.done for _, pc in pending), 10.0, wall_floor_s=5.0)
+        errors = [pc.error for _, pc in pending if pc.error]
+        if errors:
+            raise CommandError("; ".join(e for e in errors if e))
+
+    # ------------------------------------------------------------------ the frame
+    def _resolve_frame(self) -> None:
+        if self.mission.frame == "spawn":
+            self._origins = np.array([v.spawn_ned_m for v in self.mission.vehicles], dtype=float)
+            return
+        pend = {i: self.links[i].request_home() for i in range(self.n)}
+        self._wait("HOME_POSITION from every vehicle",
+                   lambda: all(self.links[i].local_origin_ned_m() is not None for i in pend)
+                   or any(pc.error for pc in pend.values()), 20.0)
+        for i, pc in pend.items():
+            if pc.error:
+                raise CommandError(pc.error)
+            origin = self.links[i].local_origin_ned_m()
+            assert origin is not None
+            self._origins[i] = origin
+
+    # ------------------------------------------------------------------ the tick
+    def observe(self, t_s: float) -> Observation:
+        """Observe: what the links' telemetry says now, and the detections since last time."""
+        tels = [link.telemetry for link in self.links]
+        dets: list[SensedObstacle] = []
+        for i, tel in enumerate(tels):
+            if tel.detections:
+                for d in tel.detections:
+                    dets.append(SensedObstacle(i, self.clock.one_to_fleet_s(i, d.time_boot_ms),
+                                               d.obstacle_id, d.rel_frd_m, d.max_distance_m))
+                tel.detections.clear()
+        local_t = self.clock.to_fleet_s(np.array([tel.local_time_boot_ms for tel in tels],
+                                                 dtype=float))
+        return Observation(
+            t_s=t_s, names=self.names, local_t_s=local_t,
+            pos_local_ned_m=np.array([tel.pos_local_ned_m for tel in tels], dtype=float),
+            vel_ned_m_s=np.array([tel.vel_ned_m_s for tel in tels], dtype=float),
+            yaw_rad=np.array([tel.yaw_rad for tel in tels], dtype=float),
+            origin_ned_m=self._origins, armed=np.array([tel.armed for tel in tels], dtype=bool),
+            reachable=~self._lost, detections=tuple(dets))
+
+    def tick_inputs(self, t_s: float) -> TickInputs:
+        """Observe and estimate: the one value a tick's planner works on."""
+        obs = self.observe(t_s)
+        fleet = self.fleet_estimator.estimate(obs)
+        return TickInputs(t_s, fleet, self.world_estimator.world(t_s, fleet, obs.detections))
+
+    def _tick(self, t: float) -> None:
+        inputs = self.tick_inputs(t)
+        fleet = inputs.fleet
+        self._last_fleet = fleet
+        planning = self._stream_mode == "plan" and self._runner is not None
+        verdict: GuardResult | None = None
+        plan_s = math.nan
+        diagnostics: dict[str, Any] = {}
+        if planning:
+            assert self._runner is not None
+            outcome = self._runner.plan(t, fleet, inputs.world)
+            plan_s = outcome.compute_s
+            verdict = self.guard.check(t, outcome, fleet)  # PlannerFault: the fleet aborts
+            vel, yaw = verdict.vel_ned_m_s, verdict.yaw_rad
+            if outcome.setpoints is not None and not verdict.fallback:
+                diagnostics = dict(outcome.setpoints.diagnostics)
+        else:
+            vel = np.zeros((self.n, 3))
+            yaw = np.full(self.n, np.nan)
+            self.guard.sent(vel)
+        for i, link in enumerate(self.links):
+            if not self._lost[i]:
+                link.send_velocity(vel[i], float(yaw[i]))
+        latency = self.wall.perf_s() - self._poll_started
+        if planning:
+            self.result.tick_compute_s.append(latency)
+            self.result.plan_compute_s.append(plan_s)
+        if self.recorder is not None:
+            now_ns = self.wall.time_ns()
+            self.recorder.setpoints(now_ns, t, self.names, vel, yaw)
+            if planning:
+                assert verdict is not None
+                self.recorder.tick(now_ns, latency, self.planner.name, {
+                    "plan_s": plan_s, "fallback": verdict.fallback, "reason": verdict.reason,
+                    "limited": verdict.limited, "diagnostics": diagnostics})
+                self.recorder.inputs(now_ns, _jsonable_inputs(inputs))
+            if t - self._last_scene_t >= 0.1:  # the Foxglove 3D view at 10 Hz
+                self._last_scene_t = t
+                self._record_scene(now_ns, fleet, inputs.world)
+        if planning:
+            airborne = np.array([lk.telemetry.in_air for lk in self.links], dtype=bool)
+            self.metrics.update(t, fleet, inputs.world, airborne, ~self._lost)
+
+    def _record_scene(self, t_ns: int, fleet: FleetState, world: World) -> None:
+        assert self.recorder is not None
+        obstacles = [(o.obstacle_id, o.kind, tuple(float(c) for c in o.center_ned_m),
+                      o.radius_m, o.height_m) for o in world.obstacles]
+        positions = {n: (float(p[0]), float(p[1]), float(p[2]))
+                     for n, p in zip(self.names, fleet.pos_ned_m)}
+        self.recorder.scene(t_ns, positions, obstacles)
+
+    # ------------------------------------------------------------------ the live view
+    def _update_view(self, force: bool = False, outcome: str = "") -> None:
+        if self._on_update is None:
+            return
+        now = self.wall.monotonic_s()
+        if not force and now - self._last_view < self.VIEW_PERIOD_S:
+            return
+        self._last_view = now
+        if self.clock.started and not np.all(np.isnan(self._origins)):
+            fleet = self.fleet_estimator.estimate(self.observe_positions())
+            pos = fleet.pos_ned_m
+        else:
+            pos = np.full((self.n, 3), np.nan)
+        views = []
+        for i, link in enumerate(self.links):
+            tel = link.telemetry
+            p = pos[i]
+            views.append(VehicleView(
+                link.name, tel.mode_name, tel.armed, (float(p[0]), float(p[1]), float(p[2])),
+                float(np.linalg.norm(p - self.slots[i])), bool(self._lost[i]),
+                _LANDED_NAMES.get(tel.landed_state, "?")))
+        t = self.vehicle_time_s() if self.clock.started else math.nan
+        if not math.isnan(self._mission_t0):
+            t -= self._mission_t0
+        m = self.metrics
+        self._on_update(FleetSnapshot(self.phase, t, tuple(views), m.min_separation_m,
+                                      m.min_obstacle_clearance_m, m.formation_error_m,
+                                      outcome=outcome, fallbacks=self.guard.stats.fallbacks))
+
+    def observe_positions(self) -> Observation:
+        """Like :meth:`observe`, but leaves the detections for the next tick."""
+        tels = [link.telemetry for link in self.links]
+        t = self.vehicle_time_s()
+        return Observation(
+            t_s=t, names=self.names,
+            local_t_s=self.clock.to_fleet_s(np.array([tel.local_time_boot_ms for tel in tels],
+                                                     dtype=float)),
+            pos_local_ned_m=np.array([tel.pos_local_ned_m for tel in tels], dtype=float),
+            vel_ned_m_s=np.array([tel.vel_ned_m_s for tel in tels], dtype=float),
+            yaw_rad=np.array([tel.yaw_rad for tel in tels], dtype=float),
+            origin_ned_m=self._origins, armed=np.array([tel.armed for tel in tels], dtype=bool),
+            reachable=~self._lost)
+
+    # ------------------------------------------------------------------ sequence
+    def run(self) -> FlightResult:
+        """Fly the mission. Returns the result; never leaves a vehicle armed on purpose."""
+        opened: list[VehicleLink] = []
+        self.result = FlightResult(True, "")
+        touched = True
+        try:
+            try:
+                for link in self.links:
+                    link.open()
+                    opened.append(link)
+            except OSError as exc:
+                raise FleetError(str(exc)) from exc
+            self._runner = PlannerRunner(self.planner, self.mission.planner.budget_s,
+                                         self.wall.perf_s)
+            self._sequence()
+            self.result.reason = "mission complete: every vehicle reached the goal and landed"
+        except TakeoverRefused as exc:
+            touched = False  # nothing was sent to any vehicle, and nothing will be
+            self.result.fail(str(exc))
+            self._set_phase("refused", str(exc))
+        except (FleetError, CommandError, LinkLost, StopRequested, PlannerFault) as exc:
+            self.result.fail(str(exc))
+            if opened:
+                self._safe_stop()
+        except Exception as exc:  # a bug must not leave vehicles flying
+            self.result.fail(f"internal error: {type(exc).__name__}: {exc}")
+            if opened:
+                self._safe_stop()
+        finally:
+            self._streaming = False
+            if self._runner is not None:
+                self._runner.close()
+            self._report_armed(touched)
+            for link in opened:
+                link.close()
+            self._finish()
+        return self.result
+
+    def _report_armed(self, touched: bool) -> None:
+        for i, lk in enumerate(self.links):
+            if self._lost[i]:
+                if "armed," in self._last_state[i] and "disarmed" not in self._last_state[i]:
+                    self.result.left_armed.append(ArmedReport(
+                        lk.name, True, f"link lost; last known: {self._last_state[i]}"))
+            elif lk.telemetry.armed:
+                why = "" if touched else "armed before the service connected; not touched: "
+                self.result.left_armed.append(ArmedReport(lk.name, False,
+                                                          why + self._describe(i)))
+
+    def _sequence(self) -> None:
+        m = self.mission
+        self._set_phase("connect")
+        self._wait("a HEARTBEAT from every vehicle",
+                   lambda: all(lk.telemetry.heartbeat_wall_s > -math.inf for lk in self.links),
+                   15.0, wall_floor_s=15.0)
+        self._set_phase("health")
+        self._wait("every vehicle healthy",
+                   lambda: all(lk.telemetry.healthy for lk in self.links), 30.0)
+        busy = [lk.name for lk in self.links if lk.telemetry.armed or lk.telemetry.in_air]
+        if busy:
+            raise TakeoverRefused(f"{', '.join(busy)}: already armed or flying; refusing to "
+                                  f"take over (no command was sent)")
+        self._resolve_frame()
+        self._set_phase("arm")
+        self._command_all("arming", lambda lk: lk.arm(True))
+        self._wait("every vehicle armed", lambda: all(lk.telemetry.armed for lk in self.links), 5.0)
+        self._set_phase("takeoff")
+        alt = m.takeoff_alt_m
+        self._command_all("takeoff", lambda lk: lk.takeoff(alt))
+
+        def up() -> bool:
+            for lk in self.links:
+                tel = lk.telemetry
+                height = tel.home_local_ned_m[2] - tel.pos_local_ned_m[2]  # above home
+                if not (tel.in_air and height >= alt - 0.3 and tel.mode != Mode.TAKEOFF):
+                    return False
+            return True
+
+        self._wait(f"takeoff to {alt:.1f} m", up, 30.0 + 3.0 * alt)
+        self._set_phase("prestream")
+        self._streaming = True
+        self._stream_mode = "zero"
+        t0 = self.vehicle_time_s()
+        self._wait("setpoint pre-stream", lambda: self.vehicle_time_s() - t0 >= 1.0, 5.0)
+        self._set_phase("offboard")
+        self._command_all("offboard", lambda lk: lk.set_mode(Mode.OFFBOARD))
+        self._wait("every vehicle in offboard",
+                   lambda: all(lk.telemetry.mode == Mode.OFFBOARD for lk in self.links), 5.0)
+        self._set_phase("mission")
+        self._mission_t0 = self.vehicle_time_s()
+        self.metrics.start(self._mission_t0)
+        start = self.tick_inputs(self._mission_t0)
+        assert self._runner is not None
+        error = self._runner.reset(start.fleet, start.world)
+        if error is not None:
+            raise PlannerFault(f"planner fault: reset failed: {error}")
+        self._stream_mode = "plan"
+        self._wait("the goal", lambda: self.metrics.goal_reached, m.time_limit_s)
+        self.result.mission_time_s = self.vehicle_time_s() - self._mission_t0
+        self._set_phase("hold")
+        self._stream_mode = "zero"
+        self._command_all("hold", lambda lk: lk.set_mode(Mode.HOLD))
+        self._streaming = False
+        self._set_phase("land")
+        self._command_all("landing", lambda lk: lk.land())
+        self._wait("every vehicle landed and disarmed",
+                   lambda: all(not lk.telemetry.armed for lk in self.links), 60.0 + 3.0 * alt)
+        self._set_phase("done")
+
+    def _safe_stop(self) -> None:
+        """Hold then land every airborne vehicle; disarm armed ones on the ground."""
+        self._set_phase("abort", self.result.reason)
+        self._streaming = False
+        self._stop = False
+        ok = [i for i in range(self.n) if not self._lost[i]]
+        for i in ok:
+            lk = self.links[i]
+            try:
+                if lk.telemetry.in_air:
+                    lk.set_mode(Mode.HOLD)
+                    lk.land()
+                elif lk.telemetry.armed:
+                    lk.arm(False)
+            except Exception:
+                pass
+        wall = self.wall
+        deadline = wall.monotonic_s() + self._wall_timeout(
+            60.0 + 3.0 * self.mission.takeoff_alt_m) + 10.0
+        retry_at = wall.monotonic_s() + 2.0
+        while wall.monotonic_s() < deadline:
+            try:
+                self.spin(0.01)
+            except LinkLost:
+                ok = [i for i in ok if not self._lost[i]]
+            except StopRequested:
+                pass
+            if all(not self.links[i].telemetry.armed for i in ok):
+                break
+            if wall.monotonic_s() >= retry_at:  # re-issue to anyone still armed
+                retry_at = wall.monotonic_s() + 2.0
+                for i in ok:
+                    lk = self.links[i]
+                    if lk.telemetry.armed and lk.telemetry.on_ground:
+                        lk.arm(False)
+                    elif lk.telemetry.armed and lk.telemetry.mode != Mode.LAND:
+                        lk.land()
+        self._set_phase("aborted")
+
+    def _finish(self) -> None:
+        r, m, g = self.result, self.metrics, self.guard.stats
+        r.min_separation_m = m.min_separation_m
+        r.min_obstacle_clearance_m = m.min_obstacle_clearance_m
+        r.worst_formation_error_after_settling_m = m.worst_formation_error_settled_m
+        r.settled_from_s = m.settled_from_s
+        r.fallbacks = g.fallbacks
+        r.first_fallback = g.first_fallback
+        r.limited_ticks = g.limited_ticks
+        if r.success:
+            breach = m.breach()
+            if breach is not None:
+                r.fail(breach)
+            elif g.fallbacks:
+                r.fail(f"guard: {g.fallbacks} planner fallback(s), the first at t = "
+                       f"{g.first_fallback_t_s - self._mission_t0:.2f} s: {g.first_fallback}")
+        elif (breach := m.breach()) is not None and breach not in r.reason:
+            r.reason = f"{r.reason}; {breach}"
+        if r.left_armed:
+            r.fail("still armed: " + ", ".join(a.name for a in r.left_armed))
+        self._update_view(force=True, outcome=("SUCCESS: " if r.success else "FAILED: ")
+                          + r.reason)

@@ -1,0 +1,128 @@
+"""The flight's figures and the mission's bounds, judged on the service's own estimates.
+
+Once per planner tick of the mission phase :class:`FlightMetrics` takes the fleet state
+and the world the planner saw, and keeps:
+
+* the minimum separation between airborne vehicles;
+* the minimum clearance to every obstacle the service knows (the world's obstacles at
+  that tick, on the same clock), and any entry into a no-fly zone;
+* the formation error ``max_i |(p_i - mean p) - (d_i - mean d)|``, and the bound on it:
+  ``max_formation_error_m`` applies from ``settle_s`` after mission start and after the
+  last time any vehicle was within ``d_safe_obstacle_m`` of an obstacle surface;
+* whether every vehicle has been inside its goal region for ``hold_s``.
+
+The simulator's truth, when there is one, is judged elsewhere (``offboard.harness``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.common.geometry import NoFlyZone, nearest_points, no_fly_clearance_m
+from offboard.mission import Mission
+from offboard.planning.base import FleetState, World
+
+__all__ = ["FlightMetrics", "FormationBreach"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FormationBreach:
+    t_s: float  # since mission start
+    error_m: float
+
+
+class FlightMetrics:
+    def __init__(self, mission: Mission) -> None:
+        self.mission = mission
+        self.safety = mission.safety
+        self.offsets = mission.offsets_array
+        self.slots = mission.final_slots_ned_m()
+        self.zones: tuple[NoFlyZone, ...] = mission.no_fly_zones
+        self.mission_t0 = math.nan
+        self.min_separation_m = math.inf
+        self.min_obstacle_clearance_m = math.inf
+        self.no_fly_entries: list[tuple[float, str, int]] = []  # (t since start, vehicle, zone)
+        self.formation_error_m = math.nan  # at the last tick
+        self.worst_formation_error_settled_m = math.nan
+        self.formation_breach: FormationBreach | None = None
+        self.settled_from_s = math.nan  # since mission start: when the bound last came into force
+        self._disturbed_t = -math.inf
+        self._in_goal_since: float | None = None
+        self.goal_reached = False
+        self._inside: set[tuple[int, int]] = set()
+
+    def start(self, t_s: float) -> None:
+        """The mission phase begins at vehicle time ``t_s``."""
+        self.mission_t0 = t_s
+
+    def update(self, t_s: float, fleet: FleetState, world: World, airborne: NDArray[np.bool_],
+               reachable: NDArray[np.bool_]) -> None:
+        pos = fleet.pos_ned_m
+        idx = np.nonzero(airborne & reachable)[0]
+        if len(idx) > 1:
+            p = pos[idx]
+            d2 = np.einsum("nmi,nmi->nm", p[:, None] - p[None], p[:, None] - p[None])
+            iu = np.triu_indices(len(idx), 1)
+            self.min_separation_m = min(self.min_separation_m, float(np.sqrt(d2[iu].min())))
+        if world.obstacles and len(idx):
+            centres = np.array([o.center_ned_m for o in world.obstacles], dtype=float)
+            clear = nearest_points(pos[idx], world.obstacles, centres)[1]
+            c = float(clear.min())
+            self.min_obstacle_clearance_m = min(self.min_obstacle_clearance_m, c)
+            if c < self.safety.d_safe_obstacle_m:
+                self._disturbed_t = t_s
+        if self.zones and len(idx):
+            inside = no_fly_clearance_m(pos[idx], self.zones) < 0.0
+            for a, k in zip(*np.nonzero(inside)):
+                key = (int(idx[a]), int(k))
+                if key not in self._inside:
+                    self.no_fly_entries.append((t_s - self.mission_t0, fleet.names[key[0]],
+                                                self.zones[key[1]].zone_id))
+            self._inside = {(int(idx[a]), int(k)) for a, k in zip(*np.nonzero(inside))}
+        if self.offsets is not None and len(idx):
+            rel = pos[idx] - pos[idx].mean(axis=0)
+            want = self.offsets[idx] - self.offsets[idx].mean(axis=0)
+            err = float(np.sqrt(np.einsum("ni,ni->n", rel - want, rel - want).max()))
+            self.formation_error_m = err
+            since = max(self.mission_t0, self._disturbed_t)
+            if t_s - since >= self.safety.settle_s:
+                self.settled_from_s = since + self.safety.settle_s - self.mission_t0
+                w = self.worst_formation_error_settled_m
+                self.worst_formation_error_settled_m = err if math.isnan(w) else max(w, err)
+                if err > self.safety.max_formation_error_m and self.formation_breach is None:
+                    self.formation_breach = FormationBreach(t_s - self.mission_t0, err)
+        self._update_goal(t_s, pos, reachable)
+
+    def _update_goal(self, t_s: float, pos: Array, reachable: NDArray[np.bool_]) -> None:
+        err = np.linalg.norm(pos - self.slots, axis=1)
+        if not bool(np.all((err <= self.mission.goal.radius_m) | ~reachable)):
+            self._in_goal_since = None
+            return
+        if self._in_goal_since is None:
+            self._in_goal_since = t_s
+        self.goal_reached = t_s - self._in_goal_since >= self.mission.goal.hold_s
+
+    def breach(self) -> str | None:
+        """The first of the mission's bounds this flight broke, or None."""
+        s = self.safety
+        if self.min_separation_m < s.min_separation_m:
+            return (f"safety bound violated: min separation {self.min_separation_m:.2f} m "
+                    f"< min_separation_m {s.min_separation_m} m")
+        if self.min_obstacle_clearance_m < s.min_obstacle_clearance_m:
+            return (f"safety bound violated: min obstacle clearance "
+                    f"{self.min_obstacle_clearance_m:.2f} m < min_obstacle_clearance_m "
+                    f"{s.min_obstacle_clearance_m} m")
+        if self.no_fly_entries:
+            t, name, zone = self.no_fly_entries[0]
+            return f"safety bound violated: {name} entered no-fly zone {zone} at t = {t:.2f} s"
+        if self.formation_breach is not None:
+            b = self.formation_breach
+            return (f"formation bound violated: error {b.error_m:.2f} m > max_formation_error_m "
+                    f"{s.max_formation_error_m} m at t = {b.t_s:.2f} s after mission start")
+        return None

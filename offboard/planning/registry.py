@@ -1,0 +1,90 @@
+"""The planner registry: a mission's ``[planner] kind`` names a :class:`PlannerSpec`.
+
+A spec gives the planner's typed parameter dataclass (see :mod:`offboard.planning.params`)
+and a factory. The built-in planners are registered here. Another package adds its own
+through the ``offboard.planners`` entry-point group; the entry point names a
+``PlannerSpec`` (or a function without arguments that returns one)::
+
+    [project.entry-points."offboard.planners"]
+    my_planner = "my_package.planner:SPEC"
+
+In-process (tests, notebooks), :func:`register` does the same.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any
+
+from offboard.planning.base import Planner, PlannerContext
+
+__all__ = ["PlannerSpec", "ENTRY_POINT_GROUP", "register", "unregister", "get_spec", "kinds"]
+
+ENTRY_POINT_GROUP = "offboard.planners"
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """A planner kind: its parameters (a frozen dataclass type) and how to build one."""
+
+    kind: str
+    params_type: type
+    factory: Callable[[Any, PlannerContext], Planner]
+    description: str = ""
+
+    def build(self, params: Any, context: PlannerContext) -> Planner:
+        if not isinstance(params, self.params_type):
+            raise TypeError(f"planner {self.kind!r} takes {self.params_type.__name__}, "
+                            f"got {type(params).__name__}")
+        return self.factory(params, context)
+
+
+def _nsb() -> PlannerSpec:
+    from offboard.planning.nsb import NsbParams, NsbPlanner
+
+    return PlannerSpec("nsb", NsbParams, lambda p, ctx: NsbPlanner(p),
+                       "null-space behavioural fusion (seed 002)")
+
+
+_BUILTIN: dict[str, Callable[[], PlannerSpec]] = {"nsb": _nsb}
+_registered: dict[str, PlannerSpec] = {}
+
+
+def register(spec: PlannerSpec) -> None:
+    """Register a planner kind in this process (a built-in name cannot be replaced)."""
+    if spec.kind in _BUILTIN:
+        raise ValueError(f"planner kind {spec.kind!r} is built in")
+    _registered[spec.kind] = spec
+
+
+def unregister(kind: str) -> None:
+    _registered.pop(kind, None)
+
+
+def _entry_points() -> dict[str, metadata.EntryPoint]:
+    return {ep.name: ep for ep in metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def kinds() -> list[str]:
+    """Every planner kind known: built in, registered, and from entry points."""
+    return sorted(set(_BUILTIN) | set(_registered) | set(_entry_points()))
+
+
+def get_spec(kind: str) -> PlannerSpec:
+    """The spec of ``kind``; KeyError names the known kinds."""
+    if kind in _BUILTIN:
+        return _BUILTIN[kind]()
+    if kind in _registered:
+        return _registered[kind]
+    ep = _entry_points().get(kind)
+    if ep is None:
+        raise KeyError(f"unknown planner kind {kind!r} (known: {', '.join(kinds())})")
+    obj = ep.load()
+    spec = obj() if callable(obj) and not isinstance(obj, PlannerSpec) else obj
+    if not isinstance(spec, PlannerSpec):
+        raise KeyError(f"entry point {ep.value!r} of planner {kind!r} is not a PlannerSpec")
+    if spec.kind != kind:
+        raise KeyError(f"entry point {kind!r} gives a spec of kind {spec.kind!r}")
+    return spec
