@@ -13,7 +13,7 @@ from types import FrameType
 from offboard.common.config import ConfigError
 from sitl_sim.core import Simulation
 from sitl_sim.endpoint import MavlinkEndpoint, PortConfig, run
-from sitl_sim.scenario import LinkFaults, default_scenario, load_scenario
+from sitl_sim.scenario import default_scenario, load_scenario
 from sitl_sim.truth import TruthRecorder
 
 __all__ = ["main", "build_parser"]
@@ -83,8 +83,8 @@ def main(argv: list[str] | None = None) -> int:
                 if value is not None and not (0.0 <= value <= hi):
                     raise ConfigError(name, name.lstrip("-"), f"must be in [0, {hi}], got {value}")
             scenario = replace(scenario, vehicles=tuple(
-                replace(v, link=LinkFaults(
-                    loss=v.link.loss if args.loss is None else args.loss,
+                replace(v, link=replace(
+                    v.link, loss=v.link.loss if args.loss is None else args.loss,
                     latency_ms=v.link.latency_ms if args.latency_ms is None else args.latency_ms))
                 for v in scenario.vehicles))
     except ConfigError as exc:

@@ -14,15 +14,19 @@ a NaN yaw means the yaw rate setpoint is flown instead.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard.common.airframe import GRAVITY_M_S2
-from sitl_sim.dynamics import DynamicsParams, wrap_pi
+from sitl_sim.dynamics import DynamicsParams
 
-__all__ = ["Gains", "Setpoint", "ControllerState", "ControlOutput", "control", "hover_setpoint"]
+__all__ = ["Gains", "Setpoint", "ControllerState", "ControlOutput", "control", "hover_setpoint",
+           "control_row", "pack_gains", "pack_control_params", "SP_WIDTH", "SP_YAW",
+           "SP_YAW_RATE", "CS_WIDTH", "CS_INIT"]
 
 Array = NDArray[np.float64]
 
@@ -118,8 +122,75 @@ class ControlOutput:
     motor_saturated: NDArray[np.bool_]  # (N,)
 
 
-def _nan_to_zero(a: Array) -> Array:
-    return np.where(np.isfinite(a), a, 0.0)
+# --------------------------------------------------------------------------- gains, packed
+_G_POS_P_XY, _G_POS_P_Z = 0, 1
+_G_VEL_P_XY, _G_VEL_I_XY, _G_VEL_D_XY = 2, 3, 4
+_G_VEL_P_Z, _G_VEL_I_Z, _G_VEL_D_Z = 5, 6, 7
+_G_VEL_INT_LIM, _G_VMAX_XY, _G_VMAX_UP, _G_VMAX_DN = 8, 9, 10, 11
+_G_TAN_TILT, _G_ATT_P_RP, _G_ATT_P_YAW = 12, 13, 14
+_G_RATE_MAX_RP, _G_RATE_MAX_YAW = 15, 16
+_G_RATE_P, _G_RATE_I, _G_RATE_D = 17, 20, 23  # 3 each
+_G_RATE_INT_LIM, _G_MIN_VERT = 26, 27
+_G_LEN = 28
+
+_Q_MASS, _Q_A_MAX, _Q_LO, _Q_HI = 0, 1, 2, 3
+_Q_INERTIA = 4  # 3
+_Q_INV = 7  # 16, mixer inverse row-major
+_Q_LEN = 23
+
+# Packed per-vehicle rows the simulator keeps for the kernel: setpoints
+# [pos(3), vel(3), acc(3), yaw, yaw_rate] and controller state
+# [vel_int(3), rate_int(3), prev_vel(3), prev_rates(3), initialised].
+SP_WIDTH, SP_YAW, SP_YAW_RATE = 11, 9, 10
+CS_WIDTH, CS_INIT = 13, 12
+
+
+def pack_gains(g: Gains) -> Array:
+    """The gains as the compiled kernel's vector."""
+    v = np.empty(_G_LEN)
+    v[_G_POS_P_XY], v[_G_POS_P_Z] = g.pos_p_xy, g.pos_p_z
+    v[_G_VEL_P_XY], v[_G_VEL_I_XY], v[_G_VEL_D_XY] = g.vel_p_xy, g.vel_i_xy, g.vel_d_xy
+    v[_G_VEL_P_Z], v[_G_VEL_I_Z], v[_G_VEL_D_Z] = g.vel_p_z, g.vel_i_z, g.vel_d_z
+    v[_G_VEL_INT_LIM] = g.vel_int_limit_m_s2
+    v[_G_VMAX_XY], v[_G_VMAX_UP], v[_G_VMAX_DN] = (g.vel_max_xy_m_s, g.vel_max_up_m_s,
+                                                   g.vel_max_down_m_s)
+    v[_G_TAN_TILT] = np.tan(g.tilt_max_rad)
+    v[_G_ATT_P_RP], v[_G_ATT_P_YAW] = g.att_p_rp, g.att_p_yaw
+    v[_G_RATE_MAX_RP], v[_G_RATE_MAX_YAW] = g.rate_max_rp_rad_s, g.rate_max_yaw_rad_s
+    v[_G_RATE_P:_G_RATE_P + 3] = g.rate_p
+    v[_G_RATE_I:_G_RATE_I + 3] = g.rate_i
+    v[_G_RATE_D:_G_RATE_D + 3] = g.rate_d
+    v[_G_RATE_INT_LIM] = g.rate_int_limit_rad_s2
+    v[_G_MIN_VERT] = g.min_vertical_accel_g * GRAVITY_M_S2
+    return v
+
+
+def pack_control_params(p: DynamicsParams) -> Array:
+    """The airframe constants the controller needs, as the compiled kernel's vector."""
+    v = np.empty(_Q_LEN)
+    v[_Q_MASS] = p.mass_kg
+    v[_Q_A_MAX] = 4.0 * p.mixer[0, 0] * p.rotor_speed_max_rad_s**2 / p.mass_kg  # THR_MAX = 1
+    v[_Q_LO] = p.rotor_speed_min_rad_s**2
+    v[_Q_HI] = p.rotor_speed_max_rad_s**2
+    v[_Q_INERTIA:_Q_INERTIA + 3] = p.inertia_kg_m2
+    v[_Q_INV:_Q_INV + 16] = p.mixer_inverse.ravel()
+    return v
+
+
+_PACK_CACHE: dict[int, tuple[object, object, Array, Array]] = {}
+
+
+def _packed(g: Gains, p: DynamicsParams) -> tuple[Array, Array]:
+    """The gains and airframe constants as the kernel's vectors, built once per pair."""
+    key = id(g) ^ (id(p) << 1)
+    hit = _PACK_CACHE.get(key)
+    if hit is not None and hit[0] is g and hit[1] is p:
+        return hit[2], hit[3]
+    gv, pv = pack_gains(g), pack_control_params(p)
+    if len(_PACK_CACHE) > 64:
+        _PACK_CACHE.clear()
+    _PACK_CACHE[key] = (g, p, gv, pv)
+    return gv, pv
 
 
 def control(
@@ -130,150 +201,209 @@ def control(
     p: DynamicsParams,
     dt_s: float,
 ) -> tuple[ControlOutput, ControllerState]:
-    """One controller tick for all vehicles. ``x`` is the (N, 12) state of dynamics.py."""
+    """One controller tick for all vehicles. ``x`` is the (N, 12) state of dynamics.py.
+
+    The maths is one compiled kernel looping over vehicles (:func:`_control_row`), for
+    the same reason as the dynamics: at 250 Hz the ~150 small numpy operations of the
+    cascade would cost more than the physics.
+    """
     n = x.shape[0]
-    pos, vel = x[:, 0:3], x[:, 3:6]
-    euler, rates = x[:, 6:9], x[:, 9:12]
-    phi, theta, psi = euler[:, 0], euler[:, 1], euler[:, 2]
     init = cs.initialised if cs.initialised.shape == (n,) else np.zeros(n, dtype=bool)
-    prev_vel = np.where(init[:, None], cs.prev_vel_ned_m_s, vel)
-    prev_rates = np.where(init[:, None], cs.prev_rates_rad_s, rates)
-
-    # --- position P: v_sp = Kp (p_sp - p) + v_ff -----------------------------------
-    pos_err = sp.pos_ned_m - pos
-    kp_pos = np.array([g.pos_p_xy, g.pos_p_xy, g.pos_p_z])
-    pos_term = np.where(np.isfinite(pos_err), pos_err * kp_pos, 0.0)
-    vel_sp = pos_term + _nan_to_zero(sp.vel_ned_m_s)
-    vel_active = np.isfinite(sp.pos_ned_m) | np.isfinite(sp.vel_ned_m_s)
-    # speed limits: horizontal norm, then up/down
-    vxy = np.hypot(vel_sp[:, 0], vel_sp[:, 1])
-    scale = np.where(vxy > g.vel_max_xy_m_s, g.vel_max_xy_m_s / np.maximum(vxy, 1e-9), 1.0)
-    vel_sp[:, 0:2] *= scale[:, None]
-    vel_sp[:, 2] = np.clip(vel_sp[:, 2], -g.vel_max_up_m_s, g.vel_max_down_m_s)
-
-    # --- velocity PID: U_v = Kp e + Ki int(e) + Kd de/dt, e = v_sp - v (seed 002) --
-    e_v = np.where(vel_active, vel_sp - vel, 0.0)
-    kp_v = np.array([g.vel_p_xy, g.vel_p_xy, g.vel_p_z])
-    ki_v = np.array([g.vel_i_xy, g.vel_i_xy, g.vel_i_z])
-    kd_v = np.array([g.vel_d_xy, g.vel_d_xy, g.vel_d_z])
-    # derivative on measurement (no kick on setpoint steps)
-    dv_meas = (vel - prev_vel) / dt_s
-    acc_sp = kp_v * e_v + cs.vel_int - np.where(vel_active, kd_v * dv_meas, 0.0)
-    acc_sp += _nan_to_zero(sp.acc_ned_m_s2)
-
-    # --- thrust and tilt limits (vertical has priority) ---------------------------
-    a_max_total = 4.0 * p.mixer[0, 0] * p.rotor_speed_max_rad_s**2 / p.mass_kg  # THR_MAX = 1
-    vert = GRAVITY_M_S2 - acc_sp[:, 2]  # upward specific force needed
-    vert_lim = np.clip(vert, g.min_vertical_accel_g * GRAVITY_M_S2, a_max_total)
-    sat_v = vert_lim != vert
-    a_h = acc_sp[:, 0:2]
-    a_h_norm = np.hypot(a_h[:, 0], a_h[:, 1])
-    a_h_max = np.minimum(
-        vert_lim * np.tan(g.tilt_max_rad),
-        np.sqrt(np.maximum(a_max_total**2 - vert_lim**2, 0.0)),
-    )
-    sat_h = a_h_norm > a_h_max
-    h_scale = np.where(sat_h, a_h_max / np.maximum(a_h_norm, 1e-9), 1.0)
-    a_h = a_h * h_scale[:, None]
-    acc_lim = np.column_stack([a_h, GRAVITY_M_S2 - vert_lim])
-
-    # anti-windup: integrate only while the output is not saturated in that direction
-    new_int = cs.vel_int + ki_v * e_v * dt_s
-    int_ok = np.column_stack([~sat_h, ~sat_h, ~sat_v]) & vel_active
-    new_int = np.where(int_ok, new_int, cs.vel_int)
-    new_int = np.clip(new_int, -g.vel_int_limit_m_s2, g.vel_int_limit_m_s2)
-
-    # --- seed 002 eqs. 7-8 in NED: thrust and desired roll/pitch ------------------
-    #   theta_d = atan(-(a_N cos psi + a_E sin psi) / (g - a_D))
-    #   phi_d   = atan(cos theta_d (-a_N sin psi + a_E cos psi) / (g - a_D))
-    #   U1      = m (g - a_D) / (cos phi_d cos theta_d)
-    yaw_sp = np.where(np.isfinite(sp.yaw_rad), sp.yaw_rad, psi)
-    cpsi, spsi = np.cos(psi), np.sin(psi)
-    theta_d = np.arctan(-(a_h[:, 0] * cpsi + a_h[:, 1] * spsi) / vert_lim)
-    phi_d = np.arctan(np.cos(theta_d) * (-a_h[:, 0] * spsi + a_h[:, 1] * cpsi) / vert_lim)
-    thrust = p.mass_kg * vert_lim / (np.cos(phi_d) * np.cos(theta_d))
-
-    # --- attitude P: Euler-angle errors -> Euler rates -> body rates --------------
-    e_att = np.column_stack([phi_d - phi, theta_d - theta, wrap_pi(yaw_sp - psi)])
-    eul_rate = e_att * np.array([g.att_p_rp, g.att_p_rp, g.att_p_yaw])
-    yaw_rate_ff = _nan_to_zero(sp.yaw_rate_rad_s)
-    eul_rate[:, 2] = np.where(np.isfinite(sp.yaw_rad), eul_rate[:, 2], yaw_rate_ff)
-    cf, sf = np.cos(phi), np.sin(phi)
-    ct, st = np.cos(theta), np.sin(theta)
-    rate_sp = np.column_stack(
-        [
-            eul_rate[:, 0] - eul_rate[:, 2] * st,
-            eul_rate[:, 1] * cf + eul_rate[:, 2] * sf * ct,
-            -eul_rate[:, 1] * sf + eul_rate[:, 2] * cf * ct,
-        ]
-    )
-    rate_sp[:, 0:2] = np.clip(rate_sp[:, 0:2], -g.rate_max_rp_rad_s, g.rate_max_rp_rad_s)
-    rate_sp[:, 2] = np.clip(rate_sp[:, 2], -g.rate_max_yaw_rad_s, g.rate_max_yaw_rad_s)
-
-    # --- rate PID -> angular acceleration -> torque (with gyroscopic feed-forward) --
-    e_r = rate_sp - rates
-    d_rates = (rates - prev_rates) / dt_s
-    alpha = np.asarray(g.rate_p) * e_r + cs.rate_int - np.asarray(g.rate_d) * d_rates
-    inertia = p.inertia_kg_m2
-    torque = alpha * inertia + np.cross(rates, rates * inertia)
-
-    # --- mixer with saturation priority: roll/pitch > collective > yaw ------------
-    rotor_sq, saturated = _allocate(thrust, torque, p)
-    rotor_cmd = np.sqrt(rotor_sq)
-
-    new_rate_int = cs.rate_int + np.asarray(g.rate_i) * e_r * dt_s
-    new_rate_int = np.where(saturated[:, None], cs.rate_int, new_rate_int)
-    new_rate_int = np.clip(new_rate_int, -g.rate_int_limit_rad_s2, g.rate_int_limit_rad_s2)
-
-    out = ControlOutput(
-        rotor_cmd_rad_s=rotor_cmd,
-        thrust_N=thrust,
-        vel_sp_ned_m_s=np.where(vel_active, vel_sp, np.nan),
-        acc_sp_ned_m_s2=acc_lim,
-        att_sp_rad=np.column_stack([phi_d, theta_d, yaw_sp]),
-        motor_saturated=saturated,
-    )
-    new_cs = ControllerState(
-        vel_int=new_int,
-        rate_int=new_rate_int,
-        prev_vel_ned_m_s=vel.copy(),
-        prev_rates_rad_s=rates.copy(),
-        initialised=np.ones(n, dtype=bool),
-    )
+    gv, pv = _packed(g, p)
+    rotor = np.empty((n, 4))
+    thrust = np.empty(n)
+    vel_sp = np.empty((n, 3))
+    acc_lim = np.empty((n, 3))
+    att_sp = np.empty((n, 3))
+    sat = np.empty(n, dtype=np.bool_)
+    vel_int = np.empty((n, 3))
+    rate_int = np.empty((n, 3))
+    f64 = np.float64
+    _control_kernel(
+        np.ascontiguousarray(x, dtype=f64), np.ascontiguousarray(sp.pos_ned_m, dtype=f64),
+        np.ascontiguousarray(sp.vel_ned_m_s, dtype=f64),
+        np.ascontiguousarray(sp.acc_ned_m_s2, dtype=f64),
+        np.ascontiguousarray(sp.yaw_rad, dtype=f64),
+        np.ascontiguousarray(sp.yaw_rate_rad_s, dtype=f64),
+        np.ascontiguousarray(cs.vel_int, dtype=f64), np.ascontiguousarray(cs.rate_int, dtype=f64),
+        np.ascontiguousarray(cs.prev_vel_ned_m_s, dtype=f64),
+        np.ascontiguousarray(cs.prev_rates_rad_s, dtype=f64), np.ascontiguousarray(init),
+        gv, pv, float(dt_s), rotor, thrust, vel_sp, acc_lim, att_sp, sat, vel_int, rate_int)
+    out = ControlOutput(rotor_cmd_rad_s=rotor, thrust_N=thrust, vel_sp_ned_m_s=vel_sp,
+                        acc_sp_ned_m_s2=acc_lim, att_sp_rad=att_sp, motor_saturated=sat)
+    new_cs = ControllerState(vel_int=vel_int, rate_int=rate_int,
+                             prev_vel_ned_m_s=x[:, 3:6].copy(),
+                             prev_rates_rad_s=x[:, 9:12].copy(),
+                             initialised=np.ones(n, dtype=bool))
     return out, new_cs
 
 
-def _allocate(thrust: Array, torque: Array, p: DynamicsParams) -> tuple[Array, NDArray[np.bool_]]:
-    """Squared rotor speeds (N, 4) for [U1, tau] through the inverse of seed 003's mixer.
+@numba.njit(cache=True)
+def control_row(x: Array, sp_pos: Array, sp_vel: Array, sp_acc: Array, sp_yaw: float,
+                 sp_yaw_rate: float, vel_int: Array, rate_int: Array, prev_vel: Array,
+                 prev_rates: Array, init: bool, gv: Array, pv: Array, dt: float,
+                 rotor: Array, vel_sp_out: Array, acc_lim: Array, att_sp: Array,
+                 new_vint: Array, new_rint: Array) -> tuple[float, bool]:  # pragma: no cover
+    """One vehicle's cascade; returns (thrust N, motor saturated). See the module doc."""
+    g0 = GRAVITY_M_S2
+    phi, theta, psi = x[6], x[7], x[8]
+    vel_sp = np.empty(3)
+    active = np.empty(3, dtype=np.bool_)
+    e_v = np.empty(3)
+    acc_sp = np.empty(3)
+    # --- position P: v_sp = Kp (p_sp - p) + v_ff ------------------------------------
+    for k in range(3):
+        pe = sp_pos[k] - x[k]
+        kp = gv[_G_POS_P_XY] if k < 2 else gv[_G_POS_P_Z]
+        pos_term = pe * kp if math.isfinite(pe) else 0.0
+        vff = sp_vel[k] if math.isfinite(sp_vel[k]) else 0.0
+        vel_sp[k] = pos_term + vff
+        active[k] = math.isfinite(sp_pos[k]) or math.isfinite(sp_vel[k])
+    # speed limits: horizontal norm, then up/down
+    vxy = math.hypot(vel_sp[0], vel_sp[1])
+    if vxy > gv[_G_VMAX_XY]:
+        sc = gv[_G_VMAX_XY] / max(vxy, 1e-9)
+        vel_sp[0] *= sc
+        vel_sp[1] *= sc
+    vel_sp[2] = min(max(vel_sp[2], -gv[_G_VMAX_UP]), gv[_G_VMAX_DN])
+    # --- velocity PID: U_v = Kp e + Ki int(e) - Kd dv/dt (derivative on measurement) ---
+    for k in range(3):
+        xy = k < 2
+        kp_v = gv[_G_VEL_P_XY] if xy else gv[_G_VEL_P_Z]
+        kd_v = gv[_G_VEL_D_XY] if xy else gv[_G_VEL_D_Z]
+        pv_k = prev_vel[k] if init else x[3 + k]
+        e_v[k] = vel_sp[k] - x[3 + k] if active[k] else 0.0
+        dv = (x[3 + k] - pv_k) / dt
+        acc_sp[k] = kp_v * e_v[k] + vel_int[k] - (kd_v * dv if active[k] else 0.0)
+        acc_sp[k] += sp_acc[k] if math.isfinite(sp_acc[k]) else 0.0
+    # --- thrust and tilt limits (vertical has priority) -----------------------------
+    a_max = pv[_Q_A_MAX]
+    vert = g0 - acc_sp[2]  # upward specific force needed
+    vert_lim = min(max(vert, gv[_G_MIN_VERT]), a_max)
+    sat_v = vert_lim != vert
+    ah0, ah1 = acc_sp[0], acc_sp[1]
+    ah_norm = math.hypot(ah0, ah1)
+    ah_max = min(vert_lim * gv[_G_TAN_TILT], math.sqrt(max(a_max * a_max - vert_lim * vert_lim,
+                                                           0.0)))
+    sat_h = ah_norm > ah_max
+    if sat_h:
+        hs = ah_max / max(ah_norm, 1e-9)
+        ah0 *= hs
+        ah1 *= hs
+    acc_lim[0], acc_lim[1], acc_lim[2] = ah0, ah1, g0 - vert_lim
+    # anti-windup: integrate only while the output is not saturated in that direction
+    for k in range(3):
+        ki = gv[_G_VEL_I_XY] if k < 2 else gv[_G_VEL_I_Z]
+        ok = (not sat_h if k < 2 else not sat_v) and active[k]
+        vi = vel_int[k] + ki * e_v[k] * dt if ok else vel_int[k]
+        lim = gv[_G_VEL_INT_LIM]
+        new_vint[k] = min(max(vi, -lim), lim)
+    # --- seed 002 eqs. 7-8 in NED: thrust and desired roll/pitch ----------------------
+    #   theta_d = atan(-(a_N cos psi + a_E sin psi) / (g - a_D))
+    #   phi_d   = atan(cos theta_d (-a_N sin psi + a_E cos psi) / (g - a_D))
+    #   U1      = m (g - a_D) / (cos phi_d cos theta_d)
+    yaw_sp = sp_yaw if math.isfinite(sp_yaw) else psi
+    cpsi, spsi = math.cos(psi), math.sin(psi)
+    theta_d = math.atan(-(ah0 * cpsi + ah1 * spsi) / vert_lim)
+    phi_d = math.atan(math.cos(theta_d) * (-ah0 * spsi + ah1 * cpsi) / vert_lim)
+    thrust = pv[_Q_MASS] * vert_lim / (math.cos(phi_d) * math.cos(theta_d))
+    # --- attitude P: Euler-angle errors -> Euler rates -> body rates -----------------
+    e_yaw = ((yaw_sp - psi) + math.pi) % (2.0 * math.pi) - math.pi
+    er0 = (phi_d - phi) * gv[_G_ATT_P_RP]
+    er1 = (theta_d - theta) * gv[_G_ATT_P_RP]
+    if math.isfinite(sp_yaw):
+        er2 = e_yaw * gv[_G_ATT_P_YAW]
+    else:
+        er2 = sp_yaw_rate if math.isfinite(sp_yaw_rate) else 0.0
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    rs = np.empty(3)
+    rs[0] = er0 - er2 * st
+    rs[1] = er1 * cf + er2 * sf * ct
+    rs[2] = -er1 * sf + er2 * cf * ct
+    rmax = gv[_G_RATE_MAX_RP]
+    rs[0] = min(max(rs[0], -rmax), rmax)
+    rs[1] = min(max(rs[1], -rmax), rmax)
+    rs[2] = min(max(rs[2], -gv[_G_RATE_MAX_YAW]), gv[_G_RATE_MAX_YAW])
+    # --- rate PID -> angular acceleration -> torque (with gyroscopic feed-forward) ----
+    e_r = np.empty(3)
+    torque = np.empty(3)
+    p_, q_, r_ = x[9], x[10], x[11]
+    ii = pv[_Q_INERTIA:_Q_INERTIA + 3]
+    for k in range(3):
+        pr_k = prev_rates[k] if init else x[9 + k]
+        e_r[k] = rs[k] - x[9 + k]
+        d_rate = (x[9 + k] - pr_k) / dt
+        alpha = gv[_G_RATE_P + k] * e_r[k] + rate_int[k] - gv[_G_RATE_D + k] * d_rate
+        torque[k] = alpha * ii[k]
+    # + omega x (I omega)
+    torque[0] += q_ * (r_ * ii[2]) - r_ * (q_ * ii[1])
+    torque[1] += r_ * (p_ * ii[0]) - p_ * (r_ * ii[2])
+    torque[2] += p_ * (q_ * ii[1]) - q_ * (p_ * ii[0])
+    # --- mixer with saturation priority: roll/pitch > collective > yaw ----------------
+    saturated = _allocate_row(thrust, torque, pv, rotor)
+    for k in range(3):
+        ri = rate_int[k] if saturated else rate_int[k] + gv[_G_RATE_I + k] * e_r[k] * dt
+        lim = gv[_G_RATE_INT_LIM]
+        new_rint[k] = min(max(ri, -lim), lim)
+    for k in range(3):
+        vel_sp_out[k] = vel_sp[k] if active[k] else np.nan
+    att_sp[0], att_sp[1], att_sp[2] = phi_d, theta_d, yaw_sp
+    return thrust, saturated
+
+
+@numba.njit(cache=True)
+def _allocate_row(thrust: float, torque: Array, pv: Array,
+                  rotor: Array) -> bool:  # pragma: no cover - compiled
+    """Rotor speeds (4,) into ``rotor`` for [U1, tau] through the inverse of seed 003's mixer.
 
     When the rotors cannot deliver everything, roll/pitch torque is kept first (the
     collective is shifted, then roll/pitch scaled if even that is not enough), and yaw
-    gets what headroom remains. Returns the squared speeds and a saturation flag.
+    gets what headroom remains. Returns the saturation flag.
     """
-    inv = p.mixer_inverse
-    lo = p.rotor_speed_min_rad_s**2
-    hi = p.rotor_speed_max_rad_s**2
+    inv = pv[_Q_INV:_Q_INV + 16]
+    lo, hi = pv[_Q_LO], pv[_Q_HI]
     span = hi - lo
-    s_t = np.outer(thrust, inv[:, 0])
-    s_rp = torque[:, 0:2] @ inv[:, 1:3].T
-    s_y = np.outer(torque[:, 2], inv[:, 3])
-
-    rp_range = s_rp.max(axis=1) - s_rp.min(axis=1)
-    rp_scale = np.where(rp_range > span, span / np.maximum(rp_range, 1e-12), 1.0)
-    s_rp = s_rp * rp_scale[:, None]
+    s_rp = np.empty(4)
+    s_y = np.empty(4)
+    for r in range(4):
+        s_rp[r] = torque[0] * inv[4 * r + 1] + torque[1] * inv[4 * r + 2]
+        s_y[r] = torque[2] * inv[4 * r + 3]
+    rp_range = s_rp.max() - s_rp.min()
+    rp_scale = span / max(rp_range, 1e-12) if rp_range > span else 1.0
+    for r in range(4):
+        s_rp[r] *= rp_scale
     # collective per rotor, shifted into [lo - min(rp), hi - max(rp)]
-    coll = s_t[:, 0]
-    coll_lo = lo - s_rp.min(axis=1)
-    coll_hi = hi - s_rp.max(axis=1)
-    coll_new = np.clip(coll, coll_lo, np.maximum(coll_hi, coll_lo))
-    base = s_rp + coll_new[:, None]
+    coll = thrust * inv[0]
+    coll_lo = lo - s_rp.min()
+    coll_hi = hi - s_rp.max()
+    coll_new = min(max(coll, coll_lo), max(coll_hi, coll_lo))
     # yaw: largest k in [0, 1] keeping every rotor in range
-    with np.errstate(divide="ignore", invalid="ignore"):
-        up = np.where(s_y > 0, (hi - base) / s_y, np.inf)
-        dn = np.where(s_y < 0, (lo - base) / s_y, np.inf)
-    k_y = np.clip(np.minimum(up.min(axis=1), dn.min(axis=1)), 0.0, 1.0)
-    out = base + s_y * k_y[:, None]
-    out = np.clip(out, lo, hi)
-    at_limit = (out >= hi * (1.0 - 1e-9)) | (out <= lo * (1.0 + 1e-9))
-    saturated = (rp_scale < 1.0) | (k_y < 1.0) | at_limit.any(axis=1)
-    return out, saturated
+    k_y = math.inf
+    for r in range(4):
+        base = s_rp[r] + coll_new
+        if s_y[r] > 0.0:
+            k_y = min(k_y, (hi - base) / s_y[r])
+        elif s_y[r] < 0.0:
+            k_y = min(k_y, (lo - base) / s_y[r])
+    k_y = min(max(k_y, 0.0), 1.0)
+    at_limit = False
+    for r in range(4):
+        o = min(max(s_rp[r] + coll_new + s_y[r] * k_y, lo), hi)
+        at_limit = at_limit or o >= hi * (1.0 - 1e-9) or o <= lo * (1.0 + 1e-9)
+        rotor[r] = math.sqrt(o)
+    return rp_scale < 1.0 or k_y < 1.0 or at_limit
+
+
+@numba.njit(cache=True)
+def _control_kernel(x: Array, sp_pos: Array, sp_vel: Array, sp_acc: Array, sp_yaw: Array,
+                    sp_yaw_rate: Array, vel_int: Array, rate_int: Array, prev_vel: Array,
+                    prev_rates: Array, init: NDArray[np.bool_], gv: Array, pv: Array,
+                    dt: float, rotor: Array, thrust: Array, vel_sp: Array, acc_lim: Array,
+                    att_sp: Array, sat: NDArray[np.bool_], new_vint: Array,
+                    new_rint: Array) -> None:  # pragma: no cover - compiled
+    for i in range(x.shape[0]):
+        thrust[i], sat[i] = control_row(
+            x[i], sp_pos[i], sp_vel[i], sp_acc[i], sp_yaw[i], sp_yaw_rate[i], vel_int[i],
+            rate_int[i], prev_vel[i], prev_rates[i], init[i], gv, pv, dt, rotor[i], vel_sp[i],
+            acc_lim[i], att_sp[i], new_vint[i], new_rint[i])

@@ -10,13 +10,26 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard.common.airframe import GRAVITY_M_S2
 from sitl_sim.autopilot import Autopilot
-from sitl_sim.control import ControllerState, Gains, Setpoint, control
-from sitl_sim.dynamics import DynamicsParams, step, warm_up
+from sitl_sim.control import (
+    CS_INIT,
+    CS_WIDTH,
+    SP_WIDTH,
+    SP_YAW,
+    SP_YAW_RATE,
+    ControllerState,
+    Gains,
+    Setpoint,
+    control_row,
+    pack_control_params,
+    pack_gains,
+)
+from sitl_sim.dynamics import _P_MIX, DynamicsParams, rk4_row, warm_up
 from sitl_sim.scenario import Scenario
 from sitl_sim.world import (
     CollisionEvent,
@@ -52,7 +65,13 @@ class VehicleTruth:
 
 
 class Simulation:
-    """N quadrotors in one world. Time advances only through :meth:`step`."""
+    """N quadrotors in one world. Time advances only through :meth:`step`.
+
+    The state lives in arrays that :meth:`step` updates in place: ``x`` (N, 12) and ``w``
+    (N, 4) as in :mod:`sitl_sim.dynamics`. Between the events of the loop (autopilot
+    ticks at 50 Hz, collision checks, sensor scans) one compiled kernel runs the
+    controller tick and the physics steps that follow it, for every vehicle.
+    """
 
     def __init__(self, scenario: Scenario, gains: Gains | None = None) -> None:
         self.scenario = scenario
@@ -72,7 +91,15 @@ class Simulation:
         self.x[:, 0:3] = spawn
         self.x[:, 8] = [v.spawn_yaw_rad for v in scenario.vehicles]
         self.w = np.zeros((n, 4))
-        self.cs = ControllerState.zeros(n)
+        # controller state and setpoints, packed for the kernel (see control.py)
+        self._cs = np.zeros((n, CS_WIDTH))
+        self._spbuf = np.full((n, SP_WIDTH), np.nan)
+        self._spbuf[:, SP_YAW_RATE] = 0.0
+        self._sp = Setpoint(
+            pos_ned_m=self._spbuf[:, 0:3], vel_ned_m_s=self._spbuf[:, 3:6],
+            acc_ned_m_s2=self._spbuf[:, 6:9], yaw_rad=self._spbuf[:, SP_YAW],
+            yaw_rate_rad_s=self._spbuf[:, SP_YAW_RATE],
+        )
         overrides = dict(scenario.params)
         self.autopilots = [
             Autopilot(i + 1, spawn[i], scenario.vehicles[i].spawn_yaw_rad, overrides)
@@ -82,11 +109,6 @@ class Simulation:
         self.armed = np.zeros(n, dtype=bool)
         self.wind = WindState.create(scenario.wind)
         self.wind_ned_m_s = np.zeros(3)
-        self._sp = Setpoint(
-            pos_ned_m=np.full((n, 3), np.nan), vel_ned_m_s=np.full((n, 3), np.nan),
-            acc_ned_m_s2=np.full((n, 3), np.nan), yaw_rad=np.full(n, np.nan),
-            yaw_rate_rad_s=np.zeros(n),
-        )
         self._ctrl_every = max(1, round(scenario.physics_rate_hz / CONTROL_RATE_HZ))
         self._ctrl_dt_s = self._ctrl_every * self.dt_s
         self._rotor_cmd = np.zeros((n, 4))
@@ -100,6 +122,14 @@ class Simulation:
         self.motor_saturated = np.zeros(n, dtype=bool)
         self.thrust_sp_N = np.zeros(n)
         self._tilt_limit_param = math.nan
+        self._gains_packed = pack_gains(self.gains)
+        self._ctrl_packed = pack_control_params(self.params)
+        self._ctrl_packed_for = self.params
+        self._flat = scenario.terrain is None
+        self._max_run = max(self._ctrl_every, 1)
+        self._impact = np.zeros((self._max_run, n), dtype=np.bool_)
+        self._impact_depth = np.zeros((self._max_run, n))
+        self._wind_seq = np.zeros((self._max_run, 3))
 
     # ------------------------------------------------------------------ time
     @property
@@ -110,6 +140,15 @@ class Simulation:
     def time_boot_ms(self) -> int:
         return int(self.step_count * self.dt_s * 1000.0)
 
+    @property
+    def cs(self) -> ControllerState:
+        """The controller's integrators and previous measurements (a copy)."""
+        c = self._cs
+        return ControllerState(vel_int=c[:, 0:3].copy(), rate_int=c[:, 3:6].copy(),
+                               prev_vel_ned_m_s=c[:, 6:9].copy(),
+                               prev_rates_rad_s=c[:, 9:12].copy(),
+                               initialised=c[:, CS_INIT] > 0.5)
+
     # ------------------------------------------------------------------ stepping
     def _update_autopilots(self) -> None:
         t = self.t_s
@@ -117,7 +156,7 @@ class Simulation:
         for i, ap in enumerate(self.autopilots):
             out = ap.update(t, self.x[i, 0:3].copy(), float(self.x[i, 8]), bool(self.on_ground[i]))
             if out.armed and not self.armed[i]:
-                self.cs = self.cs.reset(np.arange(self.n) == i)
+                self._cs[i] = 0.0  # integrators reset on arming
             self.armed[i] = out.armed
             sp.pos_ned_m[i] = out.pos_ned_m
             sp.vel_ned_m_s[i] = out.vel_ned_m_s
@@ -128,40 +167,54 @@ class Simulation:
         if tilt != self._tilt_limit_param:
             self._tilt_limit_param = tilt
             self.gains = replace(self.gains, tilt_max_rad=math.radians(min(max(tilt, 5.0), 85.0)))
+            self._gains_packed = pack_gains(self.gains)
 
     def step(self, n_steps: int = 1) -> None:
         """Advance vehicle time by ``n_steps`` physics steps."""
-        for _ in range(n_steps):
-            self._step_once()
-
-    def _step_once(self) -> None:
-        k = self.step_count
-        if k % self._ap_every == 0:
-            self._update_autopilots()
-        if k % self._ctrl_every == 0:
-            out, self.cs = control(
-                self.x, self._sp, self.cs, self.gains, self.params, self._ctrl_dt_s
-            )
-            self._rotor_cmd = np.where(self.armed[:, None], out.rotor_cmd_rad_s, 0.0)
-            self.motor_saturated = out.motor_saturated & self.armed
-            self.thrust_sp_N = np.where(self.armed, out.thrust_N, 0.0)
-        rotor_cmd = self._rotor_cmd
-        self.wind_ned_m_s = self.wind.advance(self.dt_s)
-        wind = np.broadcast_to(self.wind_ned_m_s, (self.n, 3))
-        x_new, self.w = step(self.x, self.w, rotor_cmd, self.params, self.dt_s, wind)
-        self.step_count = k + 1
-        self._ground_contact(x_new)
-        self.x = x_new
-        if self.step_count % self._coll_every == 0:
-            self._check_collisions()
-        if self.scenario.sensor.enabled and self.step_count % self._sensor_every == 0:
-            self.detections.extend(
-                detect(self.x[:, 0:3], self.x[:, 6:9], self.scenario.obstacles, self.t_s,
-                       self.scenario.sensor, self._sensor_rng)
-            )
+        end = self.step_count + n_steps
+        if self._ctrl_packed_for is not self.params:  # the airframe was replaced
+            self._ctrl_packed = pack_control_params(self.params)
+            self._ctrl_packed_for = self.params
+        while self.step_count < end:
+            k = self.step_count
+            if k % self._ap_every == 0:
+                self._update_autopilots()
+            do_control = k % self._ctrl_every == 0
+            # physics steps until the next event: a controller tick, a collision check,
+            # a sensor scan, or the end of this call (one at a time on terrain)
+            m = min(self._ctrl_every - k % self._ctrl_every,
+                    self._coll_every - k % self._coll_every,
+                    self._sensor_every - k % self._sensor_every, end - k)
+            if not self._flat:
+                m = 1
+            for j in range(m):
+                self.wind_ned_m_s = self.wind.advance(self.dt_s)
+                self._wind_seq[j] = self.wind_ned_m_s
+            period_kernel(self.x, self.w, self._spbuf, self._cs, self.armed, self._gains_packed,
+                          self._ctrl_packed, self.params.packed, self._ctrl_dt_s, do_control,
+                          self._rotor_cmd, self.thrust_sp_N, self.motor_saturated, self.dt_s,
+                          self._wind_seq[:m], self._flat, self.on_ground,
+                          self.params.mass_kg * GRAVITY_M_S2, self._impact, self._impact_depth)
+            if self._flat:
+                if self._impact[:m].any():
+                    for j, i in zip(*np.nonzero(self._impact[:m])):
+                        self.collisions.append(CollisionEvent(
+                            (k + j + 1) * self.dt_s, "terrain", int(i), -1,
+                            float(self._impact_depth[j, i])))
+            self.step_count = k + m
+            if not self._flat:
+                self._ground_contact(self.x)
+            if self.step_count % self._coll_every == 0:
+                self._check_collisions()
+            if self.scenario.sensor.enabled and self.step_count % self._sensor_every == 0:
+                self.detections.extend(
+                    detect(self.x[:, 0:3], self.x[:, 6:9], self.scenario.obstacles, self.t_s,
+                           self.scenario.sensor, self._sensor_rng)
+                )
 
     def _ground_contact(self, x: Array) -> None:
-        """Keep vehicles above ground; a vehicle whose thrust cannot lift it rests on it."""
+        """Terrain: keep vehicles above the ground; one whose thrust cannot lift it rests on
+        it (on flat ground, :func:`period_kernel` does the same per physics step)."""
         ground = ground_down_m(self.scenario.terrain, x[:, 0], x[:, 1])
         below = x[:, 2] >= ground
         if not below.any():
@@ -178,20 +231,19 @@ class Simulation:
         x[rest, 3:6] = 0.0
         x[rest, 6:8] = 0.0
         x[rest, 9:12] = 0.0
-        self.on_ground = rest
+        self.on_ground[:] = rest
 
     def _record(self, key: tuple[str, int, int], distance_m: float) -> None:
         kind, i, other = key
         self.collisions.append(CollisionEvent(self.t_s, kind, i, other, distance_m))
 
     def _check_collisions(self) -> None:
-        ground = ground_down_m(self.scenario.terrain, self.x[:, 0], self.x[:, 1])
+        # ground impacts are detected by _ground_contact, at every physics step
         contacts = find_collisions(
-            self.t_s, self.x[:, 0:3], self.x[:, 3:6], self.on_ground, ground,
+            self.t_s, self.x[:, 0:3], self.x[:, 3:6], self.on_ground, None,
             self.scenario.obstacles, self.scenario.vehicle_radius_m,
             no_fly_zones=self.scenario.no_fly_zones,
         )
-        contacts = {c for c in contacts if c[0] != "terrain"}  # impacts come from _ground_contact
         for c in sorted(contacts - self._contacts):
             self._record(c, 0.0)
         self._contacts = contacts
@@ -212,3 +264,69 @@ class Simulation:
     def obstacle_positions(self) -> Array:
         return obstacle_centres(self.scenario.obstacles, self.t_s)
 
+
+
+@numba.njit(cache=True)
+def period_kernel(x: Array, w: Array, sp: Array, cs: Array, armed: NDArray[np.bool_],
+                  gv: Array, cpv: Array, dpv: Array, dt_ctrl: float, do_control: bool,
+                  rotor_cmd: Array, thrust: Array, saturated: NDArray[np.bool_], dt: float,
+                  wind_seq: Array, flat_ground: bool, on_ground: NDArray[np.bool_],
+                  weight_N: float, impact: NDArray[np.bool_],
+                  impact_depth: Array) -> None:  # pragma: no cover - compiled
+    """The controller tick (if ``do_control``) and ``len(wind_seq)`` RK4 steps of every
+    vehicle, with contact on flat ground (down = 0) after each step when ``flat_ground``.
+
+    Rotor commands are held between controller ticks; a disarmed vehicle commands 0.
+    Ground contact (as ``Simulation._ground_contact``): a vehicle at or below the ground
+    is put on it with no downward speed; if its thrust cannot lift it, it rests (no
+    velocity, level, no rates). Touching it faster than 2 m/s is flagged in ``impact``.
+    """
+    n = x.shape[0]
+    rot = np.empty(4)
+    vsp, acc, att = np.empty(3), np.empty(3), np.empty(3)
+    nvi, nri = np.empty(3), np.empty(3)
+    if do_control:
+        for i in range(n):
+            th, sat = control_row(x[i], sp[i, 0:3], sp[i, 3:6], sp[i, 6:9], sp[i, 9], sp[i, 10],
+                                  cs[i, 0:3], cs[i, 3:6], cs[i, 6:9], cs[i, 9:12],
+                                  cs[i, 12] > 0.5, gv, cpv, dt_ctrl, rot, vsp, acc, att,
+                                  nvi, nri)
+            for k in range(3):
+                cs[i, k] = nvi[k]
+                cs[i, 3 + k] = nri[k]
+                cs[i, 6 + k] = x[i, 3 + k]
+                cs[i, 9 + k] = x[i, 9 + k]
+            cs[i, 12] = 1.0
+            for r in range(4):
+                rotor_cmd[i, r] = rot[r] if armed[i] else 0.0
+            thrust[i] = th if armed[i] else 0.0
+            saturated[i] = sat and armed[i]
+    scr = np.empty((11, 12))
+    mix = dpv[_P_MIX:_P_MIX + 4]
+    for j in range(wind_seq.shape[0]):
+        for i in range(n):
+            rk4_row(x[i], w[i], rotor_cmd[i], dpv, dt, wind_seq[j], x[i], w[i], scr)
+        if not flat_ground:
+            continue
+        for i in range(n):
+            impact[j, i] = False
+            if x[i, 2] < 0.0:
+                on_ground[i] = False
+                continue
+            up = 0.0
+            for r in range(4):
+                up += mix[r] * w[i, r] * w[i, r]
+            lifting = up * math.cos(x[i, 6]) * math.cos(x[i, 7]) > weight_N
+            speed = math.sqrt(x[i, 3] ** 2 + x[i, 4] ** 2 + x[i, 5] ** 2)
+            if not on_ground[i] and speed > 2.0:
+                impact[j, i] = True
+                impact_depth[j, i] = x[i, 2]
+            x[i, 2] = 0.0
+            x[i, 5] = min(x[i, 5], 0.0)
+            rest = not lifting
+            if rest:
+                for k in range(3, 8):
+                    x[i, k] = 0.0
+                for k in range(9, 12):
+                    x[i, k] = 0.0
+            on_ground[i] = rest

@@ -39,6 +39,7 @@ __all__ = [
     "DynamicsParams",
     "derivative",
     "step",
+    "rk4_into",
     "rotation_body_to_ned",
     "wrap_pi",
     "STATE_DIM",
@@ -163,6 +164,14 @@ def step(
     return x_new, w_new
 
 
+def rk4_into(x: Array, w: Array, w_cmd: Array, p: DynamicsParams, dt_s: float,
+             wind_ned_m_s: Array, x_out: Array, w_out: Array) -> None:
+    """:func:`step` into caller-owned buffers: every array C-contiguous float64, ``wind``
+    (N, 3), outputs distinct from inputs. For the simulator's inner loop, where the
+    copies and allocations of :func:`step` would cost more than the maths."""
+    _rk4_kernel(x, w, w_cmd, p.packed, dt_s, wind_ned_m_s, x_out, w_out)
+
+
 # --------------------------------------------------------------------------- kernels
 # The maths runs in one compiled kernel that loops over vehicles (numba): at 500 Hz
 # with RK4 the per-call overhead of ~40 small numpy operations would otherwise
@@ -236,41 +245,48 @@ def _derivative_kernel(x: Array, w: Array, wc: Array, pv: Array, wind: Array,
 
 
 @numba.njit(cache=True)
+def rk4_row(xi: Array, wi: Array, w_cmd_i: Array, pv: Array, dt: float, wind_i: Array,
+            x_out: Array, w_out: Array, scr: Array) -> None:  # pragma: no cover - compiled
+    """One vehicle's RK4 step; ``scr`` is (11, 12) scratch. ``x_out``/``w_out`` may be
+    ``xi``/``wi`` themselves: every stage is evaluated before the state is written."""
+    wmax = pv[_P_WMAX]
+    k1x, k2x, k3x, k4x, xs = scr[0], scr[1], scr[2], scr[3], scr[4]
+    k1w, k2w, k3w, k4w = scr[5, :4], scr[6, :4], scr[7, :4], scr[8, :4]
+    ws, wc = scr[9, :4], scr[10, :4]
+    h = 0.5 * dt
+    for j in range(4):
+        wc[j] = min(max(w_cmd_i[j], 0.0), wmax)
+    _derivative_row(xi, wi, wc, pv, wind_i, k1x, k1w)
+    for j in range(12):
+        xs[j] = xi[j] + h * k1x[j]
+    for j in range(4):
+        ws[j] = wi[j] + h * k1w[j]
+    _derivative_row(xs, ws, wc, pv, wind_i, k2x, k2w)
+    for j in range(12):
+        xs[j] = xi[j] + h * k2x[j]
+    for j in range(4):
+        ws[j] = wi[j] + h * k2w[j]
+    _derivative_row(xs, ws, wc, pv, wind_i, k3x, k3w)
+    for j in range(12):
+        xs[j] = xi[j] + dt * k3x[j]
+    for j in range(4):
+        ws[j] = wi[j] + dt * k3w[j]
+    _derivative_row(xs, ws, wc, pv, wind_i, k4x, k4w)
+    s = dt / 6.0
+    for j in range(12):
+        x_out[j] = xi[j] + s * (k1x[j] + 2.0 * (k2x[j] + k3x[j]) + k4x[j])
+    for j in range(4):
+        v = wi[j] + s * (k1w[j] + 2.0 * (k2w[j] + k3w[j]) + k4w[j])
+        w_out[j] = min(max(v, 0.0), wmax)
+    x_out[8] = (x_out[8] + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@numba.njit(cache=True)
 def _rk4_kernel(x: Array, w: Array, w_cmd: Array, pv: Array, dt: float, wind: Array,
                 x_out: Array, w_out: Array) -> None:  # pragma: no cover - compiled
-    wmax = pv[_P_WMAX]
-    wc = np.empty(4)
-    k1x, k2x, k3x, k4x = np.empty(12), np.empty(12), np.empty(12), np.empty(12)
-    k1w, k2w, k3w, k4w = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
-    xs, ws = np.empty(12), np.empty(4)
-    h = 0.5 * dt
+    scr = np.empty((11, 12))
     for i in range(x.shape[0]):
-        xi, wi = x[i], w[i]
-        for j in range(4):
-            wc[j] = min(max(w_cmd[i, j], 0.0), wmax)
-        _derivative_row(xi, wi, wc, pv, wind[i], k1x, k1w)
-        for j in range(12):
-            xs[j] = xi[j] + h * k1x[j]
-        for j in range(4):
-            ws[j] = wi[j] + h * k1w[j]
-        _derivative_row(xs, ws, wc, pv, wind[i], k2x, k2w)
-        for j in range(12):
-            xs[j] = xi[j] + h * k2x[j]
-        for j in range(4):
-            ws[j] = wi[j] + h * k2w[j]
-        _derivative_row(xs, ws, wc, pv, wind[i], k3x, k3w)
-        for j in range(12):
-            xs[j] = xi[j] + dt * k3x[j]
-        for j in range(4):
-            ws[j] = wi[j] + dt * k3w[j]
-        _derivative_row(xs, ws, wc, pv, wind[i], k4x, k4w)
-        s = dt / 6.0
-        for j in range(12):
-            x_out[i, j] = xi[j] + s * (k1x[j] + 2.0 * (k2x[j] + k3x[j]) + k4x[j])
-        for j in range(4):
-            v = wi[j] + s * (k1w[j] + 2.0 * (k2w[j] + k3w[j]) + k4w[j])
-            w_out[i, j] = min(max(v, 0.0), wmax)
-        x_out[i, 8] = (x_out[i, 8] + math.pi) % (2.0 * math.pi) - math.pi
+        rk4_row(x[i], w[i], w_cmd[i], pv, dt, wind[i], x_out[i], w_out[i], scr)
 
 
 def warm_up(p: DynamicsParams) -> None:

@@ -26,7 +26,13 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from offboard.common.geodesy import ned_to_geodetic
-from offboard.common.mavwire import FrameSink, new_parser, parse_datagram
+from offboard.common.mavwire import (
+    FrameSink,
+    MessageEncoder,
+    new_parser,
+    parse_datagram,
+    split_frames,
+)
 from sitl_sim.autopilot import Autopilot, CommandResult, FlightMode, MainMode
 from sitl_sim.core import Simulation
 from sitl_sim.transport import Address, DatagramPort, PortFactory, udp_port
@@ -79,6 +85,10 @@ _CAPABILITIES = (
 # PX4 v1.15.0, official release: major << 24 | minor << 16 | patch << 8 | type
 _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
 
+_ENC_ATTITUDE = MessageEncoder(MAV.MAVLink_attitude_message)
+_ENC_LPN = MessageEncoder(MAV.MAVLink_local_position_ned_message)
+_ENC_GPI = MessageEncoder(MAV.MAVLink_global_position_int_message)
+
 _MODE_FLAGS: dict[int, int] = {
     MainMode.POSCTL: MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED,
     MainMode.AUTO: MAV.MAV_MODE_FLAG_AUTO_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -121,6 +131,7 @@ class _Link:
     peers: set[Address] = field(default_factory=set)
     loss: float = 0.0
     latency_s: float = 0.0
+    outage_after_s: float = math.inf  # vehicle time from which the link carries nothing
 
 
 @dataclass(order=True)
@@ -173,7 +184,8 @@ class MavlinkEndpoint:
                 sock = self._bind(host, self.ports.base_port + i)
                 remote = (host, self.ports.client_base_port + i)
                 self.links.append(_Link(sock, remote, i, self._parser(), loss=spawn.link.loss,
-                                        latency_s=spawn.link.latency_ms / 1000.0))
+                                        latency_s=spawn.link.latency_ms / 1000.0,
+                                        outage_after_s=spawn.link.outage_after_s))
             if self.ports.gcs_port is not None:
                 sock = self._bind(host, self.ports.gcs_bind_port)
                 self._gcs = _Link(sock, (host, self.ports.gcs_port), None, self._parser())
@@ -233,8 +245,7 @@ class MavlinkEndpoint:
                 data, addr = got
                 count += 1
                 link.stats.rx_datagrams += 1
-                if link.loss > 0.0 and self._rng.random() < link.loss:
-                    link.stats.dropped_by_fault += 1
+                if self._faulted(link):
                     continue
                 if link.latency_s > 0.0:
                     self._push(idx, data, addr, incoming=True, delay=link.latency_s)
@@ -263,6 +274,16 @@ class MavlinkEndpoint:
         link = self.links[idx]
         if addr != link.remote:
             link.peers.add(addr)
+        frames = split_frames(data)
+        if frames is not None:  # clean MAVLink 2 frames with valid checksums: decode each whole
+            for _msgid, _sysid, _compid, frame in frames:
+                try:
+                    msg = link.parser.decode(bytearray(frame))
+                except Exception:  # pymavlink refuses a field it cannot unpack
+                    link.stats.bad_frames += 1
+                    continue
+                self._handle_message(link, msg, frame, addr)
+            return
         try:
             msgs, tail = parse_datagram(link.parser, data)
         except Exception:  # pymavlink raises on some malformed input despite robust mode
@@ -274,13 +295,17 @@ class MavlinkEndpoint:
             if msg.get_type() == "BAD_DATA" or msg.get_msgId() < 0:
                 link.stats.bad_frames += 1
                 continue
-            link.stats.rx_messages += 1
-            if self._tap is not None:
-                self._tap(link.vehicle, "rx", bytes(msg.get_msgbuf()))
-            try:
-                self._dispatch(link, msg, addr)
-            except (ValueError, TypeError, OverflowError, struct_error):
-                link.stats.bad_frames += 1  # a malformed field never stops the simulator
+            self._handle_message(link, msg, bytes(msg.get_msgbuf()), addr)
+
+    def _handle_message(self, link: _Link, msg: mavlink.MAVLink_message, frame: bytes,
+                        addr: Address) -> None:
+        link.stats.rx_messages += 1
+        if self._tap is not None:
+            self._tap(link.vehicle, "rx", frame)
+        try:
+            self._dispatch(link, msg, addr)
+        except (ValueError, TypeError, OverflowError, struct_error):
+            link.stats.bad_frames += 1  # a malformed field never stops the simulator
 
     def _targets(self, link: _Link, target_system: int) -> list[int]:
         """Vehicles a message addressed to ``target_system`` reaches on this link."""
@@ -460,9 +485,16 @@ class MavlinkEndpoint:
         if link.sock.send(frame, addr):
             link.stats.tx_frames += 1
 
-    def _send_link(self, link: _Link, frame: bytes) -> None:
-        if link.loss > 0.0 and self._rng.random() < link.loss:
+    def _faulted(self, link: _Link) -> bool:
+        """True if the link's faults drop this frame (an outage, or random loss)."""
+        if self.sim.t_s >= link.outage_after_s or (
+                link.loss > 0.0 and self._rng.random() < link.loss):
             link.stats.dropped_by_fault += 1
+            return True
+        return False
+
+    def _send_link(self, link: _Link, frame: bytes) -> None:
+        if self._faulted(link):
             return
         if self._tap is not None:
             self._tap(link.vehicle, "tx", frame)
@@ -475,17 +507,13 @@ class MavlinkEndpoint:
 
     def _broadcast(self, v: int, msg: mavlink.MAVLink_message) -> None:
         """Telemetry of vehicle ``v``: its own link and the GCS link."""
-        frame = self._encode(v, msg)
-        self._send_link(self.links[v], frame)
-        if self._gcs is not None:
-            self._send_link(self._gcs, frame)
+        self._broadcast_frame(v, self._encode(v, msg))
 
     def _reply(self, link: _Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
         frame = self._encode(v, msg)
         if self._tap is not None:
             self._tap(link.vehicle, "tx", frame)
-        if link.loss > 0.0 and self._rng.random() < link.loss:
-            link.stats.dropped_by_fault += 1
+        if self._faulted(link):
             return
         if link.latency_s > 0.0:
             self._push(self.links.index(link), frame, addr, incoming=False, delay=link.latency_s)
@@ -496,6 +524,33 @@ class MavlinkEndpoint:
         msg = self._build(v, msg_id)
         if msg is not None:
             self._reply(link, v, msg, addr)
+
+    def _broadcast_frame(self, v: int, frame: bytes) -> None:
+        self._send_link(self.links[v], frame)
+        if self._gcs is not None:
+            self._send_link(self._gcs, frame)
+
+    def _fast_frame(self, v: int, mid: int) -> bytes | None:
+        """The streams that are most of the traffic, encoded without message objects (the
+        same bytes as :meth:`_build` and pymavlink's send; a unit test holds them equal)."""
+        sim = self.sim
+        x = sim.x[v]
+        tb = sim.time_boot_ms
+        enc = self._enc[v]
+        if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
+            return _ENC_ATTITUDE.encode(enc, tb, x[6], x[7], x[8], x[9], x[10], x[11])
+        if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            home = sim.home_ned_m[v]
+            return _ENC_LPN.encode(enc, tb, x[0] - home[0], x[1] - home[1], x[2] - home[2],
+                                   x[3], x[4], x[5])
+        if mid == MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            o, home = sim.origin, sim.home_ned_m[v]
+            lat, lon, alt = ned_to_geodetic(o.lat_deg, o.lon_deg, o.alt_m, x[0], x[1], x[2])
+            return _ENC_GPI.encode(enc, tb, round(lat * 1e7), round(lon * 1e7),
+                                   round(alt * 1000), round((home[2] - x[2]) * 1000),
+                                   _i16(x[3] * 100), _i16(x[4] * 100), _i16(x[5] * 100),
+                                   _cdeg(x[8]))
+        return None
 
     def emit_due(self) -> None:
         """Send every telemetry message whose interval has elapsed at the current sim time."""
@@ -510,9 +565,13 @@ class MavlinkEndpoint:
                     if iv == math.inf:
                         due[mid] = math.inf
                         continue
-                    msg = self._build(v, mid)
-                    if msg is not None:
-                        self._broadcast(v, msg)
+                    frame = self._fast_frame(v, mid)
+                    if frame is not None:
+                        self._broadcast_frame(v, frame)
+                    else:
+                        msg = self._build(v, mid)
+                        if msg is not None:
+                            self._broadcast(v, msg)
                     due[mid] = t_next + iv if t_next + iv > t else t + iv
             ap = self.sim.autopilots[v]
             while ap.messages:

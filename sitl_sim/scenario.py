@@ -5,13 +5,14 @@ vehicles, world items) are parsed by :mod:`offboard.common.missionfile`; this mo
 adds the simulator's own and ignores the service's::
 
     [mission]            origin = { lat_deg, lon_deg, alt_m }   (geodetic origin of world NED)
-    [[vehicles]]         name, spawn_ned_m, spawn_yaw_deg, link = { loss, latency_ms }
+    [[vehicles]]         name, spawn_ned_m, spawn_yaw_deg,
+                         link = { loss, latency_ms, outage_after_s }
     [world]              [[world.obstacles]], [[world.no_fly_zones]], terrain = {...},
                          wind = {...}
     [sim]                airframe, physics_rate_hz, vehicle_radius_m, seed
     [sim.params]         PX4 parameter overrides (MIS_TAKEOFF_ALT, COM_OF_LOSS_T, ...)
     [sim.sensor]         obstacle sensor: range_m, fov_deg, noise_std_m, rate_hz, report_ids
-    [sim.link]           default link faults: loss, latency_ms
+    [sim.link]           default link faults: loss, latency_ms, outage_after_s
 
 Every check lives here or in the shared reader; a bad value raises :class:`ConfigError`
 naming the key.
@@ -54,6 +55,7 @@ __all__ = [
 class LinkFaults:
     loss: float = 0.0  # probability that a frame is dropped, each direction
     latency_ms: float = 0.0  # one-way delay in vehicle time
+    outage_after_s: float = math.inf  # vehicle time from which the link carries nothing
 
 
 @dataclass(frozen=True)
@@ -82,10 +84,11 @@ class Scenario:
 
 
 def _link(r: TableReader, default: LinkFaults) -> LinkFaults:
-    r.only({"loss", "latency_ms"})
+    r.only({"loss", "latency_ms", "outage_after_s"})
     return LinkFaults(
         loss=r.number("loss", default.loss, lo=0.0, hi=1.0),
         latency_ms=r.number("latency_ms", default.latency_ms, lo=0.0, hi=10_000.0),
+        outage_after_s=r.number("outage_after_s", default.outage_after_s, lo=0.0),
     )
 
 

@@ -144,7 +144,7 @@ def find_collisions(
     pos: Array,
     vel: Array,
     on_ground: NDArray[np.bool_],
-    ground_d: Array,
+    ground_d: Array | None,
     obstacles: tuple[Obstacle, ...],
     vehicle_radius_m: float,
     touchdown_speed_limit_m_s: float = 2.0,
@@ -155,15 +155,15 @@ def find_collisions(
     Vehicle-vehicle: centres closer than two radii. Vehicle-obstacle: the centre is
     closer than one radius to the surface. Vehicle-terrain: touching ground faster
     than ``touchdown_speed_limit_m_s`` or with the body below the ground surface
-    away from a rest on the ground. Vehicle-no-fly zone: the centre is inside the zone
+    away from a rest on the ground (not checked when ``ground_d`` is None). Vehicle-no-fly zone: the centre is inside the zone
     (a violation of airspace, not a contact; the vehicle flies on).
     """
     contacts: set[tuple[str, int, int]] = set()
     n = pos.shape[0]
     if n > 1:
         d = pos[:, None, :] - pos[None, :, :]
-        dist = np.linalg.norm(d, axis=2)
-        ii, jj = np.nonzero(np.triu(dist < 2.0 * vehicle_radius_m, k=1))
+        d2 = np.einsum("nmi,nmi->nm", d, d)
+        ii, jj = np.nonzero(np.triu(d2 < (2.0 * vehicle_radius_m) ** 2, k=1))
         for i, j in zip(ii, jj):
             contacts.add(("vehicle", int(i), int(j)))
     if obstacles:
@@ -175,6 +175,8 @@ def find_collisions(
         ii, jj = np.nonzero(no_fly_clearance_m(pos, no_fly_zones) < 0.0)
         for i, j in zip(ii, jj):
             contacts.add(("no_fly_zone", int(i), no_fly_zones[j].zone_id))
+    if ground_d is None:  # the caller detects ground impacts itself
+        return contacts
     speed = np.linalg.norm(vel, axis=1)
     hard = (pos[:, 2] >= ground_d - 1e-6) & (speed > touchdown_speed_limit_m_s)
     for i in np.nonzero(hard & ~on_ground)[0]:

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 __all__ = ["FrameSink", "new_parser", "parse_datagram", "split_frames", "frame_crc",
-           "encode_frame"]
+           "encode_frame", "MessageEncoder"]
 
 _CRC_EXTRA: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
 _V2_MAGIC = mavlink.PROTOCOL_MARKER_V2
@@ -113,3 +114,25 @@ def encode_frame(mav: mavlink.MAVLink, msgid: int, payload: bytes) -> bytes:
     mav.seq = (mav.seq + 1) % 256
     crc = frame_crc(head[1:] + body, _CRC_EXTRA[msgid])
     return head + body + crc.to_bytes(2, "little")
+
+
+class MessageEncoder:
+    """Encodes one message type from its field values (in the dialect's declaration order)
+    straight to frame bytes, the same bytes as building pymavlink's message object and
+    calling ``MAVLink.send``, at a fraction of the cost. Message types with array fields
+    are refused (pymavlink reorders those)."""
+
+    def __init__(self, cls: Any) -> None:
+        if any(n != 1 for n in cls.lengths):
+            raise ValueError(f"{cls.msgname}: array fields are not supported")
+        names: list[str] = list(cls.fieldnames)
+        wire: list[str] = list(cls.ordered_fieldnames)
+        self.msgid: int = int(cls.id)
+        self._pack = cls.unpacker.pack
+        self._order = [names.index(n) for n in wire]
+        self._identity = self._order == list(range(len(names)))
+
+    def encode(self, mav: mavlink.MAVLink, *values: float | int) -> bytes:
+        if not self._identity:
+            values = tuple(values[i] for i in self._order)
+        return encode_frame(mav, self.msgid, self._pack(*values))

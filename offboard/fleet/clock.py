@@ -52,14 +52,16 @@ class FleetClock:
         """Fleet vehicle time (s); 0 before any vehicle has reported its time."""
         if not self.started:
             return 0.0
-        tb = np.array([lk.telemetry.time_boot_ms for lk in self._links], dtype=float)
-        since = (tb - self._boot0_ms) / 1000.0
-        ok = ~np.isnan(since)
-        if reachable is not None:
-            ok &= reachable
-        if not ok.any():
-            ok = ~np.isnan(since)
-        return self._epoch_s + float(np.median(since[ok]))
+        b0 = self._boot0_ms
+        since = [lk.telemetry.time_boot_ms - b0[i] for i, lk in enumerate(self._links)
+                 if b0[i] == b0[i] and (reachable is None or reachable[i])]
+        if not since:  # every vehicle heard is lost: the last word of any of them
+            since = [lk.telemetry.time_boot_ms - b0[i] for i, lk in enumerate(self._links)
+                     if b0[i] == b0[i]]
+        since.sort()
+        k = len(since)
+        mid = since[k // 2] if k % 2 else 0.5 * (since[k // 2 - 1] + since[k // 2])
+        return self._epoch_s + float(mid) / 1000.0
 
     def to_fleet_s(self, time_boot_ms: NDArray[np.float64]) -> NDArray[np.float64]:
         """Each vehicle's own stamps (N,) on the fleet's clock (NaN before it was heard)."""

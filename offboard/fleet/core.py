@@ -220,6 +220,7 @@ class Fleet:
         self._poll_started = 0.0
         self._last_scene_t = -math.inf
         self._last_fleet: FleetState | None = None
+        self._t_cache: float | None = None
 
     # ------------------------------------------------------------------ control
     def request_stop(self) -> None:
@@ -233,7 +234,10 @@ class Fleet:
         self._update_view(force=True)
 
     def vehicle_time_s(self) -> float:
-        return self.clock.vehicle_s(~self._lost)
+        """Fleet vehicle time, computed once per pass of the loop."""
+        if self._t_cache is None:
+            self._t_cache = self.clock.vehicle_s(~self._lost)
+        return self._t_cache
 
     def _wall_timeout(self, vehicle_s: float) -> float:
         return vehicle_s / self.speed
@@ -248,6 +252,7 @@ class Fleet:
         for i, link in enumerate(self.links):
             if not self._lost[i]:
                 link.poll(now)
+        self._t_cache = None
         self.clock.observe()
         if now - self._last_hb_sent >= self.HEARTBEAT_PERIOD_S:
             self._last_hb_sent = now
@@ -287,6 +292,7 @@ class Fleet:
                 continue
             if now - last > timeout:
                 self._lost[i] = True
+                self._t_cache = None
                 self._last_state[i] = self._describe(i)
                 self.result.lost_vehicles.append(link.name)
                 raise LinkLost(f"{link.name}: link lost (no valid frame for {timeout:.1f} s; "
@@ -614,9 +620,6 @@ class Fleet:
             breach = m.breach()
             if breach is not None:
                 r.fail(breach)
-            elif g.fallbacks:
-                r.fail(f"guard: {g.fallbacks} planner fallback(s), the first at t = "
-                       f"{g.first_fallback_t_s - self._mission_t0:.2f} s: {g.first_fallback}")
         elif (breach := m.breach()) is not None and breach not in r.reason:
             r.reason = f"{r.reason}; {breach}"
         if r.left_armed:

@@ -35,7 +35,7 @@ from offboard.planning.base import Planner
 from offboard.service import build_planner, open_recorder
 from sitl_sim.core import Simulation
 from sitl_sim.endpoint import MavlinkEndpoint, PortConfig
-from sitl_sim.scenario import LinkFaults, Scenario, load_scenario
+from sitl_sim.scenario import Scenario, load_scenario
 from sitl_sim.truth import TruthRecorder
 
 __all__ = ["LockstepClock", "Lockstep", "LockstepFlight", "fly_lockstep", "load_sim_scenario"]
@@ -71,8 +71,8 @@ def load_sim_scenario(mission: Mission, loss: float | None = None,
     if loss is None and latency_ms is None:
         return scenario
     return replace(scenario, vehicles=tuple(
-        replace(v, link=LinkFaults(
-            loss=v.link.loss if loss is None else loss,
+        replace(v, link=replace(
+            v.link, loss=v.link.loss if loss is None else loss,
             latency_ms=v.link.latency_ms if latency_ms is None else latency_ms))
         for v in scenario.vehicles))
 

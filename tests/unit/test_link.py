@@ -263,6 +263,10 @@ def test_setpoints_encode_to_the_bytes_pymavlink_sends() -> None:
             if k % 50 == 49:  # drain before the socket buffer fills
                 got += [m for m in peer.recv_all(0.05)
                         if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        deadline = time.monotonic() + 2.0  # a loaded machine may deliver late, not lose
+        while len(got) < 300 and time.monotonic() < deadline:
+            got += [m for m in peer.recv_all(0.05)
+                    if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
         assert len(got) == 300 and got[-1].target_system == 3
     finally:
         link.close()
