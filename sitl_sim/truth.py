@@ -41,6 +41,7 @@ class TruthRecorder:
         self.sim = sim
         self.period_s = 1.0 / rate_hz
         self._next_t = 0.0
+        self._last_t = -1.0
         self._n_collisions = 0
         self._mission_text = mission_text
         self._file: IO[bytes] | None = None
@@ -91,8 +92,9 @@ class TruthRecorder:
              "height_m": None if math.isinf(o.height_m) else o.height_m}
             for j, o in enumerate(sim.scenario.obstacles)]})
 
-    def sample(self) -> None:
-        """Write what is due at the current vehicle time."""
+    def sample(self, force: bool = False) -> None:
+        """Write what is due at the current vehicle time (``force``: the state now, due or
+        not, unless it was just written)."""
         if self._writer is None:
             return
         sim = self.sim
@@ -103,8 +105,11 @@ class TruthRecorder:
             self._emit("/truth/collisions", {"t_s": ev.t_s, "kind": ev.kind,
                                              "vehicle": ev.vehicle, "other": ev.other,
                                              "distance_m": ev.distance_m})
+        if force and sim.t_s > self._last_t:
+            self._next_t = sim.t_s
         if sim.t_s + 1e-9 < self._next_t:
             return
+        self._last_t = sim.t_s
         self._next_t += self.period_s
         if self._next_t < sim.t_s:
             self._next_t = sim.t_s + self.period_s
@@ -113,7 +118,7 @@ class TruthRecorder:
             {"name": sim.scenario.vehicles[i].name,
              "pos_ned_m": x[i, 0:3].tolist(), "vel_ned_m_s": x[i, 3:6].tolist(),
              "euler_rad": x[i, 6:9].tolist(), "rotor_speed_rad_s": w[i].tolist(),
-             "armed": bool(sim.armed[i]), "on_ground": bool(sim.on_ground[i]),
+             "armed": bool(sim.autopilots[i].armed), "on_ground": bool(sim.on_ground[i]),
              "mode": sim.autopilots[i].mode.name}
             for i in range(sim.n)]})
         if self._moving:
@@ -121,7 +126,7 @@ class TruthRecorder:
 
     def close(self) -> None:
         if self._writer is not None:
-            self.sample()
+            self.sample(force=True)  # the last state is in the log, whatever the rate
             self._writer.finish()
             self._writer = None
         if self._file is not None:

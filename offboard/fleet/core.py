@@ -327,12 +327,25 @@ class Fleet:
             self._origins = np.array([v.spawn_ned_m for v in self.mission.vehicles], dtype=float)
             return
         pend = {i: self.links[i].request_home() for i in range(self.n)}
-        self._wait("HOME_POSITION from every vehicle",
-                   lambda: all(self.links[i].local_origin_ned_m() is not None for i in pend)
-                   or any(pc.error for pc in pend.values()), 20.0)
-        for i, pc in pend.items():
-            if pc.error:
-                raise CommandError(pc.error)
+        asked = {"at": self.wall.monotonic_s()}
+
+        def have_all() -> bool:
+            missing = [i for i in range(self.n) if self.links[i].local_origin_ned_m() is None]
+            if not missing:
+                return True
+            for i in missing:
+                if pend[i].error:
+                    raise CommandError(pend[i].error)
+            # an ACKed request whose HOME_POSITION was lost on the way: ask again
+            if self.wall.monotonic_s() - asked["at"] >= max(self._wall_timeout(1.0), 0.2):
+                asked["at"] = self.wall.monotonic_s()
+                for i in missing:
+                    if pend[i].done:
+                        pend[i] = self.links[i].request_home()
+            return False
+
+        self._wait("HOME_POSITION from every vehicle", have_all, 20.0)
+        for i in range(self.n):
             origin = self.links[i].local_origin_ned_m()
             assert origin is not None
             self._origins[i] = origin

@@ -53,6 +53,7 @@ class FakeFaults:
     link_lost_at_s: float = math.inf  # vehicle time after which nothing comes back
     ignore_commands: bool = False  # never ACK (a command timeout)
     heartbeat_only: bool = False  # report only once a second, as with heartbeats alone
+    no_heartbeat_after_s: float = math.inf  # vehicle time from which heartbeats stop (not the rest)
     loss: float = 0.0  # probability that a poll's telemetry update is lost
     armed_at_start: bool = False  # already armed and flying when the service connects
 
@@ -134,7 +135,7 @@ class FakeLink:
         pc = PendingCommand(0, (), desc, attempts=1)
         self.commands.append((desc, self._t))
         if self._silent() or self.faults.ignore_commands:
-            pc.error = f"{self.name}: {desc}: no COMMAND_ACK after 6 attempts"
+            pc.error = f"{self.name}: {desc}: no COMMAND_ACK after 20 attempts"
             return pc
         pc.result = result
         if result != 0:
@@ -223,7 +224,9 @@ class FakeLink:
             if self._t - self._last_hb_t < 1.0:
                 return
             self._last_hb_t = self._t
-        tel.heartbeat_wall_s = tel.last_rx_wall_s = now_wall_s
+        tel.last_rx_wall_s = now_wall_s
+        if self._t < self.faults.no_heartbeat_after_s:
+            tel.heartbeat_wall_s = now_wall_s
         tel.armed = s.armed
         tel.mode = s.mode
         tel.mode_name = f"fake:{s.mode.value}"

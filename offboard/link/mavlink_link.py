@@ -76,8 +76,11 @@ class MavlinkLink:
     ``transport`` defaults to the UDP socket the connection names (:func:`udp_transport`).
     """
 
-    RETRY_INTERVAL_S = 0.5
-    MAX_ATTEMPTS = 6
+    # A command is sent again until ACKed: 20 attempts 0.3 s apart (6 s). At 30 % loss in
+    # each direction an attempt gets through and back with p = 0.49, so all 20 fail with
+    # p = 0.51^20 = 1.4e-6 (6 attempts, as before, failed 1.8 % of commands).
+    RETRY_INTERVAL_S = 0.3
+    MAX_ATTEMPTS = 20
 
     def __init__(self, name: str, sysid: int, connection: str, flavour: Flavour,
                  origin: tuple[float, float, float], tap: FrameTap | None = None,
@@ -214,7 +217,7 @@ class MavlinkLink:
         for pc in self._pending:
             if pc.done:
                 continue
-            if now_wall_s - pc.sent_wall_s >= self.RETRY_INTERVAL_S:
+            if now_wall_s - pc.sent_wall_s >= self.RETRY_INTERVAL_S - 1e-9:
                 if pc.attempts >= self.MAX_ATTEMPTS:
                     pc.error = (f"{self.name}: {pc.description}: no COMMAND_ACK after "
                                 f"{pc.attempts} attempts")

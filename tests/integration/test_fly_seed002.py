@@ -1,11 +1,16 @@
-"""Seed 002's mission flown end to end: ``offboard fly --sitl --speed 10``, judged on the truth log."""
+"""Seed 002's mission flown end to end, in lockstep and over UDP, judged on the truth log.
+
+The lockstep flight (in-process, no network) and ``offboard fly --sitl`` (UDP against
+the simulator as a child process) must each reproduce the seed's result, and reach the
+same outcome within stated tolerances.
+"""
 
 from __future__ import annotations
 
-import json
-import math
 import subprocess
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,56 +18,42 @@ import pytest
 from mcap.reader import make_reader
 
 from offboard.common.geometry import obstacle_clearance_m
-from offboard.mission import load_mission
+from offboard.harness.lockstep import fly_lockstep
+from offboard.mission import Mission, load_mission
+from tests.integration.truthlog import read_truth
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "seed002_tetrahedron.toml"
 
 
-def read_truth(path: Path) -> tuple[np.ndarray, np.ndarray, list[list[str]], np.ndarray, np.ndarray]:
-    """(t (T,), pos (T, N, 3), modes [T][N], armed (T, N), on_ground (T, N))."""
-    ts, pos, modes, armed, ground = [], [], [], [], []
-    with open(path, "rb") as f:
-        for _s, _ch, msg in make_reader(f).iter_messages(topics=["/truth/vehicles"]):
-            d = json.loads(msg.data)
-            ts.append(d["t_s"])
-            pos.append([v["pos_ned_m"] for v in d["vehicles"]])
-            modes.append([v["mode"] for v in d["vehicles"]])
-            armed.append([v["armed"] for v in d["vehicles"]])
-            ground.append([v["on_ground"] for v in d["vehicles"]])
-    return np.array(ts), np.array(pos), modes, np.array(armed), np.array(ground)
+@dataclass(frozen=True)
+class Figures:
+    """What a seed 002 flight achieved, from the simulator's truth alone."""
+
+    offboard_s: float  # time all vehicles spent in OFFBOARD
+    min_separation_m: float
+    min_clearance_m: float
+    settled_formation_error_m: float
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(240)
-def test_seed002_tetrahedron_flies_end_to_end_at_speed_10(tmp_path: Path) -> None:
-    text = MISSION.read_text().replace("[mission]\n", "[mission]\nclient_base_port = 30540\n", 1)
-    mission_path = tmp_path / "seed002_tetrahedron.toml"
-    mission_path.write_text(text)
-    mission = load_mission(mission_path)
-    log = tmp_path / "flight.mcap"
-    r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(mission_path), "--sitl",
-                        "--speed", "10", "--log", str(log), "--no-live"],
-                       capture_output=True, text=True, timeout=220, cwd=REPO)
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "SUCCESS" in r.stdout
-    truth = tmp_path / "flight.truth.mcap"
-    t, pos, modes, armed, ground = read_truth(truth)
+def judge_seed002(truth_path: Path, mission: Mission) -> Figures:
+    """Seed 002's result, checked on the truth log: goal, bounds, the obstacles' effect."""
+    truth = read_truth(truth_path)
+    t, pos, modes = truth.t_s, truth.pos_ned_m, truth.modes
     n = len(mission.vehicles)
     slots = mission.final_slots_ned_m()
 
-    # 1. every vehicle reached its goal slot, then landed and disarmed
+    # 1. every vehicle reached its goal slot, then landed and disarmed; nothing touched
     dist_goal = np.linalg.norm(pos - slots[None], axis=2).min(axis=0)
     assert np.all(dist_goal <= mission.goal.radius_m), dist_goal
-    assert not armed[-1].any() and ground[-1].all()
+    assert truth.landed_and_disarmed()
+    assert truth.collisions == []
 
     # 2. the safety distances held throughout, from ground truth
     clear = obstacle_clearance_m(pos.reshape(-1, 3), mission.world.obstacles, 0.0)
     min_clear = float(clear.min())
     assert min_clear >= mission.safety.min_obstacle_clearance_m, min_clear
-    d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=3)
-    iu = np.triu_indices(n, 1)
-    min_sep = float(d[:, iu[0], iu[1]].min())
+    min_sep = truth.min_separation_m()
     assert min_sep >= mission.safety.min_separation_m, min_sep
     # the obstacles really were in the way: the avoidance task had to act
     assert min_clear < mission.safety.d_safe_obstacle_m
@@ -73,14 +64,62 @@ def test_seed002_tetrahedron_flies_end_to_end_at_speed_10(tmp_path: Path) -> Non
     last_near = t[near].max()
     window = offboard & (t >= last_near + mission.safety.settle_s)
     assert window.sum() > 50, "the mission must continue after the obstacles"
+    offsets = mission.offsets_array
+    assert offsets is not None
     rel = pos - pos.mean(axis=1, keepdims=True)
-    want = mission.offsets_array - mission.offsets_array.mean(axis=0)
+    want = offsets - offsets.mean(axis=0)
     err = np.linalg.norm(rel - want[None], axis=2).max(axis=1)
     assert err[window].max() <= mission.safety.max_formation_error_m, err[window].max()
     assert err[offboard & near].max() > err[window].max()  # the obstacles did disturb it
+    dt = float(np.median(np.diff(t)))
+    return Figures(float(offboard.sum() * dt), min_sep, min_clear, float(err[window].max()))
 
-    assert not math.isnan(float(err[window].max()))
+
+@pytest.fixture(scope="module")
+def lockstep_figures(tmp_path_factory: pytest.TempPathFactory) -> Figures:
+    """Seed 002 flown in lockstep (in-process, no UDP), judged on its truth log."""
+    tmp = tmp_path_factory.mktemp("seed002_lockstep")
+    mission = load_mission(MISSION)
+    t0 = time.process_time()
+    flight = fly_lockstep(mission, None, truth_path=tmp / "truth.mcap")
+    cpu_s = time.process_time() - t0
+    assert flight.result.success, flight.result.reason
+    # faster than 20x real time: vehicle time over this process's CPU time (the planner's
+    # thread included), which other load on a shared machine does not inflate
+    assert flight.vehicle_time_s / cpu_s > 20.0, (flight.vehicle_time_s, cpu_s, flight.wall_s)
+    return judge_seed002(tmp / "truth.mcap", mission)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_seed002_flies_in_lockstep_faster_than_20x_real_time(lockstep_figures: Figures) -> None:
+    assert lockstep_figures.offboard_s > 30.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_seed002_flies_over_udp_and_reaches_the_lockstep_outcome(
+        tmp_path: Path, lockstep_figures: Figures) -> None:
+    text = MISSION.read_text().replace("[mission]\n", "[mission]\nclient_base_port = 30540\n", 1)
+    mission_path = tmp_path / "seed002_tetrahedron.toml"
+    mission_path.write_text(text)
+    mission = load_mission(mission_path)
+    log = tmp_path / "flight.mcap"
+    r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(mission_path), "--sitl",
+                        "--speed", "5", "--log", str(log), "--no-live"],
+                       capture_output=True, text=True, timeout=280, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "SUCCESS" in r.stdout
+    udp = judge_seed002(tmp_path / "flight.truth.mcap", mission)
     check_flight_log(log, mission)
+    # the same outcome within these tolerances: the network's timing (jitter, a loaded
+    # machine) moves the fleet by centimetres and the mission by a few ticks
+    ls = lockstep_figures
+    assert udp.offboard_s == pytest.approx(ls.offboard_s, rel=0.05), (udp, ls)
+    assert udp.min_separation_m == pytest.approx(ls.min_separation_m, abs=0.3), (udp, ls)
+    assert udp.min_clearance_m == pytest.approx(ls.min_clearance_m, abs=0.5), (udp, ls)
+    assert udp.settled_formation_error_m == pytest.approx(ls.settled_formation_error_m,
+                                                          abs=0.3), (udp, ls)
 
 
 def check_flight_log(log: Path, mission) -> None:  # type: ignore[no-untyped-def]

@@ -144,7 +144,7 @@ def test_ctrl_c_lands_every_vehicle() -> None:
 def test_command_timeout_is_an_error_naming_the_vehicle() -> None:
     fleet, links, _ = make_fleet({0: FakeFaults(ignore_commands=True)})
     result = fleet.run()
-    assert not result.success and "a: request HOME_POSITION: no COMMAND_ACK" in result.reason
+    assert not result.success and "a: arm: no COMMAND_ACK" in result.reason
     assert_all_safe(links)
 
 
@@ -185,3 +185,92 @@ def test_setpoints_stream_at_the_planner_rate_in_vehicle_time() -> None:
     assert result.success
     ticks = len(result.tick_compute_s)
     assert ticks / result.mission_time_s == pytest.approx(fleet.mission.planner.rate_hz, rel=0.05)
+
+
+# ----------------------------------------------------------------------------- regressions
+
+
+def test_refusing_to_take_over_sends_nothing_to_any_vehicle() -> None:
+    """A fleet in which one vehicle is already flying is refused before any command, and
+    that vehicle is left as it was (and reported as still armed)."""
+    fleet, links, _ = make_fleet({1: FakeFaults(armed_at_start=True)})
+    result = fleet.run()
+    assert not result.success
+    assert "b: already armed or flying; refusing to take over" in result.reason
+    assert all(lk.commands == [] for lk in links)  # no arm, no hold, no land, no disarm
+    assert links[1].armed and links[1].true_pos_ned_m[2] < -2.0  # still flying, untouched
+    assert [a.name for a in result.left_armed] == ["b"]
+    assert "not touched" in result.left_armed[0].detail
+
+
+def test_a_vehicle_lost_while_armed_is_in_the_armed_report_with_its_last_state() -> None:
+    fleet, links, _ = make_fleet({1: FakeFaults(link_lost_at_s=6.0)})
+    result = fleet.run()
+    assert result.lost_vehicles == ["b"]
+    report = {a.name: a for a in result.left_armed}
+    assert set(report) == {"b"} and report["b"].lost
+    assert "link lost; last known: armed, in air" in report["b"].detail
+    assert "NED" in report["b"].detail  # with its last known position
+
+
+def test_liveness_counts_any_frame_not_only_heartbeats() -> None:
+    """Heartbeats stop (lost to the link) while telemetry keeps arriving: not a lost link."""
+    fleet, links, _ = make_fleet({0: FakeFaults(no_heartbeat_after_s=4.0)})
+    result = fleet.run()
+    assert result.success, result.reason
+    assert result.lost_vehicles == []
+
+
+def test_a_vehicle_silent_for_the_link_timeout_is_declared_lost_within_it() -> None:
+    seen: list[tuple[str, float]] = []
+
+    def on_update(snap) -> None:  # type: ignore[no-untyped-def]
+        seen.append((snap.phase, snap.t_s))
+
+    fleet, links, clock = make_fleet({2: FakeFaults(link_lost_at_s=8.0)}, on_update=on_update)
+    result = fleet.run()
+    assert result.lost_vehicles == ["c"] and "c: link lost" in result.reason
+    # the abort began within link_timeout_s (3 s) of the vehicle's last frame
+    abort_t = next(t for p, t in seen if p == "abort")
+    start = fleet._mission_t0
+    assert 8.0 < abort_t + start <= 8.0 + fleet.mission.link_timeout_s + 0.1
+
+
+class DriftingPlanner(SlotPlanner):
+    """Flies the slots, but sends vehicle a sideways at 2.9 m/s from 12 s to 13 s."""
+
+    def __init__(self) -> None:
+        self.t0: float | None = None
+
+    def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
+        if self.t0 is None:
+            self.t0 = t_s
+        sp = super().plan(t_s, fleet, world)
+        v = sp.vel_ned_m_s.copy()
+        if 12.0 <= t_s - self.t0 < 13.0:
+            v[0] = np.array([0.0, -2.9, 0.0])  # within v_max = 3 m/s: no guard fallback
+        return Setpoints(v, sp.yaw_rad)
+
+
+def test_the_formation_bound_is_enforced_from_mission_start() -> None:
+    text = MISSION.replace("hold_s = 1.0", "hold_s = 10.0").replace(
+        "[safety]", "[safety]\nmax_formation_error_m = 1.0\nsettle_s = 5.0")
+    m = parse_mission(tomllib.loads(text), "fake.toml", text)
+    clock = FakeClock()
+    links = [FakeLink(v.name, v.sysid, v.spawn_ned_m, clock.now) for v in m.vehicles]
+    result = Fleet(m, links, DriftingPlanner(), clock=clock).run()
+    assert not result.success
+    assert "formation bound violated" in result.reason, result.reason
+    assert result.worst_formation_error_after_settling_m > 1.0
+    assert result.settled_from_s == pytest.approx(5.0, abs=0.05)  # since mission start
+
+
+def test_without_obstacles_the_settling_window_starts_settle_s_after_mission_start() -> None:
+    text = MISSION.replace("[safety]", "[safety]\nsettle_s = 3.0")
+    m = parse_mission(tomllib.loads(text), "fake.toml", text)
+    clock = FakeClock()
+    links = [FakeLink(v.name, v.sysid, v.spawn_ned_m, clock.now) for v in m.vehicles]
+    result = Fleet(m, links, SlotPlanner(), clock=clock).run()
+    assert result.success, result.reason
+    assert result.settled_from_s == pytest.approx(3.0, abs=0.05)  # not before mission start
+    assert 0.0 <= result.worst_formation_error_after_settling_m < 1.0

@@ -11,6 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from offboard.link.base import Mode
+from offboard.link.fake import FakeClock
 from offboard.link.flavours import ARDUPILOT, PX4
 from offboard.link.mavlink_link import MavlinkLink
 
@@ -119,11 +120,25 @@ def test_a_refused_command_is_an_error_naming_vehicle_command_and_result(ardupil
     assert pc.error == "ap: arm (COMPONENT_ARM_DISARM) refused: DENIED"
 
 
-def test_a_command_never_acked_times_out_with_a_clear_error(ardupilot) -> None:  # type: ignore[no-untyped-def]
-    _peer, link = ardupilot
-    pc = link.set_mode(Mode.HOLD)
-    pump(link, 3.5)
-    assert pc.error == "ap: set mode hold: no COMMAND_ACK after 6 attempts"
+def test_a_command_never_acked_is_retried_then_times_out_with_a_clear_error() -> None:
+    peer = Peer(autopilot=3)
+    clock = FakeClock()  # retries run on the injected clock: no sleeping here
+    link = MavlinkLink("ap", 1, f"udpout:127.0.0.1:{peer.port}", ARDUPILOT, ORIGIN, clock=clock)
+    link.open()
+    try:
+        pc = link.set_mode(Mode.HOLD)
+        t0 = clock.now()
+        while not pc.done and clock.now() - t0 < 60.0:
+            clock.sleep(0.05)
+            link.poll(clock.now())
+        attempts = link.MAX_ATTEMPTS
+        assert pc.error == f"ap: set mode hold: no COMMAND_ACK after {attempts} attempts"
+        assert clock.now() - t0 == pytest.approx(attempts * link.RETRY_INTERVAL_S, abs=0.06)
+        sent = [m for m in peer.recv_all(0.2) if m.get_type() == "COMMAND_LONG"]
+        assert [m.confirmation for m in sent] == list(range(attempts))
+    finally:
+        link.close()
+        peer.close()
 
 
 def test_telemetry_is_decoded_and_others_and_garbage_are_ignored(ardupilot) -> None:  # type: ignore[no-untyped-def]
