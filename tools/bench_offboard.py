@@ -83,7 +83,7 @@ from benchlib import machine_line, positive, sizes_type, two_cpus
 
 HOST = "127.0.0.1"
 TARGET_P99_MS = 5.0
-TARGET_N = 20
+TARGET_N = 100
 LARGE_N = 50  # from this size on: speed 1 and the short mission time limit
 PLANNER_RATE_HZ = 25.0
 SPAWN_SPACING_M = 4.0
@@ -312,24 +312,6 @@ def _pin(cpu: int | None) -> None:
 
 
 # ---------------------------------------------------------------------------- flight (child)
-class _TimedPlanner:
-    """Passes through to the planner and times each ``plan`` call."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.name = inner.name
-        self.plan_s: list[float] = []
-
-    def reset(self, fleet: Any, world: Any) -> None:
-        self.inner.reset(fleet, world)
-
-    def plan(self, t_s: float, fleet: Any, world: Any) -> Any:
-        t0 = time.perf_counter()
-        sp = self.inner.plan(t_s, fleet, world)
-        self.plan_s.append(time.perf_counter() - t0)
-        return sp
-
-
 def _start_sim(mission_path: Path, n: int, speed: float, args: argparse.Namespace,
                sim_cpu: int | None, stderr_path: Path) -> subprocess.Popen[str]:
     cmd = [sys.executable, "-m", "sitl_sim", "--mission", str(mission_path),
@@ -361,73 +343,22 @@ def _start_sim(mission_path: Path, n: int, speed: float, args: argparse.Namespac
     return proc
 
 
-class _Breakdown:
-    """Where a mission tick's latency goes (``--breakdown``): per tick, the time in the
-    links' polls, fleet_state, the world, plan() and the sends, timed by wrappers on this
-    fleet's and these links' methods (a few microseconds of overhead each)."""
+STAGES = ("poll", "observe+estimate", "plan", "guard", "send")
 
-    PARTS = ("poll", "fleet_state", "world", "plan", "send", "tick")
 
-    def __init__(self, fleet: Any, links: list[Any]) -> None:
-        self.rows: list[dict[str, float]] = []
-        self.cur: dict[str, float] = dict.fromkeys(self.PARTS, 0.0)
-        self.datagrams = 0
-        self.per_tick_datagrams: list[int] = []
-
-        def timed(name: str, fn: Any) -> Any:
-            def wrapper(*a: Any, **kw: Any) -> Any:
-                t0 = time.perf_counter()
-                try:
-                    return fn(*a, **kw)
-                finally:
-                    self.cur[name] += time.perf_counter() - t0
-            return wrapper
-
-        for link in links:
-            link.poll = timed("poll", link.poll)
-            link.send_velocity = timed("send", link.send_velocity)
-            handle = link._handle
-
-            def counted(data: bytes, now: float, _h: Any = handle) -> bool:
-                self.datagrams += 1
-                return _h(data, now)
-
-            link._handle = counted
-        fleet.fleet_state = timed("fleet_state", fleet.fleet_state)
-        fleet._world = timed("world", fleet._world)
-        fleet.planner.plan = timed("plan", fleet.planner.plan)
-        spin, tick = fleet._spin, fleet._tick
-
-        def spin_wrapper(timeout_wall_s: float = 0.005) -> None:
-            self.cur = dict.fromkeys(self.PARTS, 0.0)  # a tick counts its own spin's poll
-            self.datagrams = 0
-            return spin(timeout_wall_s)
-
-        def tick_wrapper(t: float) -> None:
-            n_before = len(fleet.result.tick_compute_s)
-            tick(t)
-            if len(fleet.result.tick_compute_s) > n_before:  # a mission-phase tick
-                self.cur["tick"] = fleet.result.tick_compute_s[-1]
-                self.rows.append(dict(self.cur))
-                self.per_tick_datagrams.append(self.datagrams)
-
-        fleet._spin = spin_wrapper
-        fleet._tick = tick_wrapper
-
-    def report(self) -> str:
-        if not self.rows:
-            return "bench_offboard: breakdown: no mission ticks"
-        out = [f"bench_offboard: breakdown of {len(self.rows)} mission ticks (ms; 'tick' is "
-               f"the latency, the others its parts)",
-               "part          median     p90     p99"]
-        for name in self.PARTS:
-            vals = sorted(r[name] * 1e3 for r in self.rows)
-            out.append(f"{name:<12s} {statistics.median(vals):7.3f} {_pct(vals, 0.9):7.3f} "
-                       f"{_pct(vals, 0.99):7.3f}")
-        dg = sorted(float(d) for d in self.per_tick_datagrams)
-        out.append(f"datagrams parsed in a tick's poll: median {statistics.median(dg):.0f}, "
-                   f"p99 {_pct(dg, 0.99):.0f}")
-        return "\n".join(out)
+def breakdown(stages: list[tuple[float, float, float, float, float]], ticks: list[float]) -> str:
+    """Where the mission ticks' latency went, from the fleet's own per-tick stage times
+    (FlightResult.tick_stages_s); "plan" includes the hand-over to the planner's thread."""
+    if not stages:
+        return "bench_offboard: breakdown: no mission ticks"
+    out = [f"bench_offboard: breakdown of {len(stages)} mission ticks (ms; 'tick' is the "
+           f"latency, the others its parts)", "part               median     p90     p99"]
+    cols = list(zip(*stages)) + [tuple(ticks)]
+    for name, col in zip((*STAGES, "tick"), cols):
+        vals = sorted(v * 1e3 for v in col)
+        out.append(f"{name:<17s} {statistics.median(vals):7.3f} {_pct(vals, 0.9):7.3f} "
+                   f"{_pct(vals, 0.99):7.3f}")
+    return "\n".join(out)
 
 
 def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
@@ -437,8 +368,13 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
     check_ports_free(args, n)
     from offboard.fleet import Fleet
     from offboard.mission import load_mission
-    from offboard.planning import make_planner
-    from offboard.service import build_links, open_recorder, stop_sitl, tune_for_latency
+    from offboard.service import (
+        build_links,
+        build_planner,
+        open_recorder,
+        stop_sitl,
+        tune_for_latency,
+    )
 
     speed = speed_for(n, args)
     limit = time_limit_for(n, args)
@@ -454,15 +390,14 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
         recorder = open_recorder(mission, log_path) if record else None
         links = build_links(mission, recorder)
         tune_for_latency()
-        planner = _TimedPlanner(make_planner(mission))
-        fleet = Fleet(mission, links, planner, recorder=recorder, speed=speed)
+        fleet = Fleet(mission, links, build_planner(mission), recorder=recorder, speed=speed)
 
         prof = None
-        if args.profile is not None:  # profile every spin of the mission phase
+        if args.profile is not None:  # profile every pass of the loop in the mission phase
             import cProfile
 
             prof = cProfile.Profile()
-            spin = fleet._spin
+            spin = fleet.spin
 
             def profiled_spin(timeout_wall_s: float = 0.005) -> None:
                 if fleet.phase != "mission":
@@ -473,18 +408,7 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
                 finally:
                     prof.disable()
 
-            fleet._spin = profiled_spin  # type: ignore[method-assign]
-
-        parts = _Breakdown(fleet, links) if args.breakdown else None
-
-        phases: list[tuple[str, float]] = []  # (phase, fleet vehicle time) at each change
-        set_phase = fleet._set_phase
-
-        def timed_set_phase(phase: str, detail: str = "") -> None:
-            phases.append((phase, fleet.vehicle_time_s()))
-            set_phase(phase, detail)
-
-        fleet._set_phase = timed_set_phase  # type: ignore[method-assign]
+            fleet.spin = profiled_spin  # type: ignore[method-assign]
 
         def _on_signal(signum: int, frame: FrameType | None) -> None:
             fleet.request_stop()
@@ -514,16 +438,14 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
         log_mib = log_path.stat().st_size / 2**20 if log_path.exists() else 0.0
         if prof is not None:
             prof.dump_stats(str(args.profile))
-        if parts is not None:
-            print(parts.report(), file=sys.stderr)
+        if args.breakdown:
+            print(breakdown(result.tick_stages_s, result.tick_compute_s), file=sys.stderr)
 
     ticks = sorted(result.tick_compute_s)
-    plans = sorted(planner.plan_s)
+    plans = sorted(p for p in result.plan_compute_s if math.isfinite(p))
     ticks_ms = [t * 1e3 for t in ticks]
     plans_ms = [t * 1e3 for t in plans]
-    starts = [i for i, (ph, _) in enumerate(phases) if ph == "mission"]
-    mission_vs = (phases[starts[0] + 1][1] - phases[starts[0]][1]
-                  if starts and starts[0] + 1 < len(phases) else math.nan)
+    mission_vs = result.mission_phase_s
     return FlightRun(
         n=n, record=record, speed=speed, time_limit_s=limit, ticks=len(ticks),
         tick_median_ms=statistics.median(ticks_ms) if ticks_ms else math.nan,
@@ -549,22 +471,22 @@ def measure_nsb(n: int, args: argparse.Namespace) -> NsbRun:
 
     import numpy as np
 
+    from offboard.estimation import DeclaredWorld
+    from offboard.fleet import mission_world
     from offboard.mission import parse_mission
-    from offboard.planning import make_planner
-    from offboard.planning.base import FleetState, Goal, ObstacleEstimate, World
+    from offboard.planning.base import FleetState
     from offboard.planning.nsb import avoidance_task, lower_id_rule
+    from offboard.service import build_planner
 
     text = mission_toml(n, args.client_base_port, time_limit_for(n, args), args.spacing)
     mission = parse_mission(tomllib.loads(text), f"<bench {n}>", text)
-    planner = make_planner(mission)
-    goal = Goal(np.array(mission.goal.waypoints_ned_m, dtype=float), None, mission.goal.radius_m)
-    obstacles = tuple(
-        ObstacleEstimate(o.obstacle_id, o.kind, np.asarray(o.centre_at(0.0), dtype=float),
-                         o.radius_m, np.asarray(o.velocity_ned_m_s, dtype=float), o.height_m)
-        for o in mission.known_obstacles)
+    planner = build_planner(mission)
     s = mission.safety
-    world = World(obstacles, goal, mission.offsets_array, s.v_max_m_s, s.d_safe_obstacle_m,
-                  s.d_safe_vehicle_m)
+    names0 = tuple(v.name for v in mission.vehicles)
+    fleet0 = FleetState(0.0, names0, np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n),
+                        np.ones(n, dtype=bool))
+    world = DeclaredWorld(mission_world(mission), mission.known_obstacles).world(0.0, fleet0)
+    obstacles = world.obstacles
     names = tuple(v.name for v in mission.vehicles)
     spawn = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
     spawn[:, 2] = -mission.takeoff_alt_m

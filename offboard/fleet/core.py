@@ -98,6 +98,9 @@ class FlightResult:
     left_armed: list[ArmedReport] = field(default_factory=list)
     tick_compute_s: list[float] = field(default_factory=list)  # telemetry in -> setpoints out
     plan_compute_s: list[float] = field(default_factory=list)  # plan() alone
+    # per mission tick: (poll, observe + estimate, plan + hand-over, guard, send) seconds
+    tick_stages_s: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    mission_phase_s: float = math.nan  # vehicle time in the mission phase, however it ended
     fallbacks: int = 0
     first_fallback: str = ""
     limited_ticks: int = 0
@@ -217,6 +220,7 @@ class Fleet:
         self._stream_mode = "zero"  # "zero" | "plan"
         self._next_tick_t = -math.inf
         self._mission_t0 = math.nan
+        self._mission_end_t = math.nan
         self._poll_started = 0.0
         self._last_scene_t = -math.inf
         self._last_fleet: FleetState | None = None
@@ -378,7 +382,10 @@ class Fleet:
         return TickInputs(t_s, fleet, self.world_estimator.world(t_s, fleet, obs.detections))
 
     def _tick(self, t: float) -> None:
+        perf = self.wall.perf_s
+        t_in = perf()
         inputs = self.tick_inputs(t)
+        t_est = perf()
         fleet = inputs.fleet
         self._last_fleet = fleet
         planning = self._stream_mode == "plan" and self._runner is not None
@@ -389,6 +396,7 @@ class Fleet:
             assert self._runner is not None
             outcome = self._runner.plan(t, fleet, inputs.world)
             plan_s = outcome.compute_s
+            t_plan = perf()
             verdict = self.guard.check(t, outcome, fleet)  # PlannerFault: the fleet aborts
             vel, yaw = verdict.vel_ned_m_s, verdict.yaw_rad
             if outcome.setpoints is not None and not verdict.fallback:
@@ -397,13 +405,20 @@ class Fleet:
             vel = np.zeros((self.n, 3))
             yaw = np.full(self.n, np.nan)
             self.guard.sent(vel)
+            t_plan = perf()
+        t_guard = perf()
         for i, link in enumerate(self.links):
             if not self._lost[i]:
                 link.send_velocity(vel[i], float(yaw[i]))
-        latency = self.wall.perf_s() - self._poll_started
+        t_out = perf()
+        latency = t_out - self._poll_started
         if planning:
             self.result.tick_compute_s.append(latency)
             self.result.plan_compute_s.append(plan_s)
+            # where the latency went: the loop's poll, observe + estimate, plan (with the
+            # hand-over to the planner's thread), guard, send
+            self.result.tick_stages_s.append((t_in - self._poll_started, t_est - t_in,
+                                              t_plan - t_est, t_guard - t_plan, t_out - t_guard))
         if self.recorder is not None:
             now_ns = self.wall.time_ns()
             self.recorder.setpoints(now_ns, t, self.names, vel, yaw)
@@ -571,6 +586,7 @@ class Fleet:
         self._stream_mode = "plan"
         self._wait("the goal", lambda: self.metrics.goal_reached, m.time_limit_s)
         self.result.mission_time_s = self.vehicle_time_s() - self._mission_t0
+        self._mission_end_t = self.vehicle_time_s()
         self._set_phase("hold")
         self._stream_mode = "zero"
         self._command_all("hold", lambda lk: lk.set_mode(Mode.HOLD))
@@ -583,6 +599,8 @@ class Fleet:
 
     def _safe_stop(self) -> None:
         """Hold then land every airborne vehicle; disarm armed ones on the ground."""
+        if not math.isnan(self._mission_t0) and math.isnan(self._mission_end_t):
+            self._mission_end_t = self.vehicle_time_s()
         self._set_phase("abort", self.result.reason)
         self._streaming = False
         self._stop = False
@@ -622,6 +640,9 @@ class Fleet:
 
     def _finish(self) -> None:
         r, m, g = self.result, self.metrics, self.guard.stats
+        if not math.isnan(self._mission_t0):
+            r.mission_phase_s = (self._mission_end_t if not math.isnan(self._mission_end_t)
+                                 else self.vehicle_time_s()) - self._mission_t0
         r.min_separation_m = m.min_separation_m
         r.min_obstacle_clearance_m = m.min_obstacle_clearance_m
         r.worst_formation_error_after_settling_m = m.worst_formation_error_settled_m

@@ -92,7 +92,10 @@ class Lockstep:
         self.mission = mission
         self.net = MemoryNetwork()
         self.sim = Simulation(scenario)
-        self.ports = PortConfig(host=HOST, base_port=mission.client_base_port + 40,
+        n = len(mission.vehicles)
+        # PX4 SITL's layout (vehicle ports 40 above the links') while it does not overlap
+        base = mission.client_base_port + (40 if n <= 40 else n + 100)
+        self.ports = PortConfig(host=HOST, base_port=base,
                                 client_base_port=mission.client_base_port, gcs_port=None)
         self.endpoint = MavlinkEndpoint(self.sim, self.ports, seed=seed,
                                         port_factory=self.net.bind)

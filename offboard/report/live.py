@@ -1,4 +1,9 @@
-"""The live terminal view of a flight (rich): one row per vehicle, refreshed 4 times a second."""
+"""The live terminal view of a flight (rich): one row per vehicle, refreshed 4 times a second.
+
+It is fed a :class:`~offboard.fleet.FleetSnapshot` in every phase, from connect to the
+end: before the common frame is known positions show as "-", times count from mission
+start (negative before it), and the last snapshot carries the outcome.
+"""
 
 from __future__ import annotations
 
@@ -20,17 +25,23 @@ def _f(x: float, fmt: str = "{:.2f}") -> str:
 
 
 def render(snap: FleetSnapshot, mission_name: str) -> Group:
-    table = Table(title=f"{mission_name}  phase {snap.phase}  t = {snap.t_s:.1f} s")
-    for col in ("vehicle", "mode", "armed", "north", "east", "down", "to goal"):
-        table.add_column(col, justify="right" if col not in ("vehicle", "mode") else "left")
+    when = "waiting for telemetry" if not snap.t_known else f"t = {snap.t_s:.1f} s"
+    table = Table(title=f"{mission_name}  phase {snap.phase}  {when}")
+    for col in ("vehicle", "mode", "armed", "state", "north", "east", "down", "to goal"):
+        table.add_column(col, justify="left" if col in ("vehicle", "mode", "state") else "right")
     for v in snap.vehicles:
         table.add_row(v.name + (" (LOST)" if v.lost else ""), v.mode, "yes" if v.armed else "no",
-                      _f(v.pos_ned_m[0]), _f(v.pos_ned_m[1]), _f(v.pos_ned_m[2]),
-                      _f(v.dist_to_goal_m))
+                      v.landed_state, _f(v.pos_ned_m[0]), _f(v.pos_ned_m[1]),
+                      _f(v.pos_ned_m[2]), _f(v.dist_to_goal_m))
     foot = Text(f"min separation {_f(snap.min_separation_m)} m   "
                 f"min obstacle clearance {_f(snap.min_obstacle_clearance_m)} m   "
-                f"formation error {_f(snap.formation_error_m)} m")
-    return Group(table, foot)
+                f"formation error {_f(snap.formation_error_m)} m   "
+                f"guard fallbacks {snap.fallbacks}")
+    parts: list[Table | Text] = [table, foot]
+    if snap.outcome:
+        parts.append(Text(snap.outcome, style="bold green" if snap.outcome.startswith("SUCCESS")
+                          else "bold red"))
+    return Group(*parts)
 
 
 class LiveView:
@@ -39,7 +50,8 @@ class LiveView:
         self._live: Live | None = None
 
     def start(self) -> None:
-        self._live = Live(Text("connecting..."), refresh_per_second=4, transient=False)
+        self._live = Live(Text(f"{self.mission.name}: connecting..."), refresh_per_second=4,
+                          transient=False)
         self._live.start()
 
     def update(self, snap: FleetSnapshot) -> None:

@@ -23,3 +23,17 @@ def test_live_view_shows_mode_armed_position_goal_distance_and_fleet_metrics() -
     assert "uav1" in text and "px4:offboard" in text and "31.25" in text and "-2.50" in text
     assert "uav2 (LOST)" in text
     assert "min separation 2.75 m" in text and "formation error 0.33 m" in text
+
+
+def test_live_view_before_the_frame_is_known_and_with_the_outcome() -> None:
+    nan3 = (math.nan, math.nan, math.nan)
+    snap = FleetSnapshot(
+        phase="takeoff", t_s=-4.0,
+        vehicles=(VehicleView("uav1", "px4:takeoff", True, nan3, math.nan, False, "takeoff"),),
+        min_separation_m=math.inf, min_obstacle_clearance_m=math.inf, formation_error_m=math.nan,
+        outcome="FAILED: uav1: takeoff refused: DENIED", fallbacks=2)
+    console = Console(record=True, width=140)
+    console.print(render(snap, "demo"))
+    text = console.export_text()
+    assert "phase takeoff" in text and "t = -4.0 s" in text and "takeoff" in text
+    assert "FAILED: uav1: takeoff refused: DENIED" in text and "guard fallbacks 2" in text
