@@ -1,15 +1,10 @@
-"""The fleet: one loop, the tick pipeline and the mission sequence.
+"""The fleet: the loop and the mission sequence, around the tick pipeline.
 
 The loop (:meth:`Fleet.spin`) waits for input on the injected clock, reads every link,
 sends the service's heartbeats, checks link liveness and, while setpoints stream, runs a
-tick on a fixed schedule of vehicle time. A tick is a pipeline of small parts:
-
-    observe (telemetry -> Observation) -> estimate (FleetState, World)
-    -> plan (PlannerRunner, within its budget) -> guard (SetpointGuard)
-    -> send (one SET_POSITION_TARGET_LOCAL_NED per vehicle) -> record
-
-and then :class:`~offboard.fleet.metrics.FlightMetrics` takes the tick's fleet state and
-world. The live view is fed separately, four times a second of wall time, in every phase.
+tick (:class:`~offboard.fleet.tick.TickPipeline`: observe -> estimate -> plan -> guard
+-> send -> record, then the metrics) on a fixed schedule of vehicle time. The live view
+is fed separately, four times a second of wall time, in every phase.
 
 Sequencing (:meth:`Fleet.run`) is all or nothing: connect, wait for health, arm, take
 off, pre-stream setpoints, enter offboard, run the mission, hold, land, disarm. If any
@@ -24,28 +19,21 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard.clock import SystemClock, WallClock
-from offboard.estimation import DeclaredWorld, FleetStateEstimator, Observation
+from offboard.estimation import DeclaredWorld
 from offboard.estimation.world import WorldEstimator
 from offboard.fleet.clock import FleetClock
-from offboard.fleet.guard import GuardResult, PlannerFault, PlannerRunner, SetpointGuard
+from offboard.fleet.guard import PlannerFault, PlannerRunner, SetpointGuard
 from offboard.fleet.metrics import FlightMetrics
+from offboard.fleet.tick import Recorder, TickInputs, TickPipeline
 from offboard.fleet.view import FleetSnapshot, VehicleView
 from offboard.link.base import CommandError, LinkLost, Mode, PendingCommand, VehicleLink
 from offboard.mission import Mission
-from offboard.planning.base import (
-    FleetState,
-    Goal,
-    Planner,
-    Route,
-    SensedObstacle,
-    World,
-)
+from offboard.planning.base import Goal, Planner, Route, World
 
 __all__ = ["Fleet", "FlightResult", "ArmedReport", "TickInputs", "StopRequested", "FleetError",
            "TakeoverRefused", "mission_world"]
@@ -65,15 +53,6 @@ class FleetError(RuntimeError):
 
 class TakeoverRefused(FleetError):
     """A vehicle was already armed or flying: the service sends it nothing."""
-
-
-@dataclass(frozen=True)
-class TickInputs:
-    """Everything a tick's planner saw: vehicle time, the fleet's state and the world."""
-
-    t_s: float
-    fleet: FleetState
-    world: World
 
 
 @dataclass(frozen=True)
@@ -115,20 +94,6 @@ class FlightResult:
         self.success = False
 
 
-class Recorder(Protocol):
-    """What the fleet needs of a flight recorder (see offboard.recording.writer)."""
-
-    def phase(self, t_ns: int, phase: str, detail: str = "") -> None: ...
-    def setpoints(self, t_ns: int, vehicle_time_s: float, names: Sequence[str],
-                  vel_ned_m_s: Array, yaw_rad: Array) -> None: ...
-    def tick(self, t_ns: int, compute_s: float, planner: str,
-             extra: dict[str, Any] | None = None) -> None: ...
-    def inputs(self, t_ns: int, payload: dict[str, Any]) -> None: ...
-    def scene(self, t_ns: int, positions: dict[str, tuple[float, float, float]],
-              obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = ...
-              ) -> None: ...
-
-
 def mission_world(mission: Mission) -> World:
     """The static part of the world a planner sees, from the mission."""
     if mission.goal.centre is not None:
@@ -147,26 +112,6 @@ def mission_world(mission: Mission) -> World:
                  v_max_m_s=s.v_max_m_s, d_safe_obstacle_m=s.d_safe_obstacle_m,
                  d_safe_vehicle_m=s.d_safe_vehicle_m, no_fly_zones=mission.no_fly_zones,
                  terrain=mission.terrain)
-
-
-def _jsonable_inputs(inputs: TickInputs) -> dict[str, Any]:
-    f, w = inputs.fleet, inputs.world
-    return {
-        "vehicle_time_s": inputs.t_s,
-        "names": list(f.names),
-        "pos_ned_m": f.pos_ned_m.tolist(),
-        "vel_ned_m_s": f.vel_ned_m_s.tolist(),
-        "yaw_rad": f.yaw_rad.tolist(),
-        "active": f.active.tolist(),
-        "obstacles": [{"id": o.obstacle_id, "kind": o.kind,
-                       "center_ned_m": np.asarray(o.center_ned_m).tolist(),
-                       "radius_m": o.radius_m,
-                       "velocity_ned_m_s": np.asarray(o.velocity_ned_m_s).tolist(),
-                       "height_m": o.height_m} for o in w.obstacles],
-        "detections": [{"vehicle": d.vehicle, "t_s": d.t_s, "obstacle_id": d.obstacle_id,
-                        "rel_frd_m": list(d.rel_frd_m), "max_distance_m": d.max_distance_m}
-                       for d in w.detections],
-    }
 
 
 class Fleet:
@@ -200,20 +145,19 @@ class Fleet:
         self.names = tuple(v.name for v in mission.vehicles)
         self.phase = "init"
         self.result = FlightResult(False, "not flown")
-        self.fleet_estimator = FleetStateEstimator()
-        self.world_estimator: WorldEstimator = (
-            world_estimator if world_estimator is not None
-            else DeclaredWorld(mission_world(mission), mission.known_obstacles))
         self.guard = SetpointGuard(self.names, mission.safety.v_max_m_s,
                                    mission.safety.max_setpoint_step_m_s,
                                    mission.safety.max_fallbacks)
         self.metrics = FlightMetrics(mission)
         self.slots = mission.final_slots_ned_m()
-        self._runner: PlannerRunner | None = None
         self._stop = False
         self._lost = np.zeros(self.n, dtype=bool)
         self._last_state: list[str] = [""] * self.n
-        self._origins = np.full((self.n, 3), np.nan)
+        self.tick = TickPipeline(
+            self.names, self.links, self.clock, self.wall,
+            world_estimator if world_estimator is not None
+            else DeclaredWorld(mission_world(mission), mission.known_obstacles),
+            self.guard, self.metrics, self._lost, recorder, planner.name)
         self._last_hb_sent = -math.inf
         self._last_view = -math.inf
         self._streaming = False
@@ -222,8 +166,6 @@ class Fleet:
         self._mission_t0 = math.nan
         self._mission_end_t = math.nan
         self._poll_started = 0.0
-        self._last_scene_t = -math.inf
-        self._last_fleet: FleetState | None = None
         self._t_cache: float | None = None
 
     # ------------------------------------------------------------------ control
@@ -270,7 +212,7 @@ class Fleet:
             # "t - last >= period" would reject exact steps by rounding and drift late
             period = 1.0 / self.mission.planner.rate_hz
             self._next_tick_t = max(self._next_tick_t + period, t + 0.5 * period)
-            self._tick(t)
+            self.tick.run(t, self._stream_mode == "plan", self._poll_started)
         if now - self._last_view >= self.VIEW_PERIOD_S:
             self._update_view()
         if self._stop:
@@ -278,7 +220,8 @@ class Fleet:
 
     def _describe(self, i: int) -> str:
         tel = self.links[i].telemetry
-        pos = self._last_fleet.pos_ned_m[i] if self._last_fleet is not None else None
+        last = self.tick.last_fleet
+        pos = last.pos_ned_m[i] if last is not None else None
         where = ("" if pos is None or not np.all(np.isfinite(pos))
                  else f", at {pos[0]:.1f} {pos[1]:.1f} {pos[2]:.1f} m NED")
         return (f"{'armed' if tel.armed else 'disarmed'}, "
@@ -328,7 +271,7 @@ class Fleet:
     # ------------------------------------------------------------------ the frame
     def _resolve_frame(self) -> None:
         if self.mission.frame == "spawn":
-            self._origins = np.array([v.spawn_ned_m for v in self.mission.vehicles], dtype=float)
+            self.tick.origins_ned_m[:] = [v.spawn_ned_m for v in self.mission.vehicles]
             return
         pend = {i: self.links[i].request_home() for i in range(self.n)}
         asked = {"at": self.wall.monotonic_s()}
@@ -352,96 +295,7 @@ class Fleet:
         for i in range(self.n):
             origin = self.links[i].local_origin_ned_m()
             assert origin is not None
-            self._origins[i] = origin
-
-    # ------------------------------------------------------------------ the tick
-    def observe(self, t_s: float) -> Observation:
-        """Observe: what the links' telemetry says now, and the detections since last time."""
-        tels = [link.telemetry for link in self.links]
-        dets: list[SensedObstacle] = []
-        for i, tel in enumerate(tels):
-            if tel.detections:
-                for d in tel.detections:
-                    dets.append(SensedObstacle(i, self.clock.one_to_fleet_s(i, d.time_boot_ms),
-                                               d.obstacle_id, d.rel_frd_m, d.max_distance_m))
-                tel.detections.clear()
-        local_t = self.clock.to_fleet_s(np.array([tel.local_time_boot_ms for tel in tels],
-                                                 dtype=float))
-        return Observation(
-            t_s=t_s, names=self.names, local_t_s=local_t,
-            pos_local_ned_m=np.array([tel.pos_local_ned_m for tel in tels], dtype=float),
-            vel_ned_m_s=np.array([tel.vel_ned_m_s for tel in tels], dtype=float),
-            yaw_rad=np.array([tel.yaw_rad for tel in tels], dtype=float),
-            origin_ned_m=self._origins, armed=np.array([tel.armed for tel in tels], dtype=bool),
-            reachable=~self._lost, detections=tuple(dets))
-
-    def tick_inputs(self, t_s: float) -> TickInputs:
-        """Observe and estimate: the one value a tick's planner works on."""
-        obs = self.observe(t_s)
-        fleet = self.fleet_estimator.estimate(obs)
-        return TickInputs(t_s, fleet, self.world_estimator.world(t_s, fleet, obs.detections))
-
-    def _tick(self, t: float) -> None:
-        perf = self.wall.perf_s
-        t_in = perf()
-        inputs = self.tick_inputs(t)
-        t_est = perf()
-        fleet = inputs.fleet
-        self._last_fleet = fleet
-        planning = self._stream_mode == "plan" and self._runner is not None
-        verdict: GuardResult | None = None
-        plan_s = math.nan
-        diagnostics: dict[str, Any] = {}
-        if planning:
-            assert self._runner is not None
-            outcome = self._runner.plan(t, fleet, inputs.world)
-            plan_s = outcome.compute_s
-            t_plan = perf()
-            verdict = self.guard.check(t, outcome, fleet)  # PlannerFault: the fleet aborts
-            vel, yaw = verdict.vel_ned_m_s, verdict.yaw_rad
-            if outcome.setpoints is not None and not verdict.fallback:
-                diagnostics = dict(outcome.setpoints.diagnostics)
-        else:
-            vel = np.zeros((self.n, 3))
-            yaw = np.full(self.n, np.nan)
-            self.guard.sent(vel)
-            t_plan = perf()
-        t_guard = perf()
-        for i, link in enumerate(self.links):
-            if not self._lost[i]:
-                link.send_velocity(vel[i], float(yaw[i]))
-        t_out = perf()
-        latency = t_out - self._poll_started
-        if planning:
-            self.result.tick_compute_s.append(latency)
-            self.result.plan_compute_s.append(plan_s)
-            # where the latency went: the loop's poll, observe + estimate, plan (with the
-            # hand-over to the planner's thread), guard, send
-            self.result.tick_stages_s.append((t_in - self._poll_started, t_est - t_in,
-                                              t_plan - t_est, t_guard - t_plan, t_out - t_guard))
-        if self.recorder is not None:
-            now_ns = self.wall.time_ns()
-            self.recorder.setpoints(now_ns, t, self.names, vel, yaw)
-            if planning:
-                assert verdict is not None
-                self.recorder.tick(now_ns, latency, self.planner.name, {
-                    "plan_s": plan_s, "fallback": verdict.fallback, "reason": verdict.reason,
-                    "limited": verdict.limited, "diagnostics": diagnostics})
-                self.recorder.inputs(now_ns, _jsonable_inputs(inputs))
-            if t - self._last_scene_t >= 0.1:  # the Foxglove 3D view at 10 Hz
-                self._last_scene_t = t
-                self._record_scene(now_ns, fleet, inputs.world)
-        if planning:
-            airborne = np.array([lk.telemetry.in_air for lk in self.links], dtype=bool)
-            self.metrics.update(t, fleet, inputs.world, airborne, ~self._lost)
-
-    def _record_scene(self, t_ns: int, fleet: FleetState, world: World) -> None:
-        assert self.recorder is not None
-        obstacles = [(o.obstacle_id, o.kind, tuple(float(c) for c in o.center_ned_m),
-                      o.radius_m, o.height_m) for o in world.obstacles]
-        positions = {n: (float(p[0]), float(p[1]), float(p[2]))
-                     for n, p in zip(self.names, fleet.pos_ned_m)}
-        self.recorder.scene(t_ns, positions, obstacles)
+            self.tick.origins_ned_m[i] = origin
 
     # ------------------------------------------------------------------ the live view
     def _update_view(self, force: bool = False, outcome: str = "") -> None:
@@ -451,9 +305,8 @@ class Fleet:
         if not force and now - self._last_view < self.VIEW_PERIOD_S:
             return
         self._last_view = now
-        if self.clock.started and not np.all(np.isnan(self._origins)):
-            fleet = self.fleet_estimator.estimate(self.observe_positions())
-            pos = fleet.pos_ned_m
+        if self.clock.started and not np.all(np.isnan(self.tick.origins_ned_m)):
+            pos = self.tick.positions(self.vehicle_time_s())
         else:
             pos = np.full((self.n, 3), np.nan)
         views = []
@@ -472,20 +325,6 @@ class Fleet:
                                       m.min_obstacle_clearance_m, m.formation_error_m,
                                       outcome=outcome, fallbacks=self.guard.stats.fallbacks))
 
-    def observe_positions(self) -> Observation:
-        """Like :meth:`observe`, but leaves the detections for the next tick."""
-        tels = [link.telemetry for link in self.links]
-        t = self.vehicle_time_s()
-        return Observation(
-            t_s=t, names=self.names,
-            local_t_s=self.clock.to_fleet_s(np.array([tel.local_time_boot_ms for tel in tels],
-                                                     dtype=float)),
-            pos_local_ned_m=np.array([tel.pos_local_ned_m for tel in tels], dtype=float),
-            vel_ned_m_s=np.array([tel.vel_ned_m_s for tel in tels], dtype=float),
-            yaw_rad=np.array([tel.yaw_rad for tel in tels], dtype=float),
-            origin_ned_m=self._origins, armed=np.array([tel.armed for tel in tels], dtype=bool),
-            reachable=~self._lost)
-
     # ------------------------------------------------------------------ sequence
     def run(self) -> FlightResult:
         """Fly the mission. Returns the result; never leaves a vehicle armed on purpose."""
@@ -499,8 +338,8 @@ class Fleet:
                     opened.append(link)
             except OSError as exc:
                 raise FleetError(str(exc)) from exc
-            self._runner = PlannerRunner(self.planner, self.mission.planner.budget_s,
-                                         self.wall.perf_s)
+            self.tick.runner = PlannerRunner(self.planner, self.mission.planner.budget_s,
+                                             self.wall.perf_s)
             self._sequence()
             self.result.reason = "mission complete: every vehicle reached the goal and landed"
         except TakeoverRefused as exc:
@@ -517,8 +356,8 @@ class Fleet:
                 self._safe_stop()
         finally:
             self._streaming = False
-            if self._runner is not None:
-                self._runner.close()
+            if self.tick.runner is not None:
+                self.tick.runner.close()
             self._report_armed(touched)
             for link in opened:
                 link.close()
@@ -578,9 +417,9 @@ class Fleet:
         self._set_phase("mission")
         self._mission_t0 = self.vehicle_time_s()
         self.metrics.start(self._mission_t0)
-        start = self.tick_inputs(self._mission_t0)
-        assert self._runner is not None
-        error = self._runner.reset(start.fleet, start.world)
+        start = self.tick.inputs(self._mission_t0)
+        assert self.tick.runner is not None
+        error = self.tick.runner.reset(start.fleet, start.world)
         if error is not None:
             raise PlannerFault(f"planner fault: reset failed: {error}")
         self._stream_mode = "plan"
@@ -640,6 +479,9 @@ class Fleet:
 
     def _finish(self) -> None:
         r, m, g = self.result, self.metrics, self.guard.stats
+        r.tick_compute_s = self.tick.stats.latency_s
+        r.plan_compute_s = self.tick.stats.plan_s
+        r.tick_stages_s = self.tick.stats.stages_s
         if not math.isnan(self._mission_t0):
             r.mission_phase_s = (self._mission_end_t if not math.isnan(self._mission_end_t)
                                  else self.vehicle_time_s()) - self._mission_t0

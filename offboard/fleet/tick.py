@@ -1,0 +1,222 @@
+"""One tick: observe -> estimate -> plan -> guard -> send -> record, then the metrics.
+
+:class:`TickPipeline` runs each stage through its own part: the observe stage reads the
+links' telemetry into an :class:`~offboard.estimation.Observation`, the estimators
+make the fleet state and the world, the :class:`~offboard.fleet.guard.PlannerRunner`
+asks the planner within its budget, the :class:`~offboard.fleet.guard.SetpointGuard`
+checks the answer, the links send it, and the recorder gets the tick's inputs, setpoints
+and figures. The inputs of a tick form one value (:class:`TickInputs`), recorded on
+``/planner/inputs``, so the tick can be run again from a log.
+
+The pipeline reads time only through the injected wall clock, and vehicle time only as
+the argument of :meth:`TickPipeline.run`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.clock import WallClock
+from offboard.estimation import FleetStateEstimator, Observation
+from offboard.estimation.world import WorldEstimator
+from offboard.fleet.clock import FleetClock
+from offboard.fleet.guard import GuardResult, PlannerRunner, SetpointGuard
+from offboard.fleet.metrics import FlightMetrics
+from offboard.link.base import VehicleLink
+from offboard.planning.base import FleetState, SensedObstacle, World
+
+__all__ = ["TickInputs", "TickStats", "Recorder", "TickPipeline"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TickInputs:
+    """Everything a tick's planner saw: vehicle time, the fleet's state and the world."""
+
+    t_s: float
+    fleet: FleetState
+    world: World
+
+    def to_json(self) -> dict[str, Any]:
+        """The dynamic part, as recorded (the static part is the mission in the log)."""
+        f, w = self.fleet, self.world
+        return {
+            "vehicle_time_s": self.t_s,
+            "names": list(f.names),
+            "pos_ned_m": f.pos_ned_m.tolist(),
+            "vel_ned_m_s": f.vel_ned_m_s.tolist(),
+            "yaw_rad": f.yaw_rad.tolist(),
+            "active": f.active.tolist(),
+            "obstacles": [{"id": o.obstacle_id, "kind": o.kind,
+                           "center_ned_m": np.asarray(o.center_ned_m).tolist(),
+                           "radius_m": o.radius_m,
+                           "velocity_ned_m_s": np.asarray(o.velocity_ned_m_s).tolist(),
+                           "height_m": o.height_m} for o in w.obstacles],
+            "detections": [{"vehicle": d.vehicle, "t_s": d.t_s, "obstacle_id": d.obstacle_id,
+                            "rel_frd_m": list(d.rel_frd_m), "max_distance_m": d.max_distance_m}
+                           for d in w.detections],
+        }
+
+
+@dataclass
+class TickStats:
+    """Figures of the mission-phase ticks (seconds)."""
+
+    latency_s: list[float] = field(default_factory=list)  # telemetry in -> setpoints out
+    plan_s: list[float] = field(default_factory=list)  # plan() alone
+    # (poll, observe + estimate, plan with the hand-over to its thread, guard, send)
+    stages_s: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+
+
+class Recorder(Protocol):
+    """What the fleet needs of a flight recorder (see offboard.recording.writer)."""
+
+    def phase(self, t_ns: int, phase: str, detail: str = "") -> None: ...
+    def setpoints(self, t_ns: int, vehicle_time_s: float, names: Sequence[str],
+                  vel_ned_m_s: Array, yaw_rad: Array) -> None: ...
+    def tick(self, t_ns: int, compute_s: float, planner: str,
+             extra: dict[str, Any] | None = None) -> None: ...
+    def inputs(self, t_ns: int, payload: dict[str, Any]) -> None: ...
+    def scene(self, t_ns: int, positions: dict[str, tuple[float, float, float]],
+              obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = ...
+              ) -> None: ...
+
+
+class TickPipeline:
+    """The stages of a tick over ``links``. ``lost`` is the fleet's (shared, updated in
+    place); ``origins_ned_m`` is each vehicle's local-frame origin once the frame is known."""
+
+    SCENE_PERIOD_S = 0.1  # the Foxglove 3D view at 10 Hz of vehicle time
+
+    def __init__(self, names: tuple[str, ...], links: Sequence[VehicleLink], clock: FleetClock,
+                 wall: WallClock, world_estimator: WorldEstimator, guard: SetpointGuard,
+                 metrics: FlightMetrics, lost: NDArray[np.bool_],
+                 recorder: Recorder | None = None, planner_name: str = "") -> None:
+        self.names = names
+        self.n = len(names)
+        self.links = list(links)
+        self.clock = clock
+        self.wall = wall
+        self.fleet_estimator = FleetStateEstimator()
+        self.world_estimator = world_estimator
+        self.guard = guard
+        self.metrics = metrics
+        self.lost = lost
+        self.recorder = recorder
+        self.planner_name = planner_name
+        self.runner: PlannerRunner | None = None
+        self.origins_ned_m = np.full((self.n, 3), np.nan)
+        self.stats = TickStats()
+        self.last_fleet: FleetState | None = None
+        self._last_scene_t = -math.inf
+
+    # ------------------------------------------------------------------ observe, estimate
+    def observe(self, t_s: float, take_detections: bool = True) -> Observation:
+        """What the links' telemetry says now, and the detections since the last tick
+        (left for the next tick unless ``take_detections``)."""
+        tels = [link.telemetry for link in self.links]
+        dets: list[SensedObstacle] = []
+        if take_detections:
+            for i, tel in enumerate(tels):
+                if tel.detections:
+                    for d in tel.detections:
+                        dets.append(SensedObstacle(
+                            i, self.clock.one_to_fleet_s(i, d.time_boot_ms), d.obstacle_id,
+                            d.rel_frd_m, d.max_distance_m))
+                    tel.detections.clear()
+        local_t = self.clock.to_fleet_s(np.array([tel.local_time_boot_ms for tel in tels],
+                                                 dtype=float))
+        return Observation(
+            t_s=t_s, names=self.names, local_t_s=local_t,
+            pos_local_ned_m=np.array([tel.pos_local_ned_m for tel in tels], dtype=float),
+            vel_ned_m_s=np.array([tel.vel_ned_m_s for tel in tels], dtype=float),
+            yaw_rad=np.array([tel.yaw_rad for tel in tels], dtype=float),
+            origin_ned_m=self.origins_ned_m,
+            armed=np.array([tel.armed for tel in tels], dtype=bool),
+            reachable=~self.lost, detections=tuple(dets))
+
+    def inputs(self, t_s: float) -> TickInputs:
+        """Observe and estimate: the one value a tick's planner works on."""
+        obs = self.observe(t_s)
+        fleet = self.fleet_estimator.estimate(obs)
+        return TickInputs(t_s, fleet, self.world_estimator.world(t_s, fleet, obs.detections))
+
+    def positions(self, t_s: float) -> Array:
+        """(N, 3) estimated positions now (NaN before the frame is known), for the view."""
+        return self.fleet_estimator.estimate(self.observe(t_s, take_detections=False)).pos_ned_m
+
+    # ------------------------------------------------------------------ the tick
+    def run(self, t_s: float, planning: bool, poll_started_s: float) -> None:
+        """One tick at vehicle time ``t_s``: the planner's setpoints when ``planning`` (the
+        mission phase), else zero velocity (the pre-stream, hold). ``poll_started_s`` is
+        when the loop began reading the telemetry this tick acts on (perf clock).
+
+        Raises :class:`~offboard.fleet.guard.PlannerFault` when the guard gives up.
+        """
+        perf = self.wall.perf_s
+        t_in = perf()
+        inputs = self.inputs(t_s)
+        t_est = perf()
+        fleet = inputs.fleet
+        self.last_fleet = fleet
+        verdict: GuardResult | None = None
+        plan_s = math.nan
+        diagnostics: dict[str, Any] = {}
+        if planning:
+            assert self.runner is not None
+            outcome = self.runner.plan(t_s, fleet, inputs.world)
+            plan_s = outcome.compute_s
+            t_plan = perf()
+            verdict = self.guard.check(t_s, outcome, fleet)
+            vel, yaw = verdict.vel_ned_m_s, verdict.yaw_rad
+            if outcome.setpoints is not None and not verdict.fallback:
+                diagnostics = dict(outcome.setpoints.diagnostics)
+        else:
+            vel = np.zeros((self.n, 3))
+            yaw = np.full(self.n, np.nan)
+            self.guard.sent(vel)
+            t_plan = perf()
+        t_guard = perf()
+        for i, link in enumerate(self.links):
+            if not self.lost[i]:
+                link.send_velocity(vel[i], float(yaw[i]))
+        t_out = perf()
+        latency = t_out - poll_started_s
+        if planning:
+            self.stats.latency_s.append(latency)
+            self.stats.plan_s.append(plan_s)
+            self.stats.stages_s.append((t_in - poll_started_s, t_est - t_in, t_plan - t_est,
+                                        t_guard - t_plan, t_out - t_guard))
+        if self.recorder is not None:  # after the latency was taken: not in it
+            self._record(t_s, inputs, vel, yaw, latency, plan_s, verdict, diagnostics)
+        if planning:
+            airborne = np.array([lk.telemetry.in_air for lk in self.links], dtype=bool)
+            self.metrics.update(t_s, fleet, inputs.world, airborne, ~self.lost)
+
+    def _record(self, t_s: float, inputs: TickInputs, vel: Array, yaw: Array, latency: float,
+                plan_s: float, verdict: GuardResult | None,
+                diagnostics: dict[str, Any]) -> None:
+        rec = self.recorder
+        assert rec is not None
+        now_ns = self.wall.time_ns()
+        rec.setpoints(now_ns, t_s, self.names, vel, yaw)
+        if verdict is not None:
+            rec.tick(now_ns, latency, self.planner_name, {
+                "plan_s": plan_s, "fallback": verdict.fallback, "reason": verdict.reason,
+                "limited": verdict.limited, "diagnostics": diagnostics})
+            rec.inputs(now_ns, inputs.to_json())
+        if t_s - self._last_scene_t >= self.SCENE_PERIOD_S:
+            self._last_scene_t = t_s
+            w = inputs.world
+            obstacles = [(o.obstacle_id, o.kind, tuple(float(c) for c in o.center_ned_m),
+                          o.radius_m, o.height_m) for o in w.obstacles]
+            positions = {n: (float(p[0]), float(p[1]), float(p[2]))
+                         for n, p in zip(self.names, inputs.fleet.pos_ned_m)}
+            rec.scene(now_ns, positions, obstacles)
