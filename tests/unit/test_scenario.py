@@ -92,3 +92,10 @@ def test_cli_rejects_a_missing_file_and_bad_speed(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "sitl_sim", "--speed", "fast"],
                        capture_output=True, text=True, timeout=60, cwd=REPO)
     assert r.returncode == 2 and "--speed" in r.stderr
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[2] / "config"
+                                         / "missions").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_mission_loads_in_the_simulator(path: Path) -> None:
+    scenario = load_scenario(path)
+    assert len(scenario.vehicles) >= 1
