@@ -31,8 +31,9 @@ class WallClock(Protocol):
         """A high-resolution clock for latency figures only (never for decisions)."""
         ...
 
-    def wait(self, timeout_s: float, fds: Sequence[int]) -> None:
-        """Return when one of ``fds`` is readable or after ``timeout_s``."""
+    def wait(self, timeout_s: float, fds: Sequence[int]) -> Sequence[int] | None:
+        """Return when one of ``fds`` is readable or after ``timeout_s``: the readable
+        ones, or None when the clock cannot tell (then every source is read)."""
         ...
 
 
@@ -48,8 +49,9 @@ class SystemClock:
     def perf_s(self) -> float:
         return time.perf_counter()
 
-    def wait(self, timeout_s: float, fds: Sequence[int]) -> None:
+    def wait(self, timeout_s: float, fds: Sequence[int]) -> Sequence[int] | None:
         if fds:
-            select.select(list(fds), [], [], max(timeout_s, 0.0))
-        else:
-            time.sleep(max(timeout_s, 0.0))
+            readable, _, _ = select.select(list(fds), [], [], max(timeout_s, 0.0))
+            return readable
+        time.sleep(max(timeout_s, 0.0))
+        return None

@@ -6,6 +6,7 @@ from __future__ import annotations
 import gc
 import signal
 import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -55,14 +56,18 @@ def build_links(mission: Mission, recorder: BackgroundRecorder | None,
             for v in mission.vehicles]
 
 
-def tune_for_latency() -> None:
+def tune_for_latency(switch_interval_s: float = 0.0005) -> None:
     """Process settings for the tick loop's latency.
 
     Full garbage collections, which take tens of ms once a flight has allocated a
     lot, are made rare; what exists at start-up is moved out of the collector's way.
+    The interpreter's thread switch interval drops from 5 ms to ``switch_interval_s``:
+    the loop shares the GIL with the planner's thread and the recorder's sender thread,
+    and a thread that wants the GIL back waits up to one interval for it.
     """
     gc.freeze()
     gc.set_threshold(20_000, 50, 100)
+    sys.setswitchinterval(switch_interval_s)
 
 
 def stop_sitl(proc: subprocess.Popen[str]) -> None:

@@ -158,7 +158,7 @@ class Fleet:
             world_estimator if world_estimator is not None
             else DeclaredWorld(mission_world(mission), mission.known_obstacles),
             self.guard, self.metrics, self._lost, recorder, planner.name)
-        self._last_hb_sent = -math.inf
+        self._hb_due: list[float] | None = None  # when each link's next heartbeat goes out
         self._last_view = -math.inf
         self._streaming = False
         self._stream_mode = "zero"  # "zero" | "plan"
@@ -190,19 +190,31 @@ class Fleet:
 
     # ------------------------------------------------------------------ the loop
     def spin(self, timeout_wall_s: float = 0.005) -> None:
-        """One pass of every duty; waits up to ``timeout_wall_s`` for input first."""
-        fds = [fd for fd in (lk.fileno() for lk in self.links) if fd is not None]
-        self.wall.wait(timeout_wall_s, fds)
+        """One pass of every duty; waits up to ``timeout_wall_s`` for input first.
+
+        Only the links with input (when the clock can tell) or a command waiting for its
+        ACK are read. Each link's heartbeat goes out once a second, the links staggered
+        over the second so that no pass sends them all.
+        """
+        fds = [lk.fileno() for lk in self.links]
+        readable = self.wall.wait(timeout_wall_s, [fd for fd in fds if fd is not None])
         now = self.wall.monotonic_s()
         self._poll_started = self.wall.perf_s()  # a tick's latency counts from telemetry in
+        ready = None if readable is None else set(readable)
         for i, link in enumerate(self.links):
-            if not self._lost[i]:
+            if not self._lost[i] and (ready is None or fds[i] is None or fds[i] in ready
+                                      or link.busy):
                 link.poll(now)
         self._t_cache = None
         self.clock.observe()
-        if now - self._last_hb_sent >= self.HEARTBEAT_PERIOD_S:
-            self._last_hb_sent = now
-            for i, link in enumerate(self.links):
+        if self._hb_due is None:
+            step = self.HEARTBEAT_PERIOD_S / self.n
+            self._hb_due = [now + k * step for k in range(self.n)]
+            self._hb_due[0] = now
+        for i, link in enumerate(self.links):
+            if now >= self._hb_due[i]:
+                nxt = self._hb_due[i] + self.HEARTBEAT_PERIOD_S
+                self._hb_due[i] = nxt if nxt > now else now + self.HEARTBEAT_PERIOD_S
                 if not self._lost[i]:
                     link.send_heartbeat()
         self._check_links(now)

@@ -184,9 +184,11 @@ class TickPipeline:
             self.guard.sent(vel)
             t_plan = perf()
         t_guard = perf()
+        vel_l, yaw_l = vel.tolist(), yaw.tolist()  # plain floats: cheaper to pack per vehicle
+        lost = self.lost.tolist()
         for i, link in enumerate(self.links):
-            if not self.lost[i]:
-                link.send_velocity(vel[i], float(yaw[i]))
+            if not lost[i]:
+                link.send_velocity(vel_l[i], yaw_l[i])
         t_out = perf()
         latency = t_out - poll_started_s
         if planning:

@@ -60,8 +60,9 @@ class LockstepClock:
     def perf_s(self) -> float:
         return time.perf_counter()
 
-    def wait(self, timeout_s: float, fds: Sequence[int]) -> None:
+    def wait(self, timeout_s: float, fds: Sequence[int]) -> Sequence[int] | None:
         self._step()
+        return None  # in-memory ports have no descriptors: every link is read
 
 
 def load_sim_scenario(mission: Mission, loss: float | None = None,

@@ -9,6 +9,7 @@ without sockets. Translation between wire and domain happens in the link only.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Protocol
@@ -120,6 +121,11 @@ class VehicleLink(Protocol):
     sysid: int
     telemetry: Telemetry
 
+    @property
+    def busy(self) -> bool:
+        """True while a command waits for its ACK (poll the link even without input)."""
+        ...
+
     def open(self) -> None: ...
 
     def close(self) -> None: ...
@@ -140,7 +146,9 @@ class VehicleLink(Protocol):
 
     def request_home(self) -> PendingCommand: ...
 
-    def send_velocity(self, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None: ...
+    def send_velocity(self, vel_ned_m_s: Sequence[float], yaw_rad: float) -> None:
+        """Velocity (3,) world NED in m/s and yaw in rad (NaN: hold heading)."""
+        ...
 
     def local_origin_ned_m(self) -> NDArray[np.float64] | None:
         """World NED of the vehicle's local-frame origin (None until HOME_POSITION)."""

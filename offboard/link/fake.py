@@ -10,7 +10,7 @@ from an injected clock, so tests run without sleeping.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +44,7 @@ class FakeClock:
 
     def wait(self, timeout_s: float, fds: object = ()) -> None:
         self.sleep(timeout_s)
+        return None
 
 
 @dataclass
@@ -114,6 +115,10 @@ class FakeLink:
 
     def fileno(self) -> int | None:
         return None
+
+    @property
+    def busy(self) -> bool:
+        return False
 
     @property
     def vehicle_time_s(self) -> float:
@@ -194,7 +199,7 @@ class FakeLink:
     def send_heartbeat(self) -> None:
         pass
 
-    def send_velocity(self, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
+    def send_velocity(self, vel_ned_m_s: Sequence[float], yaw_rad: float) -> None:
         if self._silent():
             return
         self.velocity_setpoints += 1

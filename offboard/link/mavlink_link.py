@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import operator
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -24,6 +24,7 @@ from offboard.clock import SystemClock, WallClock
 from offboard.common.geodesy import geodetic_to_ned
 from offboard.common.mavwire import (
     FrameSink,
+    MessageEncoder,
     encode_frame,
     new_parser,
     parse_datagram,
@@ -51,6 +52,7 @@ COMMAND_NAMES = {
 # yaw_rate type_mask target_system target_component coordinate_frame
 _SPTLN_ID = MAV.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _SPTLN = MAV.MAVLink_set_position_target_local_ned_message.unpacker
+_ENC_HEARTBEAT = MessageEncoder(MAV.MAVLink_heartbeat_message)
 _HEALTH_BITS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                 | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG | MAV.MAV_SYS_STATUS_SENSOR_GPS)
 
@@ -141,11 +143,18 @@ class MavlinkLink:
             self._tap(self.name, "tx", frame, self._clock.time_ns())
 
     def send_heartbeat(self) -> None:
-        self._send(MAV.MAVLink_heartbeat_message(
-            type=MAV.MAV_TYPE_ONBOARD_CONTROLLER, autopilot=MAV.MAV_AUTOPILOT_INVALID,
-            base_mode=0, custom_mode=0, system_status=MAV.MAV_STATE_ACTIVE, mavlink_version=3))
+        if not self._open or self._remote is None:
+            return
+        self._send_frame(_ENC_HEARTBEAT.encode(
+            self._enc, MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
+            MAV.MAV_STATE_ACTIVE, 3))
 
-    def send_velocity(self, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
+    @property
+    def busy(self) -> bool:
+        """True while a command waits for its ACK (the link must be polled to retry it)."""
+        return bool(self._pending)
+
+    def send_velocity(self, vel_ned_m_s: Sequence[float], yaw_rad: float) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, velocity (+ yaw unless NaN), in LOCAL_NED."""
         if not self._open or self._remote is None:
             return
