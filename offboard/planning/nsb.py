@@ -13,6 +13,8 @@ with the seed's fusion formula
 
 which guarantees ``J_1 v_NSB = sigma_dot_1,d``: the lower tasks only act in the null
 space of the avoidance task and never move a vehicle along an active obstacle normal.
+Under the reciprocal rule task 1 also holds rows of vehicle pairs, whose Jacobians span
+both vehicles' velocities; the vehicles tied by such rows are fused together.
 
 Everything below the planner class is a pure function of arrays, vectorised with the
 vehicles on the leading axis (shapes ``(..., k, 3)`` for stacked task Jacobians), so one
@@ -31,10 +33,25 @@ Choices the seed leaves open, made here:
 * Several active avoidance rows (obstacles and neighbours) are stacked into one task
   ``J_1`` (k x 3); ``v_1 = J_1^+ sigma_dot`` is the least-squares solution when k > 3 or
   rows are dependent (then ``J_1 v = sigma_dot`` holds only in the least-squares sense).
-* Seed 002's lower-ID rule: an active drone i avoids active drones j < i only. An
-  inactive vehicle cannot avoid anyone, so every active drone avoids it regardless of ID.
+* Inter-vehicle avoidance, ``NsbParams.neighbour_rule``:
+
+  - ``'reciprocal'`` (default): a pair's distance is one task of both vehicles, held to
+    ``dD/dt >= h(D)`` with seed 002's ``h = lambda_o (d_safe - D)`` inside ``d_safe`` and a
+    closing-speed limit outside it, each vehicle taking half the rate (all of it when
+    the other is inactive). The pair rows that bind are the ones on, and a roundabout
+    breaks symmetric deadlock between vehicles flying to goals of their own. The law,
+    the choice of rows and the argument that it does not oscillate are given with the
+    code ("task 1, pairs").
+  - ``'lower_id'`` (seed 002's rule): an active drone i avoids active drones j < i only,
+    with the row ``lambda_o (d_safe - D)`` switched on below ``d_safe``. The lowest-ID
+    vehicle of a pair flies straight, and the other faces the whole closing speed alone:
+    vehicles exchanging places through one point come within 0.3 m. Kept so that the
+    seed's mission can be flown as the seed describes it.
+
+  An inactive vehicle cannot avoid anyone: under either rule the active ones avoid it.
 * With the reference integrated (below), a neighbour row acts on the closer of the
-  reference pair and the measured pair, so a lagging vehicle is still kept clear.
+  reference pair and the measured pair (lower-ID rule), or on both (reciprocal rule), so
+  a lagging vehicle is still kept clear.
 * A moving obstacle's estimated velocity is fed forward in its row, so the *relative*
   distance obeys the seed's law: ``J (v_i - v_obs) = lambda_o (d_safe - D)``. For a static
   obstacle this is exactly the seed's row.
@@ -42,12 +59,13 @@ Choices the seed leaves open, made here:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import nnls
 
 from offboard.common.geometry import NoFlyZone
 from offboard.planning.base import FleetState, ObstacleEstimate, Route, Setpoints, World
@@ -65,6 +83,18 @@ __all__ = [
     "obstacle_task",
     "avoidance_task",
     "lower_id_rule",
+    "NeighbourPairs",
+    "ReciprocalResult",
+    "pair_rate",
+    "pair_floor",
+    "pair_reach_m",
+    "neighbour_pairs",
+    "pair_jacobian",
+    "pair_shares",
+    "roundabout_sidestep",
+    "saturate_groups",
+    "least_distance",
+    "reciprocal_avoidance",
     "formation_task",
     "goal_gain",
     "goal_task",
@@ -281,6 +311,12 @@ def _unit_rows(d: Array, dist: Array) -> Array:
     return np.where(safe[:, None], d / np.where(safe, dist, 1.0)[:, None], _UP_NED)
 
 
+def _sq_dist(x: Array) -> Array:
+    """(N, N) squared distances, |x_i - x_j|^2 = |x_i|^2 + |x_j|^2 - 2 x_i.x_j."""
+    sq = np.einsum("ni,ni->n", x, x)
+    return sq[:, None] + sq[None, :] - 2.0 * (x @ x.T)
+
+
 def lower_id_rule(active: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """``avoids[i, j]``: drone i must avoid drone j (seed 002's lower-ID rule).
 
@@ -330,11 +366,7 @@ def avoidance_task(
                                     feedforward_obstacle_velocity)
     own_o, idx_o = np.nonzero(act_o)
 
-    def sq_dist(x: Array) -> Array:  # |x_i - x_j|^2 = |x_i|^2 + |x_j|^2 - 2 x_i.x_j
-        sq = np.einsum("ni,ni->n", x, x)
-        return sq[:, None] + sq[None, :] - 2.0 * (x @ x.T)
-
-    d2 = sq_dist(p) if q is None else np.minimum(sq_dist(p), sq_dist(q))
+    d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
     own_v, idx_v = np.nonzero(avoids & (d2 < (d_safe_vehicle_m + 1e-6) ** 2))
     d = p[own_v] - p[idx_v]  # then exact for the near pairs
     dist = np.sqrt(np.einsum("mi,mi->m", d, d))
@@ -367,6 +399,425 @@ def avoidance_task(
     J[owner, slot] = rows
     sigma_dot[owner, slot] = rates
     return J, sigma_dot
+
+
+# --------------------------------------------------------------------------- task 1, pairs
+#
+# The reciprocal rule (``neighbour_rule = 'reciprocal'``). The distance of a pair is a
+# task of the fleet, not of one vehicle:
+#
+#   sigma = D = |p_i - p_j|,   J = dD/d(p_1 .. p_N) = [.. u^T (block i) .. -u^T (block j) ..],
+#   u = (p_i - p_j) / D,   |J|^2 = 2,   J^+ h = (u h / 2 at i, -u h / 2 at j):
+#
+# the minimum-norm solution gives each vehicle half of the pair's rate, and
+# N(J) = I - J^+ J removes only the pair's relative motion along u, leaving its common
+# motion and its rotation free. Stacking every obstacle row (on its vehicle's block) and
+# the pair rows that are on into J_1, v = J_1^+ sigma_dot_1 + N(J_1) w, with w the fused
+# lower tasks, and J_1 v = sigma_dot_1: an on pair's distance follows
+#
+#   dD/dt = u . (v_i - v_j) = h(D)                                     (one pair, one law)
+#
+# A pair row is on when the pair would otherwise close faster than the law allows: the
+# velocity is the one nearest to w that meets the obstacle rows and keeps every pair at
+#
+#   dD/dt >= h(D),  h(D) = lambda_o (d_safe - D)                   D <= d_safe (seed 002),
+#                   h(D) = -(sqrt(2 a x + b^2) - b),  x = D - d_safe,   D > d_safe,
+#                   b = a (1/lambda_o + t_r),
+#
+# and the rows that bind at that velocity are the ones on (a least-distance problem,
+# solved exactly; :func:`least_distance`). Outside d_safe, -h is a closing-speed limit:
+# the largest closing speed from which the pair, reacting after t_r + 1/lambda_o and then
+# decelerating at a, stops at d_safe (x = c (t_r + 1/lambda_o) + c^2 / (2 a)). a is
+# 2 braking_m_s2 (each vehicle braking at braking_m_s2), or braking_m_s2 alone when the
+# neighbour is inactive and the one active vehicle takes the whole rate; t_r is
+# reaction_s. h is continuous at d_safe, -h(x) <= lambda_o |x| on both sides, and along
+# dD/dt = h(D) outside, d^2D/dt^2 = h' h = a (1 - b / sqrt(2 a x + b^2)) < a.
+#
+# The vehicles are sent v + k (p_ref - p) (the reference integrated, see NsbParams), so
+# each pair is held to the law twice: its references, u_r . (v_i - v_j) >= h(D_r), and,
+# with avoid_closer_position, the vehicles themselves under the velocities they are sent,
+# u_p . (v_i - v_j + k (l_i - l_j)) >= h(D_p), l = p_ref - p: a reference running ahead of
+# its vehicle towards a neighbour no longer pulls the vehicle in faster than the law.
+#
+# No oscillation (seed 002's concern, which its lower-ID rule answers by letting only one
+# vehicle of a pair avoid): a mutual repulsion loop comes from each vehicle reacting to
+# the other as to an obstacle, both taking the whole rate (the pair then separates at
+# 2 lambda_o (d_safe - D), twice the law) or each feeding the other's velocity forward
+# (each reacts to the other's reaction). Here a pair has one task and one rate, and every
+# row is a function of positions only (the references', the vehicles' and the lower
+# tasks at this tick): no vehicle's velocity enters any row, and an on pair's distance
+# obeys a scalar first-order law, whose solutions are monotone in time. Per tick, with
+# p += v dt (the reference, or a vehicle flying its command), the triangle inequality gives
+#
+#   D_{k+1} = |p_i - p_j + dt (v_i - v_j)| >= D_k + dt u . (v_i - v_j) >= D_k + dt h(D_k),
+#
+# so x_{k+1} >= (1 - lambda_o dt) x_k: for lambda_o dt < 1 a pair at or outside d_safe
+# stays outside, and a pair inside moves out without turning back. D crosses d_safe at
+# most once, outwards, and never oscillates about it.
+#
+# Symmetric deadlock (a vehicle's goal straight behind its neighbour, the whole row
+# blocked) is broken by a roundabout when the vehicles fly to goals of their own: each
+# vehicle of a pair turns its share of the closing speed the pair law takes from the lower
+# tasks, g max(0, min(h, 0) - u . (w_i - w_j)), to its right as seen from above facing
+# the neighbour, r_i = z_down x (p_j - p_i) / D. The two turn opposite ways, so the pair
+# rotates about its middle; every vehicle turns the same way, so a crowd circles one way round, and a ring
+# rotating rigidly keeps its distances (its rows do not stop it). The turn is added to w,
+# below the avoidance task, so it never breaks a pair law. In a formation there is no
+# turn: it would turn the formation's correction, which does not fade as the pair
+# rotates, into a lasting orbit (seed 002's mission, turn on: the vehicles circled each
+# other behind the second obstacle until the time limit).
+
+
+@dataclass(frozen=True)
+class NeighbourPairs:
+    """Pair rows ``u . (v_first - v_second) >= h(D) + bias`` of the vehicle pairs.
+
+    ``unit`` (P, 3) points from ``second`` to ``first`` (``dD/dp_first = unit``,
+    ``dD/dp_second = -unit``), ``dist_m`` (P,) is the pair's distance, ``bias_m_s`` (P,)
+    moves the rate the row asks for (the tracking term of a vehicle pair).
+    """
+
+    first: NDArray[np.intp]
+    second: NDArray[np.intp]
+    unit: Array
+    dist_m: Array
+    bias_m_s: Array
+
+    def __len__(self) -> int:
+        return int(self.first.shape[0])
+
+    def rate(self, vel_ned_m_s: Array) -> Array:
+        """``u . (v_first - v_second)`` (P,) for the fleet's velocities (N, 3)."""
+        v = np.asarray(vel_ned_m_s, dtype=float)
+        return np.einsum("pi,pi->p", self.unit, v[self.first] - v[self.second])
+
+    def select(self, mask: NDArray[np.bool_]) -> NeighbourPairs:
+        return NeighbourPairs(self.first[mask], self.second[mask], self.unit[mask],
+                              self.dist_m[mask], self.bias_m_s[mask])
+
+    @staticmethod
+    def concat(parts: Sequence[NeighbourPairs]) -> NeighbourPairs:
+        return NeighbourPairs(*(np.concatenate([getattr(p, k) for p in parts])
+                                for k in ("first", "second", "unit", "dist_m", "bias_m_s")))
+
+
+def pair_rate(dist_m: Array | float, d_safe_m: float, lambda_o: float,
+              decel_m_s2: Array | float, reaction_s: float = 0.0) -> Array:
+    """``h(D)``, the least rate of a pair's distance: ``dD/dt >= h(D)``.
+
+    ``lambda_o (d_safe - D)`` inside ``d_safe`` (seed 002's law); outside, minus the
+    largest closing speed from which the pair stops at ``d_safe``, reacting after
+    ``reaction_s + 1/lambda_o`` and then decelerating at ``a``:
+    ``-(sqrt(2 a x + b^2) - b)``, ``x = D - d_safe``, ``b = a (reaction_s + 1/lambda_o)``.
+    """
+    x = np.asarray(dist_m, dtype=float) - d_safe_m
+    a = np.asarray(decel_m_s2, dtype=float)
+    b = a * (reaction_s + 1.0 / lambda_o)
+    closing = np.sqrt(2.0 * a * np.maximum(x, 0.0) + b * b) - b
+    return np.where(x <= 0.0, -lambda_o * x, -closing)
+
+
+def pair_floor(rows: NeighbourPairs, active: NDArray[np.bool_], d_safe_m: float,
+               lambda_o: float, braking_m_s2: float, reaction_s: float = 0.0,
+               bias: bool = True) -> Array:
+    """``h(D) (+ bias)`` (P,) of each row, with ``a = 2 braking`` for a pair of active
+    vehicles and ``a = braking`` when one of them is inactive."""
+    act = np.asarray(active, dtype=bool)
+    both = act[rows.first] & act[rows.second]
+    h = pair_rate(rows.dist_m, d_safe_m, lambda_o, np.where(both, 2.0, 1.0) * braking_m_s2,
+                  reaction_s)
+    return h + rows.bias_m_s if bias else h
+
+
+def pair_reach_m(closing_m_s: float, d_safe_m: float, lambda_o: float, decel_m_s2: float,
+                 reaction_s: float = 0.0) -> float:
+    """The distance at which :func:`pair_rate` allows ``closing_m_s``:
+    ``d_safe + C (reaction_s + 1/lambda_o) + C^2 / (2 a)``."""
+    c = float(closing_m_s)
+    return float(d_safe_m + c * (reaction_s + 1.0 / lambda_o) + c * c / (2.0 * decel_m_s2))
+
+
+def neighbour_pairs(pos_ned_m: Array, active: NDArray[np.bool_],
+                    actual_pos_ned_m: Array | None = None, tracking_gain: float = 0.0,
+                    reach_m: float = np.inf) -> tuple[NeighbourPairs, NeighbourPairs | None]:
+    """The rows of every pair ``i < j`` with an active vehicle, closer than ``reach_m``.
+
+    Returns the rows of the pairs at ``pos_ned_m`` (the references) and, with
+    ``actual_pos_ned_m`` (the vehicles), the rows of the same pairs at the vehicles, in
+    the same order, with ``bias = -k u_p . (l_i - l_j)``, ``l = pos - actual``: the
+    vehicles are sent ``v + k l``, so ``u_p . (v_i - v_j) >= h(D_p) + bias`` is the pair
+    law for the velocities they are sent.
+    """
+    p = np.asarray(pos_ned_m, dtype=float)
+    act = np.asarray(active, dtype=bool)
+    n = p.shape[0]
+    q = None if actual_pos_ned_m is None else np.asarray(actual_pos_ned_m, dtype=float)
+    d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
+    iu, ju = np.triu_indices(n, 1)
+    near = (d2[iu, ju] < reach_m * reach_m) & (act[iu] | act[ju])
+    i, j = iu[near], ju[near]
+
+    def rows(x: Array, bias: Callable[[Array], Array] | None) -> NeighbourPairs:
+        d = x[i] - x[j]
+        dist = np.sqrt(np.einsum("mi,mi->m", d, d))
+        unit = _unit_rows(d, dist)
+        return NeighbourPairs(i, j, unit, dist,
+                              np.zeros(i.shape[0]) if bias is None else bias(unit))
+
+    ref = rows(p, None)
+    if q is None:
+        return ref, None
+    lag = np.where(act[:, None], p - q, 0.0)
+    return ref, rows(q, lambda u: -tracking_gain * np.einsum("mi,mi->m", u, lag[i] - lag[j]))
+
+
+def pair_jacobian(pairs: NeighbourPairs, active: NDArray[np.bool_], n: int) -> Array:
+    """(P, 3 N) rows ``dD/d(p_1 .. p_N)``: ``u`` on the first's block, ``-u`` on the
+    second's; an inactive vehicle's block is zero (its velocity is not planned)."""
+    act = np.asarray(active, dtype=bool)
+    rows = np.arange(len(pairs))
+    J = np.zeros((len(pairs), n, 3))
+    J[rows, pairs.first] = pairs.unit * act[pairs.first, None]
+    J[rows, pairs.second] = -pairs.unit * act[pairs.second, None]
+    return J.reshape(len(pairs), 3 * n)
+
+
+def pair_shares(pairs: NeighbourPairs, active: NDArray[np.bool_]) -> tuple[Array, Array]:
+    """Each vehicle's share of its pair's rate (``J^+`` of the pair row): 1/2 each when
+    both are active, 1 for the active one of an active-inactive pair."""
+    act = np.asarray(active, dtype=bool)
+    a, b = act[pairs.first], act[pairs.second]
+    both = a & b
+    return np.where(both, 0.5, a.astype(float)), np.where(both, 0.5, b.astype(float))
+
+
+def roundabout_sidestep(pairs: NeighbourPairs, blocked_m_s: Array,
+                        active: NDArray[np.bool_], n: int) -> Array:
+    """(N, 3) turn to the right of each pair's blocked closing rate ``blocked_m_s`` (P,).
+
+    ``r_first = z_down x (p_second - p_first)/D = (u_e, -u_n, 0)``, ``r_second = -r_first``,
+    each vehicle taking its :func:`pair_shares` of ``blocked_m_s``.
+    """
+    u = pairs.unit
+    right = np.stack([u[:, 1], -u[:, 0], np.zeros(len(pairs))], axis=1)
+    s_first, s_second = pair_shares(pairs, active)
+    b = np.asarray(blocked_m_s, dtype=float)
+    out = np.zeros((n, 3))
+    np.add.at(out, pairs.first, (b * s_first)[:, None] * right)
+    np.add.at(out, pairs.second, -(b * s_second)[:, None] * right)
+    return out
+
+
+def _groups(n: int, first: NDArray[np.intp], second: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Connected-component label of each vehicle over the given pairs (union-find)."""
+    parent = list(range(n))
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in zip(first.tolist(), second.tolist()):
+        ra, rb = root(a), root(b)
+        if ra != rb:
+            parent[ra] = rb
+    return np.array([root(x) for x in range(n)], dtype=np.intp)
+
+
+def _group_min(values: Array, labels: NDArray[np.intp]) -> Array:
+    low = np.full(labels.shape[0], np.inf)
+    np.minimum.at(low, labels, values)
+    return low[labels]
+
+
+def saturate_groups(v1: Array, v_rest: Array, v_max_m_s: float, pairs: NeighbourPairs,
+                    floor_m_s: Array, saturation: str = "scale") -> Array:
+    """Saturate to ``v_max``, one factor for vehicles whose pair rows need it.
+
+    Each vehicle is saturated on its own (``'scale'``: ``v = s (v1 + v_rest)``;
+    ``'priority'``: ``v = sat(v1) + a v_rest``, see :func:`saturate_priority`) unless that
+    breaks a pair row ``u . (v_first - v_second) >= floor`` (``floor_m_s`` (P,)) that the
+    unsaturated velocity meets; then the pair's vehicles share the smaller factor, until
+    no row breaks. Under ``'scale'`` a common factor ``s <= 1`` keeps every row with
+    ``floor <= 0`` (``s r >= min(r, 0) >= floor``): every pair law outside ``d_safe``.
+    """
+    n = v1.shape[0]
+    if saturation == "scale":
+        v = v1 + v_rest
+        speed = np.sqrt(np.einsum("ni,ni->n", v, v))
+        factor = np.minimum(1.0, v_max_m_s / np.maximum(speed, 1e-300))
+        base = np.zeros_like(v)
+        part = v
+    else:
+        base = saturate(v1, v_max_m_s)
+        room = np.sqrt(np.maximum(v_max_m_s**2 - np.einsum("ni,ni->n", base, base), 0.0))
+        rest = np.sqrt(np.einsum("ni,ni->n", v_rest, v_rest))
+        factor = np.minimum(1.0, room / np.maximum(rest, 1e-300))
+        part = v_rest
+    met = pairs.rate(v1 + v_rest) >= floor_m_s - 1e-9
+    first, second = pairs.first[:0], pairs.second[:0]
+    f = factor
+    for _ in range(n):
+        out = base + part * f[:, None]
+        broken = met & (pairs.rate(out) < floor_m_s - 1e-9)
+        if not broken.any():
+            return out
+        first = np.concatenate([first, pairs.first[broken]])
+        second = np.concatenate([second, pairs.second[broken]])
+        f = _group_min(factor, _groups(n, first, second))
+    return base + part * f[:, None]
+
+
+def least_distance(G: Array, f: Array) -> tuple[Array, Array] | None:
+    """``min |z|`` subject to ``G z >= f`` (least-distance programming), exactly.
+
+    Lawson and Hanson's reduction to non-negative least squares: with ``E = [G^T; f^T]``
+    and ``F = (0, .., 0, 1)``, ``u = argmin_{u >= 0} |E u - F|``, ``r = E u - F``, the
+    solution is ``z = -r[:q] / r[q]``, and the constraints with ``u > 0`` are the ones
+    that hold with equality. Returns ``(z (q,), u (P,))``, or None if no z exists.
+    """
+    G = np.asarray(G, dtype=float)
+    f = np.asarray(f, dtype=float)
+    p, q = G.shape
+    if p == 0:
+        return np.zeros(q), np.zeros(0)
+    scale = max(float(np.abs(f).max()), 1e-300)  # f and r are in m/s; keep F of order 1
+    E = np.vstack([G.T, f[None, :] / scale])
+    F = np.zeros(q + 1)
+    F[q] = 1.0
+    u, _ = nnls(E, F, maxiter=50 * (p + q + 1))
+    r = E @ u - F
+    if not r[q] < -1e-9:  # |r| = 0 or r[q] >= 0: the constraints are inconsistent
+        return None
+    return -r[:q] / r[q] * scale, u
+
+
+@dataclass(frozen=True)
+class ReciprocalResult:
+    """What :func:`reciprocal_avoidance` computed."""
+
+    vel_ned_m_s: Array  # (N, 3) the fused velocity, saturated
+    unsaturated_ned_m_s: Array  # (N, 3) v_1 + N(J_1) w', before saturation
+    v1_ned_m_s: Array  # (N, 3) its avoidance part J_1^+ sigma_dot_1
+    lower_ned_m_s: Array  # (N, 3) the lower tasks with the roundabout turn, w'
+    pairs: NeighbourPairs  # the pair rows considered
+    floor_m_s: Array  # (P,) h(D) + bias of each row
+    on: NDArray[np.bool_]  # (P,) the pair rows that are on
+    feasible: bool  # False when the pair rows had to be fused by least squares
+
+
+def reciprocal_avoidance(
+    J_o: Array,
+    sigma_dot_o: Array,
+    lower_ned_m_s: Array,
+    ref_pairs: NeighbourPairs,
+    vehicle_pairs: NeighbourPairs | None,
+    active: NDArray[np.bool_],
+    d_safe_vehicle_m: float,
+    lambda_o: float,
+    braking_m_s2: float,
+    v_max_m_s: float,
+    reaction_s: float = 0.0,
+    saturation: str = "scale",
+    sidestep_gain: float = 1.0,
+    rcond: float = RCOND,
+) -> ReciprocalResult:
+    """The fleet's velocity under the reciprocal rule (see the comment above).
+
+    ``J_o`` (N, K, 3), ``sigma_dot_o`` (N, K): each vehicle's obstacle rows (zero-padded,
+    as :func:`avoidance_task` with no neighbour); ``lower_ned_m_s`` (N, 3): each vehicle's
+    fused lower tasks ``w``; ``ref_pairs`` and ``vehicle_pairs`` (aligned, or None): the
+    pair rows (:func:`neighbour_pairs`). With the roundabout turn, ``w' = w + turn``, the
+    vehicles tied to a row that ``w'`` (fused with the obstacle rows) breaks get the
+    velocity nearest to ``w'`` that meets their obstacle rows and every pair row; that is
+    the NSB fusion ``v = J_1^+ sigma_dot_1 + N(J_1) w'`` whose ``J_1`` stacks their obstacle
+    rows and the pair rows that bind (:func:`least_distance`). Every other vehicle is fused
+    alone (``J_1`` is block diagonal). If the rows cannot all be met (a vehicle pinned by
+    obstacle rows), the broken rows are all on and fused by least squares. Saturation:
+    :func:`saturate_groups`. Inactive vehicles get 0.
+    """
+    act = np.asarray(active, dtype=bool)
+    n = act.shape[0]
+    w = np.where(act[:, None], np.asarray(lower_ned_m_s, dtype=float), 0.0)
+    J_o = np.asarray(J_o, dtype=float)
+    s_o = np.asarray(sigma_dot_o, dtype=float)
+
+    def floor(rows: NeighbourPairs) -> Array:
+        return pair_floor(rows, act, d_safe_vehicle_m, lambda_o, braking_m_s2, reaction_s)
+
+    # the turn: the closing speed of w that each pair's row takes away, min(h, 0) - rate(w),
+    # of the pair's row that takes away the most
+    h_ref = floor(ref_pairs)
+    blocked = np.maximum(np.minimum(h_ref, 0.0) - ref_pairs.rate(w), 0.0)
+    turn_rows = ref_pairs
+    if vehicle_pairs is not None:
+        h_veh = floor(vehicle_pairs)
+        blocked_veh = np.maximum(np.minimum(h_veh, 0.0) - vehicle_pairs.rate(w), 0.0)
+        by_vehicle = blocked_veh > blocked
+        turn_rows = NeighbourPairs(ref_pairs.first, ref_pairs.second,
+                                   np.where(by_vehicle[:, None], vehicle_pairs.unit,
+                                            ref_pairs.unit),
+                                   ref_pairs.dist_m, ref_pairs.bias_m_s)
+        blocked = np.maximum(blocked, blocked_veh)
+        pairs = NeighbourPairs.concat([ref_pairs, vehicle_pairs])
+        h = np.concatenate([h_ref, h_veh])
+    else:
+        pairs, h = ref_pairs, h_ref
+    w = w + roundabout_sidestep(turn_rows, sidestep_gain * blocked, act, n)  # w'
+    # rows that saturated velocities (closing at most 2 v_max) cannot break are dropped
+    keep = h > -2.0 * v_max_m_s
+    pairs, h = pairs.select(keep), h[keep]
+
+    v1, rest = fuse_terms([(J_o, s_o), (_EYE3, w)], rcond)
+    v1 = np.array(np.broadcast_to(v1, (n, 3)))
+    rest = np.array(rest)
+    both = act[pairs.first] & act[pairs.second]
+    labels = _groups(n, pairs.first[both], pairs.second[both])
+    row_label = np.where(act[pairs.first], labels[pairs.first], labels[pairs.second])
+    late = pairs.rate(v1 + rest) < h - 1e-9
+    on = np.zeros(len(pairs), dtype=bool)
+    feasible = True
+    if late.any():
+        tied_labels = np.unique(row_label[late])
+        idx = np.nonzero(np.isin(labels, tied_labels) & act)[0]
+        cand = np.isin(row_label, tied_labels)
+        m = idx.shape[0]
+        # obstacle rows of the tied vehicles on their blocks of the fleet Jacobian: E v = e
+        own, slot = np.nonzero(np.any(J_o[idx] != 0.0, axis=2))
+        E_blocks = np.zeros((own.shape[0], m, 3))
+        E_blocks[np.arange(own.shape[0]), own] = J_o[idx[own], slot]
+        E = E_blocks.reshape(-1, 3 * m)
+        e = s_o[idx[own], slot]
+        A = pair_jacobian(pairs.select(cand), act, n).reshape(-1, n, 3)[:, idx]
+        A = A.reshape(-1, 3 * m)
+        wt = w[idx].reshape(3 * m)
+        # v = w' + x_e + Z z: x_e meets E v = e, Z spans the null space of E
+        if E.shape[0]:
+            x_e = _pinv(E, rcond) @ (e - E @ wt)
+            _, sv, vt = np.linalg.svd(E, full_matrices=True)
+            rank = int(np.count_nonzero(sv > rcond * sv[0]))
+            Z = vt[rank:].T
+        else:
+            x_e = np.zeros(3 * m)
+            Z = np.eye(3 * m)
+        sol = least_distance(A @ Z, h[cand] - A @ (wt + x_e))
+        if sol is not None:
+            u = sol[1]
+            on[np.nonzero(cand)[0]] = u > 1e-12 * max(float(u.max()), 1e-300)
+        else:
+            feasible = False
+            on = late.copy()
+        J_p = pair_jacobian(pairs.select(on), act, n).reshape(-1, n, 3)[:, idx]
+        J1 = np.concatenate([E, J_p.reshape(-1, 3 * m)], axis=0)
+        s1 = np.concatenate([e, h[on]])
+        Jp = _pinv(J1, rcond)
+        v1[idx] = (Jp @ s1).reshape(m, 3)  # v_1 = J_1^+ sigma_dot_1
+        rest[idx] = (wt - Jp @ (J1 @ wt)).reshape(m, 3)  # N(J_1) w'
+    v1 = np.where(act[:, None], v1, 0.0)
+    rest = np.where(act[:, None], rest, 0.0)
+    vel = saturate_groups(v1, rest, v_max_m_s, pairs, h, saturation)
+    return ReciprocalResult(vel, v1 + rest, v1, w, pairs, h, on, feasible)
 
 
 # --------------------------------------------------------------------------- tasks 2, 3
@@ -480,6 +931,22 @@ class NsbParams:
     Obstacle rows stay on the references: the same rule there made seed 002's mission
     2-3 s longer and its formation error after the obstacles larger (0.68 and 0.74 m
     against 0.30 and 0.66 m over two flights each), for no more clearance (4.0 m).
+
+    ``neighbour_rule``: ``'reciprocal'`` (default) or seed 002's ``'lower_id'`` (see the
+    module docstring). The reciprocal rule's closing-speed limit lets a pair close at
+    ``c`` where ``c (reaction_s + 1/lambda_o) + c^2 / (4 braking_m_s2) = D - d_safe``: each
+    vehicle brakes at ``braking_m_s2`` after ``reaction_s + 1/lambda_o``. The defaults,
+    2 m/s^2 of the ~6.9 m/s^2 a 35 deg tilt allows and 1 s, come from flights with the
+    bundled simulator, whose velocity loop follows a new setpoint in about 0.55 s: eight
+    vehicles on a 10 m circle, each flying to another's place (five random orders) at
+    5 m/s, d_safe_vehicle 2.5 m, came as close as 1.79-2.79 m with reaction_s 0.3 s,
+    2.01-3.01 m with 0.6 s and 2.46-3.55 m with 1 s, all with braking_m_s2 2 (mission
+    times 10.9-13.1 s with 0.3 s, 13.7-16.7 s with 1 s; lockstep, one flight each).
+    ``sidestep_gain`` scales the roundabout turn (0: none); there is no turn in a
+    formation. ``feedforward_neighbour_velocity`` belongs to the lower-ID rule; the
+    reciprocal rule's pair rows hold no velocity. With the reciprocal rule,
+    ``avoid_closer_position`` holds both the reference pair and the vehicle pair (under
+    the velocities the vehicles are sent) to the pair law.
     """
 
     lambda_o: float = param(5.0, gt=0.0, doc="avoidance gain (1/s), seed 002's lambda_o")
@@ -501,15 +968,36 @@ class NsbParams:
     feedforward_obstacle_velocity: bool = param(
         True, doc="add J v_obs to a moving obstacle's row")
     feedforward_neighbour_velocity: bool = param(
-        True, doc="add J v_j to a neighbour's row")
+        True, doc="add J v_j to a neighbour's row (lower-ID rule)")
     avoid_closer_position: bool = param(
-        True, doc="neighbour rows use the closer of the reference and vehicle pairs")
+        True, doc="neighbour rows act on the vehicles' positions too: the closer of the "
+                  "reference and vehicle pairs (lower-ID rule), both (reciprocal rule)")
+    neighbour_rule: Literal["reciprocal", "lower_id"] = param(
+        "reciprocal", doc="'reciprocal': a pair's distance is one task shared by both "
+                          "vehicles; 'lower_id': seed 002's rule, drone i avoids j < i")
+    braking_m_s2: float = param(
+        2.0, gt=0.0, le=20.0,
+        doc="deceleration each vehicle is allowed when closing on a neighbour, which sets "
+            "how early a pair's row comes on (m/s^2; reciprocal rule)")
+    reaction_s: float = param(
+        1.0, ge=0.0, le=5.0,
+        doc="time a vehicle takes to follow a new velocity, added to 1/lambda_o in the "
+            "closing-speed limit (s; reciprocal rule)")
+    sidestep_gain: float = param(
+        1.0, ge=0.0, le=2.0,
+        doc="share of a pair's blocked closing rate turned to the right (roundabout; "
+            "reciprocal rule)")
 
     def __post_init__(self) -> None:
         for name in ("lambda_o", "lambda_f", "r_d_m", "leader_wait_error_m", "rcond",
-                     "tracking_gain", "reference_leash_m"):
+                     "tracking_gain", "reference_leash_m", "braking_m_s2"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"NsbParams.{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.sidestep_gain >= 0.0:
+            raise ValueError(f"NsbParams.sidestep_gain must be >= 0, got {self.sidestep_gain!r}")
+        if self.neighbour_rule not in ("reciprocal", "lower_id"):
+            raise ValueError(f"NsbParams.neighbour_rule must be 'reciprocal' or 'lower_id', "
+                             f"got {self.neighbour_rule!r}")
         if self.saturation not in ("scale", "priority"):
             raise ValueError(f"NsbParams.saturation must be 'scale' or 'priority', "
                              f"got {self.saturation!r}")
@@ -606,18 +1094,8 @@ class NsbPlanner:
         else:
             pos = measured
 
-        # task 1: stacked avoidance rows, J_o (N, K, 3), sigma_dot_o (N, K)
-        neighbour_vel = None
-        if prm.feedforward_neighbour_velocity:
-            neighbour_vel = (self._reference_vel if prm.integrate_reference
-                             else np.asarray(fleet.vel_ned_m_s, dtype=float))
-            neighbour_vel = np.where(act[:, None], neighbour_vel, 0.0)
-        guard = measured if prm.integrate_reference and prm.avoid_closer_position else None
-        obstacles = tuple(world.obstacles) + tuple(_zone_obstacle(z) for z in world.no_fly_zones)
-        J_o, s_o = avoidance_task(pos, obstacles, lower_id_rule(act),
-                                  world.d_safe_obstacle_m, world.d_safe_vehicle_m,
-                                  prm.lambda_o, prm.feedforward_obstacle_velocity,
-                                  neighbour_vel, guard)
+        # tasks 2, 3 (J = I): the formation about the leader and the goal, or each
+        # vehicle's own goal law when the mission has no formation
         if world.formation_offsets_ned_m is not None:
             offsets = self._offsets(fleet, world)
             target = self._advance_leader(float(t_s), dt, pos, act, offsets, world, v_max)
@@ -626,33 +1104,78 @@ class NsbPlanner:
             s_f = formation_task(pos, p_c, v_c, offsets, prm.lambda_f)
             # task 3: J_d = I, sigma_dot_d = lambda_d (p_d,i - p_i), p_d,i = goal + d_f,i
             s_d = goal_task(pos, target + offsets, v_max, prm.r_d_m)
-            tasks = [(J_o, s_o), (_EYE3, s_f), (_EYE3, s_d)]
+            lower: list[Task] = [(_EYE3, s_f), (_EYE3, s_d)]
         else:
             # no formation: task 2 is each vehicle's own goal law (timed routes: their
             # path's velocity fed forward, as the leader's in the formation task)
             p_d, v_d = self._advance_vehicle_goals(float(t_s), pos, world)
             s_d = v_d + goal_task(pos, p_d, v_max, prm.r_d_m)
-            tasks = [(J_o, s_o), (_EYE3, s_d)]
-        # v = v_o + N(J_o) [v_f + N(J_f) v_d]
-        terms = fuse_terms(tasks, prm.rcond, prm.stacked_projectors)
-        v_o = np.broadcast_to(terms[0], (n, 3))
-        rest = terms[1]
-        for extra in terms[2:]:
-            rest = rest + extra
-        if prm.saturation == "scale":
-            vel = saturate(v_o + rest, v_max)
+            lower = [(_EYE3, s_d)]
+
+        # task 1: stacked avoidance rows, J_o (N, K, 3), sigma_dot_o (N, K)
+        guard = measured if prm.integrate_reference and prm.avoid_closer_position else None
+        obstacles = tuple(world.obstacles) + tuple(_zone_obstacle(z) for z in world.no_fly_zones)
+        diagnostics: dict[str, float | int | str | bool]
+        veh_rows: NeighbourPairs | None = None
+        if prm.neighbour_rule == "lower_id":
+            neighbour_vel = None
+            if prm.feedforward_neighbour_velocity:
+                neighbour_vel = (self._reference_vel if prm.integrate_reference
+                                 else np.asarray(fleet.vel_ned_m_s, dtype=float))
+                neighbour_vel = np.where(act[:, None], neighbour_vel, 0.0)
+            J_o, s_o = avoidance_task(pos, obstacles, lower_id_rule(act),
+                                      world.d_safe_obstacle_m, world.d_safe_vehicle_m,
+                                      prm.lambda_o, prm.feedforward_obstacle_velocity,
+                                      neighbour_vel, guard)
+            # v = v_o + N(J_o) [v_f + N(J_f) v_d]
+            terms = fuse_terms([(J_o, s_o), *lower], prm.rcond, prm.stacked_projectors)
+            v_o = np.broadcast_to(terms[0], (n, 3))
+            rest = terms[1]
+            for extra in terms[2:]:
+                rest = rest + extra
+            if prm.saturation == "scale":
+                vel = saturate(v_o + rest, v_max)
+            else:
+                vel = saturate_priority(v_o, rest, v_max)
+            vel = np.where(act[:, None], vel, 0.0)
+            diagnostics = {"avoidance_rows": int(np.count_nonzero(np.any(J_o != 0.0, axis=2)))}
         else:
-            vel = saturate_priority(v_o, rest, v_max)
-        vel = np.where(act[:, None], vel, 0.0)
+            # obstacle rows per vehicle, pair rows on the fleet: v = v_o + N(J_o) w,
+            # w = v_f + N(J_f) v_d the lower tasks fused (J_f = I: nested = stacked)
+            J_o, s_o = avoidance_task(pos, obstacles, np.zeros((n, n), dtype=bool),
+                                      world.d_safe_obstacle_m, world.d_safe_vehicle_m,
+                                      prm.lambda_o, prm.feedforward_obstacle_velocity)
+            w = fuse(lower, prm.rcond, prm.stacked_projectors)
+            k = prm.tracking_gain if prm.integrate_reference else 0.0
+            reach = pair_reach_m(2.0 * v_max + 2.0 * k * prm.reference_leash_m,
+                                 world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
+                                 prm.reaction_s)
+            ref_rows, veh_rows = neighbour_pairs(pos, act, guard, k, reach)
+            # the roundabout breaks ties between vehicles' own goals; in a formation it
+            # would turn the formation's correction into a lasting orbit (see above)
+            turn = prm.sidestep_gain if world.formation_offsets_ned_m is None else 0.0
+            res = reciprocal_avoidance(J_o, s_o, w, ref_rows, veh_rows, act,
+                                       world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
+                                       v_max, prm.reaction_s, prm.saturation, turn, prm.rcond)
+            vel = res.vel_ned_m_s
+            n_obs = int(np.count_nonzero(np.any(J_o != 0.0, axis=2)))
+            n_pairs = int(np.count_nonzero(res.on))
+            diagnostics = {"avoidance_rows": n_obs + n_pairs, "pair_rows": n_pairs,
+                           "pair_rows_feasible": res.feasible}
         if prm.integrate_reference:
             # the vehicle tracks the reference: v = v_NSB + k (p_ref - p)
-            cmd = saturate(vel + prm.tracking_gain * (pos - measured), v_max)
+            cmd = vel + prm.tracking_gain * (pos - measured)
+            if veh_rows is not None:
+                # saturated so that the vehicle pairs keep their law for what they are sent
+                h_veh = pair_floor(veh_rows, act, world.d_safe_vehicle_m, prm.lambda_o,
+                                   prm.braking_m_s2, prm.reaction_s, bias=False)
+                cmd = saturate_groups(np.zeros_like(cmd), cmd, v_max, veh_rows, h_veh)
+            else:
+                cmd = saturate(cmd, v_max)
             self.reference_ned_m = pos
             self._reference_vel = vel
             vel = np.where(act[:, None], cmd, 0.0)
-        return Setpoints(vel_ned_m_s=vel, yaw_rad=np.full(n, np.nan),
-                         diagnostics={"avoidance_rows": int(np.count_nonzero(
-                             np.any(J_o != 0.0, axis=2)))})
+        return Setpoints(vel_ned_m_s=vel, yaw_rad=np.full(n, np.nan), diagnostics=diagnostics)
 
     # -- goals ---------------------------------------------------------------------------
 

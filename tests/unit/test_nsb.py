@@ -3,15 +3,21 @@
 Seed 002: v_NSB = v_1 + N(J_1)[v_2 + N(J_2) v_3], v_k = J_k^+ sigma_dot_k, N(J) = I - J^+ J,
 sigma_dot_o = lambda_o (d_safe - D), J_o = dD/dp; sigma_dot_f = lambda_f (d_f - (p - p_c)),
 J_f = I; sigma_dot_d = lambda_d (p_d - p), lambda_d = v_max / sqrt(|p_d - p|^2 + r_d^2).
+
+Inter-vehicle avoidance: the seed's lower-ID rule (``neighbour_rule = 'lower_id'``, the tests
+that name it) and the reciprocal rule (the default; the tests at the end): a pair's distance
+is one task of both vehicles, dD/dt >= h(D), h = lambda_o (d_safe - D) inside d_safe.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from offboard.common.config import ConfigError
 from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Planner, Route, World
 from offboard.planning.nsb import (
     NsbParams,
@@ -22,16 +28,27 @@ from offboard.planning.nsb import (
     goal_gain,
     goal_task,
     leader_velocity,
+    least_distance,
     lower_id_rule,
+    neighbour_pairs,
     null_space_projector,
     obstacle_task,
+    pair_jacobian,
+    pair_rate,
+    pair_reach_m,
+    pair_shares,
     pinv_task,
+    reciprocal_avoidance,
+    roundabout_sidestep,
     saturate,
+    saturate_groups,
     surface_distance,
     timed_leader,
 )
+from offboard.planning.params import describe_params, parse_params
 
 EYE = np.eye(3)
+SEED_RULE = NsbParams(neighbour_rule="lower_id")  # seed 002's lower-ID rule
 
 
 def sphere(i: int, c: tuple[float, float, float], r: float,
@@ -158,7 +175,7 @@ def test_nested_and_stacked_fusion_agree_when_the_middle_task_is_identity() -> N
 @pytest.mark.parametrize("saturation", ["scale", "priority"])
 def test_lower_tasks_never_push_along_an_active_obstacle_normal(saturation: str) -> None:
     rng = np.random.default_rng(300)
-    prm = NsbParams(saturation=saturation)  # type: ignore[arg-type]
+    prm = NsbParams(saturation=saturation, neighbour_rule="lower_id")  # type: ignore[arg-type]
     checked = 0
     for _ in range(300):
         n = 3
@@ -195,7 +212,7 @@ def test_lower_tasks_never_push_along_an_active_obstacle_normal(saturation: str)
 
 
 def test_lower_id_rule_drone0_ignores_drone1_and_drone1_avoids_drone0() -> None:
-    prm = NsbParams()
+    prm = SEED_RULE
     pos = np.array([[0.0, 0.0, -10.0], [1.0, 0.0, -10.0]])  # 1 m apart, d_safe_vehicle 3 m
     offsets = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])  # slots pull them together
     # only vehicle-vehicle rows here
@@ -227,7 +244,7 @@ def test_inactive_vehicle_gets_zero_setpoint_and_is_avoided_by_everyone() -> Non
     avoids = lower_id_rule(act)
     assert avoids[0, 1] and not avoids[1, 0]  # drone 0 avoids the inactive drone 1
     w = world(np.array([[0.0, 0.0, 0.0], [-2.0, 0.0, 0.0]]), v_max=1e3)
-    planner = NsbPlanner()
+    planner = NsbPlanner(SEED_RULE)
     f = fleet(pos, active=act)
     planner.reset(f, w)
     np.testing.assert_allclose(planner.leader_pos_ned_m, pos[0])  # mean over active only
@@ -270,8 +287,10 @@ def tetrahedron() -> np.ndarray:
     return TET_R_M * np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / math.sqrt(3)
 
 
+@pytest.mark.parametrize("rule", ["lower_id", "reciprocal"])
 @pytest.mark.parametrize("saturation", ["scale", "priority"])
-def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturation: str) -> None:
+def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturation: str,
+                                                                       rule: str) -> None:
     """Seed 002's simulation: 4 drones, tetrahedron, two spheres; lambda_o = 5, d_safe = 7 m,
     lambda_f = 5, v_max = 8 m/s, r_d = 1 m; kinematic vehicles p += v dt at 20 Hz.
 
@@ -293,6 +312,10 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
       v_max / 2, so t_w - t_off <= 2 (e(t_off) - w) / v_max. At the goal e -> 0.
     Measured (scale / priority): D_min 6.6005 / 6.6008 m, vehicle gap 4.68 / 4.68 m, e/bound
     at most 0.25 / 0.96, all vehicles in their goal regions at t = 38.2 / 39.1 s.
+
+    With the reciprocal rule the vehicles here fly exactly their commands, for which every
+    pair keeps dD/dt >= h(D) (and h(D) >= lambda_o (d_v - D)); by the per-tick bound of the
+    planner's module docstring, D >= d_v once D >= d_v.
     """
     dt, v_max, d_obs, d_veh, lam_o = 0.05, 8.0, 7.0, 5.0, 5.0
     w_wait = 1.5
@@ -305,7 +328,8 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
     pos = start + offsets + rng.normal(0.0, 0.3, (4, 3))
     planner: Planner = NsbPlanner(NsbParams(lambda_o=lam_o, lambda_f=5.0, r_d_m=1.0,
                                             leader_wait_error_m=w_wait,
-                                            saturation=saturation))  # type: ignore[arg-type]
+                                            saturation=saturation,  # type: ignore[arg-type]
+                                            neighbour_rule=rule))  # type: ignore[arg-type]
     assert isinstance(planner, NsbPlanner)
     planner.reset(fleet(pos), w)
     i_low = np.tril_indices(4, -1)
@@ -315,9 +339,9 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
     for k in range(steps):
         t = k * dt
         f = fleet(pos, t)
-        J, _ = avoidance_task(pos, obs, lower_id_rule(f.active), d_obs, d_veh, lam_o)
-        any_row.append(bool(np.any(J)))
-        vel = planner.plan(t, f, w).vel_ned_m_s
+        sp = planner.plan(t, f, w)
+        any_row.append(int(sp.diagnostics["avoidance_rows"]) > 0)  # obstacle or pair rows
+        vel = sp.vel_ned_m_s
         e_hist.append(np.linalg.norm(pos - planner.leader_pos_ned_m - offsets, axis=1).max())
         assert np.all(np.linalg.norm(vel, axis=1) <= v_max * (1 + 1e-12))
         pos = pos + vel * dt  # kinematic integrator
@@ -335,6 +359,8 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
     assert d_obs_min >= d_obs - v_max * dt - 1e-9  # 6.6 m; measured 6.6008 m
     assert d_obs_min < d_obs  # ... and the shells were entered, so the bound is tight
     assert d_veh_min >= d_veh - v_max / lam_o - 2 * v_max * dt  # 2.6 m; measured ~4.7 m
+    if rule == "reciprocal":  # every pair kept at dD/dt >= h(D) for what the vehicles fly
+        assert d_veh_min >= d_veh - 1e-9
     # formation error after the last avoidance row switched off
     k_off = int(np.nonzero(rows)[0].max()) + 1
     after = e[k_off:]
@@ -353,8 +379,9 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
 
 def test_two_obstacles_and_a_neighbour_at_once_are_all_respected() -> None:
     # drone 1's slot lies between two spheres and next to drone 0: k = 3 rows at once;
-    # the seed's equations exactly, so without the neighbour-velocity feed-forward
-    prm = NsbParams(feedforward_neighbour_velocity=False)
+    # the seed's equations exactly: its lower-ID rule, without the neighbour-velocity
+    # feed-forward
+    prm = NsbParams(feedforward_neighbour_velocity=False, neighbour_rule="lower_id")
     d_obs, d_veh, v_max, dt = 3.0, 3.0, 8.0, 0.05
     obs = (sphere(0, (10.0, 3.0, -10.0), 1.0), sphere(1, (11.0, -2.5, -9.0), 1.0))
     pos = np.array([[10.0, 0.0, -12.0], [0.0, 0.0, -10.0]])
@@ -588,3 +615,361 @@ def test_planner_keeps_a_lagging_vehicle_clear_of_its_neighbour() -> None:
 
     assert separating_rate(True) > 1.0
     assert separating_rate(False) < 0.0
+
+
+# ----------------------------------------------------------------------- 8. reciprocal rule
+#
+# A pair's distance D is one task of both vehicles: J = [u^T, -u^T], J^+ h = (u h/2, -u h/2),
+# and the fused velocity keeps every pair at dD/dt >= h(D): h = lambda_o (d_safe - D) inside
+# d_safe (seed 002), -(sqrt(2 a x + b^2) - b) outside, x = D - d_safe, b = a (t_r + 1/lambda_o).
+
+
+def own_goals(goals: np.ndarray, v_max: float = 5.0, d_veh: float = 2.5,
+              radius: float = 0.5) -> World:
+    """A world without formation: each vehicle flies to its own goal."""
+    return World((), Goal(radius, vehicles=tuple(Route(np.asarray(g, float)[None]) for g in goals)),
+                 None, v_max, 3.0, d_veh)
+
+
+def ring(n: int, r_m: float, down_m: float = -5.0) -> np.ndarray:
+    ang = 2.0 * np.pi * np.arange(n) / n
+    return np.stack([r_m * np.cos(ang), r_m * np.sin(ang), np.full(n, down_m)], axis=1)
+
+
+def pair_gaps(pos: np.ndarray) -> np.ndarray:
+    iu = np.triu_indices(pos.shape[0], 1)
+    return np.linalg.norm(pos[:, None] - pos[None, :], axis=2)[iu]
+
+
+def test_the_reciprocal_rule_is_the_default_and_the_seed_rule_stays_selectable() -> None:
+    assert NsbParams().neighbour_rule == "reciprocal"
+    # every parameter is declared with param(...) and described
+    for f in dataclasses.fields(NsbParams):
+        assert "offboard.param" in f.metadata, f.name
+    assert all(info.doc for info in describe_params(NsbParams))
+    prm = parse_params(NsbParams, {"neighbour_rule": "lower_id"}, "m.toml", "planner.nsb")
+    assert prm.neighbour_rule == "lower_id"
+    for bad in ({"neighbour_rule": "higher_id"}, {"braking_m_s2": 0.0},
+                {"reaction_s": -1.0}, {"sidestep_gain": -0.5}):
+        with pytest.raises(ConfigError):
+            parse_params(NsbParams, bad, "m.toml", "planner.nsb")
+    with pytest.raises(ValueError, match="neighbour_rule"):
+        NsbParams(neighbour_rule="higher_id")  # type: ignore[arg-type]
+
+
+def test_seed_rule_gives_the_seed_rows_in_the_planner() -> None:
+    # three drones in a triangle of sides 1.2, 1.17, 1.17 m, d_safe 3 m, at rest on their
+    # slots: with the lower-ID rule drone i has one row per lower neighbour,
+    # sigma_dot = lambda_o (d - D) (+ J v_j = 0 at rest); drone 0 none. The planner's fused
+    # velocity meets them exactly.
+    pos = np.array([[0.0, 0.0, -10.0], [1.2, 0.0, -10.0], [0.6, 1.0, -10.0]])
+    offsets = pos - pos.mean(axis=0)
+    w = world(offsets, goal=pos.mean(axis=0)[None], v_max=1e3)
+    planner = NsbPlanner(SEED_RULE)
+    planner.reset(fleet(pos), w)
+    sp = planner.plan(0.0, fleet(pos), w)
+    assert sp.diagnostics["avoidance_rows"] == 3  # drone 1: {0}, drone 2: {0, 1}
+    J, s = avoidance_task(pos, (), lower_id_rule(np.ones(3, dtype=bool)), 7.0, 3.0, 5.0)
+    np.testing.assert_allclose(s[1, :1], [5.0 * (3.0 - 1.2)])
+    np.testing.assert_allclose(s[2, :2], 5.0 * (3.0 - math.hypot(0.6, 1.0)))
+    assert not np.any(J[0])
+    for i in (1, 2):
+        rows = np.any(J[i] != 0.0, axis=1)
+        np.testing.assert_allclose(J[i, rows] @ sp.vel_ned_m_s[i], s[i, rows], atol=1e-9)
+    np.testing.assert_allclose(sp.vel_ned_m_s[0], 0.0, atol=1e-12)  # drone 0 ignores both
+
+
+def test_pair_rate_is_the_seed_law_inside_and_a_stopping_curve_outside() -> None:
+    lam, d, a, t_r = 5.0, 2.5, 4.0, 1.0
+    inside = np.linspace(0.0, d, 51)
+    np.testing.assert_allclose(pair_rate(inside, d, lam, a, t_r), lam * (d - inside),
+                               rtol=0, atol=1e-12)
+    # outside: a pair closing at c = -h(D) that reacts for t_r + 1/lambda_o and then brakes
+    # at a covers exactly x = D - d_safe, c (t_r + 1/lambda_o) + c^2 / (2 a) = x
+    x = np.geomspace(1e-4, 100.0, 300)
+    c = -pair_rate(d + x, d, lam, a, t_r)
+    assert np.all(c > 0.0)
+    np.testing.assert_allclose(c * (t_r + 1.0 / lam) + c * c / (2.0 * a), x, rtol=1e-9)
+    # continuous at d_safe and never faster than the seed's law on either side
+    assert abs(float(pair_rate(d + 1e-9, d, lam, a, t_r))) < 1e-8
+    D = np.linspace(0.0, 50.0, 2001)
+    assert np.all(np.abs(pair_rate(D, d, lam, a, t_r)) <= lam * np.abs(D - d) + 1e-12)
+    # along dD/dt = h(D) the deceleration h'(D) h(D) stays below a
+    h = pair_rate(D[D > d], d, lam, a, t_r)
+    decel = np.gradient(h, D[D > d]) * h
+    assert np.all(decel[1:-1] < a) and np.all(decel[1:-1] > 0.0)
+    # the reach inverts it: a pair closing at C is held from pair_reach_m on
+    for closing in (0.5, 5.0, 16.0):
+        D_reach = pair_reach_m(closing, d, lam, a, t_r)
+        assert -float(pair_rate(D_reach, d, lam, a, t_r)) == pytest.approx(closing, rel=1e-12)
+
+
+def test_each_vehicle_of_a_close_pair_takes_half_the_rate_and_an_active_one_all_of_it() -> None:
+    lam, d, br = 5.0, 2.5, 2.0
+    pos = np.array([[0.0, 0.0, -5.0], [1.5, 0.0, -5.0]])  # 1.5 m apart, along north
+    no_obs = (np.zeros((2, 0, 3)), np.zeros((2, 0)))
+    for act, want in ((np.array([True, True]), [[-2.5, 0, 0], [2.5, 0, 0]]),
+                      (np.array([True, False]), [[-5.0, 0, 0], [0, 0, 0]]),
+                      (np.array([False, True]), [[0, 0, 0], [5.0, 0, 0]])):
+        ref, _ = neighbour_pairs(pos, act)
+        res = reciprocal_avoidance(*no_obs, np.zeros((2, 3)), ref, None, act, d, lam, br, 100.0)
+        # dD/dt = lambda_o (d - D) = 5 m/s: shared 2.5 / 2.5, or all of it by the active one
+        np.testing.assert_allclose(res.vel_ned_m_s, want, atol=1e-9)
+        s_first, s_second = pair_shares(ref, act)
+        np.testing.assert_allclose(res.vel_ned_m_s[0] @ [-1, 0, 0], s_first[0] * 5.0, atol=1e-9)
+        np.testing.assert_allclose(res.vel_ned_m_s[1] @ [1, 0, 0], s_second[0] * 5.0, atol=1e-9)
+    # through the planner: two hovering vehicles inside d_safe, each at its own goal
+    w = own_goals(pos, v_max=100.0)
+    planner = NsbPlanner()
+    planner.reset(fleet(pos), w)
+    vel = planner.plan(0.0, fleet(pos), w).vel_ned_m_s
+    np.testing.assert_allclose(vel, [[-2.5, 0, 0], [2.5, 0, 0]], atol=1e-9)
+    # the seed's rule instead: drone 0 stays, drone 1 takes the whole rate
+    planner = NsbPlanner(SEED_RULE)
+    planner.reset(fleet(pos), w)
+    vel = planner.plan(0.0, fleet(pos), w).vel_ned_m_s
+    np.testing.assert_allclose(vel, [[0, 0, 0], [5.0, 0, 0]], atol=1e-9)
+
+
+def test_pressed_pair_distance_follows_the_seed_law_in_closed_form() -> None:
+    """Two vehicles 1 m apart, each one's goal behind the other: the pair row is on and,
+    the vehicles flying their commands (p += v dt), D_{k+1} = D_k + dt lambda_o (d - D_k),
+    i.e. D_k = d - (d - D_0)(1 - lambda_o dt)^k, the discrete seed law, with no turn."""
+    lam, d, dt = 5.0, 2.5, 0.04
+    pos = np.array([[-0.5, 0.0, -5.0], [0.5, 0.0, -5.0]])
+    w = own_goals(np.array([[20.0, 0.0, -5.0], [-20.0, 0.0, -5.0]]))
+    planner = NsbPlanner(NsbParams(sidestep_gain=0.0))
+    planner.reset(fleet(pos), w)
+    D = [1.0]
+    for k in range(100):
+        pos = pos + planner.plan(k * dt, fleet(pos, k * dt), w).vel_ned_m_s * dt
+        D.append(float(np.linalg.norm(pos[1] - pos[0])))
+    k = np.arange(101)
+    np.testing.assert_allclose(D, d - (d - 1.0) * (1.0 - lam * dt) ** k, rtol=0, atol=1e-9)
+
+
+def head_on(prm: NsbParams, steps: int, lag_s: float | None = None, gap_m: float = 40.0,
+            v_max: float = 5.0
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Two vehicles on the north axis, each flying to the other's start, at 25 Hz.
+
+    ``lag_s`` None: kinematic, p += v dt. Otherwise each vehicle follows its command through
+    a first-order velocity loop with time constant lag_s and a 6.9 m/s^2 limit (35 deg
+    tilt), integrated at 500 Hz. Returns (D (k,), allowed closing -h(D_k), closing rate of
+    the commands, final positions, east coordinate of the south vehicle (k,))."""
+    dt, sub = 0.04, 20
+    start = np.array([[-gap_m / 2, 0.0, -5.0], [gap_m / 2, 0.0, -5.0]])
+    w = own_goals(start[::-1], v_max=v_max)
+    planner = NsbPlanner(prm)
+    pos, vel = start.copy(), np.zeros((2, 3))
+    planner.reset(fleet(pos), w)
+    D, allowed, closing, east = [], [], [], []
+    for k in range(steps):
+        cmd = planner.plan(k * dt, fleet(pos, k * dt), w).vel_ned_m_s
+        u = (pos[0] - pos[1]) / np.linalg.norm(pos[0] - pos[1])
+        D.append(float(np.linalg.norm(pos[0] - pos[1])))
+        allowed.append(-float(pair_rate(D[-1], 2.5, prm.lambda_o, 2 * prm.braking_m_s2,
+                                        prm.reaction_s)))
+        closing.append(-float(u @ (cmd[0] - cmd[1])))
+        east.append(float(pos[0, 1]))
+        for _ in range(sub):
+            if lag_s is None:
+                vel = cmd
+            else:
+                acc = (cmd - vel) / lag_s
+                norm = np.maximum(np.linalg.norm(acc, axis=1), 1e-12)
+                acc *= np.minimum(1.0, 6.9 / norm)[:, None]
+                vel = vel + acc * dt / sub
+            pos = pos + vel * dt / sub
+    return np.array(D), np.array(allowed), np.array(closing), pos, np.array(east)
+
+
+def test_head_on_pair_without_a_turn_approaches_d_safe_monotonically() -> None:
+    # kinematic: the commands never close faster than the law, D never rises, and it
+    # comes down to d_safe without passing it (the seed's first-order law, outside d_safe)
+    D, allowed, closing, _, _ = head_on(NsbParams(sidestep_gain=0.0), 500)
+    assert np.all(closing <= allowed + 1e-9)
+    assert np.all(np.diff(D) <= 1e-12)  # monotone approach, no oscillation
+    assert D.min() >= 2.5 - 1e-9  # no overshoot past d_safe
+    assert D[-1] - 2.5 < 0.05  # ... and it gets there (the goals push on)
+    assert closing.max() > 4.0  # the pair did close fast before braking
+
+
+def test_head_on_pair_turns_round_and_passes_without_oscillation() -> None:
+    D, allowed, closing, pos, east = head_on(NsbParams(), 600)
+    assert np.all(closing <= allowed + 1e-9)
+    assert D.min() >= 2.5 - 1e-9
+    # D falls to one minimum and rises after it: dD/dt changes sign once
+    k = int(np.argmin(D))
+    assert np.all(np.diff(D[:k + 1]) <= 1e-12) and np.all(np.diff(D[k:]) >= -1e-12)
+    # both reached each other's start; the one heading north passed to the east
+    np.testing.assert_allclose(pos[:, :2], [[20.0, 0.0], [-20.0, 0.0]], atol=0.5)
+    assert east.min() > -1e-9 and east.max() > 1.0
+
+
+def test_head_on_pair_with_a_velocity_loop_keeps_0p9_d_safe_and_the_seed_rule_does_not() -> None:
+    """The vehicles follow their commands with a lag (first-order velocity loop, 0.55 s,
+    about the bundled simulator's 1/1.8 s velocity P gain, 6.9 m/s^2 limit): the
+    anticipation of the closing-speed limit keeps the pair above 0.9 d_safe; seed 002's
+    rule, which reacts at d_safe from 2 v_max, does not (measured 10.3 m turning, 2.50 m
+    braking alone, 0.05 m)."""
+    D, _, _, _, _ = head_on(NsbParams(), 600, lag_s=0.55)
+    assert D.min() >= 0.9 * 2.5
+    D, _, _, _, _ = head_on(NsbParams(sidestep_gain=0.0), 600, lag_s=0.55)  # braking alone
+    assert D.min() >= 0.9 * 2.5
+    D_seed, _, _, _, _ = head_on(SEED_RULE, 600, lag_s=0.55)
+    assert D_seed.min() < 0.5 * 2.5
+
+
+def test_roundabout_turns_each_vehicle_to_its_right() -> None:
+    # vehicle 0 south of vehicle 1, heading north at it: it turns east, vehicle 1 west
+    pos = np.array([[-2.0, 0.0, -5.0], [2.0, 0.0, -5.0]])
+    act = np.array([True, True])
+    ref, _ = neighbour_pairs(pos, act)
+    turn = roundabout_sidestep(ref, np.array([2.0]), act, 2)
+    np.testing.assert_allclose(turn, [[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]], atol=1e-12)
+    # it is added below the avoidance task: the pair's rate is still exactly h(D)
+    res = reciprocal_avoidance(np.zeros((2, 0, 3)), np.zeros((2, 0)),
+                               np.array([[5.0, 0.0, 0.0], [-5.0, 0.0, 0.0]]), ref, None, act,
+                               2.5, 5.0, 2.0, 100.0, 1.0)
+    h = float(pair_rate(4.0, 2.5, 5.0, 4.0, 1.0))
+    assert ref.rate(res.vel_ned_m_s)[0] == pytest.approx(h, abs=1e-9)
+    assert res.vel_ned_m_s[0, 1] > 0.0 and res.vel_ned_m_s[1, 1] < 0.0
+
+
+def test_eight_vehicles_meeting_in_the_centre_circle_one_way_and_all_arrive() -> None:
+    """Eight vehicles on a 10 m circle, each flying to the opposite point (every goal
+    straight behind a neighbour): no deadlock, every pair kept at d_safe, every vehicle
+    turning the same way round. Kinematic, p += v dt, 25 Hz."""
+    dt, d = 0.04, 2.5
+    pos = ring(8, 10.0)
+    goals = ring(8, 10.0)[[4, 5, 6, 7, 0, 1, 2, 3]]
+    w = own_goals(goals, d_veh=d)
+    planner = NsbPlanner()
+    planner.reset(fleet(pos), w)
+    swept = np.zeros(8)
+    min_gap = np.inf
+    for k in range(int(30.0 / dt)):
+        new = pos + planner.plan(k * dt, fleet(pos, k * dt), w).vel_ned_m_s * dt
+        a0, a1 = np.arctan2(pos[:, 1], pos[:, 0]), np.arctan2(new[:, 1], new[:, 0])
+        swept += np.angle(np.exp(1j * (a1 - a0)))
+        pos = new
+        min_gap = min(min_gap, float(pair_gaps(pos).min()))
+    assert min_gap >= d - 1e-9
+    np.testing.assert_allclose(pos, goals, atol=0.1)
+    assert np.all(swept < -2.5) or np.all(swept > 2.5), swept  # all half way round, one way
+
+
+def test_tracking_term_is_in_the_vehicle_pair_rows() -> None:
+    """The references lead their vehicles towards each other (as when the vehicles lag on
+    acceleration); the vehicles are sent v + k (p_ref - p), and that is what keeps the
+    vehicle pair's law: u_p . (cmd_0 - cmd_1) >= h(D_p)."""
+    pos = np.array([[-6.0, 0.0, -5.0], [6.0, 0.0, -5.0]])
+    w = own_goals(pos[::-1])
+    prm = NsbParams()
+    planner = NsbPlanner(prm)
+    planner.reset(fleet(pos), w)
+    planner.reference_ned_m = pos + [[1.5, 0.0, 0.0], [-1.5, 0.0, 0.0]]
+    planner._reference_vel = np.array([[5.0, 0.0, 0.0], [-5.0, 0.0, 0.0]])
+    cmd = planner.plan(0.04, fleet(pos, 0.04), w).vel_ned_m_s
+    h = float(pair_rate(12.0, 2.5, prm.lambda_o, 2 * prm.braking_m_s2, prm.reaction_s))
+    rate = float((cmd[0] - cmd[1]) @ [-1.0, 0.0, 0.0])
+    assert rate >= h - 1e-9
+    assert rate == pytest.approx(h, abs=1e-9)  # and it binds: the goals close faster
+    # without the vehicle rows (references only) the command closes faster than allowed
+    planner = NsbPlanner(NsbParams(avoid_closer_position=False))
+    planner.reset(fleet(pos), w)
+    planner.reference_ned_m = pos + [[1.5, 0.0, 0.0], [-1.5, 0.0, 0.0]]
+    planner._reference_vel = np.array([[5.0, 0.0, 0.0], [-5.0, 0.0, 0.0]])
+    cmd = planner.plan(0.04, fleet(pos, 0.04), w).vel_ned_m_s
+    assert float((cmd[0] - cmd[1]) @ [-1.0, 0.0, 0.0]) < h - 1.0
+
+
+def test_least_distance_meets_the_kkt_conditions() -> None:
+    rng = np.random.default_rng(900)
+    for _ in range(200):
+        p, q = int(rng.integers(1, 12)), int(rng.integers(1, 8))
+        G = rng.standard_normal((p, q))
+        f = rng.standard_normal(p)
+        sol = least_distance(G, f)
+        if sol is None:  # random rows may be inconsistent
+            continue
+        z, u = sol
+        slack = G @ z - f
+        assert np.all(slack >= -1e-8)  # feasible
+        assert np.all(u >= 0.0)
+        # z = G^T mu with mu >= 0 on the binding rows only (complementary slackness)
+        mu = np.linalg.lstsq(G[u > 0].T, z, rcond=None)[0] if np.any(u > 0) else np.zeros(0)
+        np.testing.assert_allclose(G[u > 0].T @ mu if mu.size else 0.0 * z, z, atol=1e-7)
+        assert np.all(mu >= -1e-7)
+        np.testing.assert_allclose(slack[u > 0], 0.0, atol=1e-7)
+    assert least_distance(np.array([[1.0], [-1.0]]), np.array([1.0, 1.0])) is None  # z>=1, z<=-1
+
+
+def nearest_feasible(w: np.ndarray, A: np.ndarray, h: np.ndarray, E: np.ndarray,
+                     e: np.ndarray) -> np.ndarray:
+    """argmin |v - w|^2 subject to A v >= h and E v = e, by a general solver (SLSQP)."""
+    from scipy.optimize import minimize
+
+    cons = [{"type": "ineq", "fun": lambda v: A @ v - h, "jac": lambda v: A}]
+    if E.shape[0]:
+        cons.append({"type": "eq", "fun": lambda v: E @ v - e, "jac": lambda v: E})
+    sol = minimize(lambda v: 0.5 * np.sum((v - w) ** 2), w, jac=lambda v: v - w,
+                   constraints=cons, method="SLSQP", options={"ftol": 1e-12, "maxiter": 500})
+    assert sol.success, sol.message
+    return np.asarray(sol.x)
+
+
+def test_reciprocal_velocity_is_the_nearest_one_that_keeps_every_pair_law() -> None:
+    """Against a general solver (SLSQP): v = argmin |v - w'|^2 subject to the obstacle rows
+    (equalities) and every pair row u . (v_i - v_j) >= h(D); and it is the NSB fusion
+    v_1 + N(J_1) w' of the rows that bind."""
+    rng = np.random.default_rng(901)
+    checked = 0
+    for _ in range(40):
+        n = int(rng.integers(3, 6))
+        pos = rng.uniform(-4.0, 4.0, (n, 3)) * [1, 1, 0.3]
+        act = rng.random(n) > 0.15
+        obs = (sphere(0, tuple(rng.uniform(-4, 4, 3)), 1.0),)
+        J_o, s_o = avoidance_task(pos, obs, np.zeros((n, n), dtype=bool), 2.0, 2.5, 5.0)
+        w = rng.uniform(-5.0, 5.0, (n, 3))
+        ref, _ = neighbour_pairs(pos, act)
+        res = reciprocal_avoidance(J_o, s_o, w, ref, None, act, 2.5, 5.0, 2.0, 1e3, 1.0,
+                                   sidestep_gain=0.0)
+        if not res.feasible or not res.on.any():
+            continue
+        checked += 1
+        h = res.floor_m_s
+        A = pair_jacobian(res.pairs, act, n)
+        own, slot = np.nonzero(np.any(J_o != 0.0, axis=2) & act[:, None])  # active rows
+        E = np.zeros((own.size, n, 3))
+        E[np.arange(own.size), own] = J_o[own, slot]
+        E = E.reshape(-1, 3 * n)
+        free = np.repeat(act, 3)  # inactive vehicles' velocities are 0, not planned
+        x = nearest_feasible(w.ravel()[free], A[:, free], h, E[:, free], s_o[own, slot])
+        np.testing.assert_allclose(res.unsaturated_ned_m_s.ravel()[free], x, atol=1e-5)
+        assert np.all(A @ res.unsaturated_ned_m_s.ravel() >= h - 1e-9)
+        # the NSB fusion of the binding rows: v = v_1 + N(J_1) w, J_1 v = sigma_dot_1
+        J1 = np.concatenate([E, A[res.on]])
+        v1 = np.linalg.pinv(J1) @ np.concatenate([s_o[own, slot], h[res.on]])
+        np.testing.assert_allclose(res.v1_ned_m_s.ravel(), v1, atol=1e-9)
+    assert checked >= 10
+
+
+def test_group_saturation_keeps_every_pair_law_outside_d_safe() -> None:
+    rng = np.random.default_rng(902)
+    for _ in range(200):
+        n = 6
+        pos = rng.uniform(-10, 10, (n, 3))
+        act = np.ones(n, dtype=bool)
+        ref, _ = neighbour_pairs(pos, act)
+        floor = -rng.uniform(0.0, 6.0, len(ref))  # pairs outside d_safe: h <= 0
+        v = rng.uniform(-12, 12, (n, 3))
+        out = saturate_groups(np.zeros_like(v), v, 5.0, ref, floor)
+        assert np.all(np.linalg.norm(out, axis=1) <= 5.0 + 1e-9)
+        met = ref.rate(v) >= floor
+        assert np.all(ref.rate(out)[met] >= floor[met] - 1e-9)
+        # one factor per vehicle or group, each <= 1: directions are kept
+        cos = np.einsum("ni,ni->n", out, v) / (np.linalg.norm(out, axis=1)
+                                                * np.linalg.norm(v, axis=1))
+        np.testing.assert_allclose(cos, 1.0, atol=1e-9)
