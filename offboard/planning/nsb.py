@@ -1098,7 +1098,9 @@ class NsbPlanner:
         # vehicle's own goal law when the mission has no formation
         if world.formation_offsets_ned_m is not None:
             offsets = self._offsets(fleet, world)
-            target = self._advance_leader(float(t_s), dt, pos, act, offsets, world, v_max)
+            # the leader waits for the vehicles themselves, not their references: a vehicle
+            # that lags its reference (the command saturates at v_max) is caught up with
+            target = self._advance_leader(float(t_s), dt, measured, act, offsets, world, v_max)
             p_c, v_c = self.leader_pos_ned_m, self.leader_vel_ned_m_s
             # task 2: J_f = I, sigma_dot_f = v_c + lambda_f (d_f,i - (p_i - p_c))
             s_f = formation_task(pos, p_c, v_c, offsets, prm.lambda_f)
@@ -1181,7 +1183,8 @@ class NsbPlanner:
 
     def _advance_leader(self, t_s: float, dt: float, pos: Array, act: NDArray[np.bool_],
                         offsets: Array, world: World, v_max: float) -> Array:
-        """Move the virtual leader to time t; returns the goal point of task 3."""
+        """Move the virtual leader to time t; returns the goal point of task 3. ``pos`` are
+        the positions the leader waits for (the vehicles' own)."""
         goal = world.goal
         assert goal.centre is not None
         wps = np.asarray(goal.centre.waypoints_ned_m, dtype=float).reshape(-1, 3)
