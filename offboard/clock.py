@@ -19,6 +19,10 @@ __all__ = ["WallClock", "SystemClock"]
 
 
 class WallClock(Protocol):
+    #: True when time passes by itself; False for a clock that moves only in ``wait``
+    #: (lockstep, tests), where waiting for something costs no vehicle time
+    real_time: bool
+
     def monotonic_s(self) -> float:
         """Seconds on a monotonic clock: timeouts, retries, link liveness."""
         ...
@@ -39,6 +43,8 @@ class WallClock(Protocol):
 
 class SystemClock:
     """The machine's clocks; ``wait`` is ``select`` on the links' sockets."""
+
+    real_time = True
 
     def monotonic_s(self) -> float:
         return time.monotonic()

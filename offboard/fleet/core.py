@@ -125,6 +125,7 @@ class Fleet:
 
     HEARTBEAT_PERIOD_S = 1.0
     VIEW_PERIOD_S = 0.25
+    AWAIT_LATE_PLANNER_S = 10.0  # on a clock that stands still while the service waits
 
     def __init__(self, mission: Mission, links: Sequence[VehicleLink], planner: Planner,
                  recorder: Recorder | None = None, speed: float = 1.0,
@@ -350,8 +351,9 @@ class Fleet:
                     opened.append(link)
             except OSError as exc:
                 raise FleetError(str(exc)) from exc
-            self.tick.runner = PlannerRunner(self.planner, self.mission.planner.budget_s,
-                                             self.wall.perf_s)
+            self.tick.runner = PlannerRunner(
+                self.planner, self.mission.planner.budget_s, self.wall.perf_s,
+                await_late_s=0.0 if self.wall.real_time else self.AWAIT_LATE_PLANNER_S)
             self._sequence()
             self.result.reason = "mission complete: every vehicle reached the goal and landed"
         except TakeoverRefused as exc:

@@ -63,11 +63,19 @@ class PlannerRunner:
 
     ``perf`` is the clock the budget is measured on (seconds). The thread is a daemon:
     a planner that never returns cannot keep the process alive after the fleet landed.
+
+    ``await_late_s``: how long the next call waits for a late one to return before it is
+    a fallback too. 0 on a real clock, where the vehicles fly on meanwhile. On a clock
+    that stands still while the service waits (lockstep, tests), waiting costs no
+    vehicle time, so one late call is one fallback, not one per tick that the simulation
+    would race through while the machine stalled.
     """
 
-    def __init__(self, planner: Planner, budget_s: float, perf: Callable[[], float]) -> None:
+    def __init__(self, planner: Planner, budget_s: float, perf: Callable[[], float],
+                 await_late_s: float = 0.0) -> None:
         self.planner = planner
         self.budget_s = budget_s
+        self.await_late_s = await_late_s
         self._perf = perf
         self._cv = threading.Condition()
         self._next: _Job | None = None
@@ -96,6 +104,8 @@ class PlannerRunner:
     def _call(self, fn: Callable[[], Any], budget_s: float) -> tuple[Any, str | None, float]:
         busy = self._busy
         if busy is not None:
+            if not busy.done.is_set() and self.await_late_s > 0.0:
+                busy.done.wait(self.await_late_s)
             if not busy.done.is_set():
                 return None, (f"planner still running a call that overran its "
                               f"{budget_s * 1e3:.0f} ms budget"), math.nan

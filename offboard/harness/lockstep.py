@@ -47,6 +47,8 @@ IO_PERIOD_S = 0.01  # the simulator's socket and telemetry period (as sitl_sim.e
 class LockstepClock:
     """A wall clock whose time is the simulation's, advanced by ``step`` in ``wait``."""
 
+    real_time = False
+
     def __init__(self, step: Callable[[], None], now_s: Callable[[], float]) -> None:
         self._step = step
         self._now_s = now_s

@@ -24,6 +24,8 @@ __all__ = ["FakeClock", "FakeFaults", "FakeLink"]
 class FakeClock:
     """A :class:`~offboard.clock.WallClock` for tests: time moves only in ``wait``/``sleep``."""
 
+    real_time = False
+
     def __init__(self, t0: float = 1000.0) -> None:
         self.t = t0
 

@@ -156,3 +156,18 @@ def test_a_late_planner_is_not_waited_for_and_its_answer_is_discarded() -> None:
     finally:
         release.set()
         r.close()
+
+
+def test_on_a_clock_that_waits_one_late_call_is_one_fallback() -> None:
+    """In lockstep the simulation stands still while the service waits: the tick after a
+    late call waits for it instead of counting a fallback per tick while it runs."""
+    sp = Setpoints(np.zeros((3, 3)), np.zeros(3))
+    planner = Planner(lambda t: (time.sleep(0.12), sp)[1] if t == 0.0 else sp)
+    r = PlannerRunner(planner, 0.05, time.perf_counter, await_late_s=5.0)
+    try:
+        late = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
+        assert late.setpoints is None and "overran" in (late.error or "")
+        nxt = r.plan(0.04, fleet(), None)  # type: ignore[arg-type]
+        assert nxt.setpoints is sp and planner.calls == 2
+    finally:
+        r.close()
