@@ -26,7 +26,8 @@ def _channel(path: Path, topic: str) -> list[tuple[int, bytes]]:
                 for _s, _c, m in make_reader(f).iter_messages(topics=[topic])]
 
 
-def _fly(tmp: Path, name: str, seed: int) -> Path:
+def _fly(tmp: Path, name: str, seed: int) -> tuple[Path, int]:
+    """(log, guard fallbacks) of one lockstep flight of the demo with lossy links."""
     mission = load_mission(DEMO)
     # lossy, delayed links: the seeded fault generator is part of what must repeat
     scenario = load_sim_scenario(mission, loss=0.1, latency_ms=20.0)
@@ -34,13 +35,22 @@ def _fly(tmp: Path, name: str, seed: int) -> Path:
     flight = fly_lockstep(mission, log, seed=seed, scenario=scenario,
                           truth_path=tmp / f"{name}.truth.mcap")
     assert flight.result.mission_time_s > 10.0, flight.result.reason
-    return log
+    return log, flight.result.fallbacks
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(300)
 def test_two_runs_with_one_seed_record_byte_identical_setpoints(tmp_path: Path) -> None:
-    a, b, c = _fly(tmp_path, "a", 7), _fly(tmp_path, "b", 7), _fly(tmp_path, "c", 8)
+    # A lockstep flight repeats exactly when no planner call overran its budget, which
+    # the guard measures in real time: a machine stalled for longer than the budget (20 ms)
+    # makes that tick a fallback. Such a pair of runs says nothing about determinism and
+    # is flown again (at most twice).
+    for attempt in range(3):
+        (a, fa), (b, fb) = _fly(tmp_path, f"a{attempt}", 7), _fly(tmp_path, f"b{attempt}", 7)
+        if fa == fb == 0:
+            break
+    assert fa == fb == 0, f"every pair of runs had a planner call over budget ({fa}, {fb})"
+    c, _ = _fly(tmp_path, "c", 8)
     sp_a, sp_b = _channel(a, "/planner/setpoints"), _channel(b, "/planner/setpoints")
     assert len(sp_a) > 500
     assert sp_a == sp_b  # log time and bytes, message by message
