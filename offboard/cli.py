@@ -16,15 +16,18 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from offboard import __version__
 from offboard.mission import Mission, MissionError, load_mission
 
-if TYPE_CHECKING:
-    from offboard.fleet import FlightResult
+if TYPE_CHECKING:  # loaded when they run: --sitl and --lockstep bring the simulator
+    from offboard.fleet import Fleet, FlightResult
+    from offboard.report.live import LiveView
 
 __all__ = ["main", "build_parser"]
 
@@ -115,7 +118,7 @@ def _fmt(x: float, unit: str = " m") -> str:
 
 
 def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | None,
-             extra: list[str] = ()) -> None:  # type: ignore[assignment]
+             extra: list[str]) -> None:
     ticks = sorted(result.tick_compute_s)
     p99 = ticks[min(len(ticks) - 1, int(0.99 * len(ticks)))] * 1e3 if ticks else math.nan
     print(f"offboard: {'SUCCESS' if result.success else 'FAILED'}: {result.reason}")
@@ -162,6 +165,7 @@ def fly(args: argparse.Namespace) -> int:
         print(f"offboard: error: {problem}", file=sys.stderr)
         return 2
     simulated = args.sitl or args.lockstep
+    scenario: Any = None  # the simulator's reading of the mission (offboard.harness)
     if simulated:
         # the simulator's own tables, checked before anything starts
         from offboard.harness.lockstep import load_sim_scenario
@@ -172,96 +176,117 @@ def fly(args: argparse.Namespace) -> int:
             print(f"offboard: error: {exc}", file=sys.stderr)
             return 2
 
-    from offboard.fleet import Fleet
-    from offboard.service import (
-        build_links,
-        build_planner,
-        open_recorder,
-        stop_sitl,
-        tune_for_latency,
-    )
+    from offboard.service import tune_for_latency
 
     log_path = args.log or Path(mission.log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     truth_path = log_path.with_name(log_path.stem + ".truth.mcap") if simulated else None
     tune_for_latency()
     live = None
-    on_update = None
     if not args.no_live and sys.stdout.isatty():
         from offboard.report.live import LiveView
 
         live = LiveView(mission)
-        on_update = live.update
-
-    if args.lockstep:
-        from offboard.harness.lockstep import fly_lockstep
-
-        box: dict[str, Fleet] = {}
-
-        def _stop_lockstep(signum: int, frame: FrameType | None) -> None:
-            if "fleet" in box:
-                box["fleet"].request_stop()
-
-        old_int = signal.signal(signal.SIGINT, _stop_lockstep)
-        old_term = signal.signal(signal.SIGTERM, _stop_lockstep)
-        try:
+    stopper = _Stopper()
+    try:
+        with _stop_on_signals(stopper):
             if live is not None:
                 live.start()
-            flight = fly_lockstep(mission, log_path, seed=args.seed, scenario=scenario,
-                                  truth_path=truth_path, on_update=on_update,
-                                  fleet_hook=lambda f: box.update(fleet=f))
-        except RuntimeError as exc:
-            print(f"offboard: error: {exc}", file=sys.stderr)
-            return 1
-        finally:
-            if live is not None:
-                live.stop()
-            signal.signal(signal.SIGINT, old_int)
-            signal.signal(signal.SIGTERM, old_term)
-        _summary(flight.result, log_path, truth_path,
-                 [f"lockstep                {flight.vehicle_time_s:.1f} s of vehicle time in "
-                  f"{flight.wall_s:.1f} s ({flight.real_time_factor:.1f}x real time)"])
-        return 0 if flight.result.success else 1
-
-    recorder = open_recorder(mission, log_path)
-    links = build_links(mission, recorder)
-    planner = build_planner(mission)
-    fleet = Fleet(mission, links, planner, recorder=recorder, speed=args.speed,
-                  on_update=on_update)
-
-    def _on_signal(signum: int, frame: FrameType | None) -> None:
-        fleet.request_stop()
-
-    old_int = signal.signal(signal.SIGINT, _on_signal)
-    old_term = signal.signal(signal.SIGTERM, _on_signal)
-    sim = None
-    try:
-        if args.sitl:
-            sim = _start_sitl(mission, args, truth_path)  # type: ignore[arg-type]
-        if live is not None:
-            live.start()
-        result = fleet.run()
+            try:
+                if args.lockstep:
+                    result, extra = _fly_lockstep(args, mission, scenario, log_path,
+                                                  truth_path, live, stopper)
+                else:
+                    result, extra = _fly_links(args, mission, log_path, truth_path, live,
+                                               stopper)
+            finally:
+                if live is not None:
+                    live.stop()
     except RuntimeError as exc:
         print(f"offboard: error: {exc}", file=sys.stderr)
         return 1
+    _summary(result, log_path, truth_path, extra)
+    return 0 if result.success else 1
+
+
+class _Stopper:
+    """Where a signal's stop request goes: the fleet, once there is one."""
+
+    def __init__(self) -> None:
+        self.fleet: Fleet | None = None
+        self.requested = False
+
+    def __call__(self) -> None:
+        self.requested = True
+        if self.fleet is not None:
+            self.fleet.request_stop()
+
+    def attach(self, fleet: Fleet) -> None:
+        self.fleet = fleet
+        if self.requested:
+            fleet.request_stop()
+
+
+@contextmanager
+def _stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
+    """SIGINT and SIGTERM ask for a safe stop (hold, land, disarm) instead of killing."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop()
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
     finally:
-        if live is not None:
-            live.stop()
-        signal.signal(signal.SIGINT, old_int)
-        signal.signal(signal.SIGTERM, old_term)
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _fly_lockstep(args: argparse.Namespace, mission: Mission, scenario: Any,
+                  log_path: Path, truth_path: Path | None, live: LiveView | None,
+                  stopper: _Stopper) -> tuple[FlightResult, list[str]]:
+    from offboard.harness.lockstep import fly_lockstep
+
+    flight = fly_lockstep(mission, log_path, seed=args.seed, scenario=scenario,
+                          truth_path=truth_path,
+                          on_update=live.update if live is not None else None,
+                          fleet_hook=stopper.attach)
+    return flight.result, [f"lockstep                {flight.vehicle_time_s:.1f} s of vehicle "
+                           f"time in {flight.wall_s:.1f} s "
+                           f"({flight.real_time_factor:.1f}x real time)"]
+
+
+def _fly_links(args: argparse.Namespace, mission: Mission, log_path: Path,
+               truth_path: Path | None, live: LiveView | None,
+               stopper: _Stopper) -> tuple[FlightResult, list[str]]:
+    """Fly over the vehicles' own links (UDP), against the bundled simulator with --sitl."""
+    from offboard.fleet import Fleet
+    from offboard.service import build_links, build_planner, open_recorder, stop_sitl
+
+    recorder = open_recorder(mission, log_path)
+    links = build_links(mission, recorder)
+    fleet = Fleet(mission, links, build_planner(mission), recorder=recorder, speed=args.speed,
+                  on_update=live.update if live is not None else None)
+    stopper.attach(fleet)
+    sim = None
+    try:
+        if args.sitl:
+            assert truth_path is not None
+            sim = _start_sitl(mission, args, truth_path)
+        result = fleet.run()
+    finally:
         if sim is not None:
             stop_sitl(sim)
         try:
             recorder.close()
         except RuntimeError as exc:
             print(f"offboard: error: {exc}; the flight log may be incomplete", file=sys.stderr)
-    if args.sitl:
+    if sim is not None:
         from offboard.harness.truth import judge, read_truth_collisions
 
         assert truth_path is not None
         judge(result, read_truth_collisions(truth_path), mission)
-    _summary(result, log_path, truth_path)
-    return 0 if result.success else 1
+    return result, []
 
 
 def main(argv: list[str] | None = None) -> int:
