@@ -32,7 +32,7 @@ from offboard.fleet.metrics import FlightMetrics
 from offboard.fleet.tick import Recorder, TickInputs, TickPipeline
 from offboard.fleet.view import FleetSnapshot, VehicleView
 from offboard.link.base import CommandError, LinkLost, Mode, PendingCommand, VehicleLink
-from offboard.mission import Mission
+from offboard.mission import Mission, RouteConfig
 from offboard.planning.base import Goal, Planner, Route, World
 
 __all__ = ["Fleet", "FlightResult", "ArmedReport", "TickInputs", "StopRequested", "FleetError",
@@ -94,19 +94,18 @@ class FlightResult:
         self.success = False
 
 
+def _route(r: RouteConfig) -> Route:
+    return Route(np.array(r.waypoints_ned_m, dtype=float),
+                 None if r.times_s is None else np.array(r.times_s, dtype=float))
+
+
 def mission_world(mission: Mission) -> World:
     """The static part of the world a planner sees, from the mission."""
     if mission.goal.centre is not None:
-        c = mission.goal.centre
-        goal = Goal(mission.goal.radius_m, centre=Route(
-            np.array(c.waypoints_ned_m, dtype=float),
-            None if c.times_s is None else np.array(c.times_s, dtype=float)))
+        goal = Goal(mission.goal.radius_m, centre=_route(mission.goal.centre))
     else:
         goal = Goal(mission.goal.radius_m, vehicles=tuple(
-            Route(np.array(v.route.waypoints_ned_m, dtype=float),  # type: ignore[union-attr]
-                  None if v.route.times_s is None  # type: ignore[union-attr]
-                  else np.array(v.route.times_s, dtype=float))  # type: ignore[union-attr]
-            for v in mission.vehicles))
+            _route(v.route) for v in mission.vehicles if v.route is not None))
     s = mission.safety
     return World(obstacles=(), goal=goal, formation_offsets_ned_m=mission.offsets_array,
                  v_max_m_s=s.v_max_m_s, d_safe_obstacle_m=s.d_safe_obstacle_m,
