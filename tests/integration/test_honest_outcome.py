@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.integration.truthlog import read_truth
+from tests.integration.truthlog import json_messages, read_truth
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
@@ -47,3 +47,10 @@ def test_hitting_an_obstacle_the_planner_did_not_know_fails_the_flight(tmp_path:
     hits = [c for c in truth.collisions if c["kind"] == "obstacle" and c["other"] == 7]
     assert hits and {c["vehicle"] for c in hits} == {0}
     assert truth.landed_and_disarmed()
+    # what uav1's sensor reported reached the planner's world (unlabelled, body FRD),
+    # before the contact: the estimate stage passes detections on
+    first_hit_s = min(c["t_s"] for c in hits)
+    seen = [det for _topic, _t, d in json_messages(log, ["/planner/inputs"])
+            for det in d["detections"] if det["vehicle"] == 0 and det["t_s"] < first_hit_s]
+    assert seen and all(det["obstacle_id"] == 65535 for det in seen)
+    assert min(sum(x * x for x in det["rel_frd_m"]) ** 0.5 for det in seen) < 3.0
