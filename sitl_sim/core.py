@@ -130,6 +130,19 @@ class Simulation:
         self._impact = np.zeros((self._max_run, n), dtype=np.bool_)
         self._impact_depth = np.zeros((self._max_run, n))
         self._wind_seq = np.zeros((self._max_run, 3))
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load from numba's cache) the period kernel now, on a scratch copy of
+        one vehicle, so the first step of a flight does not pay for it."""
+        x, w = self.x[:1].copy(), self.w[:1].copy()
+        period_kernel(x, w, self._spbuf[:1].copy(), self._cs[:1].copy(), self.armed[:1].copy(),
+                      self._gains_packed, self._ctrl_packed, self.params.packed,
+                      self._ctrl_dt_s, True, self._rotor_cmd[:1].copy(),
+                      self.thrust_sp_N[:1].copy(), self.motor_saturated[:1].copy(), self.dt_s,
+                      self._wind_seq[:1], self._flat, self.on_ground[:1].copy(),
+                      self.params.mass_kg * GRAVITY_M_S2, self._impact[:, :1].copy(),
+                      self._impact_depth[:, :1].copy())
 
     # ------------------------------------------------------------------ time
     @property

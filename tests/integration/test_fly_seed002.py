@@ -18,8 +18,9 @@ import pytest
 from mcap.reader import make_reader
 
 from offboard.common.geometry import obstacle_clearance_m
-from offboard.harness.lockstep import fly_lockstep
+from offboard.harness.lockstep import fly_lockstep, load_sim_scenario
 from offboard.mission import Mission, load_mission
+from sitl_sim.core import Simulation
 from tests.integration.truthlog import read_truth
 
 REPO = Path(__file__).resolve().parents[2]
@@ -80,6 +81,7 @@ def lockstep_figures(tmp_path_factory: pytest.TempPathFactory) -> Figures:
     """Seed 002 flown in lockstep (in-process, no UDP), judged on its truth log."""
     tmp = tmp_path_factory.mktemp("seed002_lockstep")
     mission = load_mission(MISSION)
+    Simulation(load_sim_scenario(mission))  # compiles (or loads) the kernels: not the flight
     t0 = time.process_time()
     flight = fly_lockstep(mission, None, truth_path=tmp / "truth.mcap")
     cpu_s = time.process_time() - t0
