@@ -59,12 +59,15 @@ Choices the seed leaves open, made here:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.optimize import nnls
 
 from offboard.common.geometry import NoFlyZone
@@ -111,6 +114,8 @@ RCOND = 1e-6
 """Relative singular-value cut-off of the task pseudo-inverses (as ``np.linalg.pinv``)."""
 
 _UP_NED = np.array([0.0, 0.0, -1.0])
+_EMPTY_KEYS = np.zeros(0, dtype=np.int64)
+_EMPTY_MASK = np.zeros(0, dtype=bool)
 _EYE3 = np.eye(3)
 _EYE3.setflags(write=False)
 
@@ -366,8 +371,11 @@ def avoidance_task(
                                     feedforward_obstacle_velocity)
     own_o, idx_o = np.nonzero(act_o)
 
-    d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
-    own_v, idx_v = np.nonzero(avoids & (d2 < (d_safe_vehicle_m + 1e-6) ** 2))
+    if np.any(avoids):
+        d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
+        own_v, idx_v = np.nonzero(avoids & (d2 < (d_safe_vehicle_m + 1e-6) ** 2))
+    else:
+        own_v = idx_v = np.zeros(0, dtype=np.intp)
     d = p[own_v] - p[idx_v]  # then exact for the near pairs
     dist = np.sqrt(np.einsum("mi,mi->m", d, d))
     if q is not None:
@@ -425,7 +433,12 @@ def avoidance_task(
 #                   b = a (1/lambda_o + t_r),
 #
 # and the rows that bind at that velocity are the ones on (a least-distance problem,
-# solved exactly; :func:`least_distance`). Outside d_safe, -h is a closing-speed limit:
+# solved exactly). Its solution touches only the vehicles that rows tie: with each vehicle
+# first fused alone (v_0), the rows v_0 breaks are taken in, then any row the new velocity
+# breaks, one at a time, dropping a row whose multiplier would turn negative, until no row
+# breaks (Lawson and Hanson's active-set iteration on the dual; :func:`_binding_rows`).
+# J_1 is then block diagonal over the groups that the binding rows tie, and a vehicle no
+# row holds keeps v_0. Outside d_safe, -h is a closing-speed limit:
 # the largest closing speed from which the pair, reacting after t_r + 1/lambda_o and then
 # decelerating at a, stops at d_safe (x = c (t_r + 1/lambda_o) + c^2 / (2 a)). a is
 # 2 braking_m_s2 (each vehicle braking at braking_m_s2), or braking_m_s2 alone when the
@@ -537,6 +550,21 @@ def pair_reach_m(closing_m_s: float, d_safe_m: float, lambda_o: float, decel_m_s
     return float(d_safe_m + c * (reaction_s + 1.0 / lambda_o) + c * c / (2.0 * decel_m_s2))
 
 
+_PAIR_INDICES: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]] = {}
+
+
+def _pair_indices(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """``(i, j, n i + j)`` of every pair ``i < j`` of n vehicles, in row-major order (kept
+    per fleet size: a fleet keeps its size through a mission)."""
+    got = _PAIR_INDICES.get(n)
+    if got is None:
+        iu, ju = np.triu_indices(n, 1)
+        got = (iu, ju, n * iu + ju)
+        if len(_PAIR_INDICES) < 8:
+            _PAIR_INDICES[n] = got
+    return got
+
+
 def neighbour_pairs(pos_ned_m: Array, active: NDArray[np.bool_],
                     actual_pos_ned_m: Array | None = None, tracking_gain: float = 0.0,
                     reach_m: float = np.inf) -> tuple[NeighbourPairs, NeighbourPairs | None]:
@@ -553,8 +581,8 @@ def neighbour_pairs(pos_ned_m: Array, active: NDArray[np.bool_],
     n = p.shape[0]
     q = None if actual_pos_ned_m is None else np.asarray(actual_pos_ned_m, dtype=float)
     d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
-    iu, ju = np.triu_indices(n, 1)
-    near = (d2[iu, ju] < reach_m * reach_m) & (act[iu] | act[ju])
+    iu, ju, flat = _pair_indices(n)
+    near = (d2.ravel()[flat] < reach_m * reach_m) & (act[iu] | act[ju])
     i, j = iu[near], ju[near]
 
     def rows(x: Array, bias: Callable[[Array], Array] | None) -> NeighbourPairs:
@@ -608,21 +636,40 @@ def roundabout_sidestep(pairs: NeighbourPairs, blocked_m_s: Array,
     return out
 
 
-def _groups(n: int, first: NDArray[np.intp], second: NDArray[np.intp]) -> NDArray[np.intp]:
-    """Connected-component label of each vehicle over the given pairs (union-find)."""
-    parent = list(range(n))
+def _merge_labels(labels: NDArray[np.intp], first: NDArray[np.intp],
+                  second: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Labels after joining the sets of ``first[k]`` and ``second[k]`` for every k.
+
+    ``labels`` (N,) names each vehicle's set by one of its members. Only the sets the
+    given pairs touch are visited (union-find over their labels), so the cost grows with
+    the number of pairs joined, not with the fleet.
+    """
+    if first.shape[0] == 0:
+        return labels
+    parent: dict[int, int] = {}
 
     def root(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
+        while parent.get(x, x) != x:
             x = parent[x]
         return x
 
-    for a, b in zip(first.tolist(), second.tolist()):
+    for a, b in zip(labels[first].tolist(), labels[second].tolist()):
         ra, rb = root(a), root(b)
         if ra != rb:
-            parent[ra] = rb
-    return np.array([root(x) for x in range(n)], dtype=np.intp)
+            parent[max(ra, rb)] = min(ra, rb)
+    if not parent:
+        return labels
+    old = np.fromiter(parent.keys(), dtype=np.intp, count=len(parent))
+    new = np.fromiter((root(x) for x in parent), dtype=np.intp, count=len(parent))
+    lut = np.arange(labels.shape[0], dtype=np.intp)
+    lut[old] = new
+    return lut[labels]
+
+
+def _groups(n: int, first: NDArray[np.intp], second: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Connected-component label of each vehicle over the given pairs: the smallest index
+    of its component."""
+    return _merge_labels(np.arange(n, dtype=np.intp), first, second)
 
 
 def _group_min(values: Array, labels: NDArray[np.intp]) -> Array:
@@ -693,6 +740,305 @@ def least_distance(G: Array, f: Array) -> tuple[Array, Array] | None:
     return -r[:q] / r[q] * scale, u
 
 
+class _PairSystem:
+    """The pair rows ``g_first . v_first + g_second . v_second >= h`` (P,) as the nearest-
+    velocity problem sees them, with each vehicle free only in ``proj`` (N, 3, 3), the null
+    space of its obstacle rows: ``v = v_0 + sum_p lam_p (P g)_p`` moves vehicle i by
+    ``P_i g``, and ``Q = A P A^T`` (the rows' Gram matrix in that metric) is what a change
+    of the multipliers does to the rows' rates, ``A v = A v_0 + Q lam``.
+    """
+
+    def __init__(self, first: NDArray[np.intp], second: NDArray[np.intp], g_first: Array,
+                 g_second: Array, proj: Array, n: int, rcond: float) -> None:
+        self.first, self.second = first, second
+        self.g_first, self.g_second = g_first, g_second
+        self.pg_first = np.einsum("pij,pj->pi", proj[first], g_first)
+        self.pg_second = np.einsum("pij,pj->pi", proj[second], g_second)
+        self.n = n
+        self.rcond = rcond
+        # the largest diagonal of Q, |P g|^2 <= 2: the scale of the singularity test
+        self.scale = float(max(np.max(np.einsum("pi,pi->p", g_first, self.pg_first)
+                                      + np.einsum("pi,pi->p", g_second, self.pg_second),
+                                      initial=0.0), 1e-300))
+
+    def rate(self, v: Array) -> Array:
+        """``A v`` (P,): ``g_first . v_first + g_second . v_second``."""
+        return (np.einsum("pi,pi->p", self.g_first, v[self.first])
+                + np.einsum("pi,pi->p", self.g_second, v[self.second]))
+
+    def rate_of(self, rows: NDArray[np.intp], v: Array) -> Array:
+        """``A v`` of ``rows`` only."""
+        return (np.einsum("pi,pi->p", self.g_first[rows], v[self.first[rows]])
+                + np.einsum("pi,pi->p", self.g_second[rows], v[self.second[rows]]))
+
+    def step(self, rows: NDArray[np.intp], lam: Array) -> Array:
+        """``sum_p lam_p (P g)_p`` (N, 3) over ``rows``."""
+        out = np.zeros((self.n, 3))
+        np.add.at(out, self.first[rows], lam[:, None] * self.pg_first[rows])
+        np.add.at(out, self.second[rows], lam[:, None] * self.pg_second[rows])
+        return out
+
+    def gram(self, a: NDArray[np.intp], b: NDArray[np.intp]) -> Array:
+        """``Q[a][:, b]``: over the vehicles rows p and q share, the sum of ``g_p . P_i g_q``
+        (their ends' products, masked where the ends are different vehicles)."""
+        ka, kb = a.shape[0], b.shape[0]
+        ends_a = np.concatenate([self.first[a], self.second[a]])
+        ends_b = np.concatenate([self.first[b], self.second[b]])
+        prod = (np.concatenate([self.g_first[a], self.g_second[a]])
+                @ np.concatenate([self.pg_first[b], self.pg_second[b]]).T)
+        prod *= ends_a[:, None] == ends_b[None, :]
+        return prod.reshape(2, ka, 2, kb).sum(axis=(0, 2))
+
+    def _chol(self, q: Array) -> Array | None:
+        """Upper Cholesky factor R of q (``q = R^T R``), or None when q is singular to
+        ``rcond`` (the relative singular-value cut-off of the pseudo-inverses, squared for
+        a Gram matrix)."""
+        if q.shape[0] == 0:
+            return q
+        upper, info = dpotrf(q, lower=0, clean=1)
+        if info != 0:
+            return None
+        d = np.diagonal(upper)
+        if not np.all(d * d > self.rcond**2 * self.scale):
+            return None
+        return upper
+
+    def factor(self, rows: NDArray[np.intp]) -> Array | None:
+        return self._chol(self.gram(rows, rows))
+
+    @staticmethod
+    def solve(upper: Array, rhs: Array) -> Array:
+        """``Q^-1 rhs`` from its factor."""
+        if upper.shape[0] == 0:
+            return np.zeros(0)
+        return dpotrs(upper, rhs[:, None], lower=0)[0][:, 0]
+
+
+_EMPTY_ROWS = np.zeros(0, dtype=np.intp)
+_REASSOC = {"reassoc", "contract"}  # sums in any order (SIMD), no other fast-math liberty
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _gram_entry(first: Any, second: Any, gf: Any, gs: Any, pgf: Any, pgs: Any,
+                p: int, q: int) -> float:
+    """``Q_pq``: over the vehicles rows p and q share, ``g_p . P_i g_q``."""
+    val = 0.0
+    if first[p] == first[q]:
+        val += gf[p, 0] * pgf[q, 0] + gf[p, 1] * pgf[q, 1] + gf[p, 2] * pgf[q, 2]
+    if first[p] == second[q]:
+        val += gf[p, 0] * pgs[q, 0] + gf[p, 1] * pgs[q, 1] + gf[p, 2] * pgs[q, 2]
+    if second[p] == first[q]:
+        val += gs[p, 0] * pgf[q, 0] + gs[p, 1] * pgf[q, 1] + gs[p, 2] * pgf[q, 2]
+    if second[p] == second[q]:
+        val += gs[p, 0] * pgs[q, 0] + gs[p, 1] * pgs[q, 1] + gs[p, 2] * pgs[q, 2]
+    return val
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _factor_solve(low: Any, k: int, rhs: Any, out: Any) -> None:
+    """``out[:k] = Q^-1 rhs[:k]``, ``Q = L L^T`` with L lower (k, k), by rows of L."""
+    for i in range(k):  # L y = rhs
+        acc = rhs[i]
+        for j in range(i):
+            acc -= low[i, j] * out[j]
+        out[i] = acc / low[i, i]
+    for j in range(k - 1, -1, -1):  # L^T x = y, column by column
+        out[j] /= low[j, j]
+        xj = out[j]
+        for i in range(j):
+            out[i] -= low[j, i] * xj
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _factor_drop(low: Any, k: int, j: int, x: Any) -> None:
+    """Remove row and column j of ``Q = L L^T`` from L (k, k), in place: delete row j and
+    column j of L, then the rows below hold one column too many, ``x = L[j+1:, j]``, which
+    a rank-one update of the trailing factor takes in (``T T^T + x x^T``, rotations)."""
+    m = k - 1 - j
+    for i in range(m):
+        x[i] = low[j + 1 + i, j]
+    for i in range(j, k - 1):
+        for c in range(j):
+            low[i, c] = low[i + 1, c]
+        for c in range(j, i + 1):
+            low[i, c] = low[i + 1, c + 1]
+    for c in range(k):
+        low[k - 1, c] = 0.0
+        low[c, k - 1] = 0.0
+    for c in range(m):
+        cc = j + c
+        d = low[cc, cc]
+        r = math.hypot(d, x[c])
+        cs, sn = r / d, x[c] / d
+        low[cc, cc] = r
+        for i in range(c + 1, m):
+            ii = j + i
+            low[ii, cc] = (low[ii, cc] + sn * x[i]) / cs
+            x[i] = cs * x[i] - sn * low[ii, cc]
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _kernel_add(first: Any, second: Any, gf: Any, gs: Any, pgf: Any, pgs: Any, work: Any,
+                lam: Any, low: Any, col: Any, in_work: Any, worked: Any, k: int, t: int,
+                singular: float) -> bool:
+    """Append row t to the working set of k rows and its factor: ``L l = Q_Wt``,
+    ``L_tt = sqrt(Q_tt - l . l)``; False (nothing changed) when that is not above
+    ``singular`` (t depends on W), or when W is full."""
+    if k >= work.shape[0] - 1:
+        return False
+    for i in range(k):
+        acc = _gram_entry(first, second, gf, gs, pgf, pgs, work[i], t)
+        for j in range(i):
+            acc -= low[i, j] * col[j]
+        col[i] = acc / low[i, i]
+    d = _gram_entry(first, second, gf, gs, pgf, pgs, t, t)
+    for i in range(k):
+        d -= col[i] * col[i]
+    if not d > singular:
+        return False
+    for i in range(k):
+        low[k, i] = col[i]
+    low[k, k] = math.sqrt(d)
+    work[k] = t
+    lam[k] = 0.0
+    in_work[t] = True
+    worked[t] = True
+    return True
+
+
+@numba.njit(cache=True)
+def _kernel_drop(low: Any, work: Any, lam: Any, in_work: Any, k: int, j: int, x: Any) -> None:
+    """Remove entry j of the working set of k rows and from its factor."""
+    _factor_drop(low, k, j, x)
+    in_work[work[j]] = False
+    for i in range(j, k - 1):
+        work[i] = work[i + 1]
+        lam[i] = lam[i + 1]
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _binding_kernel(first: Any, second: Any, gf: Any, gs: Any, pgf: Any, pgs: Any,
+                    lack0: Any, n: int, start: Any, tol: float, singular: float,
+                    max_pivots: int) -> Any:
+    """Lawson and Hanson's active-set iteration on the dual of the nearest-velocity
+    problem (see :func:`_binding_rows`). Returns (status, W, lam_W, L, worked), ``Q_WW = L L^T``: status 0
+    solved, 1 a working set turned singular, 2 out of pivots."""
+    p_rows = lack0.shape[0]
+    cap = min(p_rows, 3 * n) + 1
+    work = np.empty(cap, np.int64)
+    lam = np.zeros(cap)
+    s = np.zeros(cap)
+    rhs = np.zeros(cap)
+    col = np.zeros(cap)
+    low = np.zeros((cap, cap))
+    in_work = np.zeros(p_rows, np.bool_)
+    worked = np.zeros(p_rows, np.bool_)
+    dv = np.zeros((n, 3))
+    k = 0
+
+    # the start: its rows that are independent, less those whose multiplier is not positive
+    for t in start:
+        if not in_work[t] and _kernel_add(first, second, gf, gs, pgf, pgs, work, lam, low, col,
+                                          in_work, worked, k, t, singular):
+            k += 1
+    while k > 0:
+        for i in range(k):
+            rhs[i] = lack0[work[i]]
+        _factor_solve(low, k, rhs, s)
+        j = 0
+        for i in range(1, k):
+            if s[i] < s[j]:
+                j = i
+        if s[j] > 0.0:
+            break
+        _kernel_drop(low, work, lam, in_work, k, j, col)
+        k -= 1
+    for i in range(k):
+        lam[i] = s[i]
+
+    for _ in range(max_pivots):
+        # v = v0 + dv, dv = sum_W lam_p (P g)_p; the most broken row outside W
+        dv[:] = 0.0
+        for i in range(k):
+            p = work[i]
+            for c in range(3):
+                dv[first[p], c] += lam[i] * pgf[p, c]
+                dv[second[p], c] += lam[i] * pgs[p, c]
+        t, worst = -1, tol
+        for p in range(p_rows):
+            if in_work[p]:
+                continue
+            a, b = first[p], second[p]
+            lack = lack0[p] - (gf[p, 0] * dv[a, 0] + gf[p, 1] * dv[a, 1] + gf[p, 2] * dv[a, 2]
+                               + gs[p, 0] * dv[b, 0] + gs[p, 1] * dv[b, 1]
+                               + gs[p, 2] * dv[b, 2])
+            if lack > worst:
+                t, worst = p, lack
+        if t < 0:
+            return 0, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
+        if not _kernel_add(first, second, gf, gs, pgf, pgs, work, lam, low, col, in_work, worked,
+                           k, t, singular):
+            return 1, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
+        k += 1
+        while True:  # towards the optimum on W, keeping lam >= 0
+            for i in range(k):
+                rhs[i] = lack0[work[i]]
+            _factor_solve(low, k, rhs, s)
+            alpha, j = 2.0, -1
+            for i in range(k):
+                if s[i] <= 0.0:
+                    ratio = lam[i] / (lam[i] - s[i])
+                    if ratio < alpha:
+                        alpha, j = ratio, i
+            if j < 0:
+                for i in range(k):
+                    lam[i] = s[i]
+                break
+            if work[j] == t and k > 0 and lam[j] == 0.0 and j == k - 1 and alpha == 0.0:
+                # the row just added would leave at once: rounding; no progress possible
+                return 2, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
+            for i in range(k):
+                lam[i] += alpha * (s[i] - lam[i])
+            lam[j] = 0.0
+            for i in range(k - 1, -1, -1):
+                if lam[i] <= 0.0 and s[i] <= 0.0:
+                    _kernel_drop(low, work, lam, in_work, k, i, col)
+                    k -= 1
+            if k == 0:
+                break
+    return 2, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
+
+
+def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], tol: float,
+                  max_pivots: int
+                  ) -> tuple[NDArray[np.intp], Array, Array, NDArray[np.bool_]] | None:
+    """The rows that bind at the nearest velocity, by a dual active-set method.
+
+    ``lack0`` (P,) is ``h - A v_0``. With a working set W, ``lam_W = Q_WW^-1 lack0_W`` puts
+    every row of W on its floor (``A_W v = h_W``, ``v = v_0 + sum_W lam_p (P g)_p``).
+    Lawson and Hanson's iteration on the dual of :func:`least_distance`: add the row that
+    ``v`` breaks the most, and whenever a multiplier would turn negative, step back to
+    where the first reaches zero and drop that row. It ends when no row breaks (by more
+    than ``tol``) and every multiplier is positive: the KKT conditions of
+    ``min |v - v_0|^2`` subject to every row, so v is that problem's (unique) solution,
+    however the working set was reached. ``start`` (rows thought to bind, e.g. those that
+    bound at the last tick) is the first working set, less its rows that depend on the
+    others and those whose multiplier is not positive. ``Q_WW = L L^T`` is kept factored
+    and changed one row at a time (a row appended, or removed with a rank-one update of
+    the rows after it), in a compiled kernel: each pivot costs O(|W|^2), and the rows outside W are only read to
+    find the most broken one. Returns ``(W, lam_W, R, worked)``, ``Q_WW = R^T R``, ``worked`` (P,)
+    the rows ever in W, or None when a row to add depends on W (to ``rcond``; the rows may then be
+    inconsistent) or after ``max_pivots``.
+    """
+    status, work, lam, lower, worked = _binding_kernel(
+        system.first, system.second, system.g_first, system.g_second, system.pg_first,
+        system.pg_second, lack0, system.n, start.astype(np.int64), tol,
+        system.rcond**2 * system.scale, max_pivots)
+    if status != 0:
+        return None
+    return work.astype(np.intp), lam, np.ascontiguousarray(lower.T), worked
+
+
 @dataclass(frozen=True)
 class ReciprocalResult:
     """What :func:`reciprocal_avoidance` computed."""
@@ -705,6 +1051,117 @@ class ReciprocalResult:
     floor_m_s: Array  # (P,) h(D) + bias of each row
     on: NDArray[np.bool_]  # (P,) the pair rows that are on
     feasible: bool  # False when the pair rows had to be fused by least squares
+    # (P,) each row's name across ticks; (P,) the rows the solution worked with
+    row_keys: NDArray[np.int64] = field(default_factory=lambda: _EMPTY_KEYS)
+    worked: NDArray[np.bool_] = field(default_factory=lambda: _EMPTY_MASK)
+
+    @property
+    def on_keys(self) -> NDArray[np.int64]:
+        """The names of the rows that are on: ``start_keys`` of the next tick."""
+        return self.row_keys[self.on]
+
+    def groups(self) -> list[NDArray[np.intp]]:
+        """The vehicles the solution worked on, one array per group tied by the rows it
+        worked with (``worked``): the vehicles whose velocities were solved together."""
+        rows = self.pairs.select(self.worked)
+        ends = np.concatenate([rows.first, rows.second])
+        if ends.size == 0:
+            return []
+        n = int(ends.max()) + 1
+        labels = _groups(n, rows.first, rows.second)
+        touched = np.unique(ends)
+        return [touched[labels[touched] == g] for g in np.unique(labels[touched])]
+
+
+def _row_keys(pairs: NeighbourPairs, n: int, kind: int) -> NDArray[np.int64]:
+    """``2 (N first + second) + kind`` (kind 0: reference pair, 1: vehicle pair)."""
+    return 2 * (n * pairs.first.astype(np.int64) + pairs.second) + kind
+
+
+def _tied_components(J_o: Array, s_o: Array, w: Array, v1: Array, rest: Array,
+                     pairs: NeighbourPairs, h: Array, late: NDArray[np.bool_],
+                     act: NDArray[np.bool_], rcond: float
+                     ) -> tuple[NDArray[np.bool_], bool, NDArray[np.bool_]]:
+    """Every vehicle of a component (over all the rows) with a late row fused at once:
+    the least-distance problem of the component's rows (:func:`least_distance`), then the
+    NSB fusion of the rows that bind. Writes ``v1`` and ``rest`` (N, 3) in place; returns
+    (on, feasible, the rows of the components). Used when the working-set method meets
+    dependent rows; exact, and its cost grows with the components."""
+    n = act.shape[0]
+    both = act[pairs.first] & act[pairs.second]
+    labels = _groups(n, pairs.first[both], pairs.second[both])
+    row_label = np.where(act[pairs.first], labels[pairs.first], labels[pairs.second])
+    on = np.zeros(len(pairs), dtype=bool)
+    feasible = True
+    tied_labels = np.unique(row_label[late])
+    idx = np.nonzero(np.isin(labels, tied_labels) & act)[0]
+    cand = np.isin(row_label, tied_labels)
+    m = idx.shape[0]
+    # obstacle rows of the tied vehicles on their blocks of the fleet Jacobian: E v = e
+    own, slot = np.nonzero(np.any(J_o[idx] != 0.0, axis=2))
+    E_blocks = np.zeros((own.shape[0], m, 3))
+    E_blocks[np.arange(own.shape[0]), own] = J_o[idx[own], slot]
+    E = E_blocks.reshape(-1, 3 * m)
+    e = s_o[idx[own], slot]
+    A = pair_jacobian(pairs.select(cand), act, n).reshape(-1, n, 3)[:, idx]
+    A = A.reshape(-1, 3 * m)
+    wt = w[idx].reshape(3 * m)
+    # v = w' + x_e + Z z: x_e meets E v = e, Z spans the null space of E
+    if E.shape[0]:
+        x_e = _pinv(E, rcond) @ (e - E @ wt)
+        _, sv, vt = np.linalg.svd(E, full_matrices=True)
+        rank = int(np.count_nonzero(sv > rcond * sv[0]))
+        Z = vt[rank:].T
+    else:
+        x_e = np.zeros(3 * m)
+        Z = np.eye(3 * m)
+    sol = least_distance(A @ Z, h[cand] - A @ (wt + x_e))
+    if sol is not None:
+        u = sol[1]
+        on[np.nonzero(cand)[0]] = u > 1e-12 * max(float(u.max()), 1e-300)
+    else:
+        feasible = False
+        on = late.copy()
+    J_p = pair_jacobian(pairs.select(on), act, n).reshape(-1, n, 3)[:, idx]
+    J1 = np.concatenate([E, J_p.reshape(-1, 3 * m)], axis=0)
+    s1 = np.concatenate([e, h[on]])
+    Jp = _pinv(J1, rcond)
+    v1[idx] = (Jp @ s1).reshape(m, 3)  # v_1 = J_1^+ sigma_dot_1
+    rest[idx] = (wt - Jp @ (J1 @ wt)).reshape(m, 3)  # N(J_1) w'
+    return on, feasible, cand
+
+
+def _fuse_binding(system: _PairSystem, work: NDArray[np.intp], lam: Array, upper: Array,
+                  h: Array, v0: Array, v1: Array, rest: Array, J_o: Array, s_o: Array,
+                  act: NDArray[np.bool_], on: NDArray[np.bool_]) -> bool:
+    """The NSB fusion of the binding rows ``work`` (multipliers ``lam``, ``Q = R^T R``):
+    ``v = v_0 + P A_on^T lam`` and ``v_1 = x_E + P A_on^T mu``, the minimum-norm solutions of
+    ``[E; A_on] v = [e; h_on]`` nearest w' and nearest 0, as ``J_1^+`` gives them, for the
+    vehicles the rows move. Writes ``v1``, ``rest`` = v - v_1 and ``on`` in place. False
+    (nothing written) when that is not the fusion ``J_1^+``: rows that only bind to
+    rounding that leave the others dependent, or a moved vehicle whose obstacle rows are
+    inconsistent (``x_E`` their least-squares solution)."""
+    sel = lam > 1e-12 * max(float(lam.max(initial=0.0)), 1e-300)
+    if not sel.all():  # multipliers at rounding level: those rows are not on
+        work = work[sel]
+        factor = system.factor(work)
+        if factor is None:
+            return False
+        upper = factor
+    moved = np.unique(np.concatenate([system.first[work], system.second[work]]))
+    moved = moved[act[moved]]
+    resid = np.einsum("nkj,nj->nk", J_o[moved], v1[moved]) - s_o[moved]
+    if resid.size and float(np.abs(resid).max()) > 1e-9:
+        return False
+    rate0 = system.rate_of(work, v0)
+    rate1 = system.rate_of(work, v1)
+    step = system.step(work, system.solve(upper, h[work] - rate0))
+    step1 = system.step(work, system.solve(upper, h[work] - rate1))
+    v_new = v0[moved] + step[moved]
+    v1[moved] = v1[moved] + step1[moved]
+    rest[moved] = v_new - v1[moved]
+    on[work] = True
+    return True
 
 
 def reciprocal_avoidance(
@@ -722,19 +1179,26 @@ def reciprocal_avoidance(
     saturation: str = "scale",
     sidestep_gain: float = 1.0,
     rcond: float = RCOND,
+    start_keys: NDArray[np.int64] | None = None,
 ) -> ReciprocalResult:
     """The fleet's velocity under the reciprocal rule (see the comment above).
 
     ``J_o`` (N, K, 3), ``sigma_dot_o`` (N, K): each vehicle's obstacle rows (zero-padded,
     as :func:`avoidance_task` with no neighbour); ``lower_ned_m_s`` (N, 3): each vehicle's
     fused lower tasks ``w``; ``ref_pairs`` and ``vehicle_pairs`` (aligned, or None): the
-    pair rows (:func:`neighbour_pairs`). With the roundabout turn, ``w' = w + turn``, the
-    vehicles tied to a row that ``w'`` (fused with the obstacle rows) breaks get the
-    velocity nearest to ``w'`` that meets their obstacle rows and every pair row; that is
-    the NSB fusion ``v = J_1^+ sigma_dot_1 + N(J_1) w'`` whose ``J_1`` stacks their obstacle
-    rows and the pair rows that bind (:func:`least_distance`). Every other vehicle is fused
-    alone (``J_1`` is block diagonal). If the rows cannot all be met (a vehicle pinned by
-    obstacle rows), the broken rows are all on and fused by least squares. Saturation:
+    pair rows (:func:`neighbour_pairs`). With the roundabout turn, ``w' = w + turn``, each
+    vehicle is first fused alone, ``v_0 = J_o^+ sigma_dot_o + N(J_o) w'``. If that breaks a
+    pair row, the fleet gets the velocity nearest to ``w'`` that meets every vehicle's
+    obstacle rows and every pair row; that is the NSB fusion ``v = J_1^+ sigma_dot_1 +
+    N(J_1) w'`` whose ``J_1`` stacks the obstacle rows and the pair rows that bind. The
+    binding rows are found by a working-set method (:func:`_binding_rows`) that only
+    visits the rows ``v_0`` breaks and those that break as it goes, so only the vehicles
+    those rows tie are solved together (``J_1`` is block diagonal over them); every
+    other vehicle keeps ``v_0``. ``start_keys`` (the ``on_keys`` of the last tick) seeds
+    the working set; the result does not depend on it. Should that method meet dependent
+    rows, every component of the rows with a late row is solved at once by
+    :func:`least_distance`; if its rows cannot all be met (a vehicle pinned by obstacle
+    rows), its broken rows are all on and fused by least squares. Saturation:
     :func:`saturate_groups`. Inactive vehicles get 0.
     """
     act = np.asarray(active, dtype=bool)
@@ -746,78 +1210,59 @@ def reciprocal_avoidance(
     def floor(rows: NeighbourPairs) -> Array:
         return pair_floor(rows, act, d_safe_vehicle_m, lambda_o, braking_m_s2, reaction_s)
 
-    # the turn: the closing speed of w that each pair's row takes away, min(h, 0) - rate(w),
-    # of the pair's row that takes away the most
     h_ref = floor(ref_pairs)
-    blocked = np.maximum(np.minimum(h_ref, 0.0) - ref_pairs.rate(w), 0.0)
-    turn_rows = ref_pairs
-    if vehicle_pairs is not None:
-        h_veh = floor(vehicle_pairs)
-        blocked_veh = np.maximum(np.minimum(h_veh, 0.0) - vehicle_pairs.rate(w), 0.0)
-        by_vehicle = blocked_veh > blocked
-        turn_rows = NeighbourPairs(ref_pairs.first, ref_pairs.second,
-                                   np.where(by_vehicle[:, None], vehicle_pairs.unit,
-                                            ref_pairs.unit),
-                                   ref_pairs.dist_m, ref_pairs.bias_m_s)
-        blocked = np.maximum(blocked, blocked_veh)
-        pairs = NeighbourPairs.concat([ref_pairs, vehicle_pairs])
-        h = np.concatenate([h_ref, h_veh])
-    else:
-        pairs, h = ref_pairs, h_ref
-    w = w + roundabout_sidestep(turn_rows, sidestep_gain * blocked, act, n)  # w'
+    h_veh = floor(vehicle_pairs) if vehicle_pairs is not None else None
+    if sidestep_gain > 0.0 and len(ref_pairs):
+        # the turn: the closing speed of w that each pair's row takes away,
+        # min(h, 0) - rate(w), of the pair's row that takes away the most
+        blocked = np.maximum(np.minimum(h_ref, 0.0) - ref_pairs.rate(w), 0.0)
+        turn_rows = ref_pairs
+        if vehicle_pairs is not None and h_veh is not None:
+            blocked_veh = np.maximum(np.minimum(h_veh, 0.0) - vehicle_pairs.rate(w), 0.0)
+            by_vehicle = blocked_veh > blocked
+            turn_rows = NeighbourPairs(ref_pairs.first, ref_pairs.second,
+                                       np.where(by_vehicle[:, None], vehicle_pairs.unit,
+                                                ref_pairs.unit),
+                                       ref_pairs.dist_m, ref_pairs.bias_m_s)
+            blocked = np.maximum(blocked, blocked_veh)
+        w = w + roundabout_sidestep(turn_rows, sidestep_gain * blocked, act, n)  # w'
     # rows that saturated velocities (closing at most 2 v_max) cannot break are dropped
-    keep = h > -2.0 * v_max_m_s
-    pairs, h = pairs.select(keep), h[keep]
+    keep_ref = h_ref > -2.0 * v_max_m_s
+    pairs, h = ref_pairs.select(keep_ref), h_ref[keep_ref]
+    keys = _row_keys(pairs, n, 0)
+    if vehicle_pairs is not None and h_veh is not None:
+        keep_veh = h_veh > -2.0 * v_max_m_s
+        veh = vehicle_pairs.select(keep_veh)
+        pairs = NeighbourPairs.concat([pairs, veh])
+        h = np.concatenate([h, h_veh[keep_veh]])
+        keys = np.concatenate([keys, _row_keys(veh, n, 1)])
 
-    v1, rest = fuse_terms([(J_o, s_o), (_EYE3, w)], rcond)
-    v1 = np.array(np.broadcast_to(v1, (n, 3)))
-    rest = np.array(rest)
-    both = act[pairs.first] & act[pairs.second]
-    labels = _groups(n, pairs.first[both], pairs.second[both])
-    row_label = np.where(act[pairs.first], labels[pairs.first], labels[pairs.second])
-    late = pairs.rate(v1 + rest) < h - 1e-9
+    # each vehicle alone: v_0 = J_o^+ sigma_dot_o + N(J_o) w' (inactive vehicles: 0)
+    Jp_o = _pinv(J_o, rcond)
+    v1 = np.where(act[:, None], np.einsum("nik,nk->ni", Jp_o, s_o), 0.0)
+    proj = _EYE3 - Jp_o @ J_o  # N(J_o), (N, 3, 3)
+    rest = np.einsum("nij,nj->ni", proj, w)
     on = np.zeros(len(pairs), dtype=bool)
+    worked = np.zeros(len(pairs), dtype=bool)
     feasible = True
+    v0 = v1 + rest
+    late = pairs.rate(v0) < h - 1e-9
     if late.any():
-        tied_labels = np.unique(row_label[late])
-        idx = np.nonzero(np.isin(labels, tied_labels) & act)[0]
-        cand = np.isin(row_label, tied_labels)
-        m = idx.shape[0]
-        # obstacle rows of the tied vehicles on their blocks of the fleet Jacobian: E v = e
-        own, slot = np.nonzero(np.any(J_o[idx] != 0.0, axis=2))
-        E_blocks = np.zeros((own.shape[0], m, 3))
-        E_blocks[np.arange(own.shape[0]), own] = J_o[idx[own], slot]
-        E = E_blocks.reshape(-1, 3 * m)
-        e = s_o[idx[own], slot]
-        A = pair_jacobian(pairs.select(cand), act, n).reshape(-1, n, 3)[:, idx]
-        A = A.reshape(-1, 3 * m)
-        wt = w[idx].reshape(3 * m)
-        # v = w' + x_e + Z z: x_e meets E v = e, Z spans the null space of E
-        if E.shape[0]:
-            x_e = _pinv(E, rcond) @ (e - E @ wt)
-            _, sv, vt = np.linalg.svd(E, full_matrices=True)
-            rank = int(np.count_nonzero(sv > rcond * sv[0]))
-            Z = vt[rank:].T
+        system = _PairSystem(pairs.first, pairs.second, pairs.unit * act[pairs.first, None],
+                             -pairs.unit * act[pairs.second, None], proj, n, rcond)
+        start = (_EMPTY_ROWS if start_keys is None or start_keys.size == 0
+                 else np.nonzero(np.isin(keys, start_keys))[0])
+        found = _binding_rows(system, h - system.rate(v0), start, 1e-9, 4 * len(pairs) + 8)
+        if found is not None and _fuse_binding(system, found[0], found[1], found[2], h, v0,
+                                               v1, rest, J_o, s_o, act, on):
+            worked = found[3]
         else:
-            x_e = np.zeros(3 * m)
-            Z = np.eye(3 * m)
-        sol = least_distance(A @ Z, h[cand] - A @ (wt + x_e))
-        if sol is not None:
-            u = sol[1]
-            on[np.nonzero(cand)[0]] = u > 1e-12 * max(float(u.max()), 1e-300)
-        else:
-            feasible = False
-            on = late.copy()
-        J_p = pair_jacobian(pairs.select(on), act, n).reshape(-1, n, 3)[:, idx]
-        J1 = np.concatenate([E, J_p.reshape(-1, 3 * m)], axis=0)
-        s1 = np.concatenate([e, h[on]])
-        Jp = _pinv(J1, rcond)
-        v1[idx] = (Jp @ s1).reshape(m, 3)  # v_1 = J_1^+ sigma_dot_1
-        rest[idx] = (wt - Jp @ (J1 @ wt)).reshape(m, 3)  # N(J_1) w'
+            on, feasible, worked = _tied_components(J_o, s_o, w, v1, rest, pairs, h, late,
+                                                    act, rcond)
     v1 = np.where(act[:, None], v1, 0.0)
     rest = np.where(act[:, None], rest, 0.0)
     vel = saturate_groups(v1, rest, v_max_m_s, pairs, h, saturation)
-    return ReciprocalResult(vel, v1 + rest, v1, w, pairs, h, on, feasible)
+    return ReciprocalResult(vel, v1 + rest, v1, w, pairs, h, on, feasible, keys, worked)
 
 
 # --------------------------------------------------------------------------- tasks 2, 3
@@ -1038,6 +1483,7 @@ class NsbPlanner:
         self._ready = False
         self.reference_ned_m: Array = np.zeros((0, 3))
         self._reference_vel: Array = np.zeros((0, 3))
+        self._binding_keys: NDArray[np.int64] = _EMPTY_KEYS
 
     # -- Planner protocol ----------------------------------------------------------------
 
@@ -1066,6 +1512,7 @@ class NsbPlanner:
         self._vehicle_wp = np.zeros(fleet.n, dtype=int)
         self.reference_ned_m = pos.copy()
         self._reference_vel = np.zeros_like(self.reference_ned_m)
+        self._binding_keys = _EMPTY_KEYS
         self._ready = True
 
     def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
@@ -1149,16 +1596,27 @@ class NsbPlanner:
                                       prm.lambda_o, prm.feedforward_obstacle_velocity)
             w = fuse(lower, prm.rcond, prm.stacked_projectors)
             k = prm.tracking_gain if prm.integrate_reference else 0.0
-            reach = pair_reach_m(2.0 * v_max + 2.0 * k * prm.reference_leash_m,
-                                 world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
-                                 prm.reaction_s)
-            ref_rows, veh_rows = neighbour_pairs(pos, act, guard, k, reach)
             # the roundabout breaks ties between vehicles' own goals; in a formation it
             # would turn the formation's correction into a lasting orbit (see above)
             turn = prm.sidestep_gain if world.formation_offsets_ned_m is None else 0.0
+            # the pairs whose rows can matter: a row is kept while h > -2 v_max, a vehicle
+            # pair's bias is at most k |l_i - l_j| <= 2 k max |l| (l = p_ref - p, within the
+            # leash), and the turn reads the rows w closes on faster than they allow
+            lag_m = (float(np.sqrt(np.einsum("ni,ni->n", pos - measured, pos - measured).max()))
+                     if guard is not None and n else 0.0)
+            w_m_s = float(np.sqrt(np.einsum("ni,ni->n", w, w).max())) if turn > 0.0 and n else 0.0
+            reach = min(pair_reach_m(2.0 * v_max + 2.0 * k * prm.reference_leash_m,
+                                     world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
+                                     prm.reaction_s),
+                        pair_reach_m(2.0 * max(v_max, w_m_s) + 2.0 * k * lag_m,
+                                     world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
+                                     prm.reaction_s))
+            ref_rows, veh_rows = neighbour_pairs(pos, act, guard, k, reach)
             res = reciprocal_avoidance(J_o, s_o, w, ref_rows, veh_rows, act,
                                        world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
-                                       v_max, prm.reaction_s, prm.saturation, turn, prm.rcond)
+                                       v_max, prm.reaction_s, prm.saturation, turn, prm.rcond,
+                                       self._binding_keys)
+            self._binding_keys = res.on_keys  # where the next tick's solution starts
             vel = res.vel_ned_m_s
             n_obs = int(np.count_nonzero(np.any(J_o != 0.0, axis=2)))
             n_pairs = int(np.count_nonzero(res.on))
@@ -1171,7 +1629,10 @@ class NsbPlanner:
                 # saturated so that the vehicle pairs keep their law for what they are sent
                 h_veh = pair_floor(veh_rows, act, world.d_safe_vehicle_m, prm.lambda_o,
                                    prm.braking_m_s2, prm.reaction_s, bias=False)
-                cmd = saturate_groups(np.zeros_like(cmd), cmd, v_max, veh_rows, h_veh)
+                # a row with h <= -2 v_max holds for any two velocities within v_max
+                near = h_veh > -2.0 * v_max
+                cmd = saturate_groups(np.zeros_like(cmd), cmd, v_max, veh_rows.select(near),
+                                      h_veh[near])
             else:
                 cmd = saturate(cmd, v_max)
             self.reference_ned_m = pos
