@@ -20,6 +20,7 @@ import pytest
 from offboard.common.config import ConfigError
 from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Planner, Route, World
 from offboard.planning.nsb import (
+    NeighbourPairs,
     NsbParams,
     NsbPlanner,
     avoidance_task,
@@ -33,6 +34,7 @@ from offboard.planning.nsb import (
     neighbour_pairs,
     null_space_projector,
     obstacle_task,
+    pair_floor,
     pair_jacobian,
     pair_rate,
     pair_reach_m,
@@ -973,3 +975,287 @@ def test_group_saturation_keeps_every_pair_law_outside_d_safe() -> None:
         cos = np.einsum("ni,ni->n", out, v) / (np.linalg.norm(out, axis=1)
                                                 * np.linalg.norm(v, axis=1))
         np.testing.assert_allclose(cos, 1.0, atol=1e-9)
+
+
+# ----------------------------------------------------------------------- 9. at fleet scale
+#
+# The reference below is the reciprocal rule's first formulation, slow but direct: every
+# component of the considered rows (vehicles linked by any row, both ends active) that
+# holds a late row is solved at once, by least distance (Lawson-Hanson NNLS) over all its
+# rows, then fused with the pseudo-inverse of its binding rows. The planner's own solution
+# visits only the rows that break, so its cost grows with the vehicles actually tied.
+
+
+def _components(n: int, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    parent = list(range(n))
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in zip(first.tolist(), second.tolist()):
+        ra, rb = root(a), root(b)
+        if ra != rb:
+            parent[ra] = rb
+    return np.array([root(x) for x in range(n)], dtype=np.intp)
+
+
+def reference_reciprocal(J_o: np.ndarray, s_o: np.ndarray, lower: np.ndarray,
+                         ref_pairs: NeighbourPairs, vehicle_pairs: NeighbourPairs | None,
+                         act: np.ndarray, d_safe: float, lambda_o: float, braking: float,
+                         v_max: float, reaction_s: float = 0.0, saturation: str = "scale",
+                         sidestep_gain: float = 1.0, rcond: float = 1e-6,
+                         late_with_inactive_obstacle_velocity: bool = False) -> dict:
+    """The first formulation of :func:`reciprocal_avoidance`. With
+    ``late_with_inactive_obstacle_velocity`` it reproduces its slip: an inactive vehicle's
+    obstacle velocity J_o^+ sigma_dot_o (never flown) entered the test of which rows are
+    late."""
+    n = act.shape[0]
+    w = np.where(act[:, None], lower, 0.0)
+
+    def floor(rows: NeighbourPairs) -> np.ndarray:
+        return pair_floor(rows, act, d_safe, lambda_o, braking, reaction_s)
+
+    h_ref = floor(ref_pairs)
+    blocked = np.maximum(np.minimum(h_ref, 0.0) - ref_pairs.rate(w), 0.0)
+    turn_rows = ref_pairs
+    if vehicle_pairs is not None:
+        h_veh = floor(vehicle_pairs)
+        blocked_veh = np.maximum(np.minimum(h_veh, 0.0) - vehicle_pairs.rate(w), 0.0)
+        by_vehicle = blocked_veh > blocked
+        turn_rows = NeighbourPairs(ref_pairs.first, ref_pairs.second,
+                                   np.where(by_vehicle[:, None], vehicle_pairs.unit,
+                                            ref_pairs.unit),
+                                   ref_pairs.dist_m, ref_pairs.bias_m_s)
+        blocked = np.maximum(blocked, blocked_veh)
+        pairs = NeighbourPairs.concat([ref_pairs, vehicle_pairs])
+        h = np.concatenate([h_ref, h_veh])
+    else:
+        pairs, h = ref_pairs, h_ref
+    w = w + roundabout_sidestep(turn_rows, sidestep_gain * blocked, act, n)
+    keep = h > -2.0 * v_max
+    pairs, h = pairs.select(keep), h[keep]
+    v1, rest = fuse_terms([(J_o, s_o), (EYE, w)], rcond)
+    v1 = np.array(np.broadcast_to(v1, (n, 3)))
+    rest = np.array(rest)
+    if not late_with_inactive_obstacle_velocity:
+        v1 = np.where(act[:, None], v1, 0.0)
+    both = act[pairs.first] & act[pairs.second]
+    labels = _components(n, pairs.first[both], pairs.second[both])
+    row_label = np.where(act[pairs.first], labels[pairs.first], labels[pairs.second])
+    late = pairs.rate(v1 + rest) < h - 1e-9
+    on = np.zeros(len(pairs), dtype=bool)
+    feasible = True
+    if late.any():
+        tied_labels = np.unique(row_label[late])
+        idx = np.nonzero(np.isin(labels, tied_labels) & act)[0]
+        cand = np.isin(row_label, tied_labels)
+        m = idx.shape[0]
+        own, slot = np.nonzero(np.any(J_o[idx] != 0.0, axis=2))
+        E = np.zeros((own.shape[0], m, 3))
+        E[np.arange(own.shape[0]), own] = J_o[idx[own], slot]
+        E = E.reshape(-1, 3 * m)
+        e = s_o[idx[own], slot]
+        A = pair_jacobian(pairs.select(cand), act, n).reshape(-1, n, 3)[:, idx].reshape(-1, 3 * m)
+        wt = w[idx].reshape(3 * m)
+        if E.shape[0]:
+            x_e = pinv_task(E, e - E @ wt, rcond)
+            _, sv, vt = np.linalg.svd(E, full_matrices=True)
+            Z = vt[int(np.count_nonzero(sv > rcond * sv[0])):].T
+        else:
+            x_e, Z = np.zeros(3 * m), np.eye(3 * m)
+        sol = least_distance(A @ Z, h[cand] - A @ (wt + x_e))
+        if sol is not None:
+            u = sol[1]
+            on[np.nonzero(cand)[0]] = u > 1e-12 * max(float(u.max()), 1e-300)
+        else:
+            feasible = False
+            on = late.copy()
+        J_p = pair_jacobian(pairs.select(on), act, n).reshape(-1, n, 3)[:, idx]
+        J1 = np.concatenate([E, J_p.reshape(-1, 3 * m)], axis=0)
+        Jp = np.linalg.pinv(J1, rcond=rcond)
+        v1[idx] = (Jp @ np.concatenate([e, h[on]])).reshape(m, 3)
+        rest[idx] = (wt - Jp @ (J1 @ wt)).reshape(m, 3)
+    v1 = np.where(act[:, None], v1, 0.0)
+    rest = np.where(act[:, None], rest, 0.0)
+    vel = saturate_groups(v1, rest, v_max, pairs, h, saturation)
+    return {"vel": vel, "unsaturated": v1 + rest, "v1": v1, "on": on, "feasible": feasible,
+            "pairs": pairs, "h": h}
+
+
+def random_fleet(rng: np.random.Generator, n: int, lagging: bool
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[ObstacleEstimate, ...]]:
+    """(references (n, 3), vehicles (n, 3) or None-like copy, active (n,), obstacles):
+    vehicles in a box sized for about 3 neighbours within 4 m, a few pushed into close
+    pairs, some inactive, two obstacles among them."""
+    side = 2.2 * n ** (1 / 3) + 2.0
+    pos = rng.uniform(-side, side, (n, 3)) * [1.0, 1.0, 0.4]
+    for i in rng.choice(n, size=max(1, n // 5), replace=False):  # close pairs
+        j = int(rng.integers(n))
+        if j != i:
+            pos[i] = pos[j] + rng.normal(0.0, 0.6, 3)
+    act = rng.random(n) > 0.15
+    obs = (sphere(0, tuple(rng.uniform(-side, side, 3) * [1, 1, 0.4]), float(rng.uniform(0.5, 2))),
+           ObstacleEstimate(1, "cylinder", np.array([*rng.uniform(-side, side, 2), 0.0]),
+                            float(rng.uniform(0.5, 2.0)), height_m=float(rng.uniform(2, 20))))
+    veh = pos + (rng.normal(0.0, 0.8, (n, 3)) if lagging else 0.0)
+    return pos, veh, act, obs
+
+
+def assert_same_as_reference(res, ref: dict) -> None:
+    """Same rows, same rows on, the same velocities up to rounding. The saturated velocity
+    is held to 1e-6 m/s only: under 'priority' saturation a vehicle whose v_1 is at v_max
+    has room sqrt(v_max^2 - |v_1|^2) for the rest, and the square root turns a 1e-14
+    difference in |v_1|^2 into 1e-7."""
+    np.testing.assert_array_equal(res.pairs.first, ref["pairs"].first)
+    np.testing.assert_array_equal(res.pairs.second, ref["pairs"].second)
+    np.testing.assert_allclose(res.floor_m_s, ref["h"], rtol=0, atol=1e-12)
+    assert res.feasible == ref["feasible"]
+    np.testing.assert_array_equal(res.on, ref["on"])
+    np.testing.assert_allclose(res.unsaturated_ned_m_s, ref["unsaturated"], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.v1_ned_m_s, ref["v1"], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.vel_ned_m_s, ref["vel"], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_reciprocal_solution_equals_the_whole_component_reference(seed: int) -> None:
+    """Seeded random fleets of 2-30 vehicles, obstacles, inactive vehicles, close pairs,
+    reference and vehicle rows (vehicles lagging their references), with and without the
+    turn, both saturations: the same rows on and the same velocities as the reference
+    that solves every tied component at once."""
+    rng = np.random.default_rng(4200 + seed)
+    lam, d_veh, d_obs, brake, t_r = 5.0, 2.0, 2.5, 2.0, 1.0
+    cases = on_cases = 0
+    for _ in range(12):
+        n = int(rng.integers(2, 31))
+        lagging = bool(rng.random() < 0.6)
+        pos, veh, act, obs = random_fleet(rng, n, lagging)
+        J_o, s_o = avoidance_task(pos, obs, np.zeros((n, n), dtype=bool), d_obs, d_veh, lam)
+        w = rng.uniform(-6.0, 6.0, (n, 3))
+        k = 1.0 if lagging else 0.0
+        ref_rows, veh_rows = neighbour_pairs(pos, act, veh if lagging else None, k)
+        v_max = float(rng.choice([3.0, 5.0, 1e3]))
+        saturation = str(rng.choice(["scale", "priority"]))
+        turn = float(rng.choice([0.0, 1.0]))
+        res = reciprocal_avoidance(J_o, s_o, w, ref_rows, veh_rows, act, d_veh, lam, brake,
+                                   v_max, t_r, saturation, turn)
+        ref = reference_reciprocal(J_o, s_o, w, ref_rows, veh_rows, act, d_veh, lam, brake,
+                                   v_max, t_r, saturation, turn)
+        assert_same_as_reference(res, ref)
+        cases += 1
+        on_cases += int(ref["on"].any())
+        # where it starts does not change where it ends
+        again = reciprocal_avoidance(J_o, s_o, w, ref_rows, veh_rows, act, d_veh, lam, brake,
+                                     v_max, t_r, saturation, turn,
+                                     start_keys=res.row_keys[rng.random(len(res.pairs)) < 0.3])
+        np.testing.assert_array_equal(again.on, res.on)
+        np.testing.assert_allclose(again.unsaturated_ned_m_s, res.unsaturated_ned_m_s, rtol=0,
+                                   atol=1e-9)
+        np.testing.assert_allclose(again.vel_ned_m_s, res.vel_ned_m_s, rtol=0, atol=1e-6)
+    assert on_cases >= 4, on_cases
+
+
+def test_reciprocal_solution_with_rows_that_cannot_all_be_met_is_the_reference() -> None:
+    """A vehicle between two inactive ones, both inside d_safe, must move away from each
+    along opposite directions: no velocity meets both rows; as the reference, the late rows
+    are fused by least squares and the result says so. A separate pressed pair elsewhere
+    is solved as usual."""
+    pos = np.array([[0.0, 0.0, -5.0], [1.5, 0.0, -5.0], [-1.5, 0.0, -5.0],
+                    [30.0, 0.0, -5.0], [31.0, 0.0, -5.0]])
+    act = np.array([True, False, False, True, True])
+    w = np.array([[0.0, 0.0, 0.0], [0, 0, 0], [0, 0, 0], [1.0, 0, 0], [-1.0, 0, 0]])
+    no_obs = (np.zeros((5, 0, 3)), np.zeros((5, 0)))
+    ref_rows, _ = neighbour_pairs(pos, act)
+    res = reciprocal_avoidance(*no_obs, w, ref_rows, None, act, 2.0, 5.0, 2.0, 100.0, 1.0)
+    ref = reference_reciprocal(*no_obs, w, ref_rows, None, act, 2.0, 5.0, 2.0, 100.0, 1.0)
+    assert not res.feasible
+    assert_same_as_reference(res, ref)
+    np.testing.assert_allclose(res.vel_ned_m_s[0], 0.0, atol=1e-12)  # least squares: a draw
+
+
+def test_an_inactive_vehicle_near_an_obstacle_does_not_hide_a_late_row() -> None:
+    """An inactive vehicle inside an obstacle's shell gets J_o^+ sigma_dot_o from its
+    obstacle row but flies nothing. That velocity must not count when judging the rows: the
+    first formulation took it, found the pair opening and let the active neighbour close in
+    faster than the law allows."""
+    lam, d_veh, d_obs = 5.0, 2.0, 1.5
+    pos = np.array([[0.0, 0.0, -5.0], [3.0, 0.0, -5.0]])  # 1 m outside d_safe_vehicle
+    act = np.array([True, False])
+    obs = (sphere(0, (2.4, -0.5, -5.0), 0.3),)  # 0.48 m from vehicle 1, 2.15 m from 0
+    J_o, s_o = avoidance_task(pos, obs, np.zeros((2, 2), dtype=bool), d_obs, d_veh, lam)
+    assert not np.any(J_o[0] != 0.0)
+    phantom = pinv_task(J_o[1], s_o[1])
+    assert phantom[0] > 3.0  # its row would push vehicle 1 north, away from vehicle 0
+    w = np.array([[3.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # vehicle 0 flies at it
+    ref_rows, _ = neighbour_pairs(pos, act)
+    res = reciprocal_avoidance(J_o, s_o, w, ref_rows, None, act, d_veh, lam, 2.0, 100.0, 1.0)
+    h = float(pair_rate(3.0, d_veh, lam, 2.0, 1.0))  # one vehicle active: a = braking
+    rate = float(ref_rows.rate(res.vel_ned_m_s)[0])
+    assert rate == pytest.approx(h, abs=1e-9) and res.on.all()
+    np.testing.assert_allclose(res.vel_ned_m_s[1], 0.0)
+    slip = reference_reciprocal(J_o, s_o, w, ref_rows, None, act, d_veh, lam, 2.0, 100.0, 1.0,
+                                late_with_inactive_obstacle_velocity=True)
+    assert float(ref_rows.rate(slip["vel"])[0]) < h - 1.0  # closing at 3 m/s, allowed ~0.9
+    assert_same_as_reference(res, reference_reciprocal(J_o, s_o, w, ref_rows, None, act, d_veh,
+                                                       lam, 2.0, 100.0, 1.0))
+
+
+def test_a_packed_fleet_of_100_solves_only_the_vehicles_actually_tied() -> None:
+    """100 vehicles 3 m apart on a ring (d_safe 2 m): every vehicle has rows to its
+    neighbours, so the rows link the whole ring into one component, which the reference
+    solves at once. Three places are pressed (2, 3 and 2 vehicles flying at each other);
+    the solution works only on the rows among those vehicles, each group is the vehicles
+    its binding rows tie, and the velocities and rows on are the reference's."""
+    n, spacing = 100, 3.0
+    pos = ring(n, spacing / (2.0 * math.sin(math.pi / n)))
+    act = np.ones(n, dtype=bool)
+    w = np.zeros((n, 3))
+    clusters = [[10, 11], [50, 51, 52], [80, 81]]
+    for c in clusters:
+        mid = pos[c].mean(axis=0)
+        w[c] = 1.5 * (mid - pos[c]) / np.linalg.norm(mid - pos[c] + 1e-12, axis=1)[:, None]
+    w[51] = 0.0
+    w[50], w[52] = 1.5 * (pos[51] - pos[50]) / 3.0, 1.5 * (pos[51] - pos[52]) / 3.0
+    no_obs = (np.zeros((n, 0, 3)), np.zeros((n, 0)))
+    ref_rows, _ = neighbour_pairs(pos, act, reach_m=pair_reach_m(10.0, 2.0, 5.0, 2.0, 1.0))
+    # the rows considered link every vehicle
+    assert np.unique(_components(n, ref_rows.first, ref_rows.second)).size == 1
+    res = reciprocal_avoidance(*no_obs, w, ref_rows, None, act, 2.0, 5.0, 2.0, 4.0, 1.0,
+                               sidestep_gain=0.0)
+    ref = reference_reciprocal(*no_obs, w, ref_rows, None, act, 2.0, 5.0, 2.0, 4.0, 1.0,
+                               sidestep_gain=0.0)
+    assert_same_as_reference(res, ref)
+    groups = sorted(sorted(g.tolist()) for g in res.groups())
+    assert groups == sorted(clusters)
+    on_rows = res.pairs.select(res.on)
+    tied = _components(n, on_rows.first, on_rows.second)
+    for g in res.groups():  # each group is one component of the rows that are on
+        assert np.unique(tied[g]).size == 1
+    assert int(res.worked.sum()) <= 2 * sum(len(c) for c in clusters)
+
+
+def test_planner_with_and_without_the_last_ticks_rows_flies_the_same() -> None:
+    """The planner starts each tick's solution from the rows that bound at the last one;
+    the setpoints are those of a planner that starts from nothing (eight vehicles through
+    one point, 25 Hz, kinematic)."""
+    dt = 0.04
+    pos = ring(8, 10.0)
+    w = own_goals(ring(8, 10.0)[[4, 5, 6, 7, 0, 1, 2, 3]])
+    warm, cold = NsbPlanner(), NsbPlanner()
+    warm.reset(fleet(pos), w)
+    cold.reset(fleet(pos), w)
+    bound = 0
+    for k in range(300):
+        f = fleet(pos, k * dt)
+        cold._binding_keys = np.zeros(0, dtype=np.int64)
+        sp_cold = cold.plan(k * dt, f, w)
+        sp_warm = warm.plan(k * dt, f, w)
+        np.testing.assert_allclose(sp_warm.vel_ned_m_s, sp_cold.vel_ned_m_s, rtol=0, atol=1e-9)
+        assert sp_warm.diagnostics == sp_cold.diagnostics
+        bound += int(sp_warm.diagnostics["pair_rows"]) > 0
+        pos = pos + sp_warm.vel_ned_m_s * dt
+        for s in ("reference_ned_m", "_reference_vel", "_vehicle_wp"):
+            setattr(cold, s, getattr(warm, s).copy())
+    assert bound > 50
