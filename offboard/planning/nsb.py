@@ -311,6 +311,21 @@ def obstacle_task(
     return J, sigma_dot
 
 
+def _obstacle_task(pos_ned_m: Array, obstacles: Sequence[ObstacleEstimate], d_safe_m: float,
+                   lambda_o: float, feedforward: bool) -> tuple[Array, Array]:
+    """Each vehicle's obstacle rows, ``(J (N, M, 3), sigma_dot (N, M))``, one slot per
+    obstacle, zero where its row is off (zero rows leave ``J^+`` and ``N(J)`` as they are):
+    :func:`avoidance_task` without neighbours, without compacting the rows. ``M = 0`` when
+    no row is on."""
+    n = pos_ned_m.shape[0]
+    if not obstacles:
+        return np.zeros((n, 0, 3)), np.zeros((n, 0))
+    act, G, sd = _obstacle_rows(pos_ned_m, obstacles, d_safe_m, lambda_o, feedforward)
+    if not act.any():
+        return np.zeros((n, 0, 3)), np.zeros((n, 0))
+    return np.where(act[:, :, None], G, 0.0), np.where(act, sd, 0.0)
+
+
 def _unit_rows(d: Array, dist: Array) -> Array:
     safe = dist > 1e-12
     return np.where(safe[:, None], d / np.where(safe, dist, 1.0)[:, None], _UP_NED)
@@ -702,6 +717,8 @@ def saturate_groups(v1: Array, v_rest: Array, v_max_m_s: float, pairs: Neighbour
         rest = np.sqrt(np.einsum("ni,ni->n", v_rest, v_rest))
         factor = np.minimum(1.0, room / np.maximum(rest, 1e-300))
         part = v_rest
+    if len(pairs) == 0 or np.all(factor >= 1.0):  # nobody scaled: every row as it was
+        return base + part * factor[:, None]
     met = pairs.rate(v1 + v_rest) >= floor_m_s - 1e-9
     first, second = pairs.first[:0], pairs.second[:0]
     f = factor
@@ -819,18 +836,20 @@ _REASSOC = {"reassoc", "contract"}  # sums in any order (SIMD), no other fast-ma
 
 
 @numba.njit(cache=True, fastmath=_REASSOC)
-def _gram_entry(first: Any, second: Any, gf: Any, gs: Any, pgf: Any, pgs: Any,
-                p: int, q: int) -> float:
-    """``Q_pq``: over the vehicles rows p and q share, ``g_p . P_i g_q``."""
+def _gram_entry(ends: Any, rows: Any, p: int, q: int) -> float:
+    """``Q_pq``: over the vehicles rows p and q share, ``g_p . P_i g_q``. ``ends`` (P, 2)
+    are each row's vehicles, ``rows`` (P, 12) its ``g_first, g_second, P g_first,
+    P g_second``, side by side so that one row is one read."""
+    fp, sp, fq, sq = ends[p, 0], ends[p, 1], ends[q, 0], ends[q, 1]
     val = 0.0
-    if first[p] == first[q]:
-        val += gf[p, 0] * pgf[q, 0] + gf[p, 1] * pgf[q, 1] + gf[p, 2] * pgf[q, 2]
-    if first[p] == second[q]:
-        val += gf[p, 0] * pgs[q, 0] + gf[p, 1] * pgs[q, 1] + gf[p, 2] * pgs[q, 2]
-    if second[p] == first[q]:
-        val += gs[p, 0] * pgf[q, 0] + gs[p, 1] * pgf[q, 1] + gs[p, 2] * pgf[q, 2]
-    if second[p] == second[q]:
-        val += gs[p, 0] * pgs[q, 0] + gs[p, 1] * pgs[q, 1] + gs[p, 2] * pgs[q, 2]
+    if fp == fq:
+        val += rows[p, 0] * rows[q, 6] + rows[p, 1] * rows[q, 7] + rows[p, 2] * rows[q, 8]
+    if fp == sq:
+        val += rows[p, 0] * rows[q, 9] + rows[p, 1] * rows[q, 10] + rows[p, 2] * rows[q, 11]
+    if sp == fq:
+        val += rows[p, 3] * rows[q, 6] + rows[p, 4] * rows[q, 7] + rows[p, 5] * rows[q, 8]
+    if sp == sq:
+        val += rows[p, 3] * rows[q, 9] + rows[p, 4] * rows[q, 10] + rows[p, 5] * rows[q, 11]
     return val
 
 
@@ -870,28 +889,29 @@ def _factor_drop(low: Any, k: int, j: int, x: Any) -> None:
         d = low[cc, cc]
         r = math.hypot(d, x[c])
         cs, sn = r / d, x[c] / d
+        inv = d / r  # 1 / cs
         low[cc, cc] = r
         for i in range(c + 1, m):
             ii = j + i
-            low[ii, cc] = (low[ii, cc] + sn * x[i]) / cs
-            x[i] = cs * x[i] - sn * low[ii, cc]
+            lnew = (low[ii, cc] + sn * x[i]) * inv
+            x[i] = cs * x[i] - sn * lnew
+            low[ii, cc] = lnew
 
 
 @numba.njit(cache=True, fastmath=_REASSOC)
-def _kernel_add(first: Any, second: Any, gf: Any, gs: Any, pgf: Any, pgs: Any, work: Any,
-                lam: Any, low: Any, col: Any, in_work: Any, worked: Any, k: int, t: int,
-                singular: float) -> bool:
+def _kernel_add(ends: Any, rows: Any, work: Any, lam: Any, low: Any, col: Any, in_work: Any,
+                worked: Any, k: int, t: int, singular: float) -> bool:
     """Append row t to the working set of k rows and its factor: ``L l = Q_Wt``,
     ``L_tt = sqrt(Q_tt - l . l)``; False (nothing changed) when that is not above
     ``singular`` (t depends on W), or when W is full."""
     if k >= work.shape[0] - 1:
         return False
     for i in range(k):
-        acc = _gram_entry(first, second, gf, gs, pgf, pgs, work[i], t)
+        acc = _gram_entry(ends, rows, work[i], t)
         for j in range(i):
             acc -= low[i, j] * col[j]
         col[i] = acc / low[i, i]
-    d = _gram_entry(first, second, gf, gs, pgf, pgs, t, t)
+    d = _gram_entry(ends, rows, t, t)
     for i in range(k):
         d -= col[i] * col[i]
     if not d > singular:
@@ -917,12 +937,12 @@ def _kernel_drop(low: Any, work: Any, lam: Any, in_work: Any, k: int, j: int, x:
 
 
 @numba.njit(cache=True, fastmath=_REASSOC)
-def _binding_kernel(first: Any, second: Any, gf: Any, gs: Any, pgf: Any, pgs: Any,
-                    lack0: Any, n: int, start: Any, tol: float, singular: float,
-                    max_pivots: int) -> Any:
+def _binding_kernel(ends: Any, rows: Any, lack0: Any, n: int, start: Any, tol: float,
+                    singular: float, max_pivots: int, whole_start: bool) -> Any:
     """Lawson and Hanson's active-set iteration on the dual of the nearest-velocity
     problem (see :func:`_binding_rows`). Returns (status, W, lam_W, L, worked), ``Q_WW = L L^T``: status 0
-    solved, 1 a working set turned singular, 2 out of pivots."""
+    solved, 1 a working set turned singular, 2 out of pivots, 3 ``start`` (factored whole
+    with ``whole_start``) singular."""
     p_rows = lack0.shape[0]
     cap = min(p_rows, 3 * n) + 1
     work = np.empty(cap, np.int64)
@@ -937,10 +957,42 @@ def _binding_kernel(first: Any, second: Any, gf: Any, gs: Any, pgf: Any, pgs: An
     k = 0
 
     # the start: its rows that are independent, less those whose multiplier is not positive
-    for t in start:
-        if not in_work[t] and _kernel_add(first, second, gf, gs, pgf, pgs, work, lam, low, col,
-                                          in_work, worked, k, t, singular):
-            k += 1
+    k0 = start.shape[0]
+    if whole_start and 0 < k0 < cap:
+        # factored at once (LAPACK; it raises if singular), less every row whose multiplier
+        # is not positive, refactored, until all are
+        q0 = np.empty((k0, k0))
+        for i in range(k0):
+            for j in range(i + 1):
+                q0[i, j] = _gram_entry(ends, rows, start[i], start[j])
+                q0[j, i] = q0[i, j]
+        idx = np.arange(k0)
+        while idx.shape[0]:
+            sub = q0[idx][:, idx]
+            l0 = np.linalg.cholesky(sub)
+            m = idx.shape[0]
+            for i in range(m):
+                if not l0[i, i] * l0[i, i] > singular:
+                    return 3, work[:0].copy(), lam[:0].copy(), low[:0, :0].copy(), worked
+            low[:m, :m] = l0
+            for i in range(m):
+                rhs[i] = lack0[start[idx[i]]]
+            _factor_solve(low, m, rhs, s)
+            positive = s[:m] > 0.0
+            if positive.all():
+                break
+            low[:m, :m] = 0.0
+            idx = idx[positive]
+        k = idx.shape[0]
+        for i in range(k):
+            work[i] = start[idx[i]]
+            in_work[work[i]] = True
+            worked[work[i]] = True
+    else:
+        for t in start:
+            if not in_work[t] and _kernel_add(ends, rows, work, lam, low, col, in_work,
+                                              worked, k, t, singular):
+                k += 1
     while k > 0:
         for i in range(k):
             rhs[i] = lack0[work[i]]
@@ -961,23 +1013,23 @@ def _binding_kernel(first: Any, second: Any, gf: Any, gs: Any, pgf: Any, pgs: An
         dv[:] = 0.0
         for i in range(k):
             p = work[i]
+            a, b = ends[p, 0], ends[p, 1]
             for c in range(3):
-                dv[first[p], c] += lam[i] * pgf[p, c]
-                dv[second[p], c] += lam[i] * pgs[p, c]
+                dv[a, c] += lam[i] * rows[p, 6 + c]
+                dv[b, c] += lam[i] * rows[p, 9 + c]
         t, worst = -1, tol
         for p in range(p_rows):
             if in_work[p]:
                 continue
-            a, b = first[p], second[p]
-            lack = lack0[p] - (gf[p, 0] * dv[a, 0] + gf[p, 1] * dv[a, 1] + gf[p, 2] * dv[a, 2]
-                               + gs[p, 0] * dv[b, 0] + gs[p, 1] * dv[b, 1]
-                               + gs[p, 2] * dv[b, 2])
+            a, b = ends[p, 0], ends[p, 1]
+            lack = lack0[p] - (rows[p, 0] * dv[a, 0] + rows[p, 1] * dv[a, 1]
+                               + rows[p, 2] * dv[a, 2] + rows[p, 3] * dv[b, 0]
+                               + rows[p, 4] * dv[b, 1] + rows[p, 5] * dv[b, 2])
             if lack > worst:
                 t, worst = p, lack
         if t < 0:
             return 0, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
-        if not _kernel_add(first, second, gf, gs, pgf, pgs, work, lam, low, col, in_work, worked,
-                           k, t, singular):
+        if not _kernel_add(ends, rows, work, lam, low, col, in_work, worked, k, t, singular):
             return 1, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
         k += 1
         while True:  # towards the optimum on W, keeping lam >= 0
@@ -1022,18 +1074,27 @@ def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], to
     than ``tol``) and every multiplier is positive: the KKT conditions of
     ``min |v - v_0|^2`` subject to every row, so v is that problem's (unique) solution,
     however the working set was reached. ``start`` (rows thought to bind, e.g. those that
-    bound at the last tick) is the first working set, less its rows that depend on the
-    others and those whose multiplier is not positive. ``Q_WW = L L^T`` is kept factored
-    and changed one row at a time (a row appended, or removed with a rank-one update of
-    the rows after it), in a compiled kernel: each pivot costs O(|W|^2), and the rows outside W are only read to
-    find the most broken one. Returns ``(W, lam_W, R, worked)``, ``Q_WW = R^T R``, ``worked`` (P,)
-    the rows ever in W, or None when a row to add depends on W (to ``rcond``; the rows may then be
-    inconsistent) or after ``max_pivots``.
+    bound at the last tick) is the first working set (factored at once), less the rows
+    whose multiplier is not positive; should it hold dependent rows, its rows are taken
+    in one by one, skipping those. ``Q_WW = L L^T`` is kept factored and changed one row
+    at a time (a row appended; a row removed, then the rows after it take in its column
+    by a rank-one update), in a compiled kernel: a pivot costs O(|W|^2), and the rows
+    outside W are only read to find the most broken one. Returns ``(W, lam_W, R,
+    worked)``, ``Q_WW = R^T R`` (``R = L^T``), ``worked`` (P,) the rows ever in W; or None
+    when a row to add depends on W (to ``rcond``: the rows may be inconsistent) or after
+    ``max_pivots``.
     """
-    status, work, lam, lower, worked = _binding_kernel(
-        system.first, system.second, system.g_first, system.g_second, system.pg_first,
-        system.pg_second, lack0, system.n, start.astype(np.int64), tol,
-        system.rcond**2 * system.scale, max_pivots)
+    ends = np.stack([system.first, system.second], axis=1).astype(np.int64)
+    rows = np.concatenate([system.g_first, system.g_second, system.pg_first, system.pg_second],
+                          axis=1)
+    args = (ends, rows, lack0, system.n, start.astype(np.int64), tol,
+            system.rcond**2 * system.scale, max_pivots)
+    try:
+        status, work, lam, lower, worked = _binding_kernel(*args, True)
+    except np.linalg.LinAlgError:
+        status = 3
+    if status == 3:  # the start has dependent rows: take them in one by one, skipping those
+        status, work, lam, lower, worked = _binding_kernel(*args, False)
     if status != 0:
         return None
     return work.astype(np.intp), lam, np.ascontiguousarray(lower.T), worked
@@ -1148,17 +1209,24 @@ def _fuse_binding(system: _PairSystem, work: NDArray[np.intp], lam: Array, upper
         if factor is None:
             return False
         upper = factor
-    moved = np.unique(np.concatenate([system.first[work], system.second[work]]))
-    moved = moved[act[moved]]
-    resid = np.einsum("nkj,nj->nk", J_o[moved], v1[moved]) - s_o[moved]
-    if resid.size and float(np.abs(resid).max()) > 1e-9:
-        return False
-    rate0 = system.rate_of(work, v0)
-    rate1 = system.rate_of(work, v1)
-    step = system.step(work, system.solve(upper, h[work] - rate0))
-    step1 = system.step(work, system.solve(upper, h[work] - rate1))
-    v_new = v0[moved] + step[moved]
-    v1[moved] = v1[moved] + step1[moved]
+    mark = np.zeros(act.shape[0], dtype=bool)
+    mark[system.first[work]] = True
+    mark[system.second[work]] = True
+    moved = np.nonzero(mark & act)[0]
+    if J_o.shape[1]:
+        resid = np.einsum("nkj,nj->nk", J_o[moved], v1[moved]) - s_o[moved]
+        if resid.size and float(np.abs(resid).max()) > 1e-9:
+            return False
+    rhs = h[work, None] - np.stack([system.rate_of(work, v0), system.rate_of(work, v1)], axis=1)
+    lam_mu = dpotrs(upper, rhs, lower=0)[0]  # Q [lam, mu] = [h - A v_0, h - A x_E]
+    # the steps of both, sum_p lam_p (P g)_p and sum_p mu_p (P g)_p, side by side (N, 6)
+    steps = np.zeros((act.shape[0], 6))
+    np.add.at(steps, system.first[work], (lam_mu[:, :, None] * system.pg_first[work, None, :]
+                                          ).reshape(-1, 6))
+    np.add.at(steps, system.second[work], (lam_mu[:, :, None] * system.pg_second[work, None, :]
+                                           ).reshape(-1, 6))
+    v_new = v0[moved] + steps[moved, :3]
+    v1[moved] = v1[moved] + steps[moved, 3:]
     rest[moved] = v_new - v1[moved]
     on[work] = True
     return True
@@ -1591,9 +1659,8 @@ class NsbPlanner:
         else:
             # obstacle rows per vehicle, pair rows on the fleet: v = v_o + N(J_o) w,
             # w = v_f + N(J_f) v_d the lower tasks fused (J_f = I: nested = stacked)
-            J_o, s_o = avoidance_task(pos, obstacles, np.zeros((n, n), dtype=bool),
-                                      world.d_safe_obstacle_m, world.d_safe_vehicle_m,
-                                      prm.lambda_o, prm.feedforward_obstacle_velocity)
+            J_o, s_o = _obstacle_task(pos, obstacles, world.d_safe_obstacle_m, prm.lambda_o,
+                                      prm.feedforward_obstacle_velocity)
             w = fuse(lower, prm.rcond, prm.stacked_projectors)
             k = prm.tracking_gain if prm.integrate_reference else 0.0
             # the roundabout breaks ties between vehicles' own goals; in a formation it
