@@ -773,6 +773,10 @@ class _PairSystem:
         self.pg_second = np.einsum("pij,pj->pi", proj[second], g_second)
         self.n = n
         self.rcond = rcond
+        # each row's vehicles (P, 2) and its g_first, g_second, P g_first, P g_second
+        # (P, 12), side by side for the compiled kernel
+        self.ends = np.stack([first, second], axis=1).astype(np.int64)
+        self.rows = np.concatenate([g_first, g_second, self.pg_first, self.pg_second], axis=1)
         # the largest diagonal of Q, |P g|^2 <= 2: the scale of the singularity test
         self.scale = float(max(np.max(np.einsum("pi,pi->p", g_first, self.pg_first)
                                       + np.einsum("pi,pi->p", g_second, self.pg_second),
@@ -787,13 +791,6 @@ class _PairSystem:
         """``A v`` of ``rows`` only."""
         return (np.einsum("pi,pi->p", self.g_first[rows], v[self.first[rows]])
                 + np.einsum("pi,pi->p", self.g_second[rows], v[self.second[rows]]))
-
-    def step(self, rows: NDArray[np.intp], lam: Array) -> Array:
-        """``sum_p lam_p (P g)_p`` (N, 3) over ``rows``."""
-        out = np.zeros((self.n, 3))
-        np.add.at(out, self.first[rows], lam[:, None] * self.pg_first[rows])
-        np.add.at(out, self.second[rows], lam[:, None] * self.pg_second[rows])
-        return out
 
     def gram(self, a: NDArray[np.intp], b: NDArray[np.intp]) -> Array:
         """``Q[a][:, b]``: over the vehicles rows p and q share, the sum of ``g_p . P_i g_q``
@@ -1061,6 +1058,20 @@ def _binding_kernel(ends: Any, rows: Any, lack0: Any, n: int, start: Any, tol: f
     return 2, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
 
 
+@numba.njit(cache=True)
+def _binding_steps(ends: Any, rows: Any, work: Any, coef: Any, n: int) -> Any:
+    """``(sum_W c_p0 (P g)_p, sum_W c_p1 (P g)_p)`` on the vehicles, side by side (N, 6)."""
+    out = np.zeros((n, 6))
+    for i in range(work.shape[0]):
+        p = work[i]
+        a, b = ends[p, 0], ends[p, 1]
+        for r in range(2):
+            for c in range(3):
+                out[a, 3 * r + c] += coef[i, r] * rows[p, 6 + c]
+                out[b, 3 * r + c] += coef[i, r] * rows[p, 9 + c]
+    return out
+
+
 def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], tol: float,
                   max_pivots: int
                   ) -> tuple[NDArray[np.intp], Array, Array, NDArray[np.bool_]] | None:
@@ -1084,10 +1095,7 @@ def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], to
     when a row to add depends on W (to ``rcond``: the rows may be inconsistent) or after
     ``max_pivots``.
     """
-    ends = np.stack([system.first, system.second], axis=1).astype(np.int64)
-    rows = np.concatenate([system.g_first, system.g_second, system.pg_first, system.pg_second],
-                          axis=1)
-    args = (ends, rows, lack0, system.n, start.astype(np.int64), tol,
+    args = (system.ends, system.rows, lack0, system.n, start.astype(np.int64), tol,
             system.rcond**2 * system.scale, max_pivots)
     try:
         status, work, lam, lower, worked = _binding_kernel(*args, True)
@@ -1097,7 +1105,7 @@ def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], to
         status, work, lam, lower, worked = _binding_kernel(*args, False)
     if status != 0:
         return None
-    return work.astype(np.intp), lam, np.ascontiguousarray(lower.T), worked
+    return work.astype(np.intp), lam, lower.T, worked  # R = L^T, Fortran order as LAPACK's
 
 
 @dataclass(frozen=True)
@@ -1220,11 +1228,8 @@ def _fuse_binding(system: _PairSystem, work: NDArray[np.intp], lam: Array, upper
     rhs = h[work, None] - np.stack([system.rate_of(work, v0), system.rate_of(work, v1)], axis=1)
     lam_mu = dpotrs(upper, rhs, lower=0)[0]  # Q [lam, mu] = [h - A v_0, h - A x_E]
     # the steps of both, sum_p lam_p (P g)_p and sum_p mu_p (P g)_p, side by side (N, 6)
-    steps = np.zeros((act.shape[0], 6))
-    np.add.at(steps, system.first[work], (lam_mu[:, :, None] * system.pg_first[work, None, :]
-                                          ).reshape(-1, 6))
-    np.add.at(steps, system.second[work], (lam_mu[:, :, None] * system.pg_second[work, None, :]
-                                           ).reshape(-1, 6))
+    steps = _binding_steps(system.ends, system.rows, work.astype(np.int64), lam_mu,
+                           act.shape[0])
     v_new = v0[moved] + steps[moved, :3]
     v1[moved] = v1[moved] + steps[moved, 3:]
     rest[moved] = v_new - v1[moved]
