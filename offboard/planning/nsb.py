@@ -1072,6 +1072,29 @@ def _binding_steps(ends: Any, rows: Any, work: Any, coef: Any, n: int) -> Any:
     return out
 
 
+_KERNELS_LOADED = False
+
+
+def _load_kernels() -> None:
+    """Load the compiled kernels (compiling them, the first time on a machine: seconds;
+    numba keeps them in its cache) by solving a two-vehicle problem once per process."""
+    global _KERNELS_LOADED
+    if _KERNELS_LOADED:
+        return
+    pairs = NeighbourPairs(np.array([0], dtype=np.intp), np.array([1], dtype=np.intp),
+                           np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), np.zeros(1))
+    act = np.ones(2, dtype=bool)
+    system = _PairSystem(pairs.first, pairs.second, pairs.unit, -pairs.unit,
+                         np.broadcast_to(_EYE3, (2, 3, 3)), 2, RCOND)
+    for start in (_EMPTY_ROWS, np.zeros(1, dtype=np.intp)):
+        found = _binding_rows(system, np.ones(1), start, 1e-9, 8)
+        if found is not None:
+            _fuse_binding(system, *found[:3], np.ones(1), np.zeros((2, 3)), np.zeros((2, 3)),
+                          np.zeros((2, 3)), np.zeros((2, 0, 3)), np.zeros((2, 0)), act,
+                          np.zeros(1, dtype=bool))
+    _KERNELS_LOADED = True
+
+
 def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], tol: float,
                   max_pivots: int
                   ) -> tuple[NDArray[np.intp], Array, Array, NDArray[np.bool_]] | None:
@@ -1545,6 +1568,8 @@ class NsbPlanner:
 
     def __init__(self, params: NsbParams | None = None) -> None:
         self.params = params if params is not None else NsbParams()
+        if self.params.neighbour_rule == "reciprocal":
+            _load_kernels()  # now, not at the first tick whose rows break
         self.leader_pos_ned_m = np.zeros(3)
         self.leader_vel_ned_m_s = np.zeros(3)
         self.waypoint_index = 0
