@@ -1259,3 +1259,25 @@ def test_planner_with_and_without_the_last_ticks_rows_flies_the_same() -> None:
         for s in ("reference_ned_m", "_reference_vel", "_vehicle_wp"):
             setattr(cold, s, getattr(warm, s).copy())
     assert bound > 50
+
+
+def test_starting_rows_that_depend_on_each_other_change_nothing() -> None:
+    """With the references on their vehicles (as at reset) a pair's reference row and
+    vehicle row are the same row; starting from both (they cannot be factored together)
+    gives the answer of starting from nothing."""
+    pos = np.array([[0.0, 0.0, -5.0], [1.5, 0.0, -5.0], [0.0, 1.6, -5.0], [9.0, 0.0, -5.0]])
+    act = np.ones(4, dtype=bool)
+    no_obs = (np.zeros((4, 0, 3)), np.zeros((4, 0)))
+    w = np.array([[0.5, 0.2, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 0.0]])
+    ref_rows, veh_rows = neighbour_pairs(pos, act, pos.copy(), 1.0)
+    cold = reciprocal_avoidance(*no_obs, w, ref_rows, veh_rows, act, 2.5, 5.0, 2.0, 100.0, 1.0)
+    assert cold.on.any()
+    warm = reciprocal_avoidance(*no_obs, w, ref_rows, veh_rows, act, 2.5, 5.0, 2.0, 100.0, 1.0,
+                                start_keys=cold.row_keys)  # every row, twins included
+    np.testing.assert_allclose(warm.vel_ned_m_s, cold.vel_ned_m_s, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(warm.unsaturated_ned_m_s, cold.unsaturated_ned_m_s, rtol=0,
+                               atol=1e-9)
+    # each pair binds once: of two equal rows one is on, as the reference has it
+    ref = reference_reciprocal(*no_obs, w, ref_rows, veh_rows, act, 2.5, 5.0, 2.0, 100.0, 1.0)
+    assert int(warm.on.sum()) == int(cold.on.sum()) == int(ref["on"].sum())
+    np.testing.assert_allclose(cold.vel_ned_m_s, ref["vel"], rtol=0, atol=1e-9)
