@@ -327,8 +327,13 @@ def _obstacle_task(pos_ned_m: Array, obstacles: Sequence[ObstacleEstimate], d_sa
 
 
 def _unit_rows(d: Array, dist: Array) -> Array:
+    """``d / dist`` row by row; straight up where ``dist`` is 0."""
     safe = dist > 1e-12
-    return np.where(safe[:, None], d / np.where(safe, dist, 1.0)[:, None], _UP_NED)
+    if safe.all():
+        return d / dist[:, None]
+    out = d / np.where(safe, dist, 1.0)[:, None]
+    out[~safe] = _UP_NED
+    return out
 
 
 def _sq_dist(x: Array) -> Array:
@@ -597,7 +602,9 @@ def neighbour_pairs(pos_ned_m: Array, active: NDArray[np.bool_],
     q = None if actual_pos_ned_m is None else np.asarray(actual_pos_ned_m, dtype=float)
     d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
     iu, ju, flat = _pair_indices(n)
-    near = (d2.ravel()[flat] < reach_m * reach_m) & (act[iu] | act[ju])
+    near = d2.ravel()[flat] < reach_m * reach_m
+    if not act.all():
+        near &= act[iu] | act[ju]
     i, j = iu[near], ju[near]
 
     def rows(x: Array, bias: Callable[[Array], Array] | None) -> NeighbourPairs:
@@ -766,21 +773,34 @@ class _PairSystem:
     """
 
     def __init__(self, first: NDArray[np.intp], second: NDArray[np.intp], g_first: Array,
-                 g_second: Array, proj: Array, n: int, rcond: float) -> None:
+                 g_second: Array, proj: Array, n: int, rcond: float,
+                 free: NDArray[np.bool_] | None = None) -> None:
+        """``free`` (N,): the vehicles without obstacle rows (``P_i = I``, ``P g = g``)."""
         self.first, self.second = first, second
         self.g_first, self.g_second = g_first, g_second
-        self.pg_first = np.einsum("pij,pj->pi", proj[first], g_first)
-        self.pg_second = np.einsum("pij,pj->pi", proj[second], g_second)
+        self.pg_first = self._projected(proj, first, g_first, free)
+        self.pg_second = self._projected(proj, second, g_second, free)
         self.n = n
         self.rcond = rcond
         # each row's vehicles (P, 2) and its g_first, g_second, P g_first, P g_second
         # (P, 12), side by side for the compiled kernel
         self.ends = np.stack([first, second], axis=1).astype(np.int64)
         self.rows = np.concatenate([g_first, g_second, self.pg_first, self.pg_second], axis=1)
-        # the largest diagonal of Q, |P g|^2 <= 2: the scale of the singularity test
-        self.scale = float(max(np.max(np.einsum("pi,pi->p", g_first, self.pg_first)
-                                      + np.einsum("pi,pi->p", g_second, self.pg_second),
-                                      initial=0.0), 1e-300))
+        # the scale of the singularity test: Q's largest diagonal is at most
+        # |g_first|^2 + |g_second|^2 = 2
+        self.scale = 2.0
+
+    @staticmethod
+    def _projected(proj: Array, ends: NDArray[np.intp], g: Array,
+                   free: NDArray[np.bool_] | None) -> Array:
+        """``P_i g`` of each row at its vehicle i (``ends``)."""
+        if free is None:
+            return np.einsum("pij,pj->pi", proj[ends], g)
+        held = np.nonzero(~free[ends])[0]
+        out = g.copy()
+        if held.size:
+            out[held] = np.einsum("pij,pj->pi", proj[ends[held]], g[held])
+        return out
 
     def rate(self, v: Array) -> Array:
         """``A v`` (P,): ``g_first . v_first + g_second . v_second``."""
@@ -1345,7 +1365,8 @@ def reciprocal_avoidance(
     late = pairs.rate(v0) < h - 1e-9
     if late.any():
         system = _PairSystem(pairs.first, pairs.second, pairs.unit * act[pairs.first, None],
-                             -pairs.unit * act[pairs.second, None], proj, n, rcond)
+                             -pairs.unit * act[pairs.second, None], proj, n, rcond,
+                             ~np.any(J_o != 0.0, axis=(1, 2)))
         start = (_EMPTY_ROWS if start_keys is None or start_keys.size == 0
                  else np.nonzero(np.isin(keys, start_keys))[0])
         found = _binding_rows(system, h - system.rate(v0), start, 1e-9, 4 * len(pairs) + 8)
