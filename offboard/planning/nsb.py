@@ -1097,21 +1097,24 @@ _KERNELS_LOADED = False
 
 def _load_kernels() -> None:
     """Load the compiled kernels (compiling them, the first time on a machine: seconds;
-    numba keeps them in its cache) by solving a two-vehicle problem once per process."""
+    numba keeps them in its cache) once per process, through the calls a tick makes: a
+    pressed pair solved from nothing, from its binding rows, and from rows that cannot be
+    factored together (the reference and vehicle rows of a pair whose references are on
+    their vehicles), so that no argument type is first met in flight."""
     global _KERNELS_LOADED
     if _KERNELS_LOADED:
         return
-    pairs = NeighbourPairs(np.array([0], dtype=np.intp), np.array([1], dtype=np.intp),
-                           np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), np.zeros(1))
-    act = np.ones(2, dtype=bool)
-    system = _PairSystem(pairs.first, pairs.second, pairs.unit, -pairs.unit,
-                         np.broadcast_to(_EYE3, (2, 3, 3)), 2, RCOND)
-    for start in (_EMPTY_ROWS, np.zeros(1, dtype=np.intp)):
-        found = _binding_rows(system, np.ones(1), start, 1e-9, 8)
-        if found is not None:
-            _fuse_binding(system, *found[:3], np.ones(1), np.zeros((2, 3)), np.zeros((2, 3)),
-                          np.zeros((2, 3)), np.zeros((2, 0, 3)), np.zeros((2, 0)), act,
-                          np.zeros(1, dtype=bool))
+    pos = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.2, 0.0], [9.0, 0.0, 0.0]])
+    act = np.ones(4, dtype=bool)
+    lower = np.array([[0.5, 0.2, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 0.0]])
+    ref_rows, veh_rows = neighbour_pairs(pos, act, pos.copy(), 1.0)
+    J_o, s_o = np.zeros((4, 1, 3)), np.zeros((4, 1))
+    J_o[3, 0], s_o[3, 0] = (1.0, 0.0, 0.0), 1.0  # one vehicle with an obstacle row
+    keys: NDArray[np.int64] | None = None
+    for _ in range(2):
+        res = reciprocal_avoidance(J_o, s_o, lower, ref_rows, veh_rows, act, 2.5, 5.0, 2.0,
+                                   100.0, 1.0, start_keys=keys)
+        keys = res.row_keys
     _KERNELS_LOADED = True
 
 
@@ -1138,7 +1141,8 @@ def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], to
     when a row to add depends on W (to ``rcond``: the rows may be inconsistent) or after
     ``max_pivots``.
     """
-    args = (system.ends, system.rows, lack0, system.n, start.astype(np.int64), tol,
+    args = (system.ends, system.rows, np.ascontiguousarray(lack0, dtype=float), system.n,
+            np.ascontiguousarray(start, dtype=np.int64), tol,
             system.rcond**2 * system.scale, max_pivots)
     try:
         status, work, lam, lower, worked = _binding_kernel(*args, True)
@@ -1271,8 +1275,8 @@ def _fuse_binding(system: _PairSystem, work: NDArray[np.intp], lam: Array, upper
     rhs = h[work, None] - np.stack([system.rate_of(work, v0), system.rate_of(work, v1)], axis=1)
     lam_mu = dpotrs(upper, rhs, lower=0)[0]  # Q [lam, mu] = [h - A v_0, h - A x_E]
     # the steps of both, sum_p lam_p (P g)_p and sum_p mu_p (P g)_p, side by side (N, 6)
-    steps = _binding_steps(system.ends, system.rows, work.astype(np.int64), lam_mu,
-                           act.shape[0])
+    steps = _binding_steps(system.ends, system.rows, work.astype(np.int64),
+                           np.ascontiguousarray(lam_mu), act.shape[0])
     v_new = v0[moved] + steps[moved, :3]
     v1[moved] = v1[moved] + steps[moved, 3:]
     rest[moved] = v_new - v1[moved]
