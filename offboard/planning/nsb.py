@@ -60,7 +60,7 @@ Choices the seed leaves open, made here:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -596,29 +596,63 @@ def neighbour_pairs(pos_ned_m: Array, active: NDArray[np.bool_],
     vehicles are sent ``v + k l``, so ``u_p . (v_i - v_j) >= h(D_p) + bias`` is the pair
     law for the velocities they are sent.
     """
-    p = np.asarray(pos_ned_m, dtype=float)
-    act = np.asarray(active, dtype=bool)
-    n = p.shape[0]
-    q = None if actual_pos_ned_m is None else np.asarray(actual_pos_ned_m, dtype=float)
-    d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
-    iu, ju, flat = _pair_indices(n)
-    near = d2.ravel()[flat] < reach_m * reach_m
-    if not act.all():
-        near &= act[iu] | act[ju]
-    i, j = iu[near], ju[near]
-
-    def rows(x: Array, bias: Callable[[Array], Array] | None) -> NeighbourPairs:
-        d = x[i] - x[j]
-        dist = np.sqrt(np.einsum("mi,mi->m", d, d))
-        unit = _unit_rows(d, dist)
-        return NeighbourPairs(i, j, unit, dist,
-                              np.zeros(i.shape[0]) if bias is None else bias(unit))
-
-    ref = rows(p, None)
-    if q is None:
+    p = np.ascontiguousarray(pos_ned_m, dtype=float)
+    act = np.ascontiguousarray(active, dtype=bool)
+    q = p if actual_pos_ned_m is None else np.ascontiguousarray(actual_pos_ned_m, dtype=float)
+    i, j, u_r, d_r, u_q, d_q, b_q = _pair_search(p, q, act, float(reach_m) ** 2,
+                                                 float(tracking_gain), _UP_NED)
+    ref = NeighbourPairs(i, j, u_r, d_r, np.zeros(i.shape[0]))
+    if actual_pos_ned_m is None:
         return ref, None
-    lag = np.where(act[:, None], p - q, 0.0)
-    return ref, rows(q, lambda u: -tracking_gain * np.einsum("mi,mi->m", u, lag[i] - lag[j]))
+    return ref, NeighbourPairs(i, j, u_q, d_q, b_q)
+
+
+@numba.njit(cache=True)
+def _pair_search(p: Any, q: Any, act: Any, reach2: float, gain: float, up: Any) -> Any:
+    """The pairs ``i < j`` of :func:`neighbour_pairs`, row-major, with a ``p`` pair or a
+    ``q`` pair closer than ``sqrt(reach2)``: ``(i, j, unit and distance at p, at q, bias)``,
+    ``bias = -gain u_q . (l_i - l_j)``, ``l = p - q`` of active vehicles (0 otherwise);
+    a zero-length pair's unit is ``up``."""
+    n = p.shape[0]
+    m = n * (n - 1) // 2
+    i_out = np.empty(m, np.intp)
+    j_out = np.empty(m, np.intp)
+    u_r = np.empty((m, 3))
+    d_r = np.empty(m)
+    u_q = np.empty((m, 3))
+    d_q = np.empty(m)
+    b_q = np.empty(m)
+    k = 0
+    for a in range(n):
+        for b in range(a + 1, n):
+            if not (act[a] or act[b]):
+                continue
+            x0, x1, x2 = p[a, 0] - p[b, 0], p[a, 1] - p[b, 1], p[a, 2] - p[b, 2]
+            y0, y1, y2 = q[a, 0] - q[b, 0], q[a, 1] - q[b, 1], q[a, 2] - q[b, 2]
+            sx = x0 * x0 + x1 * x1 + x2 * x2
+            sy = y0 * y0 + y1 * y1 + y2 * y2
+            if min(sx, sy) >= reach2:
+                continue
+            i_out[k], j_out[k] = a, b
+            dx, dy = math.sqrt(sx), math.sqrt(sy)
+            d_r[k], d_q[k] = dx, dy
+            if dx > 1e-12:
+                u_r[k, 0], u_r[k, 1], u_r[k, 2] = x0 / dx, x1 / dx, x2 / dx
+            else:
+                u_r[k, 0], u_r[k, 1], u_r[k, 2] = up[0], up[1], up[2]
+            if dy > 1e-12:
+                u_q[k, 0], u_q[k, 1], u_q[k, 2] = y0 / dy, y1 / dy, y2 / dy
+            else:
+                u_q[k, 0], u_q[k, 1], u_q[k, 2] = up[0], up[1], up[2]
+            bias = 0.0
+            for c in range(3):
+                la = p[a, c] - q[a, c] if act[a] else 0.0
+                lb = p[b, c] - q[b, c] if act[b] else 0.0
+                bias += u_q[k, c] * (la - lb)
+            b_q[k] = -gain * bias
+            k += 1
+    return (i_out[:k].copy(), j_out[:k].copy(), u_r[:k].copy(), d_r[:k].copy(),
+            u_q[:k].copy(), d_q[:k].copy(), b_q[:k].copy())
 
 
 def pair_jacobian(pairs: NeighbourPairs, active: NDArray[np.bool_], n: int) -> Array:
@@ -694,12 +728,6 @@ def _groups(n: int, first: NDArray[np.intp], second: NDArray[np.intp]) -> NDArra
     return _merge_labels(np.arange(n, dtype=np.intp), first, second)
 
 
-def _group_min(values: Array, labels: NDArray[np.intp]) -> Array:
-    low = np.full(labels.shape[0], np.inf)
-    np.minimum.at(low, labels, values)
-    return low[labels]
-
-
 def saturate_groups(v1: Array, v_rest: Array, v_max_m_s: float, pairs: NeighbourPairs,
                     floor_m_s: Array, saturation: str = "scale") -> Array:
     """Saturate to ``v_max``, one factor for vehicles whose pair rows need it.
@@ -711,7 +739,6 @@ def saturate_groups(v1: Array, v_rest: Array, v_max_m_s: float, pairs: Neighbour
     no row breaks. Under ``'scale'`` a common factor ``s <= 1`` keeps every row with
     ``floor <= 0`` (``s r >= min(r, 0) >= floor``): every pair law outside ``d_safe``.
     """
-    n = v1.shape[0]
     if saturation == "scale":
         v = v1 + v_rest
         speed = np.sqrt(np.einsum("ni,ni->n", v, v))
@@ -726,18 +753,62 @@ def saturate_groups(v1: Array, v_rest: Array, v_max_m_s: float, pairs: Neighbour
         part = v_rest
     if len(pairs) == 0 or np.all(factor >= 1.0):  # nobody scaled: every row as it was
         return base + part * factor[:, None]
-    met = pairs.rate(v1 + v_rest) >= floor_m_s - 1e-9
-    first, second = pairs.first[:0], pairs.second[:0]
-    f = factor
+    return _saturate_kernel(np.ascontiguousarray(base), np.ascontiguousarray(part),
+                            np.ascontiguousarray(v1 + v_rest), factor,
+                            pairs.first.astype(np.int64), pairs.second.astype(np.int64),
+                            np.ascontiguousarray(pairs.unit), np.ascontiguousarray(floor_m_s))
+
+
+@numba.njit(cache=True)
+def _saturate_kernel(base: Any, part: Any, unsat: Any, factor: Any, first: Any, second: Any,
+                     unit: Any, floor: Any) -> Any:
+    """The loop of :func:`saturate_groups`: ``out = base + part f``; the rows that ``unsat``
+    meets and ``out`` breaks join their vehicles' groups (union-find), each group takes
+    its smallest factor, until no row breaks (at most N rounds)."""
+    n, p_rows = base.shape[0], first.shape[0]
+    met = np.empty(p_rows, np.bool_)
+    for p in range(p_rows):
+        a, b = first[p], second[p]
+        rate = (unit[p, 0] * (unsat[a, 0] - unsat[b, 0]) + unit[p, 1] * (unsat[a, 1] - unsat[b, 1])
+                + unit[p, 2] * (unsat[a, 2] - unsat[b, 2]))
+        met[p] = rate >= floor[p] - 1e-9
+    parent = np.arange(n)
+    f = factor.copy()
+    out = np.empty_like(base)
     for _ in range(n):
-        out = base + part * f[:, None]
-        broken = met & (pairs.rate(out) < floor_m_s - 1e-9)
-        if not broken.any():
+        for i in range(n):
+            for c in range(3):
+                out[i, c] = base[i, c] + part[i, c] * f[i]
+        broken = False
+        for p in range(p_rows):
+            if not met[p]:
+                continue
+            a, b = first[p], second[p]
+            rate = (unit[p, 0] * (out[a, 0] - out[b, 0]) + unit[p, 1] * (out[a, 1] - out[b, 1])
+                    + unit[p, 2] * (out[a, 2] - out[b, 2]))
+            if rate < floor[p] - 1e-9:
+                broken = True
+                while parent[a] != a:
+                    a = parent[a]
+                while parent[b] != b:
+                    b = parent[b]
+                if a != b:
+                    parent[max(a, b)] = min(a, b)
+        if not broken:
             return out
-        first = np.concatenate([first, pairs.first[broken]])
-        second = np.concatenate([second, pairs.second[broken]])
-        f = _group_min(factor, _groups(n, first, second))
-    return base + part * f[:, None]
+        low = np.full(n, np.inf)
+        for i in range(n):
+            r = i
+            while parent[r] != r:
+                r = parent[r]
+            parent[i] = r
+            low[r] = min(low[r], factor[i])
+        for i in range(n):
+            f[i] = low[parent[i]]
+    for i in range(n):
+        for c in range(3):
+            out[i, c] = base[i, c] + part[i, c] * f[i]
+    return out
 
 
 def least_distance(G: Array, f: Array) -> tuple[Array, Array] | None:
@@ -1098,9 +1169,9 @@ _KERNELS_LOADED = False
 def _load_kernels() -> None:
     """Load the compiled kernels (compiling them, the first time on a machine: seconds;
     numba keeps them in its cache) once per process, through the calls a tick makes: a
-    pressed pair solved from nothing, from its binding rows, and from rows that cannot be
-    factored together (the reference and vehicle rows of a pair whose references are on
-    their vehicles), so that no argument type is first met in flight."""
+    pressed pair solved from nothing, then from rows that cannot be factored together (the
+    reference and vehicle rows of a pair whose references are on their vehicles) and
+    saturated, so that no argument type is first met in flight."""
     global _KERNELS_LOADED
     if _KERNELS_LOADED:
         return
@@ -1111,9 +1182,9 @@ def _load_kernels() -> None:
     J_o, s_o = np.zeros((4, 1, 3)), np.zeros((4, 1))
     J_o[3, 0], s_o[3, 0] = (1.0, 0.0, 0.0), 1.0  # one vehicle with an obstacle row
     keys: NDArray[np.int64] | None = None
-    for _ in range(2):
+    for v_max in (100.0, 0.5):  # the second saturates, in groups
         res = reciprocal_avoidance(J_o, s_o, lower, ref_rows, veh_rows, act, 2.5, 5.0, 2.0,
-                                   100.0, 1.0, start_keys=keys)
+                                   v_max, 1.0, start_keys=keys)
         keys = res.row_keys
     _KERNELS_LOADED = True
 
