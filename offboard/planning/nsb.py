@@ -570,21 +570,6 @@ def pair_reach_m(closing_m_s: float, d_safe_m: float, lambda_o: float, decel_m_s
     return float(d_safe_m + c * (reaction_s + 1.0 / lambda_o) + c * c / (2.0 * decel_m_s2))
 
 
-_PAIR_INDICES: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]] = {}
-
-
-def _pair_indices(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-    """``(i, j, n i + j)`` of every pair ``i < j`` of n vehicles, in row-major order (kept
-    per fleet size: a fleet keeps its size through a mission)."""
-    got = _PAIR_INDICES.get(n)
-    if got is None:
-        iu, ju = np.triu_indices(n, 1)
-        got = (iu, ju, n * iu + ju)
-        if len(_PAIR_INDICES) < 8:
-            _PAIR_INDICES[n] = got
-    return got
-
-
 def neighbour_pairs(pos_ned_m: Array, active: NDArray[np.bool_],
                     actual_pos_ned_m: Array | None = None, tracking_gain: float = 0.0,
                     reach_m: float = np.inf) -> tuple[NeighbourPairs, NeighbourPairs | None]:
