@@ -59,12 +59,15 @@ Choices the seed leaves open, made here:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import Literal
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.optimize import nnls
 
 from offboard.common.geometry import NoFlyZone
@@ -111,6 +114,8 @@ RCOND = 1e-6
 """Relative singular-value cut-off of the task pseudo-inverses (as ``np.linalg.pinv``)."""
 
 _UP_NED = np.array([0.0, 0.0, -1.0])
+_EMPTY_KEYS = np.zeros(0, dtype=np.int64)
+_EMPTY_MASK = np.zeros(0, dtype=bool)
 _EYE3 = np.eye(3)
 _EYE3.setflags(write=False)
 
@@ -306,9 +311,29 @@ def obstacle_task(
     return J, sigma_dot
 
 
+def _obstacle_task(pos_ned_m: Array, obstacles: Sequence[ObstacleEstimate], d_safe_m: float,
+                   lambda_o: float, feedforward: bool) -> tuple[Array, Array]:
+    """Each vehicle's obstacle rows, ``(J (N, M, 3), sigma_dot (N, M))``, one slot per
+    obstacle, zero where its row is off (zero rows leave ``J^+`` and ``N(J)`` as they are):
+    :func:`avoidance_task` without neighbours, without compacting the rows. ``M = 0`` when
+    no row is on."""
+    n = pos_ned_m.shape[0]
+    if not obstacles:
+        return np.zeros((n, 0, 3)), np.zeros((n, 0))
+    act, G, sd = _obstacle_rows(pos_ned_m, obstacles, d_safe_m, lambda_o, feedforward)
+    if not act.any():
+        return np.zeros((n, 0, 3)), np.zeros((n, 0))
+    return np.where(act[:, :, None], G, 0.0), np.where(act, sd, 0.0)
+
+
 def _unit_rows(d: Array, dist: Array) -> Array:
+    """``d / dist`` row by row; straight up where ``dist`` is 0."""
     safe = dist > 1e-12
-    return np.where(safe[:, None], d / np.where(safe, dist, 1.0)[:, None], _UP_NED)
+    if safe.all():
+        return d / dist[:, None]
+    out = d / np.where(safe, dist, 1.0)[:, None]
+    out[~safe] = _UP_NED
+    return out
 
 
 def _sq_dist(x: Array) -> Array:
@@ -366,8 +391,11 @@ def avoidance_task(
                                     feedforward_obstacle_velocity)
     own_o, idx_o = np.nonzero(act_o)
 
-    d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
-    own_v, idx_v = np.nonzero(avoids & (d2 < (d_safe_vehicle_m + 1e-6) ** 2))
+    if np.any(avoids):
+        d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
+        own_v, idx_v = np.nonzero(avoids & (d2 < (d_safe_vehicle_m + 1e-6) ** 2))
+    else:
+        own_v = idx_v = np.zeros(0, dtype=np.intp)
     d = p[own_v] - p[idx_v]  # then exact for the near pairs
     dist = np.sqrt(np.einsum("mi,mi->m", d, d))
     if q is not None:
@@ -425,7 +453,12 @@ def avoidance_task(
 #                   b = a (1/lambda_o + t_r),
 #
 # and the rows that bind at that velocity are the ones on (a least-distance problem,
-# solved exactly; :func:`least_distance`). Outside d_safe, -h is a closing-speed limit:
+# solved exactly). Its solution touches only the vehicles that rows tie: with each vehicle
+# first fused alone (v_0), the rows v_0 breaks are taken in, then any row the new velocity
+# breaks, one at a time, dropping a row whose multiplier would turn negative, until no row
+# breaks (Lawson and Hanson's active-set iteration on the dual; :func:`_binding_rows`).
+# J_1 is then block diagonal over the groups that the binding rows tie, and a vehicle no
+# row holds keeps v_0. Outside d_safe, -h is a closing-speed limit:
 # the largest closing speed from which the pair, reacting after t_r + 1/lambda_o and then
 # decelerating at a, stops at d_safe (x = c (t_r + 1/lambda_o) + c^2 / (2 a)). a is
 # 2 braking_m_s2 (each vehicle braking at braking_m_s2), or braking_m_s2 alone when the
@@ -548,27 +581,63 @@ def neighbour_pairs(pos_ned_m: Array, active: NDArray[np.bool_],
     vehicles are sent ``v + k l``, so ``u_p . (v_i - v_j) >= h(D_p) + bias`` is the pair
     law for the velocities they are sent.
     """
-    p = np.asarray(pos_ned_m, dtype=float)
-    act = np.asarray(active, dtype=bool)
-    n = p.shape[0]
-    q = None if actual_pos_ned_m is None else np.asarray(actual_pos_ned_m, dtype=float)
-    d2 = _sq_dist(p) if q is None else np.minimum(_sq_dist(p), _sq_dist(q))
-    iu, ju = np.triu_indices(n, 1)
-    near = (d2[iu, ju] < reach_m * reach_m) & (act[iu] | act[ju])
-    i, j = iu[near], ju[near]
-
-    def rows(x: Array, bias: Callable[[Array], Array] | None) -> NeighbourPairs:
-        d = x[i] - x[j]
-        dist = np.sqrt(np.einsum("mi,mi->m", d, d))
-        unit = _unit_rows(d, dist)
-        return NeighbourPairs(i, j, unit, dist,
-                              np.zeros(i.shape[0]) if bias is None else bias(unit))
-
-    ref = rows(p, None)
-    if q is None:
+    p = np.ascontiguousarray(pos_ned_m, dtype=float)
+    act = np.ascontiguousarray(active, dtype=bool)
+    q = p if actual_pos_ned_m is None else np.ascontiguousarray(actual_pos_ned_m, dtype=float)
+    i, j, u_r, d_r, u_q, d_q, b_q = _pair_search(p, q, act, float(reach_m) ** 2,
+                                                 float(tracking_gain), _UP_NED)
+    ref = NeighbourPairs(i, j, u_r, d_r, np.zeros(i.shape[0]))
+    if actual_pos_ned_m is None:
         return ref, None
-    lag = np.where(act[:, None], p - q, 0.0)
-    return ref, rows(q, lambda u: -tracking_gain * np.einsum("mi,mi->m", u, lag[i] - lag[j]))
+    return ref, NeighbourPairs(i, j, u_q, d_q, b_q)
+
+
+@numba.njit(cache=True)
+def _pair_search(p: Any, q: Any, act: Any, reach2: float, gain: float, up: Any) -> Any:
+    """The pairs ``i < j`` of :func:`neighbour_pairs`, row-major, with a ``p`` pair or a
+    ``q`` pair closer than ``sqrt(reach2)``: ``(i, j, unit and distance at p, at q, bias)``,
+    ``bias = -gain u_q . (l_i - l_j)``, ``l = p - q`` of active vehicles (0 otherwise);
+    a zero-length pair's unit is ``up``."""
+    n = p.shape[0]
+    m = n * (n - 1) // 2
+    i_out = np.empty(m, np.intp)
+    j_out = np.empty(m, np.intp)
+    u_r = np.empty((m, 3))
+    d_r = np.empty(m)
+    u_q = np.empty((m, 3))
+    d_q = np.empty(m)
+    b_q = np.empty(m)
+    k = 0
+    for a in range(n):
+        for b in range(a + 1, n):
+            if not (act[a] or act[b]):
+                continue
+            x0, x1, x2 = p[a, 0] - p[b, 0], p[a, 1] - p[b, 1], p[a, 2] - p[b, 2]
+            y0, y1, y2 = q[a, 0] - q[b, 0], q[a, 1] - q[b, 1], q[a, 2] - q[b, 2]
+            sx = x0 * x0 + x1 * x1 + x2 * x2
+            sy = y0 * y0 + y1 * y1 + y2 * y2
+            if min(sx, sy) >= reach2:
+                continue
+            i_out[k], j_out[k] = a, b
+            dx, dy = math.sqrt(sx), math.sqrt(sy)
+            d_r[k], d_q[k] = dx, dy
+            if dx > 1e-12:
+                u_r[k, 0], u_r[k, 1], u_r[k, 2] = x0 / dx, x1 / dx, x2 / dx
+            else:
+                u_r[k, 0], u_r[k, 1], u_r[k, 2] = up[0], up[1], up[2]
+            if dy > 1e-12:
+                u_q[k, 0], u_q[k, 1], u_q[k, 2] = y0 / dy, y1 / dy, y2 / dy
+            else:
+                u_q[k, 0], u_q[k, 1], u_q[k, 2] = up[0], up[1], up[2]
+            bias = 0.0
+            for c in range(3):
+                la = p[a, c] - q[a, c] if act[a] else 0.0
+                lb = p[b, c] - q[b, c] if act[b] else 0.0
+                bias += u_q[k, c] * (la - lb)
+            b_q[k] = -gain * bias
+            k += 1
+    return (i_out[:k].copy(), j_out[:k].copy(), u_r[:k].copy(), d_r[:k].copy(),
+            u_q[:k].copy(), d_q[:k].copy(), b_q[:k].copy())
 
 
 def pair_jacobian(pairs: NeighbourPairs, active: NDArray[np.bool_], n: int) -> Array:
@@ -608,27 +677,40 @@ def roundabout_sidestep(pairs: NeighbourPairs, blocked_m_s: Array,
     return out
 
 
-def _groups(n: int, first: NDArray[np.intp], second: NDArray[np.intp]) -> NDArray[np.intp]:
-    """Connected-component label of each vehicle over the given pairs (union-find)."""
-    parent = list(range(n))
+def _merge_labels(labels: NDArray[np.intp], first: NDArray[np.intp],
+                  second: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Labels after joining the sets of ``first[k]`` and ``second[k]`` for every k.
+
+    ``labels`` (N,) names each vehicle's set by one of its members. Only the sets the
+    given pairs touch are visited (union-find over their labels), so the cost grows with
+    the number of pairs joined, not with the fleet.
+    """
+    if first.shape[0] == 0:
+        return labels
+    parent: dict[int, int] = {}
 
     def root(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
+        while parent.get(x, x) != x:
             x = parent[x]
         return x
 
-    for a, b in zip(first.tolist(), second.tolist()):
+    for a, b in zip(labels[first].tolist(), labels[second].tolist()):
         ra, rb = root(a), root(b)
         if ra != rb:
-            parent[ra] = rb
-    return np.array([root(x) for x in range(n)], dtype=np.intp)
+            parent[max(ra, rb)] = min(ra, rb)
+    if not parent:
+        return labels
+    old = np.fromiter(parent.keys(), dtype=np.intp, count=len(parent))
+    new = np.fromiter((root(x) for x in parent), dtype=np.intp, count=len(parent))
+    lut = np.arange(labels.shape[0], dtype=np.intp)
+    lut[old] = new
+    return lut[labels]
 
 
-def _group_min(values: Array, labels: NDArray[np.intp]) -> Array:
-    low = np.full(labels.shape[0], np.inf)
-    np.minimum.at(low, labels, values)
-    return low[labels]
+def _groups(n: int, first: NDArray[np.intp], second: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Connected-component label of each vehicle over the given pairs: the smallest index
+    of its component."""
+    return _merge_labels(np.arange(n, dtype=np.intp), first, second)
 
 
 def saturate_groups(v1: Array, v_rest: Array, v_max_m_s: float, pairs: NeighbourPairs,
@@ -642,7 +724,6 @@ def saturate_groups(v1: Array, v_rest: Array, v_max_m_s: float, pairs: Neighbour
     no row breaks. Under ``'scale'`` a common factor ``s <= 1`` keeps every row with
     ``floor <= 0`` (``s r >= min(r, 0) >= floor``): every pair law outside ``d_safe``.
     """
-    n = v1.shape[0]
     if saturation == "scale":
         v = v1 + v_rest
         speed = np.sqrt(np.einsum("ni,ni->n", v, v))
@@ -655,18 +736,64 @@ def saturate_groups(v1: Array, v_rest: Array, v_max_m_s: float, pairs: Neighbour
         rest = np.sqrt(np.einsum("ni,ni->n", v_rest, v_rest))
         factor = np.minimum(1.0, room / np.maximum(rest, 1e-300))
         part = v_rest
-    met = pairs.rate(v1 + v_rest) >= floor_m_s - 1e-9
-    first, second = pairs.first[:0], pairs.second[:0]
-    f = factor
+    if len(pairs) == 0 or np.all(factor >= 1.0):  # nobody scaled: every row as it was
+        return base + part * factor[:, None]
+    return _saturate_kernel(np.ascontiguousarray(base), np.ascontiguousarray(part),
+                            np.ascontiguousarray(v1 + v_rest), factor,
+                            pairs.first.astype(np.int64), pairs.second.astype(np.int64),
+                            np.ascontiguousarray(pairs.unit), np.ascontiguousarray(floor_m_s))
+
+
+@numba.njit(cache=True)
+def _saturate_kernel(base: Any, part: Any, unsat: Any, factor: Any, first: Any, second: Any,
+                     unit: Any, floor: Any) -> Any:
+    """The loop of :func:`saturate_groups`: ``out = base + part f``; the rows that ``unsat``
+    meets and ``out`` breaks join their vehicles' groups (union-find), each group takes
+    its smallest factor, until no row breaks (at most N rounds)."""
+    n, p_rows = base.shape[0], first.shape[0]
+    met = np.empty(p_rows, np.bool_)
+    for p in range(p_rows):
+        a, b = first[p], second[p]
+        rate = (unit[p, 0] * (unsat[a, 0] - unsat[b, 0]) + unit[p, 1] * (unsat[a, 1] - unsat[b, 1])
+                + unit[p, 2] * (unsat[a, 2] - unsat[b, 2]))
+        met[p] = rate >= floor[p] - 1e-9
+    parent = np.arange(n)
+    f = factor.copy()
+    out = np.empty_like(base)
     for _ in range(n):
-        out = base + part * f[:, None]
-        broken = met & (pairs.rate(out) < floor_m_s - 1e-9)
-        if not broken.any():
+        for i in range(n):
+            for c in range(3):
+                out[i, c] = base[i, c] + part[i, c] * f[i]
+        broken = False
+        for p in range(p_rows):
+            if not met[p]:
+                continue
+            a, b = first[p], second[p]
+            rate = (unit[p, 0] * (out[a, 0] - out[b, 0]) + unit[p, 1] * (out[a, 1] - out[b, 1])
+                    + unit[p, 2] * (out[a, 2] - out[b, 2]))
+            if rate < floor[p] - 1e-9:
+                broken = True
+                while parent[a] != a:
+                    a = parent[a]
+                while parent[b] != b:
+                    b = parent[b]
+                if a != b:
+                    parent[max(a, b)] = min(a, b)
+        if not broken:
             return out
-        first = np.concatenate([first, pairs.first[broken]])
-        second = np.concatenate([second, pairs.second[broken]])
-        f = _group_min(factor, _groups(n, first, second))
-    return base + part * f[:, None]
+        low = np.full(n, np.inf)
+        for i in range(n):
+            r = i
+            while parent[r] != r:
+                r = parent[r]
+            parent[i] = r
+            low[r] = min(low[r], factor[i])
+        for i in range(n):
+            f[i] = low[parent[i]]
+    for i in range(n):
+        for c in range(3):
+            out[i, c] = base[i, c] + part[i, c] * f[i]
+    return out
 
 
 def least_distance(G: Array, f: Array) -> tuple[Array, Array] | None:
@@ -693,6 +820,397 @@ def least_distance(G: Array, f: Array) -> tuple[Array, Array] | None:
     return -r[:q] / r[q] * scale, u
 
 
+class _PairSystem:
+    """The pair rows ``g_first . v_first + g_second . v_second >= h`` (P,) as the nearest-
+    velocity problem sees them, with each vehicle free only in ``proj`` (N, 3, 3), the null
+    space of its obstacle rows: ``v = v_0 + sum_p lam_p (P g)_p`` moves vehicle i by
+    ``P_i g``, and ``Q = A P A^T`` (the rows' Gram matrix in that metric) is what a change
+    of the multipliers does to the rows' rates, ``A v = A v_0 + Q lam``.
+    """
+
+    def __init__(self, first: NDArray[np.intp], second: NDArray[np.intp], g_first: Array,
+                 g_second: Array, proj: Array, n: int, rcond: float,
+                 free: NDArray[np.bool_] | None = None) -> None:
+        """``free`` (N,): the vehicles without obstacle rows (``P_i = I``, ``P g = g``)."""
+        self.first, self.second = first, second
+        self.g_first, self.g_second = g_first, g_second
+        self.pg_first = self._projected(proj, first, g_first, free)
+        self.pg_second = self._projected(proj, second, g_second, free)
+        self.n = n
+        self.rcond = rcond
+        # each row's vehicles (P, 2) and its g_first, g_second, P g_first, P g_second
+        # (P, 12), side by side for the compiled kernel
+        self.ends = np.stack([first, second], axis=1).astype(np.int64)
+        self.rows = np.concatenate([g_first, g_second, self.pg_first, self.pg_second], axis=1)
+        # the scale of the singularity test: Q's largest diagonal is at most
+        # |g_first|^2 + |g_second|^2 = 2
+        self.scale = 2.0
+
+    @staticmethod
+    def _projected(proj: Array, ends: NDArray[np.intp], g: Array,
+                   free: NDArray[np.bool_] | None) -> Array:
+        """``P_i g`` of each row at its vehicle i (``ends``)."""
+        if free is None:
+            return np.einsum("pij,pj->pi", proj[ends], g)
+        held = np.nonzero(~free[ends])[0]
+        out = g.copy()
+        if held.size:
+            out[held] = np.einsum("pij,pj->pi", proj[ends[held]], g[held])
+        return out
+
+    def rate(self, v: Array) -> Array:
+        """``A v`` (P,): ``g_first . v_first + g_second . v_second``."""
+        return (np.einsum("pi,pi->p", self.g_first, v[self.first])
+                + np.einsum("pi,pi->p", self.g_second, v[self.second]))
+
+    def rate_of(self, rows: NDArray[np.intp], v: Array) -> Array:
+        """``A v`` of ``rows`` only."""
+        return (np.einsum("pi,pi->p", self.g_first[rows], v[self.first[rows]])
+                + np.einsum("pi,pi->p", self.g_second[rows], v[self.second[rows]]))
+
+    def gram(self, a: NDArray[np.intp], b: NDArray[np.intp]) -> Array:
+        """``Q[a][:, b]``: over the vehicles rows p and q share, the sum of ``g_p . P_i g_q``
+        (their ends' products, masked where the ends are different vehicles)."""
+        ka, kb = a.shape[0], b.shape[0]
+        ends_a = np.concatenate([self.first[a], self.second[a]])
+        ends_b = np.concatenate([self.first[b], self.second[b]])
+        prod = (np.concatenate([self.g_first[a], self.g_second[a]])
+                @ np.concatenate([self.pg_first[b], self.pg_second[b]]).T)
+        prod *= ends_a[:, None] == ends_b[None, :]
+        return prod.reshape(2, ka, 2, kb).sum(axis=(0, 2))
+
+    def _chol(self, q: Array) -> Array | None:
+        """Upper Cholesky factor R of q (``q = R^T R``), or None when q is singular to
+        ``rcond`` (the relative singular-value cut-off of the pseudo-inverses, squared for
+        a Gram matrix)."""
+        if q.shape[0] == 0:
+            return q
+        upper, info = dpotrf(q, lower=0, clean=1)
+        if info != 0:
+            return None
+        d = np.diagonal(upper)
+        if not np.all(d * d > self.rcond**2 * self.scale):
+            return None
+        return upper
+
+    def factor(self, rows: NDArray[np.intp]) -> Array | None:
+        return self._chol(self.gram(rows, rows))
+
+    @staticmethod
+    def solve(upper: Array, rhs: Array) -> Array:
+        """``Q^-1 rhs`` from its factor."""
+        if upper.shape[0] == 0:
+            return np.zeros(0)
+        return dpotrs(upper, rhs[:, None], lower=0)[0][:, 0]
+
+
+_EMPTY_ROWS = np.zeros(0, dtype=np.intp)
+_REASSOC = {"reassoc", "contract"}  # sums in any order (SIMD), no other fast-math liberty
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _gram_entry(ends: Any, rows: Any, p: int, q: int) -> float:
+    """``Q_pq``: over the vehicles rows p and q share, ``g_p . P_i g_q``. ``ends`` (P, 2)
+    are each row's vehicles, ``rows`` (P, 12) its ``g_first, g_second, P g_first,
+    P g_second``, side by side so that one row is one read."""
+    fp, sp, fq, sq = ends[p, 0], ends[p, 1], ends[q, 0], ends[q, 1]
+    val = 0.0
+    if fp == fq:
+        val += rows[p, 0] * rows[q, 6] + rows[p, 1] * rows[q, 7] + rows[p, 2] * rows[q, 8]
+    if fp == sq:
+        val += rows[p, 0] * rows[q, 9] + rows[p, 1] * rows[q, 10] + rows[p, 2] * rows[q, 11]
+    if sp == fq:
+        val += rows[p, 3] * rows[q, 6] + rows[p, 4] * rows[q, 7] + rows[p, 5] * rows[q, 8]
+    if sp == sq:
+        val += rows[p, 3] * rows[q, 9] + rows[p, 4] * rows[q, 10] + rows[p, 5] * rows[q, 11]
+    return val
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _factor_solve(low: Any, k: int, rhs: Any, out: Any) -> None:
+    """``out[:k] = Q^-1 rhs[:k]``, ``Q = L L^T`` with L lower (k, k), by rows of L."""
+    for i in range(k):  # L y = rhs
+        acc = rhs[i]
+        for j in range(i):
+            acc -= low[i, j] * out[j]
+        out[i] = acc / low[i, i]
+    for j in range(k - 1, -1, -1):  # L^T x = y, column by column
+        out[j] /= low[j, j]
+        xj = out[j]
+        for i in range(j):
+            out[i] -= low[j, i] * xj
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _factor_drop(low: Any, k: int, j: int, x: Any) -> None:
+    """Remove row and column j of ``Q = L L^T`` from L (k, k), in place: delete row j and
+    column j of L, then the rows below hold one column too many, ``x = L[j+1:, j]``, which
+    a rank-one update of the trailing factor takes in (``T T^T + x x^T``, rotations)."""
+    m = k - 1 - j
+    for i in range(m):
+        x[i] = low[j + 1 + i, j]
+    for i in range(j, k - 1):
+        for c in range(j):
+            low[i, c] = low[i + 1, c]
+        for c in range(j, i + 1):
+            low[i, c] = low[i + 1, c + 1]
+    for c in range(k):
+        low[k - 1, c] = 0.0
+        low[c, k - 1] = 0.0
+    for c in range(m):
+        cc = j + c
+        d = low[cc, cc]
+        r = math.hypot(d, x[c])
+        cs, sn = r / d, x[c] / d
+        inv = d / r  # 1 / cs
+        low[cc, cc] = r
+        for i in range(c + 1, m):
+            ii = j + i
+            lnew = (low[ii, cc] + sn * x[i]) * inv
+            x[i] = cs * x[i] - sn * lnew
+            low[ii, cc] = lnew
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _kernel_add(ends: Any, rows: Any, work: Any, lam: Any, low: Any, col: Any, in_work: Any,
+                worked: Any, k: int, t: int, singular: float) -> bool:
+    """Append row t to the working set of k rows and its factor: ``L l = Q_Wt``,
+    ``L_tt = sqrt(Q_tt - l . l)``; False (nothing changed) when that is not above
+    ``singular`` (t depends on W), or when W is full."""
+    if k >= work.shape[0] - 1:
+        return False
+    for i in range(k):
+        acc = _gram_entry(ends, rows, work[i], t)
+        for j in range(i):
+            acc -= low[i, j] * col[j]
+        col[i] = acc / low[i, i]
+    d = _gram_entry(ends, rows, t, t)
+    for i in range(k):
+        d -= col[i] * col[i]
+    if not d > singular:
+        return False
+    for i in range(k):
+        low[k, i] = col[i]
+    low[k, k] = math.sqrt(d)
+    work[k] = t
+    lam[k] = 0.0
+    in_work[t] = True
+    worked[t] = True
+    return True
+
+
+@numba.njit(cache=True)
+def _kernel_drop(low: Any, work: Any, lam: Any, in_work: Any, k: int, j: int, x: Any) -> None:
+    """Remove entry j of the working set of k rows and from its factor."""
+    _factor_drop(low, k, j, x)
+    in_work[work[j]] = False
+    for i in range(j, k - 1):
+        work[i] = work[i + 1]
+        lam[i] = lam[i + 1]
+
+
+@numba.njit(cache=True, fastmath=_REASSOC)
+def _binding_kernel(ends: Any, rows: Any, lack0: Any, n: int, start: Any, tol: float,
+                    singular: float, max_pivots: int, whole_start: bool) -> Any:
+    """Lawson and Hanson's active-set iteration on the dual of the nearest-velocity
+    problem (see :func:`_binding_rows`). Returns (status, W, lam_W, L, worked), ``Q_WW = L L^T``: status 0
+    solved, 1 a working set turned singular, 2 out of pivots, 3 ``start`` (factored whole
+    with ``whole_start``) singular."""
+    p_rows = lack0.shape[0]
+    cap = min(p_rows, 3 * n) + 1
+    work = np.empty(cap, np.int64)
+    lam = np.zeros(cap)
+    s = np.zeros(cap)
+    rhs = np.zeros(cap)
+    col = np.zeros(cap)
+    low = np.zeros((cap, cap))
+    in_work = np.zeros(p_rows, np.bool_)
+    worked = np.zeros(p_rows, np.bool_)
+    dv = np.zeros((n, 3))
+    k = 0
+
+    # the start: its rows that are independent, less those whose multiplier is not positive
+    k0 = start.shape[0]
+    if whole_start and 0 < k0 < cap:
+        # factored at once (LAPACK; it raises if singular), less every row whose multiplier
+        # is not positive, refactored, until all are
+        q0 = np.empty((k0, k0))
+        for i in range(k0):
+            for j in range(i + 1):
+                q0[i, j] = _gram_entry(ends, rows, start[i], start[j])
+                q0[j, i] = q0[i, j]
+        idx = np.arange(k0)
+        while idx.shape[0]:
+            sub = q0[idx][:, idx]
+            l0 = np.linalg.cholesky(sub)
+            m = idx.shape[0]
+            for i in range(m):
+                if not l0[i, i] * l0[i, i] > singular:
+                    return 3, work[:0].copy(), lam[:0].copy(), low[:0, :0].copy(), worked
+            low[:m, :m] = l0
+            for i in range(m):
+                rhs[i] = lack0[start[idx[i]]]
+            _factor_solve(low, m, rhs, s)
+            positive = s[:m] > 0.0
+            if positive.all():
+                break
+            low[:m, :m] = 0.0
+            idx = idx[positive]
+        k = idx.shape[0]
+        for i in range(k):
+            work[i] = start[idx[i]]
+            in_work[work[i]] = True
+            worked[work[i]] = True
+    else:
+        for t in start:
+            if not in_work[t] and _kernel_add(ends, rows, work, lam, low, col, in_work,
+                                              worked, k, t, singular):
+                k += 1
+    while k > 0:
+        for i in range(k):
+            rhs[i] = lack0[work[i]]
+        _factor_solve(low, k, rhs, s)
+        j = 0
+        for i in range(1, k):
+            if s[i] < s[j]:
+                j = i
+        if s[j] > 0.0:
+            break
+        _kernel_drop(low, work, lam, in_work, k, j, col)
+        k -= 1
+    for i in range(k):
+        lam[i] = s[i]
+
+    for _ in range(max_pivots):
+        # v = v0 + dv, dv = sum_W lam_p (P g)_p; the most broken row outside W
+        dv[:] = 0.0
+        for i in range(k):
+            p = work[i]
+            a, b = ends[p, 0], ends[p, 1]
+            for c in range(3):
+                dv[a, c] += lam[i] * rows[p, 6 + c]
+                dv[b, c] += lam[i] * rows[p, 9 + c]
+        t, worst = -1, tol
+        for p in range(p_rows):
+            if in_work[p]:
+                continue
+            a, b = ends[p, 0], ends[p, 1]
+            lack = lack0[p] - (rows[p, 0] * dv[a, 0] + rows[p, 1] * dv[a, 1]
+                               + rows[p, 2] * dv[a, 2] + rows[p, 3] * dv[b, 0]
+                               + rows[p, 4] * dv[b, 1] + rows[p, 5] * dv[b, 2])
+            if lack > worst:
+                t, worst = p, lack
+        if t < 0:
+            return 0, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
+        if not _kernel_add(ends, rows, work, lam, low, col, in_work, worked, k, t, singular):
+            return 1, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
+        k += 1
+        while True:  # towards the optimum on W, keeping lam >= 0
+            for i in range(k):
+                rhs[i] = lack0[work[i]]
+            _factor_solve(low, k, rhs, s)
+            alpha, j = 2.0, -1
+            for i in range(k):
+                if s[i] <= 0.0:
+                    ratio = lam[i] / (lam[i] - s[i])
+                    if ratio < alpha:
+                        alpha, j = ratio, i
+            if j < 0:
+                for i in range(k):
+                    lam[i] = s[i]
+                break
+            if work[j] == t and k > 0 and lam[j] == 0.0 and j == k - 1 and alpha == 0.0:
+                # the row just added would leave at once: rounding; no progress possible
+                return 2, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
+            for i in range(k):
+                lam[i] += alpha * (s[i] - lam[i])
+            lam[j] = 0.0
+            for i in range(k - 1, -1, -1):
+                if lam[i] <= 0.0 and s[i] <= 0.0:
+                    _kernel_drop(low, work, lam, in_work, k, i, col)
+                    k -= 1
+            if k == 0:
+                break
+    return 2, work[:k].copy(), lam[:k].copy(), low[:k, :k].copy(), worked
+
+
+@numba.njit(cache=True)
+def _binding_steps(ends: Any, rows: Any, work: Any, coef: Any, n: int) -> Any:
+    """``(sum_W c_p0 (P g)_p, sum_W c_p1 (P g)_p)`` on the vehicles, side by side (N, 6)."""
+    out = np.zeros((n, 6))
+    for i in range(work.shape[0]):
+        p = work[i]
+        a, b = ends[p, 0], ends[p, 1]
+        for r in range(2):
+            for c in range(3):
+                out[a, 3 * r + c] += coef[i, r] * rows[p, 6 + c]
+                out[b, 3 * r + c] += coef[i, r] * rows[p, 9 + c]
+    return out
+
+
+_KERNELS_LOADED = False
+
+
+def _load_kernels() -> None:
+    """Load the compiled kernels (compiling them, the first time on a machine: seconds;
+    numba keeps them in its cache) once per process, through the calls a tick makes: a
+    pressed pair solved from nothing, then from rows that cannot be factored together (the
+    reference and vehicle rows of a pair whose references are on their vehicles) and
+    saturated, so that no argument type is first met in flight."""
+    global _KERNELS_LOADED
+    if _KERNELS_LOADED:
+        return
+    pos = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.2, 0.0], [9.0, 0.0, 0.0]])
+    act = np.ones(4, dtype=bool)
+    lower = np.array([[0.5, 0.2, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 0.0]])
+    ref_rows, veh_rows = neighbour_pairs(pos, act, pos.copy(), 1.0)
+    J_o, s_o = np.zeros((4, 1, 3)), np.zeros((4, 1))
+    J_o[3, 0], s_o[3, 0] = (1.0, 0.0, 0.0), 1.0  # one vehicle with an obstacle row
+    keys: NDArray[np.int64] | None = None
+    for v_max in (100.0, 0.5):  # the second saturates, in groups
+        res = reciprocal_avoidance(J_o, s_o, lower, ref_rows, veh_rows, act, 2.5, 5.0, 2.0,
+                                   v_max, 1.0, start_keys=keys)
+        keys = res.row_keys
+    _KERNELS_LOADED = True
+
+
+def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], tol: float,
+                  max_pivots: int
+                  ) -> tuple[NDArray[np.intp], Array, Array, NDArray[np.bool_]] | None:
+    """The rows that bind at the nearest velocity, by a dual active-set method.
+
+    ``lack0`` (P,) is ``h - A v_0``. With a working set W, ``lam_W = Q_WW^-1 lack0_W`` puts
+    every row of W on its floor (``A_W v = h_W``, ``v = v_0 + sum_W lam_p (P g)_p``).
+    Lawson and Hanson's iteration on the dual of :func:`least_distance`: add the row that
+    ``v`` breaks the most, and whenever a multiplier would turn negative, step back to
+    where the first reaches zero and drop that row. It ends when no row breaks (by more
+    than ``tol``) and every multiplier is positive: the KKT conditions of
+    ``min |v - v_0|^2`` subject to every row, so v is that problem's (unique) solution,
+    however the working set was reached. ``start`` (rows thought to bind, e.g. those that
+    bound at the last tick) is the first working set (factored at once), less the rows
+    whose multiplier is not positive; should it hold dependent rows, its rows are taken
+    in one by one, skipping those. ``Q_WW = L L^T`` is kept factored and changed one row
+    at a time (a row appended; a row removed, then the rows after it take in its column
+    by a rank-one update), in a compiled kernel: a pivot costs O(|W|^2), and the rows
+    outside W are only read to find the most broken one. Returns ``(W, lam_W, R,
+    worked)``, ``Q_WW = R^T R`` (``R = L^T``), ``worked`` (P,) the rows ever in W; or None
+    when a row to add depends on W (to ``rcond``: the rows may be inconsistent) or after
+    ``max_pivots``.
+    """
+    args = (system.ends, system.rows, np.ascontiguousarray(lack0, dtype=float), system.n,
+            np.ascontiguousarray(start, dtype=np.int64), tol,
+            system.rcond**2 * system.scale, max_pivots)
+    try:
+        status, work, lam, lower, worked = _binding_kernel(*args, True)
+    except np.linalg.LinAlgError:
+        status = 3
+    if status == 3:  # the start has dependent rows: take them in one by one, skipping those
+        status, work, lam, lower, worked = _binding_kernel(*args, False)
+    if status != 0:
+        return None
+    return work.astype(np.intp), lam, lower.T, worked  # R = L^T, Fortran order as LAPACK's
+
+
 @dataclass(frozen=True)
 class ReciprocalResult:
     """What :func:`reciprocal_avoidance` computed."""
@@ -705,6 +1223,121 @@ class ReciprocalResult:
     floor_m_s: Array  # (P,) h(D) + bias of each row
     on: NDArray[np.bool_]  # (P,) the pair rows that are on
     feasible: bool  # False when the pair rows had to be fused by least squares
+    # (P,) each row's name across ticks; (P,) the rows the solution worked with
+    row_keys: NDArray[np.int64] = field(default_factory=lambda: _EMPTY_KEYS)
+    worked: NDArray[np.bool_] = field(default_factory=lambda: _EMPTY_MASK)
+
+    @property
+    def on_keys(self) -> NDArray[np.int64]:
+        """The names of the rows that are on: ``start_keys`` of the next tick."""
+        return self.row_keys[self.on]
+
+    def groups(self) -> list[NDArray[np.intp]]:
+        """The vehicles the solution worked on, one array per group tied by the rows it
+        worked with (``worked``): the vehicles whose velocities were solved together."""
+        rows = self.pairs.select(self.worked)
+        ends = np.concatenate([rows.first, rows.second])
+        if ends.size == 0:
+            return []
+        n = int(ends.max()) + 1
+        labels = _groups(n, rows.first, rows.second)
+        touched = np.unique(ends)
+        return [touched[labels[touched] == g] for g in np.unique(labels[touched])]
+
+
+def _row_keys(pairs: NeighbourPairs, n: int, kind: int) -> NDArray[np.int64]:
+    """``2 (N first + second) + kind`` (kind 0: reference pair, 1: vehicle pair)."""
+    return 2 * (n * pairs.first.astype(np.int64) + pairs.second) + kind
+
+
+def _tied_components(J_o: Array, s_o: Array, w: Array, v1: Array, rest: Array,
+                     pairs: NeighbourPairs, h: Array, late: NDArray[np.bool_],
+                     act: NDArray[np.bool_], rcond: float
+                     ) -> tuple[NDArray[np.bool_], bool, NDArray[np.bool_]]:
+    """Every vehicle of a component (over all the rows) with a late row fused at once:
+    the least-distance problem of the component's rows (:func:`least_distance`), then the
+    NSB fusion of the rows that bind. Writes ``v1`` and ``rest`` (N, 3) in place; returns
+    (on, feasible, the rows of the components). Used when the working-set method meets
+    dependent rows; exact, and its cost grows with the components."""
+    n = act.shape[0]
+    both = act[pairs.first] & act[pairs.second]
+    labels = _groups(n, pairs.first[both], pairs.second[both])
+    row_label = np.where(act[pairs.first], labels[pairs.first], labels[pairs.second])
+    on = np.zeros(len(pairs), dtype=bool)
+    feasible = True
+    tied_labels = np.unique(row_label[late])
+    idx = np.nonzero(np.isin(labels, tied_labels) & act)[0]
+    cand = np.isin(row_label, tied_labels)
+    m = idx.shape[0]
+    # obstacle rows of the tied vehicles on their blocks of the fleet Jacobian: E v = e
+    own, slot = np.nonzero(np.any(J_o[idx] != 0.0, axis=2))
+    E_blocks = np.zeros((own.shape[0], m, 3))
+    E_blocks[np.arange(own.shape[0]), own] = J_o[idx[own], slot]
+    E = E_blocks.reshape(-1, 3 * m)
+    e = s_o[idx[own], slot]
+    A = pair_jacobian(pairs.select(cand), act, n).reshape(-1, n, 3)[:, idx]
+    A = A.reshape(-1, 3 * m)
+    wt = w[idx].reshape(3 * m)
+    # v = w' + x_e + Z z: x_e meets E v = e, Z spans the null space of E
+    if E.shape[0]:
+        x_e = _pinv(E, rcond) @ (e - E @ wt)
+        _, sv, vt = np.linalg.svd(E, full_matrices=True)
+        rank = int(np.count_nonzero(sv > rcond * sv[0]))
+        Z = vt[rank:].T
+    else:
+        x_e = np.zeros(3 * m)
+        Z = np.eye(3 * m)
+    sol = least_distance(A @ Z, h[cand] - A @ (wt + x_e))
+    if sol is not None:
+        u = sol[1]
+        on[np.nonzero(cand)[0]] = u > 1e-12 * max(float(u.max()), 1e-300)
+    else:
+        feasible = False
+        on = late.copy()
+    J_p = pair_jacobian(pairs.select(on), act, n).reshape(-1, n, 3)[:, idx]
+    J1 = np.concatenate([E, J_p.reshape(-1, 3 * m)], axis=0)
+    s1 = np.concatenate([e, h[on]])
+    Jp = _pinv(J1, rcond)
+    v1[idx] = (Jp @ s1).reshape(m, 3)  # v_1 = J_1^+ sigma_dot_1
+    rest[idx] = (wt - Jp @ (J1 @ wt)).reshape(m, 3)  # N(J_1) w'
+    return on, feasible, cand
+
+
+def _fuse_binding(system: _PairSystem, work: NDArray[np.intp], lam: Array, upper: Array,
+                  h: Array, v0: Array, v1: Array, rest: Array, J_o: Array, s_o: Array,
+                  act: NDArray[np.bool_], on: NDArray[np.bool_]) -> bool:
+    """The NSB fusion of the binding rows ``work`` (multipliers ``lam``, ``Q = R^T R``):
+    ``v = v_0 + P A_on^T lam`` and ``v_1 = x_E + P A_on^T mu``, the minimum-norm solutions of
+    ``[E; A_on] v = [e; h_on]`` nearest w' and nearest 0, as ``J_1^+`` gives them, for the
+    vehicles the rows move. Writes ``v1``, ``rest`` = v - v_1 and ``on`` in place. False
+    (nothing written) when that is not the fusion ``J_1^+``: rows that only bind to
+    rounding that leave the others dependent, or a moved vehicle whose obstacle rows are
+    inconsistent (``x_E`` their least-squares solution)."""
+    sel = lam > 1e-12 * max(float(lam.max(initial=0.0)), 1e-300)
+    if not sel.all():  # multipliers at rounding level: those rows are not on
+        work = work[sel]
+        factor = system.factor(work)
+        if factor is None:
+            return False
+        upper = factor
+    mark = np.zeros(act.shape[0], dtype=bool)
+    mark[system.first[work]] = True
+    mark[system.second[work]] = True
+    moved = np.nonzero(mark & act)[0]
+    if J_o.shape[1]:
+        resid = np.einsum("nkj,nj->nk", J_o[moved], v1[moved]) - s_o[moved]
+        if resid.size and float(np.abs(resid).max()) > 1e-9:
+            return False
+    rhs = h[work, None] - np.stack([system.rate_of(work, v0), system.rate_of(work, v1)], axis=1)
+    lam_mu = dpotrs(upper, rhs, lower=0)[0]  # Q [lam, mu] = [h - A v_0, h - A x_E]
+    # the steps of both, sum_p lam_p (P g)_p and sum_p mu_p (P g)_p, side by side (N, 6)
+    steps = _binding_steps(system.ends, system.rows, work.astype(np.int64),
+                           np.ascontiguousarray(lam_mu), act.shape[0])
+    v_new = v0[moved] + steps[moved, :3]
+    v1[moved] = v1[moved] + steps[moved, 3:]
+    rest[moved] = v_new - v1[moved]
+    on[work] = True
+    return True
 
 
 def reciprocal_avoidance(
@@ -722,19 +1355,26 @@ def reciprocal_avoidance(
     saturation: str = "scale",
     sidestep_gain: float = 1.0,
     rcond: float = RCOND,
+    start_keys: NDArray[np.int64] | None = None,
 ) -> ReciprocalResult:
     """The fleet's velocity under the reciprocal rule (see the comment above).
 
     ``J_o`` (N, K, 3), ``sigma_dot_o`` (N, K): each vehicle's obstacle rows (zero-padded,
     as :func:`avoidance_task` with no neighbour); ``lower_ned_m_s`` (N, 3): each vehicle's
     fused lower tasks ``w``; ``ref_pairs`` and ``vehicle_pairs`` (aligned, or None): the
-    pair rows (:func:`neighbour_pairs`). With the roundabout turn, ``w' = w + turn``, the
-    vehicles tied to a row that ``w'`` (fused with the obstacle rows) breaks get the
-    velocity nearest to ``w'`` that meets their obstacle rows and every pair row; that is
-    the NSB fusion ``v = J_1^+ sigma_dot_1 + N(J_1) w'`` whose ``J_1`` stacks their obstacle
-    rows and the pair rows that bind (:func:`least_distance`). Every other vehicle is fused
-    alone (``J_1`` is block diagonal). If the rows cannot all be met (a vehicle pinned by
-    obstacle rows), the broken rows are all on and fused by least squares. Saturation:
+    pair rows (:func:`neighbour_pairs`). With the roundabout turn, ``w' = w + turn``, each
+    vehicle is first fused alone, ``v_0 = J_o^+ sigma_dot_o + N(J_o) w'``. If that breaks a
+    pair row, the fleet gets the velocity nearest to ``w'`` that meets every vehicle's
+    obstacle rows and every pair row; that is the NSB fusion ``v = J_1^+ sigma_dot_1 +
+    N(J_1) w'`` whose ``J_1`` stacks the obstacle rows and the pair rows that bind. The
+    binding rows are found by a working-set method (:func:`_binding_rows`) that only
+    visits the rows ``v_0`` breaks and those that break as it goes, so only the vehicles
+    those rows tie are solved together (``J_1`` is block diagonal over them); every
+    other vehicle keeps ``v_0``. ``start_keys`` (the ``on_keys`` of the last tick) seeds
+    the working set; the result does not depend on it. Should that method meet dependent
+    rows, every component of the rows with a late row is solved at once by
+    :func:`least_distance`; if its rows cannot all be met (a vehicle pinned by obstacle
+    rows), its broken rows are all on and fused by least squares. Saturation:
     :func:`saturate_groups`. Inactive vehicles get 0.
     """
     act = np.asarray(active, dtype=bool)
@@ -746,78 +1386,60 @@ def reciprocal_avoidance(
     def floor(rows: NeighbourPairs) -> Array:
         return pair_floor(rows, act, d_safe_vehicle_m, lambda_o, braking_m_s2, reaction_s)
 
-    # the turn: the closing speed of w that each pair's row takes away, min(h, 0) - rate(w),
-    # of the pair's row that takes away the most
     h_ref = floor(ref_pairs)
-    blocked = np.maximum(np.minimum(h_ref, 0.0) - ref_pairs.rate(w), 0.0)
-    turn_rows = ref_pairs
-    if vehicle_pairs is not None:
-        h_veh = floor(vehicle_pairs)
-        blocked_veh = np.maximum(np.minimum(h_veh, 0.0) - vehicle_pairs.rate(w), 0.0)
-        by_vehicle = blocked_veh > blocked
-        turn_rows = NeighbourPairs(ref_pairs.first, ref_pairs.second,
-                                   np.where(by_vehicle[:, None], vehicle_pairs.unit,
-                                            ref_pairs.unit),
-                                   ref_pairs.dist_m, ref_pairs.bias_m_s)
-        blocked = np.maximum(blocked, blocked_veh)
-        pairs = NeighbourPairs.concat([ref_pairs, vehicle_pairs])
-        h = np.concatenate([h_ref, h_veh])
-    else:
-        pairs, h = ref_pairs, h_ref
-    w = w + roundabout_sidestep(turn_rows, sidestep_gain * blocked, act, n)  # w'
+    h_veh = floor(vehicle_pairs) if vehicle_pairs is not None else None
+    if sidestep_gain > 0.0 and len(ref_pairs):
+        # the turn: the closing speed of w that each pair's row takes away,
+        # min(h, 0) - rate(w), of the pair's row that takes away the most
+        blocked = np.maximum(np.minimum(h_ref, 0.0) - ref_pairs.rate(w), 0.0)
+        turn_rows = ref_pairs
+        if vehicle_pairs is not None and h_veh is not None:
+            blocked_veh = np.maximum(np.minimum(h_veh, 0.0) - vehicle_pairs.rate(w), 0.0)
+            by_vehicle = blocked_veh > blocked
+            turn_rows = NeighbourPairs(ref_pairs.first, ref_pairs.second,
+                                       np.where(by_vehicle[:, None], vehicle_pairs.unit,
+                                                ref_pairs.unit),
+                                       ref_pairs.dist_m, ref_pairs.bias_m_s)
+            blocked = np.maximum(blocked, blocked_veh)
+        w = w + roundabout_sidestep(turn_rows, sidestep_gain * blocked, act, n)  # w'
     # rows that saturated velocities (closing at most 2 v_max) cannot break are dropped
-    keep = h > -2.0 * v_max_m_s
-    pairs, h = pairs.select(keep), h[keep]
+    keep_ref = h_ref > -2.0 * v_max_m_s
+    pairs, h = ref_pairs.select(keep_ref), h_ref[keep_ref]
+    keys = _row_keys(pairs, n, 0)
+    if vehicle_pairs is not None and h_veh is not None:
+        keep_veh = h_veh > -2.0 * v_max_m_s
+        veh = vehicle_pairs.select(keep_veh)
+        pairs = NeighbourPairs.concat([pairs, veh])
+        h = np.concatenate([h, h_veh[keep_veh]])
+        keys = np.concatenate([keys, _row_keys(veh, n, 1)])
 
-    v1, rest = fuse_terms([(J_o, s_o), (_EYE3, w)], rcond)
-    v1 = np.array(np.broadcast_to(v1, (n, 3)))
-    rest = np.array(rest)
-    both = act[pairs.first] & act[pairs.second]
-    labels = _groups(n, pairs.first[both], pairs.second[both])
-    row_label = np.where(act[pairs.first], labels[pairs.first], labels[pairs.second])
-    late = pairs.rate(v1 + rest) < h - 1e-9
+    # each vehicle alone: v_0 = J_o^+ sigma_dot_o + N(J_o) w' (inactive vehicles: 0)
+    Jp_o = _pinv(J_o, rcond)
+    v1 = np.where(act[:, None], np.einsum("nik,nk->ni", Jp_o, s_o), 0.0)
+    proj = _EYE3 - Jp_o @ J_o  # N(J_o), (N, 3, 3)
+    rest = np.einsum("nij,nj->ni", proj, w)
     on = np.zeros(len(pairs), dtype=bool)
+    worked = np.zeros(len(pairs), dtype=bool)
     feasible = True
+    v0 = v1 + rest
+    late = pairs.rate(v0) < h - 1e-9
     if late.any():
-        tied_labels = np.unique(row_label[late])
-        idx = np.nonzero(np.isin(labels, tied_labels) & act)[0]
-        cand = np.isin(row_label, tied_labels)
-        m = idx.shape[0]
-        # obstacle rows of the tied vehicles on their blocks of the fleet Jacobian: E v = e
-        own, slot = np.nonzero(np.any(J_o[idx] != 0.0, axis=2))
-        E_blocks = np.zeros((own.shape[0], m, 3))
-        E_blocks[np.arange(own.shape[0]), own] = J_o[idx[own], slot]
-        E = E_blocks.reshape(-1, 3 * m)
-        e = s_o[idx[own], slot]
-        A = pair_jacobian(pairs.select(cand), act, n).reshape(-1, n, 3)[:, idx]
-        A = A.reshape(-1, 3 * m)
-        wt = w[idx].reshape(3 * m)
-        # v = w' + x_e + Z z: x_e meets E v = e, Z spans the null space of E
-        if E.shape[0]:
-            x_e = _pinv(E, rcond) @ (e - E @ wt)
-            _, sv, vt = np.linalg.svd(E, full_matrices=True)
-            rank = int(np.count_nonzero(sv > rcond * sv[0]))
-            Z = vt[rank:].T
+        system = _PairSystem(pairs.first, pairs.second, pairs.unit * act[pairs.first, None],
+                             -pairs.unit * act[pairs.second, None], proj, n, rcond,
+                             ~np.any(J_o != 0.0, axis=(1, 2)))
+        start = (_EMPTY_ROWS if start_keys is None or start_keys.size == 0
+                 else np.nonzero(np.isin(keys, start_keys))[0])
+        found = _binding_rows(system, h - system.rate(v0), start, 1e-9, 4 * len(pairs) + 8)
+        if found is not None and _fuse_binding(system, found[0], found[1], found[2], h, v0,
+                                               v1, rest, J_o, s_o, act, on):
+            worked = found[3]
         else:
-            x_e = np.zeros(3 * m)
-            Z = np.eye(3 * m)
-        sol = least_distance(A @ Z, h[cand] - A @ (wt + x_e))
-        if sol is not None:
-            u = sol[1]
-            on[np.nonzero(cand)[0]] = u > 1e-12 * max(float(u.max()), 1e-300)
-        else:
-            feasible = False
-            on = late.copy()
-        J_p = pair_jacobian(pairs.select(on), act, n).reshape(-1, n, 3)[:, idx]
-        J1 = np.concatenate([E, J_p.reshape(-1, 3 * m)], axis=0)
-        s1 = np.concatenate([e, h[on]])
-        Jp = _pinv(J1, rcond)
-        v1[idx] = (Jp @ s1).reshape(m, 3)  # v_1 = J_1^+ sigma_dot_1
-        rest[idx] = (wt - Jp @ (J1 @ wt)).reshape(m, 3)  # N(J_1) w'
+            on, feasible, worked = _tied_components(J_o, s_o, w, v1, rest, pairs, h, late,
+                                                    act, rcond)
     v1 = np.where(act[:, None], v1, 0.0)
     rest = np.where(act[:, None], rest, 0.0)
     vel = saturate_groups(v1, rest, v_max_m_s, pairs, h, saturation)
-    return ReciprocalResult(vel, v1 + rest, v1, w, pairs, h, on, feasible)
+    return ReciprocalResult(vel, v1 + rest, v1, w, pairs, h, on, feasible, keys, worked)
 
 
 # --------------------------------------------------------------------------- tasks 2, 3
@@ -1027,6 +1649,8 @@ class NsbPlanner:
 
     def __init__(self, params: NsbParams | None = None) -> None:
         self.params = params if params is not None else NsbParams()
+        if self.params.neighbour_rule == "reciprocal":
+            _load_kernels()  # now, not at the first tick whose rows break
         self.leader_pos_ned_m = np.zeros(3)
         self.leader_vel_ned_m_s = np.zeros(3)
         self.waypoint_index = 0
@@ -1038,6 +1662,7 @@ class NsbPlanner:
         self._ready = False
         self.reference_ned_m: Array = np.zeros((0, 3))
         self._reference_vel: Array = np.zeros((0, 3))
+        self._binding_keys: NDArray[np.int64] = _EMPTY_KEYS
 
     # -- Planner protocol ----------------------------------------------------------------
 
@@ -1066,6 +1691,7 @@ class NsbPlanner:
         self._vehicle_wp = np.zeros(fleet.n, dtype=int)
         self.reference_ned_m = pos.copy()
         self._reference_vel = np.zeros_like(self.reference_ned_m)
+        self._binding_keys = _EMPTY_KEYS
         self._ready = True
 
     def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
@@ -1144,21 +1770,31 @@ class NsbPlanner:
         else:
             # obstacle rows per vehicle, pair rows on the fleet: v = v_o + N(J_o) w,
             # w = v_f + N(J_f) v_d the lower tasks fused (J_f = I: nested = stacked)
-            J_o, s_o = avoidance_task(pos, obstacles, np.zeros((n, n), dtype=bool),
-                                      world.d_safe_obstacle_m, world.d_safe_vehicle_m,
-                                      prm.lambda_o, prm.feedforward_obstacle_velocity)
+            J_o, s_o = _obstacle_task(pos, obstacles, world.d_safe_obstacle_m, prm.lambda_o,
+                                      prm.feedforward_obstacle_velocity)
             w = fuse(lower, prm.rcond, prm.stacked_projectors)
             k = prm.tracking_gain if prm.integrate_reference else 0.0
-            reach = pair_reach_m(2.0 * v_max + 2.0 * k * prm.reference_leash_m,
-                                 world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
-                                 prm.reaction_s)
-            ref_rows, veh_rows = neighbour_pairs(pos, act, guard, k, reach)
             # the roundabout breaks ties between vehicles' own goals; in a formation it
             # would turn the formation's correction into a lasting orbit (see above)
             turn = prm.sidestep_gain if world.formation_offsets_ned_m is None else 0.0
+            # the pairs whose rows can matter: a row is kept while h > -2 v_max, a vehicle
+            # pair's bias is at most k |l_i - l_j| <= 2 k max |l| (l = p_ref - p, within the
+            # leash), and the turn reads the rows w closes on faster than they allow
+            lag_m = (float(np.sqrt(np.einsum("ni,ni->n", pos - measured, pos - measured).max()))
+                     if guard is not None and n else 0.0)
+            w_m_s = float(np.sqrt(np.einsum("ni,ni->n", w, w).max())) if turn > 0.0 and n else 0.0
+            reach = min(pair_reach_m(2.0 * v_max + 2.0 * k * prm.reference_leash_m,
+                                     world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
+                                     prm.reaction_s),
+                        pair_reach_m(2.0 * max(v_max, w_m_s) + 2.0 * k * lag_m,
+                                     world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
+                                     prm.reaction_s))
+            ref_rows, veh_rows = neighbour_pairs(pos, act, guard, k, reach)
             res = reciprocal_avoidance(J_o, s_o, w, ref_rows, veh_rows, act,
                                        world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
-                                       v_max, prm.reaction_s, prm.saturation, turn, prm.rcond)
+                                       v_max, prm.reaction_s, prm.saturation, turn, prm.rcond,
+                                       self._binding_keys)
+            self._binding_keys = res.on_keys  # where the next tick's solution starts
             vel = res.vel_ned_m_s
             n_obs = int(np.count_nonzero(np.any(J_o != 0.0, axis=2)))
             n_pairs = int(np.count_nonzero(res.on))
@@ -1171,7 +1807,10 @@ class NsbPlanner:
                 # saturated so that the vehicle pairs keep their law for what they are sent
                 h_veh = pair_floor(veh_rows, act, world.d_safe_vehicle_m, prm.lambda_o,
                                    prm.braking_m_s2, prm.reaction_s, bias=False)
-                cmd = saturate_groups(np.zeros_like(cmd), cmd, v_max, veh_rows, h_veh)
+                # a row with h <= -2 v_max holds for any two velocities within v_max
+                near = h_veh > -2.0 * v_max
+                cmd = saturate_groups(np.zeros_like(cmd), cmd, v_max, veh_rows.select(near),
+                                      h_veh[near])
             else:
                 cmd = saturate(cmd, v_max)
             self.reference_ned_m = pos
