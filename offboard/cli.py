@@ -10,6 +10,15 @@ printed, every vehicle was landed and disarmed); 2 the mission file is malformed
 
 from __future__ import annotations
 
+import os
+
+# The service's matrices are small (3 x 3 to a few hundred): one BLAS thread per process
+# keeps a tick's linear algebra from contending for the cores with itself, the
+# simulator and the recorder (NSB at 100 vehicles: 1.49 against 1.78 ms median, p99 5.6
+# against 8.0 ms, unpinned on 2 cores). Set before numpy loads; a user's setting stands.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import math
 import signal
