@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from bench_offboard import mission_toml
-from benchlib import machine_line, sizes_type, two_cpus
+from benchlib import machine_line, service_env, sizes_type, two_cpus
 
 REPO = Path(__file__).resolve().parents[1]
 SEED002 = REPO / "config" / "missions" / "seed002_tetrahedron.toml"
@@ -133,7 +133,7 @@ def _child(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _run(cmd: list[str]) -> Run:
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, env=service_env())
     if r.returncode != 0:
         raise SystemExit(f"bench_lockstep: child failed: {' '.join(cmd)}\n{r.stderr[-3000:]}")
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("{")][-1]

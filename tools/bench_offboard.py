@@ -79,7 +79,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from benchlib import machine_line, positive, sizes_type, two_cpus
+from benchlib import machine_line, positive, service_env, sizes_type, two_cpus
 
 HOST = "127.0.0.1"
 TARGET_P99_MS = 5.0
@@ -555,7 +555,8 @@ def _common_args(args: argparse.Namespace) -> list[str]:
 def _run_child(cmd: list[str], timeout_s: float) -> dict[str, Any]:
     """Run one child and return its JSON line. On Ctrl-C (which the child gets too, from the
     terminal) wait for it to land its fleet and stop its simulator instead of killing it."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=service_env())
     try:
         out, err = proc.communicate(timeout=timeout_s)
     except KeyboardInterrupt:

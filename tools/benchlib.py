@@ -9,7 +9,16 @@ import platform
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["two_cpus", "machine_line", "positive", "sizes_type"]
+__all__ = ["two_cpus", "machine_line", "positive", "sizes_type", "service_env"]
+
+
+def service_env() -> dict[str, str]:
+    """The environment of a child measured as ``offboard fly`` runs: one BLAS thread
+    (offboard/cli.py sets the same before numpy loads)."""
+    env = dict(os.environ)
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
+    return env
 
 
 def two_cpus() -> tuple[int | None, int | None]:

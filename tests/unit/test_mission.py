@@ -16,13 +16,17 @@ from offboard.mission import MissionError, formation_offsets, load_mission
 REPO = Path(__file__).resolve().parents[2]
 SEED002 = REPO / "config" / "missions" / "seed002_tetrahedron.toml"
 PLANNER_MISSIONS = [REPO / "config" / "missions" / f for f in
-                    ("seed002_tetrahedron.toml", "demo_triangle.toml")]
+                    ("seed002_tetrahedron.toml", "demo_triangle.toml", "swap_8.toml")]
 
 
 @pytest.mark.parametrize("path", PLANNER_MISSIONS, ids=lambda p: p.stem)
 def test_shipped_missions_load(path: Path) -> None:
     m = load_mission(path)
-    assert len(m.vehicles) == len(m.formation_offsets_ned_m)
+    if m.formation_offsets_ned_m is not None:
+        assert len(m.vehicles) == len(m.formation_offsets_ned_m)
+    else:  # a goal per vehicle
+        assert all(v.route is not None for v in m.vehicles)
+    assert m.final_slots_ned_m().shape == (len(m.vehicles), 3)
     assert m.planner.kind == "nsb"
 
 
@@ -117,3 +121,67 @@ def test_offboard_fly_exits_2_with_one_line_and_touches_no_vehicle(
     with pytest.raises(socket.timeout):
         vehicle.recv(100)
     vehicle.close()
+
+
+SWAP = REPO / "config" / "missions" / "swap_8.toml"
+
+# per-vehicle goals, no-fly zones and the new [safety] and [planner] keys
+BAD_NEW = [
+    (SEED002, '[[vehicles]]\nname = "uav2"',
+     '[[vehicles]]\nname = "uav2"\ngoal_ned_m = [1.0, 2.0, -3.0]', "vehicles[1].goal_ned_m",
+     "either a goal for the formation centre"),
+    (SWAP, 'goal_ned_m = [-10.0, 0.0, -5.0]\n', "", "vehicles[0].goal_ned_m",
+     "every vehicle needs one"),
+    (SWAP, "[goal]", '[formation]\nshape = "line"\nsize_m = 3.0\n\n[goal]', "formation.shape",
+     "no formation"),
+    (SWAP, 'goal_ned_m = [-10.0, 0.0, -5.0]', 'goal_ned_m = [-7.0, -7.0, -5.0]',
+     "vehicles[1].goal_ned_m", "inside d_safe_vehicle_m"),
+    (SWAP, 'spawn_ned_m = [7.071, 7.071, 0.0]', 'spawn_ned_m = [10.0, 0.5, 0.0]',
+     "vehicles[1].spawn_ned_m", "at least 1.0 m apart"),
+    (SEED002, "[safety]", "[safety]\nmax_fallbacks = 0", "safety.max_fallbacks", "must be >= 1"),
+    (SEED002, "rate_hz = 25", "rate_hz = 25\nbudget_s = 0.1", "planner.budget_s", "must be <="),
+    (SEED002, "[planner.nsb]", '[planner.nsb]\nneighbour_rule = "polite"',
+     "planner.nsb.neighbour_rule", "must be one of 'reciprocal', 'lower_id'"),
+    (SEED002, "lambda_f = 5.0", "lambda_f = -1.0", "planner.nsb.lambda_f", "must be > 0.0"),
+    (SEED002, "[[world.obstacles]]", "[[world.no_fly_zones]]\ncenter_ne_m = [1.0, 2.0, 3.0]\n"
+     "radius_m = 2.0\n\n[[world.obstacles]]", "world.no_fly_zones[0].center_ne_m", "list of 2"),
+    (SEED002, "takeoff_alt_m = 5.0", "takeoff_alt_m = 5.0\nlink_timeout_s = 0.1",
+     "mission.link_timeout_s", "must be >= 0.5"),
+]
+
+
+@pytest.mark.parametrize("path,old,new,key,words", BAD_NEW, ids=[b[3] for b in BAD_NEW])
+def test_bad_goals_zones_and_guard_settings_name_the_key(tmp_path: Path, path: Path, old: str,
+                                                          new: str, key: str,
+                                                          words: str) -> None:
+    text = path.read_text()
+    assert old in text, old
+    f = tmp_path / "bad.toml"
+    f.write_text(text.replace(old, new, 1))
+    with pytest.raises(MissionError) as info:
+        load_mission(f)
+    assert info.value.key == key, str(info.value)
+    assert words in str(info.value), str(info.value)
+
+
+def test_every_nsb_parameter_can_be_set_from_the_mission(tmp_path: Path) -> None:
+    """Each field of NsbParams, set to a value other than its default, reaches the planner."""
+    import dataclasses
+
+    from offboard.planning.nsb import NsbParams
+
+    changed = {"lambda_o": 4.0, "lambda_f": 3.0, "r_d_m": 2.0, "leader_wait_error_m": 1.0,
+               "tracking_gain": 0.5, "reference_leash_m": 1.5, "integrate_reference": False,
+               "rcond": 1e-7, "saturation": "priority", "stacked_projectors": True,
+               "feedforward_obstacle_velocity": False, "feedforward_neighbour_velocity": False,
+               "avoid_closer_position": False, "neighbour_rule": "lower_id",
+               "braking_m_s2": 3.0, "reaction_s": 0.5, "sidestep_gain": 0.5}
+    assert set(changed) == {f.name for f in dataclasses.fields(NsbParams)}
+    lines = [f"{k} = {v!r}".replace("'", '"').replace("True", "true").replace("False", "false")
+             for k, v in changed.items()]
+    text = SEED002.read_text().replace("[planner.nsb]\nlambda_o = 5.0\nlambda_f = 5.0\n"
+                                       "r_d_m = 1.0", "[planner.nsb]\n" + "\n".join(lines))
+    f = tmp_path / "all.toml"
+    f.write_text(text)
+    params = load_mission(f).planner.params
+    assert dataclasses.asdict(params) == changed
