@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from offboard.common.geometry import obstacle_clearance_m
 from offboard.harness.lockstep import fly_lockstep, load_sim_scenario
 from offboard.mission import Mission, load_mission
+from offboard.service import build_planner
 from sitl_sim.core import Simulation
 from tests.integration.truthlog import read_truth
 
@@ -81,9 +82,12 @@ def lockstep_figures(tmp_path_factory: pytest.TempPathFactory) -> Figures:
     """Seed 002 flown in lockstep (in-process, no UDP), judged on its truth log."""
     tmp = tmp_path_factory.mktemp("seed002_lockstep")
     mission = load_mission(MISSION)
-    Simulation(load_sim_scenario(mission))  # compiles (or loads) the kernels: not the flight
+    # the simulator's and the planner's compiled kernels are loaded (or compiled, on a
+    # fresh install) before the clock starts: they are not the flight
+    Simulation(load_sim_scenario(mission))
+    planner = build_planner(mission)
     t0 = time.process_time()
-    flight = fly_lockstep(mission, None, truth_path=tmp / "truth.mcap")
+    flight = fly_lockstep(mission, None, planner=planner, truth_path=tmp / "truth.mcap")
     cpu_s = time.process_time() - t0
     assert flight.result.success, flight.result.reason
     # faster than 20x real time: vehicle time over this process's CPU time (the planner's
