@@ -126,7 +126,7 @@ class Simulation:
         self._ctrl_packed = pack_control_params(self.params)
         self._ctrl_packed_for = self.params
         self._flat = scenario.terrain is None
-        self._max_run = max(self._ctrl_every, 1)
+        self._max_run = max(self._coll_every, 1)  # a kernel call stops at each collision check
         self._impact = np.zeros((self._max_run, n), dtype=np.bool_)
         self._impact_depth = np.zeros((self._max_run, n))
         self._wind_seq = np.zeros((self._max_run, 3))
@@ -138,7 +138,7 @@ class Simulation:
         x, w = self.x[:1].copy(), self.w[:1].copy()
         period_kernel(x, w, self._spbuf[:1].copy(), self._cs[:1].copy(), self.armed[:1].copy(),
                       self._gains_packed, self._ctrl_packed, self.params.packed,
-                      self._ctrl_dt_s, True, self._rotor_cmd[:1].copy(),
+                      self._ctrl_dt_s, self._ctrl_every, 0, self._rotor_cmd[:1].copy(),
                       self.thrust_sp_N[:1].copy(), self.motor_saturated[:1].copy(), self.dt_s,
                       self._wind_seq[:1], self._flat, self.on_ground[:1].copy(),
                       self.params.mass_kg * GRAVITY_M_S2, self._impact[:, :1].copy(),
@@ -192,10 +192,10 @@ class Simulation:
             k = self.step_count
             if k % self._ap_every == 0:
                 self._update_autopilots()
-            do_control = k % self._ctrl_every == 0
-            # physics steps until the next event: a controller tick, a collision check,
-            # a sensor scan, or the end of this call (one at a time on terrain)
-            m = min(self._ctrl_every - k % self._ctrl_every,
+            # physics steps until the next event: an autopilot update, a collision check,
+            # a sensor scan, or the end of this call (one at a time on terrain); the
+            # controller ticks within the run, every ``_ctrl_every`` steps
+            m = min(self._ap_every - k % self._ap_every,
                     self._coll_every - k % self._coll_every,
                     self._sensor_every - k % self._sensor_every, end - k)
             if not self._flat:
@@ -204,8 +204,9 @@ class Simulation:
                 self.wind_ned_m_s = self.wind.advance(self.dt_s)
                 self._wind_seq[j] = self.wind_ned_m_s
             period_kernel(self.x, self.w, self._spbuf, self._cs, self.armed, self._gains_packed,
-                          self._ctrl_packed, self.params.packed, self._ctrl_dt_s, do_control,
-                          self._rotor_cmd, self.thrust_sp_N, self.motor_saturated, self.dt_s,
+                          self._ctrl_packed, self.params.packed, self._ctrl_dt_s,
+                          self._ctrl_every, k % self._ctrl_every, self._rotor_cmd,
+                          self.thrust_sp_N, self.motor_saturated, self.dt_s,
                           self._wind_seq[:m], self._flat, self.on_ground,
                           self.params.mass_kg * GRAVITY_M_S2, self._impact, self._impact_depth)
             if self._flat:
@@ -281,13 +282,15 @@ class Simulation:
 
 @numba.njit(cache=True)
 def period_kernel(x: Array, w: Array, sp: Array, cs: Array, armed: NDArray[np.bool_],
-                  gv: Array, cpv: Array, dpv: Array, dt_ctrl: float, do_control: bool,
+                  gv: Array, cpv: Array, dpv: Array, dt_ctrl: float, ctrl_every: int,
+                  phase: int,
                   rotor_cmd: Array, thrust: Array, saturated: NDArray[np.bool_], dt: float,
                   wind_seq: Array, flat_ground: bool, on_ground: NDArray[np.bool_],
                   weight_N: float, impact: NDArray[np.bool_],
                   impact_depth: Array) -> None:  # pragma: no cover - compiled
-    """The controller tick (if ``do_control``) and ``len(wind_seq)`` RK4 steps of every
-    vehicle, with contact on flat ground (down = 0) after each step when ``flat_ground``.
+    """``len(wind_seq)`` RK4 steps of every vehicle, the controller ticking before each
+    step whose index within the controller period (``phase`` at the first) is 0, with
+    contact on flat ground (down = 0) after each step when ``flat_ground``.
 
     Rotor commands are held between controller ticks; a disarmed vehicle commands 0.
     Ground contact (as ``Simulation._ground_contact``): a vehicle at or below the ground
@@ -298,25 +301,25 @@ def period_kernel(x: Array, w: Array, sp: Array, cs: Array, armed: NDArray[np.bo
     rot = np.empty(4)
     vsp, acc, att = np.empty(3), np.empty(3), np.empty(3)
     nvi, nri = np.empty(3), np.empty(3)
-    if do_control:
-        for i in range(n):
-            th, sat = control_row(x[i], sp[i, 0:3], sp[i, 3:6], sp[i, 6:9], sp[i, 9], sp[i, 10],
-                                  cs[i, 0:3], cs[i, 3:6], cs[i, 6:9], cs[i, 9:12],
-                                  cs[i, 12] > 0.5, gv, cpv, dt_ctrl, rot, vsp, acc, att,
-                                  nvi, nri)
-            for k in range(3):
-                cs[i, k] = nvi[k]
-                cs[i, 3 + k] = nri[k]
-                cs[i, 6 + k] = x[i, 3 + k]
-                cs[i, 9 + k] = x[i, 9 + k]
-            cs[i, 12] = 1.0
-            for r in range(4):
-                rotor_cmd[i, r] = rot[r] if armed[i] else 0.0
-            thrust[i] = th if armed[i] else 0.0
-            saturated[i] = sat and armed[i]
     scr = np.empty((11, 12))
     mix = dpv[_P_MIX:_P_MIX + 4]
     for j in range(wind_seq.shape[0]):
+        if (phase + j) % ctrl_every == 0:
+            for i in range(n):
+                th, sat = control_row(x[i], sp[i, 0:3], sp[i, 3:6], sp[i, 6:9], sp[i, 9],
+                                      sp[i, 10], cs[i, 0:3], cs[i, 3:6], cs[i, 6:9],
+                                      cs[i, 9:12], cs[i, 12] > 0.5, gv, cpv, dt_ctrl, rot, vsp,
+                                      acc, att, nvi, nri)
+                for k in range(3):
+                    cs[i, k] = nvi[k]
+                    cs[i, 3 + k] = nri[k]
+                    cs[i, 6 + k] = x[i, 3 + k]
+                    cs[i, 9 + k] = x[i, 9 + k]
+                cs[i, 12] = 1.0
+                for r in range(4):
+                    rotor_cmd[i, r] = rot[r] if armed[i] else 0.0
+                thrust[i] = th if armed[i] else 0.0
+                saturated[i] = sat and armed[i]
         for i in range(n):
             rk4_row(x[i], w[i], rotor_cmd[i], dpv, dt, wind_seq[j], x[i], w[i], scr)
         if not flat_ground:

@@ -19,6 +19,7 @@ import math
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from sitl_sim.core import Simulation
@@ -30,6 +31,11 @@ _SCHEMA_VEHICLES = {
     "properties": {"t_s": {"type": "number"}, "vehicles": {"type": "array"}},
 }
 _SCHEMA_GENERIC = {"type": "object"}
+
+
+_VEHICLE_ROW = ('{"name":%s,"pos_ned_m":[%r,%r,%r],"vel_ned_m_s":[%r,%r,%r],'
+                '"euler_rad":[%r,%r,%r],"rotor_speed_rad_s":[%r,%r,%r,%r],'
+                '"armed":%s,"on_ground":%s,"mode":"%s"}')
 
 
 class TruthRecorder:
@@ -48,6 +54,7 @@ class TruthRecorder:
         self._writer: Writer | None = None
         self._moving = any(o.moving for o in sim.scenario.obstacles)
         self._ch: dict[str, int] = {}
+        self._names_json = [json.dumps(v.name) for v in sim.scenario.vehicles]
 
     def open(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -113,16 +120,35 @@ class TruthRecorder:
         self._next_t += self.period_s
         if self._next_t < sim.t_s:
             self._next_t = sim.t_s + self.period_s
-        x, w = sim.x, sim.w
-        self._emit("/truth/vehicles", {"t_s": sim.t_s, "vehicles": [
-            {"name": sim.scenario.vehicles[i].name,
-             "pos_ned_m": x[i, 0:3].tolist(), "vel_ned_m_s": x[i, 3:6].tolist(),
-             "euler_rad": x[i, 6:9].tolist(), "rotor_speed_rad_s": w[i].tolist(),
-             "armed": bool(sim.autopilots[i].armed), "on_ground": bool(sim.on_ground[i]),
-             "mode": sim.autopilots[i].mode.name}
-            for i in range(sim.n)]})
+        self._write_vehicles()
         if self._moving:
             self._write_obstacles()
+
+    def _write_vehicles(self) -> None:
+        sim = self.sim
+        x, w = sim.x, sim.w
+        if not (np.isfinite(x).all() and np.isfinite(w).all()):  # JSON's NaN and Infinity
+            self._emit("/truth/vehicles", {"t_s": sim.t_s, "vehicles": [
+                {"name": sim.scenario.vehicles[i].name,
+                 "pos_ned_m": x[i, 0:3].tolist(), "vel_ned_m_s": x[i, 3:6].tolist(),
+                 "euler_rad": x[i, 6:9].tolist(), "rotor_speed_rad_s": w[i].tolist(),
+                 "armed": bool(sim.autopilots[i].armed), "on_ground": bool(sim.on_ground[i]),
+                 "mode": sim.autopilots[i].mode.name}
+                for i in range(sim.n)]})
+            return
+        # the same JSON as json.dumps(separators=(",", ":")) writes (floats by repr),
+        # formatted directly: this runs at 50 Hz for every vehicle
+        rows = np.concatenate([x[:, 0:9], w], axis=1).tolist()
+        grounded = sim.on_ground.tolist()
+        parts = [_VEHICLE_ROW % (self._names_json[i], *rows[i],
+                                 "true" if ap.armed else "false",
+                                 "true" if grounded[i] else "false", ap.mode.name)
+                 for i, ap in enumerate(sim.autopilots)]
+        data = '{"t_s":%r,"vehicles":[%s]}' % (sim.t_s, ",".join(parts))
+        assert self._writer is not None
+        t_ns = int(round(sim.t_s * 1e9))
+        self._writer.add_message(self._ch["/truth/vehicles"], log_time=t_ns, publish_time=t_ns,
+                                 data=data.encode())
 
     def close(self) -> None:
         if self._writer is not None:

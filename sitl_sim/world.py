@@ -162,19 +162,21 @@ def find_collisions(
     n = pos.shape[0]
     if n > 1:
         d = pos[:, None, :] - pos[None, :, :]
-        d2 = np.einsum("nmi,nmi->nm", d, d)
-        ii, jj = np.nonzero(np.triu(d2 < (2.0 * vehicle_radius_m) ** 2, k=1))
-        for i, j in zip(ii, jj):
-            contacts.add(("vehicle", int(i), int(j)))
+        close = (d * d).sum(axis=2) < (2.0 * vehicle_radius_m) ** 2
+        if np.count_nonzero(close) > n:  # more than each vehicle with itself
+            ii, jj = np.nonzero(np.triu(close, k=1))
+            for i, j in zip(ii, jj):
+                contacts.add(("vehicle", int(i), int(j)))
     if obstacles:
-        clear = obstacle_clearance_m(pos, obstacles, t_s)
-        ii, jj = np.nonzero(clear < vehicle_radius_m)
-        for i, j in zip(ii, jj):
-            contacts.add(("obstacle", int(i), obstacles[j].obstacle_id))
+        hit = obstacle_clearance_m(pos, obstacles, t_s) < vehicle_radius_m
+        if hit.any():
+            for i, j in zip(*np.nonzero(hit)):
+                contacts.add(("obstacle", int(i), obstacles[j].obstacle_id))
     if no_fly_zones:
-        ii, jj = np.nonzero(no_fly_clearance_m(pos, no_fly_zones) < 0.0)
-        for i, j in zip(ii, jj):
-            contacts.add(("no_fly_zone", int(i), no_fly_zones[j].zone_id))
+        inside = no_fly_clearance_m(pos, no_fly_zones) < 0.0
+        if inside.any():
+            for i, j in zip(*np.nonzero(inside)):
+                contacts.add(("no_fly_zone", int(i), no_fly_zones[j].zone_id))
     if ground_d is None:  # the caller detects ground impacts itself
         return contacts
     speed = np.linalg.norm(vel, axis=1)

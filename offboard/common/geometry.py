@@ -13,10 +13,13 @@ in seconds of vehicle time since the simulation (or the mission's clock) started
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -127,15 +130,22 @@ class Obstacle:
     def moving(self) -> bool:
         return bool(self.path_ned_m) or any(v != 0.0 for v in self.velocity_ned_m_s)
 
-    def _path_segment(self, t_s: float) -> tuple[Array, Array, float] | None:
-        """(segment start, unit direction, distance along it) at ``t_s``, or None if still."""
+    @cached_property
+    def _motion(self) -> tuple[Array, Array, Array, Array, Array, float]:
+        """(centre, velocity, path points, segment lengths, cumulative length, total
+        length), computed once: an obstacle is read every tick."""
         pts = np.array((self.center_ned_m,) + self.path_ned_m + (self.center_ned_m,))
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-        total = float(seg.sum())
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        return (np.array(self.center_ned_m, dtype=float),
+                np.array(self.velocity_ned_m_s, dtype=float), pts, seg, cum, float(seg.sum()))
+
+    def _path_segment(self, t_s: float) -> tuple[Array, Array, float] | None:
+        """(segment start, unit direction, distance along it) at ``t_s``, or None if still."""
+        _, _, pts, seg, cum, total = self._motion
         if total <= 0.0 or self.path_speed_m_s <= 0.0:
             return None
         s = (t_s * self.path_speed_m_s) % total
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
         i = min(int(np.searchsorted(cum, s, side="right") - 1), len(seg) - 1)
         while seg[i] <= 0.0:  # a repeated point: the next segment with a length
             i = (i + 1) % len(seg)
@@ -143,20 +153,21 @@ class Obstacle:
 
     def centre_at(self, t_s: float) -> Array:
         """Centre (3,) at time ``t_s``."""
+        centre, vel = self._motion[0], self._motion[1]
         if self.path_ned_m:
             at = self._path_segment(t_s)
             if at is None:
-                return np.asarray(self.center_ned_m, dtype=float).copy()
+                return centre.copy()
             start, unit, along = at
             return start + along * unit
-        return np.asarray(self.center_ned_m) + t_s * np.asarray(self.velocity_ned_m_s)
+        return centre + t_s * vel
 
     def velocity_at(self, t_s: float) -> Array:
         """Velocity (3,) at time ``t_s``: the path segment's direction times the path speed."""
         if self.path_ned_m:
             at = self._path_segment(t_s)
             return np.zeros(3) if at is None else at[1] * self.path_speed_m_s
-        return np.asarray(self.velocity_ned_m_s, dtype=float).copy()
+        return self._motion[1].copy()
 
 
 @dataclass(frozen=True)
@@ -190,35 +201,63 @@ def nearest_points(pos: Array, obstacles: Sequence[Shape], centres: Array
     Returns (rel (N, M, 3) from the point to the nearest surface point, clearance (N, M)
     in m); a negative clearance means the point is inside.
     """
-    n, m = pos.shape[0], len(obstacles)
-    rel = np.zeros((n, m, 3))
-    clear = np.zeros((n, m))
+    m = len(obstacles)
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    rel = np.zeros((pos.shape[0], m, 3))
+    clear = np.zeros((pos.shape[0], m))
+    if m == 0:
+        return rel, clear
+    shape = np.empty((m, 3))
     for j, ob in enumerate(obstacles):
-        c = centres[j]
-        if ob.kind == "sphere":
-            d = c - pos
-            dist = np.linalg.norm(d, axis=1)
-            u = d / np.maximum(dist, 1e-9)[:, None]
-            rel[:, j] = d - u * ob.radius_m
-            clear[:, j] = dist - ob.radius_m
-        else:
-            dh = c[None, 0:2] - pos[:, 0:2]
-            dist_h = np.linalg.norm(dh, axis=1)
-            uh = dh / np.maximum(dist_h, 1e-9)[:, None]
-            top_d = -ob.height_m
-            # vertical: inside the extent (0 >= down >= top) or above the top
-            above = pos[:, 2] < top_d
-            dz = np.where(above, top_d - pos[:, 2], 0.0)
-            horiz = dh - uh * ob.radius_m
-            inside_h = dist_h < ob.radius_m
-            horiz = np.where(inside_h[:, None] & above[:, None], 0.0, horiz)
-            rel[:, j, 0:2] = horiz
-            rel[:, j, 2] = dz
-            clear_h = dist_h - ob.radius_m
-            clear[:, j] = np.where(
-                above, np.where(inside_h, dz, np.hypot(np.maximum(clear_h, 0.0), dz)), clear_h
-            )
+        shape[j, 0] = 1.0 if ob.kind == "sphere" else 0.0
+        shape[j, 1] = ob.radius_m
+        shape[j, 2] = -ob.height_m
+    _nearest_kernel(pos, np.ascontiguousarray(centres, dtype=np.float64), shape, rel, clear)
     return rel, clear
+
+
+@numba.njit(cache=True)
+def _nearest_kernel(pos: Array, centres: Array, shape: Array, rel: Array,
+                    clear: Array) -> None:  # pragma: no cover - compiled
+    """:func:`nearest_points` for every (point, obstacle); ``shape`` rows are (is sphere,
+    radius, top's down coordinate). A cylinder's centre down coordinate is ignored: it
+    stands on the ground (down = 0) up to its top."""
+    for i in range(pos.shape[0]):
+        for j in range(centres.shape[0]):
+            r = shape[j, 1]
+            if shape[j, 0] > 0.5:  # sphere
+                d0 = centres[j, 0] - pos[i, 0]
+                d1 = centres[j, 1] - pos[i, 1]
+                d2 = centres[j, 2] - pos[i, 2]
+                dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                k = r / max(dist, 1e-9)
+                rel[i, j, 0] = d0 - k * d0
+                rel[i, j, 1] = d1 - k * d1
+                rel[i, j, 2] = d2 - k * d2
+                clear[i, j] = dist - r
+                continue
+            d0 = centres[j, 0] - pos[i, 0]
+            d1 = centres[j, 1] - pos[i, 1]
+            dist_h = math.sqrt(d0 * d0 + d1 * d1)
+            k = r / max(dist_h, 1e-9)
+            top_d = shape[j, 2]
+            above = pos[i, 2] < top_d  # vertical: within the extent (0 >= down >= top) or above
+            dz = top_d - pos[i, 2] if above else 0.0
+            inside_h = dist_h < r
+            if inside_h and above:
+                rel[i, j, 0] = 0.0
+                rel[i, j, 1] = 0.0
+            else:
+                rel[i, j, 0] = d0 - k * d0
+                rel[i, j, 1] = d1 - k * d1
+            rel[i, j, 2] = dz
+            clear_h = dist_h - r
+            if not above:
+                clear[i, j] = clear_h
+            elif inside_h:
+                clear[i, j] = dz
+            else:
+                clear[i, j] = math.hypot(max(clear_h, 0.0), dz)
 
 
 def obstacle_clearance_m(pos: Array, obstacles: tuple[Obstacle, ...], t_s: float) -> Array:

@@ -27,7 +27,7 @@ from offboard.clock import SystemClock, WallClock
 from offboard.estimation import DeclaredWorld
 from offboard.estimation.world import WorldEstimator
 from offboard.fleet.clock import FleetClock
-from offboard.fleet.guard import PlannerFault, PlannerRunner, SetpointGuard
+from offboard.fleet.guard import InlineRunner, PlannerFault, PlannerRunner, SetpointGuard
 from offboard.fleet.metrics import FlightMetrics
 from offboard.fleet.tick import Recorder, TickInputs, TickPipeline
 from offboard.fleet.view import FleetSnapshot, VehicleView
@@ -124,7 +124,6 @@ class Fleet:
 
     HEARTBEAT_PERIOD_S = 1.0
     VIEW_PERIOD_S = 0.25
-    AWAIT_LATE_PLANNER_S = 10.0  # on a clock that stands still while the service waits
 
     def __init__(self, mission: Mission, links: Sequence[VehicleLink], planner: Planner,
                  recorder: Recorder | None = None, speed: float = 1.0,
@@ -350,9 +349,9 @@ class Fleet:
                     opened.append(link)
             except OSError as exc:
                 raise FleetError(str(exc)) from exc
-            self.tick.runner = PlannerRunner(
-                self.planner, self.mission.planner.budget_s, self.wall.perf_s,
-                await_late_s=0.0 if self.wall.real_time else self.AWAIT_LATE_PLANNER_S)
+            runner = PlannerRunner if self.wall.real_time else InlineRunner
+            self.tick.runner = runner(self.planner, self.mission.planner.budget_s,
+                                      self.wall.perf_s)
             self._sequence()
             self.result.reason = "mission complete: every vehicle reached the goal and landed"
         except TakeoverRefused as exc:

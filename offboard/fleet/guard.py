@@ -6,6 +6,9 @@ Two parts, each with one job:
   budget. A late answer is not waited for: the tick goes out on time with the fallback,
   and the late result is discarded when it comes. While a call is still running, later
   ticks get the fallback too (a planner keeps state; it is never called twice at once).
+  :class:`InlineRunner` is its counterpart on a clock that stands still while the
+  service works (lockstep): the call runs on the fleet's thread, and one that took
+  longer than the budget is discarded for the fallback all the same.
 * :class:`SetpointGuard` checks every setpoint before it is sent: the right shape,
   finite, within ``v_max``, and within ``max_step_m_s`` of the last one sent to that
   vehicle. A planner that raised, was late, returned non-finite values or exceeded
@@ -29,7 +32,7 @@ from numpy.typing import NDArray
 
 from offboard.planning.base import FleetState, Planner, Setpoints, World
 
-__all__ = ["PlanOutcome", "PlannerRunner", "GuardResult", "SetpointGuard", "PlannerFault"]
+__all__ = ["PlanOutcome", "Runner", "PlannerRunner", "InlineRunner", "GuardResult", "SetpointGuard", "PlannerFault"]
 
 Array = NDArray[np.float64]
 
@@ -63,19 +66,11 @@ class PlannerRunner:
 
     ``perf`` is the clock the budget is measured on (seconds). The thread is a daemon:
     a planner that never returns cannot keep the process alive after the fleet landed.
-
-    ``await_late_s``: how long the next call waits for a late one to return before it is
-    a fallback too. 0 on a real clock, where the vehicles fly on meanwhile. On a clock
-    that stands still while the service waits (lockstep, tests), waiting costs no
-    vehicle time, so one late call is one fallback, not one per tick that the simulation
-    would race through while the machine stalled.
     """
 
-    def __init__(self, planner: Planner, budget_s: float, perf: Callable[[], float],
-                 await_late_s: float = 0.0) -> None:
+    def __init__(self, planner: Planner, budget_s: float, perf: Callable[[], float]) -> None:
         self.planner = planner
         self.budget_s = budget_s
-        self.await_late_s = await_late_s
         self._perf = perf
         self._cv = threading.Condition()
         self._next: _Job | None = None
@@ -104,8 +99,6 @@ class PlannerRunner:
     def _call(self, fn: Callable[[], Any], budget_s: float) -> tuple[Any, str | None, float]:
         busy = self._busy
         if busy is not None:
-            if not busy.done.is_set() and self.await_late_s > 0.0:
-                busy.done.wait(self.await_late_s)
             if not busy.done.is_set():
                 return None, (f"planner still running a call that overran its "
                               f"{budget_s * 1e3:.0f} ms budget"), math.nan
@@ -132,16 +125,64 @@ class PlannerRunner:
     def plan(self, t_s: float, fleet: FleetState, world: World) -> PlanOutcome:
         result, error, compute_s = self._call(lambda: self.planner.plan(t_s, fleet, world),
                                               self.budget_s)
-        if error is None and not isinstance(result, Setpoints):
-            error = f"planner returned {type(result).__name__}, not Setpoints"
-            result = None
-        return PlanOutcome(result, error, compute_s)
+        return _outcome(result, error, compute_s)
 
     def close(self) -> None:
         with self._cv:
             self._closed = True
             self._cv.notify()
         self._thread.join(timeout=0.5)  # a planner stuck in a call is left behind (daemon)
+
+
+class InlineRunner:
+    """Runs ``reset`` and ``plan`` on the caller's thread; for clocks that stand still.
+
+    In lockstep the simulation waits while the service works, so a late call costs no
+    vehicle time: waiting for it and then discarding it gives the vehicles the fallback at
+    the same vehicle time as a worker thread would, one fallback per late call, without
+    a thread handoff on every tick (on a shared machine that handoff costs more than a
+    small fleet's plan). The budget is judged on the call's own time, measured on
+    ``perf``. A planner that never returns stalls the flight with the simulation (Ctrl-C
+    still stops it); over a real link the threaded :class:`PlannerRunner` is used.
+    """
+
+    def __init__(self, planner: Planner, budget_s: float, perf: Callable[[], float]) -> None:
+        self.planner = planner
+        self.budget_s = budget_s
+        self._perf = perf
+
+    def _call(self, fn: Callable[[], Any], budget_s: float) -> tuple[Any, str | None, float]:
+        t0 = self._perf()
+        try:
+            result = fn()
+        except Exception as exc:  # the planner's bug, reported to the tick
+            return None, f"planner raised {type(exc).__name__}: {exc}", self._perf() - t0
+        compute_s = self._perf() - t0
+        if compute_s > budget_s:
+            return None, f"planner overran its {budget_s * 1e3:.0f} ms budget", compute_s
+        return result, None, compute_s
+
+    def reset(self, fleet: FleetState, world: World, budget_s: float = 5.0) -> str | None:
+        _, error, _ = self._call(lambda: self.planner.reset(fleet, world), budget_s)
+        return error
+
+    def plan(self, t_s: float, fleet: FleetState, world: World) -> PlanOutcome:
+        result, error, compute_s = self._call(lambda: self.planner.plan(t_s, fleet, world),
+                                              self.budget_s)
+        return _outcome(result, error, compute_s)
+
+    def close(self) -> None:
+        pass
+
+
+Runner = PlannerRunner | InlineRunner
+
+
+def _outcome(result: Any, error: str | None, compute_s: float) -> PlanOutcome:
+    if error is None and not isinstance(result, Setpoints):
+        error = f"planner returned {type(result).__name__}, not Setpoints"
+        result = None
+    return PlanOutcome(result, error, compute_s)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from offboard.clock import WallClock
 from offboard.estimation import FleetStateEstimator, Observation
 from offboard.estimation.world import WorldEstimator
 from offboard.fleet.clock import FleetClock
-from offboard.fleet.guard import GuardResult, PlannerRunner, SetpointGuard
+from offboard.fleet.guard import GuardResult, Runner, SetpointGuard
 from offboard.fleet.metrics import FlightMetrics
 from offboard.link.base import VehicleLink
 from offboard.planning.base import FleetState, SensedObstacle, World
@@ -111,7 +111,7 @@ class TickPipeline:
         self.lost = lost
         self.recorder = recorder
         self.planner_name = planner_name
-        self.runner: PlannerRunner | None = None
+        self.runner: Runner | None = None
         self.origins_ned_m = np.full((self.n, 3), np.nan)
         self.stats = TickStats()
         self.last_fleet: FleetState | None = None

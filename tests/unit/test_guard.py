@@ -9,7 +9,13 @@ import time
 import numpy as np
 import pytest
 
-from offboard.fleet.guard import PlannerFault, PlannerRunner, PlanOutcome, SetpointGuard
+from offboard.fleet.guard import (
+    InlineRunner,
+    PlannerFault,
+    PlannerRunner,
+    PlanOutcome,
+    SetpointGuard,
+)
 from offboard.planning.base import FleetState, Setpoints
 
 NAMES = ("a", "b", "c")
@@ -159,15 +165,31 @@ def test_a_late_planner_is_not_waited_for_and_its_answer_is_discarded() -> None:
 
 
 def test_on_a_clock_that_waits_one_late_call_is_one_fallback() -> None:
-    """In lockstep the simulation stands still while the service waits: the tick after a
-    late call waits for it instead of counting a fallback per tick while it runs."""
+    """In lockstep the simulation stands still while the service works: a late call is
+    discarded for the fallback, and the next tick plans again."""
     sp = Setpoints(np.zeros((3, 3)), np.zeros(3))
     planner = Planner(lambda t: (time.sleep(0.12), sp)[1] if t == 0.0 else sp)
-    r = PlannerRunner(planner, 0.05, time.perf_counter, await_late_s=5.0)
-    try:
-        late = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
-        assert late.setpoints is None and "overran" in (late.error or "")
-        nxt = r.plan(0.04, fleet(), None)  # type: ignore[arg-type]
-        assert nxt.setpoints is sp and planner.calls == 2
-    finally:
-        r.close()
+    r = InlineRunner(planner, 0.05, time.perf_counter)
+    late = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
+    assert late.setpoints is None and "overran its 50 ms budget" in (late.error or "")
+    assert late.compute_s >= 0.12
+    nxt = r.plan(0.04, fleet(), None)  # type: ignore[arg-type]
+    assert nxt.setpoints is sp and planner.calls == 2
+
+
+def test_inline_runner_reports_what_the_planner_raised_and_lets_ctrl_c_through() -> None:
+    def boom(t: float) -> Setpoints:
+        raise ValueError("bad matrix")
+
+    r = InlineRunner(Planner(boom), 0.05, time.perf_counter)
+    out = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
+    assert out.setpoints is None and out.error == "planner raised ValueError: bad matrix"
+
+    def interrupted(t: float) -> Setpoints:
+        raise KeyboardInterrupt
+
+    r = InlineRunner(Planner(interrupted), 0.05, time.perf_counter)
+    with pytest.raises(KeyboardInterrupt):
+        r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
+    wrong = InlineRunner(Planner(lambda t: "fast"), 0.05, time.perf_counter)  # type: ignore[arg-type,return-value]
+    assert "not Setpoints" in (wrong.plan(0.0, fleet(), None).error or "")  # type: ignore[arg-type]

@@ -62,6 +62,45 @@ def test_cylinder_clearance_is_horizontal_below_the_top_and_slant_above() -> Non
     np.testing.assert_allclose(clear, [3.0, 4.0, 5.0], atol=1e-12)
 
 
+def _surface_samples(ob: Obstacle, k: int = 400) -> np.ndarray:
+    """Points densely covering an obstacle's surface (the cylinder: side and top)."""
+    c = np.asarray(ob.center_ned_m)
+    if ob.kind == "sphere":
+        th, ph = np.meshgrid(np.linspace(0, np.pi, k), np.linspace(0, 2 * np.pi, 2 * k))
+        return c + ob.radius_m * np.stack(
+            [np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1).reshape(-1, 3)
+    ph = np.linspace(0, 2 * np.pi, 2 * k)
+    ring = np.stack([np.cos(ph), np.sin(ph)], -1) * ob.radius_m + c[:2]
+    side = [np.column_stack([ring, np.full(len(ring), -z)])
+            for z in np.linspace(0.0, ob.height_m, k)]
+    rr = np.linspace(0.0, ob.radius_m, k // 4)
+    top = [np.column_stack([np.cos(ph) * r + c[0], np.sin(ph) * r + c[1],
+                            np.full(len(ph), -ob.height_m)]) for r in rr]
+    return np.concatenate(side + top)
+
+
+def test_nearest_points_match_a_dense_sampling_of_each_surface() -> None:
+    """Clearance and the vector to the nearest surface point, against brute force."""
+    from offboard.common.geometry import nearest_points, obstacle_centres
+
+    obstacles = (Obstacle(1, "sphere", (3.0, -2.0, -4.0), 1.5),
+                 Obstacle(2, "cylinder", (-2.0, 4.0, 0.0), 1.2, height_m=6.0))
+    rng = np.random.default_rng(3)
+    pos = rng.uniform([-6, -6, -10], [6, 6, 0], size=(40, 3))
+    pos = np.vstack([pos, [[3.0, -2.0, -4.5], [-2.0, 4.0, -7.0], [-2.5, 4.2, -3.0]]])
+    rel, clear = nearest_points(pos, obstacles, obstacle_centres(obstacles, 0.0))
+    for j, ob in enumerate(obstacles):
+        surf = _surface_samples(ob)
+        for i, p in enumerate(pos):
+            dist = np.linalg.norm(surf - p, axis=1)
+            k = int(np.argmin(dist))
+            inside = clear[i, j] < 0.0
+            assert abs(abs(clear[i, j]) - dist[k]) < 0.03, (ob.kind, p)
+            if not inside:
+                np.testing.assert_allclose(p + rel[i, j], surf[k], atol=0.06)
+            assert np.linalg.norm(rel[i, j]) == pytest.approx(abs(clear[i, j]), abs=1e-9)
+
+
 def test_moving_obstacles_follow_velocity_and_looped_paths() -> None:
     mover = Obstacle(1, "sphere", (0.0, 0.0, -5.0), 1.0, velocity_ned_m_s=(1.0, 2.0, 0.0))
     np.testing.assert_allclose(mover.centre_at(3.0), (3.0, 6.0, -5.0))
