@@ -200,9 +200,8 @@ class Simulation:
                     self._sensor_every - k % self._sensor_every, end - k)
             if not self._flat:
                 m = 1
-            for j in range(m):
-                self.wind_ned_m_s = self.wind.advance(self.dt_s)
-                self._wind_seq[j] = self.wind_ned_m_s
+            self.wind.fill(self.dt_s, self._wind_seq[:m])
+            self.wind_ned_m_s = self._wind_seq[m - 1].copy()
             period_kernel(self.x, self.w, self._spbuf, self._cs, self.armed, self._gains_packed,
                           self._ctrl_packed, self.params.packed, self._ctrl_dt_s,
                           self._ctrl_every, k % self._ctrl_every, self._rotor_cmd,

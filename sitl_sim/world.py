@@ -78,6 +78,22 @@ class WindState:
             ) * self.rng.standard_normal(3)
         return np.asarray(c.mean_ned_m_s) + self.gust_ned_m_s
 
+    def fill(self, dt_s: float, out: Array) -> None:
+        """``len(out)`` successive :meth:`advance` steps into ``out`` (K, 3), drawing the
+        same random numbers in the same order."""
+        c = self.config
+        if c.gust_std_m_s <= 0.0:
+            out[:] = c.mean_ned_m_s
+            out += self.gust_ned_m_s
+            return
+        a = np.exp(-dt_s / c.gust_time_constant_s)
+        scale = c.gust_std_m_s * np.sqrt(1.0 - a * a)
+        xi = self.rng.standard_normal((len(out), 3))
+        mean = np.asarray(c.mean_ned_m_s)
+        for j in range(len(out)):
+            self.gust_ned_m_s = a * self.gust_ned_m_s + scale * xi[j]
+            out[j] = mean + self.gust_ned_m_s
+
 
 @dataclass(frozen=True)
 class SensorConfig:

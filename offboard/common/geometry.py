@@ -216,7 +216,8 @@ def nearest_points(pos: Array, obstacles: Sequence[Shape], centres: Array
     return rel, clear
 
 
-@numba.njit(cache=True)
+# compiled (or loaded from numba's cache) on import: a flight's first tick does not pay it
+@numba.njit("void(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1])", cache=True)
 def _nearest_kernel(pos: Array, centres: Array, shape: Array, rel: Array,
                     clear: Array) -> None:  # pragma: no cover - compiled
     """:func:`nearest_points` for every (point, obstacle); ``shape`` rows are (is sphere,

@@ -67,9 +67,10 @@ class FlightMetrics:
         idx = np.nonzero(airborne & reachable)[0]
         if len(idx) > 1:
             p = pos[idx]
-            d2 = np.einsum("nmi,nmi->nm", p[:, None] - p[None], p[:, None] - p[None])
-            iu = np.triu_indices(len(idx), 1)
-            self.min_separation_m = min(self.min_separation_m, float(np.sqrt(d2[iu].min())))
+            d = p[:, None] - p[None]
+            d2 = (d * d).sum(axis=2)
+            d2[np.diag_indices(len(idx))] = math.inf  # a vehicle and itself
+            self.min_separation_m = min(self.min_separation_m, math.sqrt(float(d2.min())))
         if world.obstacles and len(idx):
             centres = np.array([o.center_ned_m for o in world.obstacles], dtype=float)
             clear = nearest_points(pos[idx], world.obstacles, centres)[1]

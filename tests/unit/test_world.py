@@ -149,6 +149,12 @@ def test_wind_gusts_are_seeded_and_have_the_configured_spread() -> None:
     np.testing.assert_array_equal(xs, ys)
     assert xs[:, 0].mean() == pytest.approx(2.0, abs=0.25)
     assert xs[:, 1].std() == pytest.approx(1.0, rel=0.25)
+    # the simulator draws a run of steps at once: the same numbers as step by step
+    c = WindState.create(Wind(mean_ned_m_s=(2.0, 0.0, 0.0), gust_std_m_s=1.0, seed=5))
+    runs = np.zeros((40000, 3))
+    for k in range(0, 40000, 5):
+        c.fill(0.01, runs[k:k + 5])
+    np.testing.assert_array_equal(runs, xs)
 
 
 def test_position_hold_rejects_steady_wind_with_the_drag_balancing_tilt() -> None:
