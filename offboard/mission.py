@@ -8,9 +8,10 @@ must only be tables. A bad file raises :class:`MissionError` whose one-line mess
 names the key::
 
     [mission]    name, origin, takeoff_alt_m, time_limit_s, log_path, frame,
-                 client_base_port, link_timeout_s
-    [[vehicles]] name, spawn_ned_m, connection, autopilot ("px4" | "ardupilot"), and a
-                 goal of its own: goal_ned_m, or waypoints_ned_m (+ times_s)
+                 client_base_port, link_timeout_s, ready_timeout_s
+    [[vehicles]] name, spawn_ned_m, connection, autopilot ("px4" | "ardupilot"), sysid
+                 (index + 1), compid (1), and a goal of its own: goal_ned_m, or
+                 waypoints_ned_m (+ times_s)
     [formation]  shape ("tetrahedron" | "line" | "polygon") and size_m, or offsets_ned_m
     [goal]       the formation centre's point_ned_m, or waypoints_ned_m (+ times_s);
                  radius_m, hold_s
@@ -86,11 +87,12 @@ class RouteConfig:
 class VehicleConfig:
     name: str
     index: int
-    sysid: int
+    sysid: int  # the vehicle's MAVLink system id
     connection: str  # "udpin:HOST:PORT" (listen) or "udpout:HOST:PORT"
     autopilot: str  # "px4" | "ardupilot"
     spawn_ned_m: tuple[float, float, float]
     route: RouteConfig | None = None  # the vehicle's own goal, when the mission has no formation
+    compid: int = 1  # its autopilot's component id
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,9 @@ class Mission:
     frame: str  # "home_position" | "spawn"
     client_base_port: int
     link_timeout_s: float  # no valid frame from a vehicle for this long (vehicle time): lost
+    # how long a vehicle may take to report it can arm (vehicle time; ArduPilot's EKF
+    # needs ~30 s after boot), and to accept the arm command once it does
+    ready_timeout_s: float = 120.0
 
     @property
     def known_obstacles(self) -> tuple[Obstacle, ...]:
@@ -273,7 +278,9 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
         vr.table("link")  # the simulator's link faults: a table
         vr.number("spawn_yaw_deg", 0.0, lo=-360.0, hi=360.0)
         vehicles.append(VehicleConfig(
-            name=parse_vehicle_name(vr, i), index=i, sysid=i + 1,
+            name=parse_vehicle_name(vr, i), index=i,
+            sysid=vr.integer("sysid", i + 1, lo=1, hi=255),
+            compid=vr.integer("compid", 1, lo=1, hi=255),
             connection=_connection(vr, "connection", f"udpin:127.0.0.1:{client_base + i}"),
             autopilot=autopilot,
             spawn_ned_m=vr.vector("spawn_ned_m", 3),  # type: ignore[arg-type]
@@ -282,6 +289,11 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
     conns = [v.connection for v in vehicles]
     if len(set(conns)) != n:
         raise root.fail("vehicles", f"two vehicles share a connection: {conns}")
+    ids = [v.sysid for v in vehicles]
+    for i, sid in enumerate(ids):
+        if sid in ids[:i]:
+            raise root.fail(f"vehicles[{i}].sysid", f"{sid} is also vehicles[{ids.index(sid)}]'s; "
+                            "each vehicle needs its own MAVLink system id")
     spawns = [v.spawn_ned_m for v in vehicles]
     for i, a in enumerate(spawns):
         for j in range(i):
@@ -375,6 +387,7 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
         log_path=m.string("log_path", f"logs/{name}.mcap"),
         frame=frame, client_base_port=client_base,
         link_timeout_s=m.number("link_timeout_s", 3.0, lo=0.5, hi=60.0),
+        ready_timeout_s=m.number("ready_timeout_s", 120.0, lo=1.0, hi=3600.0),
     )
 
 

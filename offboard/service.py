@@ -50,7 +50,7 @@ def build_links(mission: Mission, recorder: BackgroundRecorder | None,
     """
     tap = recorder.frame if recorder is not None else None
     return [MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot),
-                        mission.origin.lat_lon_alt, tap=tap, clock=clock,
+                        mission.origin.lat_lon_alt, tap=tap, clock=clock, compid=v.compid,
                         transport=None if transport is None else transport(v.index,
                                                                            v.connection))
             for v in mission.vehicles]

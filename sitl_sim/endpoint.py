@@ -163,7 +163,8 @@ class MavlinkEndpoint:
         self._delayed: list[_Delayed] = []
         self._order = 0
         self._sinks = [FrameSink() for _ in range(sim.n)]
-        self._enc = [mavlink.MAVLink(self._sinks[i], srcSystem=i + 1, srcComponent=1)
+        self.sysids = [v.sysid or i + 1 for i, v in enumerate(sim.scenario.vehicles)]
+        self._enc = [mavlink.MAVLink(self._sinks[i], srcSystem=self.sysids[i], srcComponent=1)
                      for i in range(sim.n)]
         self._interval_s = [
             {mid: (1.0 / hz if hz > 0 else math.inf) for mid, hz in DEFAULT_RATES_HZ.items()}
@@ -310,11 +311,11 @@ class MavlinkEndpoint:
     def _targets(self, link: _Link, target_system: int) -> list[int]:
         """Vehicles a message addressed to ``target_system`` reaches on this link."""
         if link.vehicle is not None:
-            if target_system in (0, link.vehicle + 1):
+            if target_system in (0, self.sysids[link.vehicle]):
                 return [link.vehicle]
             return []
-        if 1 <= target_system <= self.sim.n:
-            return [target_system - 1]
+        if target_system in self.sysids:
+            return [self.sysids.index(target_system)]
         return []
 
     def _dispatch(self, link: _Link, msg: mavlink.MAVLink_message, addr: Address) -> None:
@@ -671,7 +672,7 @@ class MavlinkEndpoint:
                                                             / sim.scenario.airframe.max_thrust_N)),
                 alt=float(o.alt_m - x[2]), climb=float(-x[5]))
         if mid == MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            uid = 0x5349544C0000 + v + 1  # "SITL" + sysid
+            uid = 0x5349544C0000 + self.sysids[v]  # "SITL" + sysid
             return MAV.MAVLink_autopilot_version_message(
                 capabilities=_CAPABILITIES, flight_sw_version=_FLIGHT_SW_VERSION,
                 middleware_sw_version=_FLIGHT_SW_VERSION, os_sw_version=0, board_version=0,

@@ -64,6 +64,7 @@ class VehicleSpawn:
     spawn_ned_m: tuple[float, float, float]
     spawn_yaw_rad: float = 0.0
     link: LinkFaults = field(default_factory=LinkFaults)
+    sysid: int = 0  # its MAVLink system id; 0: index + 1
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,11 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
             spawn_ned_m=vr.vector("spawn_ned_m", 3),  # type: ignore[arg-type]
             spawn_yaw_rad=math.radians(vr.number("spawn_yaw_deg", 0.0, lo=-360.0, hi=360.0)),
             link=_link(vr.table("link"), default_link),
+            sysid=vr.integer("sysid", i + 1, lo=1, hi=255),
         ))
+        if vehicles[-1].sysid in [v.sysid for v in vehicles[:-1]]:
+            raise vr.fail("sysid", f"{vehicles[-1].sysid} is taken by another vehicle; each "
+                          "vehicle needs its own MAVLink system id")
 
     items = parse_world(root)
     world = root.table("world")

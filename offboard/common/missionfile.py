@@ -47,10 +47,10 @@ __all__ = [
 TOP_KEYS = frozenset({"mission", "vehicles", "formation", "goal", "planner", "safety", "world",
                       "sim"})
 MISSION_KEYS = frozenset({"name", "origin", "takeoff_alt_m", "time_limit_s", "log_path",
-                          "frame", "client_base_port", "link_timeout_s"})
+                          "frame", "client_base_port", "link_timeout_s", "ready_timeout_s"})
 SIM_VEHICLE_KEYS = frozenset({"spawn_yaw_deg", "link"})
-SERVICE_VEHICLE_KEYS = frozenset({"connection", "autopilot", "goal_ned_m", "waypoints_ned_m",
-                                  "times_s"})
+SERVICE_VEHICLE_KEYS = frozenset({"connection", "autopilot", "sysid", "compid", "goal_ned_m",
+                                  "waypoints_ned_m", "times_s"})
 VEHICLE_KEYS = frozenset({"name", "spawn_ned_m"}) | SIM_VEHICLE_KEYS | SERVICE_VEHICLE_KEYS
 WORLD_KEYS = frozenset({"obstacles", "no_fly_zones", "terrain", "wind"})
 

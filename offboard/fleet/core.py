@@ -32,6 +32,7 @@ from offboard.fleet.metrics import FlightMetrics
 from offboard.fleet.tick import Recorder, TickInputs, TickPipeline
 from offboard.fleet.view import FleetSnapshot, VehicleView
 from offboard.link.base import CommandError, LinkLost, Mode, PendingCommand, VehicleLink
+from offboard.link.flavours import AUTOPILOT_NAMES
 from offboard.mission import Mission, RouteConfig
 from offboard.planning.base import Goal, Planner, Route, World
 
@@ -41,6 +42,7 @@ __all__ = ["Fleet", "FlightResult", "ArmedReport", "TickInputs", "StopRequested"
 Array = NDArray[np.float64]
 
 _LANDED_NAMES = {0: "?", 1: "on ground", 2: "in air", 3: "takeoff", 4: "landing"}
+_RETRY_ARM_RESULTS = (1, 4)  # TEMPORARILY_REJECTED, FAILED: not ready yet
 
 
 class StopRequested(RuntimeError):
@@ -123,6 +125,7 @@ class Fleet:
     """
 
     HEARTBEAT_PERIOD_S = 1.0
+    ARM_RETRY_S = 1.0  # vehicle time between arm attempts while the vehicle is not ready
     VIEW_PERIOD_S = 0.25
 
     def __init__(self, mission: Mission, links: Sequence[VehicleLink], planner: Planner,
@@ -166,6 +169,7 @@ class Fleet:
         self._mission_end_t = math.nan
         self._poll_started = 0.0
         self._t_cache: float | None = None
+        self._refused_streams: dict[str, list[str]] = {}
 
     # ------------------------------------------------------------------ control
     def request_stop(self) -> None:
@@ -387,23 +391,112 @@ class Fleet:
                 self.result.left_armed.append(ArmedReport(lk.name, False,
                                                           why + self._describe(i)))
 
+    def _check_identity(self) -> None:
+        """Refuse, before any command, a vehicle whose HEARTBEAT names another autopilot
+        than its mission flavour, and a fleet with a vehicle already armed or flying."""
+        wrong = []
+        for lk in self.links:
+            got = lk.telemetry.autopilot_id
+            if got != lk.autopilot_id:
+                wrong.append(f"{lk.name} (system id {lk.sysid}): its HEARTBEAT says autopilot "
+                             f"{AUTOPILOT_NAMES.get(got, got)} ({got}), the mission says "
+                             f"{lk.autopilot} ({lk.autopilot_id})")
+        if wrong:
+            raise TakeoverRefused("; ".join(wrong) + "; refusing to fly (no command was sent)")
+        busy = [lk.name for lk in self.links if lk.telemetry.armed or lk.telemetry.in_air]
+        if busy:
+            raise TakeoverRefused(f"{', '.join(busy)}: already armed or flying; refusing to "
+                                  f"take over (no command was sent)")
+
+    def _negotiate_streams(self) -> None:
+        """Ask every vehicle for the telemetry the fleet reads (SET_MESSAGE_INTERVAL, and
+        REQUEST_DATA_STREAM where that is refused). That each required message comes is
+        part of readiness (an autopilot may hold some back until its estimator has an
+        origin, as ArduPilot does LOCAL_POSITION_NED)."""
+        pending = [(lk, lk.request_streams()) for lk in self.links]
+        self._wait("the telemetry requests to be answered",
+                   lambda: all(pc.done for _, pcs in pending for pc in pcs), 10.0)
+        for lk, pcs in pending:
+            refused = [pc for pc in pcs if not pc.ok]
+            if refused:
+                self._refused_streams[lk.name] = [pc.error or pc.description for pc in refused]
+                lk.fall_back_streams([int(pc.params[0]) for pc in refused if pc.params])
+
+    def _not_ready(self, lk: VehicleLink) -> str | None:
+        missing = lk.missing_streams()
+        if missing:
+            refused = self._refused_streams.get(lk.name)
+            return (f"no {', '.join(missing)} has come"
+                    + (f" ({'; '.join(refused)})" if refused else ""))
+        return lk.readiness()
+
+    def _wait_ready(self) -> None:
+        """Wait until every vehicle streams what the fleet reads and reports it can arm,
+        up to ``ready_timeout_s``; the error names what each vehicle still lacks."""
+        timeout = self.mission.ready_timeout_s
+        try:
+            self._wait("every vehicle ready to arm",
+                       lambda: all(self._not_ready(lk) is None for lk in self.links), timeout)
+        except FleetError as exc:
+            why = [f"{lk.name}: {self._not_ready(lk)}" for lk in self.links
+                   if self._not_ready(lk) is not None]
+            raise FleetError(f"{exc}: " + "; ".join(why)) from None
+
+    def _arm_all(self) -> None:
+        """Arm every vehicle. An arm refused as TEMPORARILY_REJECTED or FAILED (the
+        vehicle is not ready after all) is sent again every second until
+        ``ready_timeout_s``; DENIED or UNSUPPORTED, or the timeout, ends the run with the
+        vehicle's own reason."""
+        t0 = self.vehicle_time_s()
+        pending = {i: self.links[i].arm(True) for i in range(self.n)}
+        again_at: dict[int, float] = {}
+        last_error: dict[int, str] = {}
+        timeout = self.mission.ready_timeout_s
+
+        def armed() -> bool:
+            t = self.vehicle_time_s()
+            for i, pc in list(pending.items()):
+                if not pc.done:
+                    continue
+                if pc.error is not None:
+                    if pc.result not in _RETRY_ARM_RESULTS or t - t0 > timeout:
+                        raise CommandError(pc.error)
+                    last_error[i] = pc.error
+                    if i not in again_at:
+                        again_at[i] = t + self.ARM_RETRY_S
+                    if t >= again_at[i]:
+                        del again_at[i]
+                        pending[i] = self.links[i].arm(True)
+            return all(pc.ok for pc in pending.values()) and all(
+                lk.telemetry.armed for lk in self.links)
+
+        try:
+            self._wait("every vehicle armed", armed, timeout + 5.0)
+        except FleetError as exc:
+            raise FleetError(f"{exc}: " + "; ".join(last_error.values())) from None
+
     def _sequence(self) -> None:
         m = self.mission
         self._set_phase("connect")
         self._wait("a HEARTBEAT from every vehicle",
                    lambda: all(lk.telemetry.heartbeat_wall_s > -math.inf for lk in self.links),
                    15.0, wall_floor_s=15.0)
+        self._check_identity()
+        self._set_phase("streams")
+        self._negotiate_streams()
         self._set_phase("health")
-        self._wait("every vehicle healthy",
-                   lambda: all(lk.telemetry.healthy for lk in self.links), 30.0)
-        busy = [lk.name for lk in self.links if lk.telemetry.armed or lk.telemetry.in_air]
-        if busy:
-            raise TakeoverRefused(f"{', '.join(busy)}: already armed or flying; refusing to "
-                                  f"take over (no command was sent)")
+        self._wait_ready()
         self._resolve_frame()
+        before = [(lk, lk.set_mode_before_arm()) for lk in self.links]
+        pcs = [(lk, pc) for lk, pc in before if pc is not None]
+        if pcs:
+            self._set_phase("mode")
+            self._wait("the mode to arm in", lambda: all(pc.done for _, pc in pcs), 10.0)
+            errors = [pc.error for _, pc in pcs if pc.error]
+            if errors:
+                raise CommandError("; ".join(errors))
         self._set_phase("arm")
-        self._command_all("arming", lambda lk: lk.arm(True))
-        self._wait("every vehicle armed", lambda: all(lk.telemetry.armed for lk in self.links), 5.0)
+        self._arm_all()
         self._set_phase("takeoff")
         alt = m.takeoff_alt_m
         self._command_all("takeoff", lambda lk: lk.takeoff(alt))
@@ -459,7 +552,9 @@ class Fleet:
         for i in ok:
             lk = self.links[i]
             try:
-                if lk.telemetry.in_air:
+                # disarm only what says it is on the ground: an armed vehicle whose
+                # landed state is unknown is landed first
+                if lk.telemetry.in_air or (lk.telemetry.armed and not lk.telemetry.on_ground):
                     lk.set_mode(Mode.HOLD)
                     lk.land()
                 elif lk.telemetry.armed:

@@ -21,8 +21,10 @@ Two parts, each with one job:
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -134,6 +136,27 @@ class PlannerRunner:
         self._thread.join(timeout=0.5)  # a planner stuck in a call is left behind (daemon)
 
 
+class _GcPauses:
+    """Total time the interpreter spent in garbage collection (perf clock), process-wide."""
+
+    total_s = 0.0
+    _start = 0.0
+    installed = False
+
+    @classmethod
+    def install(cls) -> None:
+        if not cls.installed:
+            gc.callbacks.append(cls._on_gc)
+            cls.installed = True
+
+    @classmethod
+    def _on_gc(cls, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            cls._start = time.perf_counter()
+        else:
+            cls.total_s += time.perf_counter() - cls._start
+
+
 class InlineRunner:
     """Runs ``reset`` and ``plan`` on the caller's thread; for clocks that stand still.
 
@@ -142,22 +165,26 @@ class InlineRunner:
     the same vehicle time as a worker thread would, one fallback per late call, without
     a thread handoff on every tick (on a shared machine that handoff costs more than a
     small fleet's plan). The budget is judged on the call's own time, measured on
-    ``perf``. A planner that never returns stalls the flight with the simulation (Ctrl-C
-    still stops it); over a real link the threaded :class:`PlannerRunner` is used.
+    ``perf``, less the interpreter's garbage collections during it (the process's
+    pauses, not the planner's work: in lockstep they cost the vehicles nothing). A
+    planner that never returns stalls the flight with the simulation (Ctrl-C still stops
+    it); over a real link the threaded :class:`PlannerRunner` is used.
     """
 
     def __init__(self, planner: Planner, budget_s: float, perf: Callable[[], float]) -> None:
         self.planner = planner
         self.budget_s = budget_s
         self._perf = perf
+        _GcPauses.install()
 
     def _call(self, fn: Callable[[], Any], budget_s: float) -> tuple[Any, str | None, float]:
+        gc0 = _GcPauses.total_s
         t0 = self._perf()
         try:
             result = fn()
         except Exception as exc:  # the planner's bug, reported to the tick
             return None, f"planner raised {type(exc).__name__}: {exc}", self._perf() - t0
-        compute_s = self._perf() - t0
+        compute_s = max(self._perf() - t0 - (_GcPauses.total_s - gc0), 0.0)
         if compute_s > budget_s:
             return None, f"planner overran its {budget_s * 1e3:.0f} ms budget", compute_s
         return result, None, compute_s

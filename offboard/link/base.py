@@ -82,7 +82,23 @@ class Telemetry:
     home_lat_lon_alt: tuple[float, float, float] | None = None
     home_local_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     status_texts: list[str] = field(default_factory=list)
+    status_times: list[float] = field(default_factory=list)  # wall time of each text
     detections: list[Detection] = field(default_factory=list)
+    autopilot_id: int = -1  # MAV_AUTOPILOT of the vehicle's HEARTBEAT
+    prearm_ok: bool | None = None  # SYS_STATUS prearm bit; None where it is not reported
+    ekf_flags: int | None = None  # EKF_STATUS_REPORT flags (ArduPilot)
+    seen: set[int] = field(default_factory=set)  # message ids received from the vehicle
+    # where landed_state comes from: "EXTENDED_SYS_STATE", or derived from the armed
+    # state, the height above home and the vertical speed
+    landed_source: str = "derived (armed, height above home, vertical speed)"
+
+    @property
+    def last_status_text(self) -> str:
+        return self.status_texts[-1] if self.status_texts else ""
+
+    def texts_since(self, wall_s: float) -> list[str]:
+        """The vehicle's STATUSTEXTs received at or after ``wall_s``."""
+        return [t for t, w in zip(self.status_texts, self.status_times) if w >= wall_s]
 
     @property
     def in_air(self) -> bool:
@@ -101,6 +117,7 @@ class PendingCommand:
     params: tuple[float, ...]
     description: str
     sent_wall_s: float = 0.0
+    first_sent_wall_s: float = 0.0
     attempts: int = 0
     result: int | None = None
     error: str | None = None
@@ -120,6 +137,8 @@ class VehicleLink(Protocol):
     name: str
     sysid: int
     telemetry: Telemetry
+    autopilot: str  # the flavour the mission names: "px4" | "ardupilot"
+    autopilot_id: int  # the MAV_AUTOPILOT its HEARTBEAT must carry
 
     @property
     def busy(self) -> bool:
@@ -145,6 +164,27 @@ class VehicleLink(Protocol):
     def land(self) -> PendingCommand: ...
 
     def request_home(self) -> PendingCommand: ...
+
+    def request_streams(self) -> list[PendingCommand]:
+        """Ask for every telemetry message the fleet reads, at its rate."""
+        ...
+
+    def fall_back_streams(self, refused_msg_ids: Sequence[int]) -> list[str]:
+        """Ask another way (REQUEST_DATA_STREAM) for messages whose interval request was
+        refused; returns the names of those it cannot ask for another way."""
+        ...
+
+    def missing_streams(self) -> list[str]:
+        """The required messages that have not arrived yet, with the rate asked."""
+        ...
+
+    def readiness(self) -> str | None:
+        """None when the vehicle says it can arm; else why not (in its own words if any)."""
+        ...
+
+    def set_mode_before_arm(self) -> PendingCommand | None:
+        """Put the vehicle in the mode its autopilot arms and takes off in, if it has one."""
+        ...
 
     def send_velocity(self, vel_ned_m_s: Sequence[float], yaw_rad: float) -> None:
         """Velocity (3,) world NED in m/s and yaw in rad (NaN: hold heading)."""

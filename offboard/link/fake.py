@@ -59,6 +59,9 @@ class FakeFaults:
     no_heartbeat_after_s: float = math.inf  # vehicle time from which heartbeats stop (not the rest)
     loss: float = 0.0  # probability that a poll's telemetry update is lost
     armed_at_start: bool = False  # already armed and flying when the service connects
+    ready_at_s: float = 0.0  # vehicle time from which it reports it can arm
+    not_ready_reason: str = "PreArm: fake check failing"  # its STATUSTEXT until then
+    autopilot_id: int = 12  # what its HEARTBEAT says (12 PX4, 3 ArduPilot)
 
 
 @dataclass
@@ -87,6 +90,8 @@ class FakeLink:
                  seed: int = 0) -> None:
         self.name = name
         self.sysid = sysid
+        self.autopilot = "px4"
+        self.autopilot_id = 12
         self.telemetry = Telemetry()
         self.faults = faults or FakeFaults()
         self.commands: list[tuple[str, float]] = []  # (description, vehicle time) log
@@ -155,6 +160,8 @@ class FakeLink:
         if arm:
             if self.faults.refuse_arm:
                 return self._reply("arm", 2)
+            if self._t < self.faults.ready_at_s:
+                return self._reply("arm", 1)
             if not s.landed:
                 return self._reply("arm", 2)
             s.armed = True
@@ -198,6 +205,23 @@ class FakeLink:
     def request_home(self) -> PendingCommand:
         return self._reply("request HOME_POSITION", 0)
 
+    def request_streams(self) -> list[PendingCommand]:
+        return [self._reply("stream telemetry", 0)]
+
+    def fall_back_streams(self, refused_msg_ids: Sequence[int]) -> list[str]:
+        return []
+
+    def missing_streams(self) -> list[str]:
+        return []
+
+    def readiness(self) -> str | None:
+        if self._t < self.faults.ready_at_s:
+            return f'pre-arm checks failing (it says: "{self.faults.not_ready_reason}")'
+        return None
+
+    def set_mode_before_arm(self) -> PendingCommand | None:
+        return None
+
     def send_heartbeat(self) -> None:
         pass
 
@@ -234,6 +258,7 @@ class FakeLink:
         tel.last_rx_wall_s = now_wall_s
         if self._t < self.faults.no_heartbeat_after_s:
             tel.heartbeat_wall_s = now_wall_s
+        tel.autopilot_id = self.faults.autopilot_id
         tel.armed = s.armed
         tel.mode = s.mode
         tel.mode_name = f"fake:{s.mode.value}"

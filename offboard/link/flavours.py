@@ -1,7 +1,9 @@
-"""Autopilot flavours: how PX4 and ArduPilot spell modes and offboard velocity control.
+"""Autopilot flavours: how PX4 and ArduPilot spell modes, streams, readiness and control.
 
 Pure: no sockets. Each flavour turns a :class:`Mode` into DO_SET_MODE parameters,
-decodes a HEARTBEAT's custom_mode, and gives the takeoff and velocity conventions.
+decodes a HEARTBEAT's custom_mode, and gives the takeoff and velocity conventions, the
+telemetry the service asks for, what "ready to arm" means and the mode the vehicle must
+be in before it is armed. The fleet reads these; it has no per-autopilot branches.
 """
 
 from __future__ import annotations
@@ -11,9 +13,36 @@ from dataclasses import dataclass
 
 from offboard.link.base import Mode
 
-__all__ = ["Flavour", "PX4", "ARDUPILOT", "flavour"]
+__all__ = ["Flavour", "Stream", "PX4", "ARDUPILOT", "flavour", "AUTOPILOT_NAMES"]
 
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+
+# MAV_AUTOPILOT values a HEARTBEAT may carry, for messages
+AUTOPILOT_NAMES = {0: "generic", 3: "ArduPilot", 8: "invalid (not an autopilot)", 12: "PX4"}
+
+# EKF_STATUS_REPORT flags (ArduPilot): attitude, horizontal and vertical velocity,
+# absolute horizontal and vertical position; and the constant-position mode, which it
+# is in until it uses GPS
+EKF_ATTITUDE, EKF_VEL_HORIZ, EKF_VEL_VERT = 0x01, 0x02, 0x04
+EKF_POS_HORIZ_ABS, EKF_POS_VERT_ABS, EKF_CONST_POS_MODE = 0x10, 0x20, 0x80
+EKF_POSITION_OK = (EKF_ATTITUDE | EKF_VEL_HORIZ | EKF_VEL_VERT | EKF_POS_HORIZ_ABS
+                   | EKF_POS_VERT_ABS)
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A message the service asks for with SET_MESSAGE_INTERVAL, in the vehicle's time.
+
+    ``required``: the flight does not start without it. ``data_stream``: the
+    REQUEST_DATA_STREAM group that carries it, for an autopilot that refuses
+    SET_MESSAGE_INTERVAL (older ArduPilot); None where the flavour has no such groups.
+    """
+
+    msg_id: int
+    name: str
+    rate_hz: float
+    required: bool = True
+    data_stream: int | None = None
 
 
 @dataclass(frozen=True)
@@ -23,6 +52,10 @@ class Flavour:
     velocity_type_mask: int
     modes: dict[Mode, tuple[int, int]]  # mode -> (main/custom mode, sub mode)
     takeoff_param7_is_relative: bool
+    streams: tuple[Stream, ...] = ()
+    mode_before_arm: Mode | None = None  # set (and confirmed) before the arm command
+    needs_ekf_position: bool = False  # ready also needs EKF_STATUS_REPORT's position
+    land_by_mode: bool = False  # LAND is a mode (ArduPilot), not NAV_LAND
 
     def set_mode_params(self, mode: Mode) -> tuple[float, ...]:
         main, sub = self.modes[mode]
@@ -49,6 +82,19 @@ class Flavour:
         return (nan, 0.0, 0.0, nan, nan, nan, alt)
 
 
+# What the fleet reads, at the rates the bundled simulator streams by default (so asking
+# changes nothing there). HOME_POSITION is asked for with REQUEST_MESSAGE when needed.
+# REQUEST_DATA_STREAM groups (ArduPilot): 2 EXTENDED_STATUS, 6 POSITION, 10 EXTRA1,
+# 12 EXTRA3.
+_COMMON = (
+    Stream(1, "SYS_STATUS", 2.0, data_stream=2),
+    Stream(30, "ATTITUDE", 50.0, data_stream=10),
+    Stream(32, "LOCAL_POSITION_NED", 30.0, data_stream=6),
+    Stream(33, "GLOBAL_POSITION_INT", 10.0, data_stream=6),
+    # the landed state; without it, it is derived (armed, height, vertical speed)
+    Stream(245, "EXTENDED_SYS_STATE", 5.0, required=False, data_stream=2),
+)
+
 # PX4: custom_mode = main << 16 | sub << 24; OFFBOARD needs a setpoint stream first.
 # type_mask 0x9C7 = ignore position, acceleration and yaw rate: velocity + yaw.
 PX4 = Flavour(
@@ -57,10 +103,12 @@ PX4 = Flavour(
     velocity_type_mask=0x9C7,
     modes={Mode.OFFBOARD: (6, 0), Mode.HOLD: (4, 3), Mode.LAND: (4, 6), Mode.TAKEOFF: (4, 2)},
     takeoff_param7_is_relative=False,
+    streams=tuple(Stream(s.msg_id, s.name, s.rate_hz, s.required) for s in _COMMON),
 )
 
-# ArduPilot Copter: custom_mode is the mode number; GUIDED (4) takes velocity setpoints,
-# BRAKE (17) holds, LAND (9) lands. type_mask 0xDC7 (3527) = velocity only, as
+# ArduPilot Copter: custom_mode is the mode number; GUIDED (4) takes the takeoff and
+# velocity setpoints, BRAKE (17) holds, LAND (9) lands. It arms in GUIDED only with a
+# position estimate (EKF_STATUS_REPORT). type_mask 0xDC7 (3527) = velocity only, as
 # ArduPilot's GUIDED velocity control documents; yaw is then left alone.
 ARDUPILOT = Flavour(
     name="ardupilot",
@@ -68,6 +116,10 @@ ARDUPILOT = Flavour(
     velocity_type_mask=0xDC7,
     modes={Mode.OFFBOARD: (4, 0), Mode.HOLD: (17, 0), Mode.LAND: (9, 0), Mode.TAKEOFF: (4, 0)},
     takeoff_param7_is_relative=True,
+    streams=_COMMON + (Stream(193, "EKF_STATUS_REPORT", 2.0, data_stream=12),),
+    mode_before_arm=Mode.OFFBOARD,
+    needs_ekf_position=True,
+    land_by_mode=True,
 )
 
 

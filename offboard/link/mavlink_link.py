@@ -31,7 +31,7 @@ from offboard.common.mavwire import (
     split_frames,
 )
 from offboard.link.base import Detection, Mode, PendingCommand, Telemetry
-from offboard.link.flavours import Flavour
+from offboard.link.flavours import EKF_CONST_POS_MODE, EKF_POSITION_OK, Flavour
 from offboard.link.transport import Address, Transport, UdpTransport
 
 __all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
@@ -47,12 +47,14 @@ COMMAND_NAMES = {
     MAV.MAV_CMD_NAV_TAKEOFF: "NAV_TAKEOFF",
     MAV.MAV_CMD_NAV_LAND: "NAV_LAND",
     MAV.MAV_CMD_REQUEST_MESSAGE: "REQUEST_MESSAGE",
+    MAV.MAV_CMD_SET_MESSAGE_INTERVAL: "SET_MESSAGE_INTERVAL",
 }
 # SET_POSITION_TARGET_LOCAL_NED in wire order: time_boot_ms x y z vx vy vz afx afy afz yaw
 # yaw_rate type_mask target_system target_component coordinate_frame
 _SPTLN_ID = MAV.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _SPTLN = MAV.MAVLink_set_position_target_local_ned_message.unpacker
 _ENC_HEARTBEAT = MessageEncoder(MAV.MAVLink_heartbeat_message)
+_PREARM = MAV.MAV_SYS_STATUS_PREARM_CHECK
 _HEALTH_BITS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                 | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG | MAV.MAV_SYS_STATUS_SENSOR_GPS)
 
@@ -87,9 +89,13 @@ class MavlinkLink:
     def __init__(self, name: str, sysid: int, connection: str, flavour: Flavour,
                  origin: tuple[float, float, float], tap: FrameTap | None = None,
                  own_sysid: int = 255, own_compid: int = 191,
-                 clock: WallClock | None = None, transport: Transport | None = None) -> None:
+                 clock: WallClock | None = None, transport: Transport | None = None,
+                 compid: int = 1) -> None:
         self.name = name
         self.sysid = sysid
+        self.compid = compid  # the autopilot's component id
+        self.autopilot = flavour.name
+        self.autopilot_id = flavour.autopilot_id
         self.connection = connection
         self.flavour = flavour
         self.origin = origin
@@ -174,13 +180,14 @@ class MavlinkLink:
         pc = PendingCommand(command, params, what)
         self._pending.append(pc)
         self._transmit(pc)
+        pc.first_sent_wall_s = pc.sent_wall_s
         return pc
 
     def _transmit(self, pc: PendingCommand) -> None:
         pc.attempts += 1
         pc.sent_wall_s = self._clock.monotonic_s()
         self._send(MAV.MAVLink_command_long_message(
-            target_system=self.sysid, target_component=1, command=pc.command,
+            target_system=self.sysid, target_component=self.compid, command=pc.command,
             confirmation=min(pc.attempts - 1, 255), param1=pc.params[0], param2=pc.params[1],
             param3=pc.params[2], param4=pc.params[3], param5=pc.params[4], param6=pc.params[5],
             param7=pc.params[6]))
@@ -200,7 +207,7 @@ class MavlinkLink:
         return self._command(MAV.MAV_CMD_NAV_TAKEOFF, params, f"takeoff to {alt_rel_m:.1f} m")
 
     def land(self) -> PendingCommand:
-        if self.flavour.name == "ardupilot":
+        if self.flavour.land_by_mode:
             return self.set_mode(Mode.LAND)
         nan = math.nan
         return self._command(MAV.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan), "land")
@@ -209,6 +216,59 @@ class MavlinkLink:
         return self._command(MAV.MAV_CMD_REQUEST_MESSAGE,
                              (float(MAV.MAVLINK_MSG_ID_HOME_POSITION), 0, 0, 0, 0, 0, 0),
                              "request HOME_POSITION")
+
+    # ------------------------------------------------------------------ negotiation
+    def request_streams(self) -> list[PendingCommand]:
+        """SET_MESSAGE_INTERVAL for every message of the flavour's table, at its rate."""
+        return [self._command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
+                              (float(st.msg_id), 1e6 / st.rate_hz, 0.0, 0.0, 0.0, 0.0, 0.0),
+                              f"stream {st.name} at {st.rate_hz:g} Hz")
+                for st in self.flavour.streams]
+
+    def fall_back_streams(self, refused_msg_ids: Sequence[int]) -> list[str]:
+        """REQUEST_DATA_STREAM for the groups that carry the refused messages (at the
+        highest rate any of them needs); the names of those no group carries."""
+        groups: dict[int, float] = {}
+        alone = []
+        for st in self.flavour.streams:
+            if st.msg_id not in refused_msg_ids:
+                continue
+            if st.data_stream is None:
+                alone.append(st.name)
+            else:
+                groups[st.data_stream] = max(groups.get(st.data_stream, 0.0), st.rate_hz)
+        for group, hz in sorted(groups.items()):
+            self._send(MAV.MAVLink_request_data_stream_message(
+                target_system=self.sysid, target_component=self.compid, req_stream_id=group,
+                req_message_rate=max(1, round(hz)), start_stop=1))
+        return alone
+
+    def missing_streams(self) -> list[str]:
+        seen = self.telemetry.seen
+        return [f"{st.name} (asked at {st.rate_hz:g} Hz)" for st in self.flavour.streams
+                if st.required and st.msg_id not in seen]
+
+    def readiness(self) -> str | None:
+        """None when the vehicle reports it can arm: healthy sensors, the SYS_STATUS
+        prearm bit where the autopilot reports it, and for a flavour that needs it an
+        EKF position estimate (EKF_STATUS_REPORT). Else why not, with its last words."""
+        tel = self.telemetry
+        said = f' (it says: "{tel.last_status_text}")' if tel.status_texts else ""
+        if not tel.healthy:
+            return f"sensors not healthy in SYS_STATUS{said}"
+        if tel.prearm_ok is False:
+            return f"pre-arm checks failing{said}"
+        if self.flavour.needs_ekf_position:
+            flags = tel.ekf_flags
+            if flags is None:
+                return "no EKF_STATUS_REPORT yet"
+            if (flags & EKF_POSITION_OK) != EKF_POSITION_OK or flags & EKF_CONST_POS_MODE:
+                return f"no EKF position estimate yet (EKF_STATUS_REPORT flags {flags:#x}){said}"
+        return None
+
+    def set_mode_before_arm(self) -> PendingCommand | None:
+        mode = self.flavour.mode_before_arm
+        return None if mode is None else self.set_mode(mode)
 
     # ------------------------------------------------------------------ receiving
     def poll(self, now_wall_s: float) -> None:
@@ -244,9 +304,10 @@ class MavlinkLink:
         for msgid, sysid, compid, frame in frames:
             if self._tap is not None:
                 self._tap(self.name, "rx", frame, t_ns)
-            if sysid != self.sysid or compid != 1:
+            if sysid != self.sysid or compid != self.compid:
                 continue
             ours = True
+            self.telemetry.seen.add(msgid)
             try:
                 fast = _FAST_DECODERS.get(msgid)
                 if fast is not None:
@@ -278,9 +339,10 @@ class MavlinkLink:
                 continue
             if self._tap is not None:
                 self._tap(self.name, "rx", bytes(msg.get_msgbuf()), t_ns)
-            if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != 1:
+            if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != self.compid:
                 continue
             ours = True
+            self.telemetry.seen.add(msg.get_msgId())
             try:
                 self._update(msg, now)
             except (ValueError, TypeError, OverflowError):
@@ -294,12 +356,19 @@ class MavlinkLink:
         _received(tel, None if tb is None else int(tb), now)
         if mtype == "HEARTBEAT":
             tel.heartbeat_wall_s = now
+            tel.autopilot_id = int(msg.autopilot)
             tel.armed = bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
             tel.custom_mode = msg.custom_mode
             tel.mode, tel.mode_name = self.flavour.decode_mode(msg.custom_mode)
+            _derive_landed(tel)
         elif mtype == "SYS_STATUS":
-            h = msg.onboard_control_sensors_health & msg.onboard_control_sensors_present
+            present = msg.onboard_control_sensors_present
+            h = msg.onboard_control_sensors_health & present
             tel.healthy = (h & _HEALTH_BITS) == _HEALTH_BITS
+            tel.prearm_ok = (None if not present & _PREARM
+                             else bool(msg.onboard_control_sensors_health & _PREARM))
+        elif mtype == "EKF_STATUS_REPORT":
+            tel.ekf_flags = int(msg.flags)
         elif mtype == "LOCAL_POSITION_NED":
             _set_local_position(tel, int(msg.time_boot_ms), msg.x, msg.y, msg.z,
                                 msg.vx, msg.vy, msg.vz)
@@ -314,10 +383,13 @@ class MavlinkLink:
             tel.home_received = True
         elif mtype == "EXTENDED_SYS_STATE":
             tel.landed_state = int(msg.landed_state)
+            tel.landed_source = _EXTENDED
         elif mtype == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             tel.status_texts.append(text.rstrip("\x00"))
+            tel.status_times.append(now)
             del tel.status_texts[:-50]
+            del tel.status_times[:-50]
         elif mtype == "OBSTACLE_DISTANCE_3D":
             if msg.frame == MAV.MAV_FRAME_BODY_FRD:
                 tel.detections.append(Detection(int(msg.time_boot_ms), int(msg.obstacle_id),
@@ -331,8 +403,10 @@ class MavlinkLink:
                     pc.result = int(msg.result)
                     if msg.result != MAV.MAV_RESULT_ACCEPTED:
                         name = COMMAND_NAMES.get(pc.command, str(pc.command))
+                        said = tel.texts_since(pc.first_sent_wall_s)
+                        why = f' (it says: "{" / ".join(said[-3:])}")' if said else ""
                         pc.error = (f"{self.name}: {pc.description} ({name}) refused: "
-                                    f"{RESULT_NAMES.get(msg.result, msg.result)}")
+                                    f"{RESULT_NAMES.get(msg.result, msg.result)}{why}")
                     break
 
     def local_origin_ned_m(self) -> NDArray[np.float64] | None:
@@ -358,6 +432,30 @@ def _set_local_position(tel: Telemetry, time_boot_ms: int, x: float, y: float, z
     tel.pos_local_ned_m = np.array([x, y, z])
     tel.vel_ned_m_s = np.array([vx, vy, vz])
     tel.local_time_boot_ms = time_boot_ms
+    if tel.landed_source is not _EXTENDED:
+        _derive_landed(tel, z, vz)
+
+
+_EXTENDED = "EXTENDED_SYS_STATE"
+DERIVED_IN_AIR_HEIGHT_M = 1.0  # above home
+DERIVED_IN_AIR_SPEED_M_S = 0.5  # vertical
+
+
+def _derive_landed(tel: Telemetry, z: float | None = None, vz: float | None = None) -> None:
+    """The landed state where no EXTENDED_SYS_STATE comes: a disarmed vehicle is on the
+    ground; an armed one higher than 1 m above home or climbing or sinking faster than
+    0.5 m/s is in the air; an armed one low and still is UNDEFINED (on the ground, or
+    hovering low: it is landed, never disarmed)."""
+    if tel.landed_source is _EXTENDED:
+        return
+    if not tel.armed:
+        tel.landed_state = 1  # ON_GROUND
+        return
+    z = float(tel.pos_local_ned_m[2]) if z is None else z
+    vz = float(tel.vel_ned_m_s[2]) if vz is None else vz
+    height = tel.home_local_ned_m[2] - z
+    in_air = height > DERIVED_IN_AIR_HEIGHT_M or abs(vz) > DERIVED_IN_AIR_SPEED_M_S
+    tel.landed_state = 2 if in_air else 0  # IN_AIR | UNDEFINED
 
 
 def _set_attitude(tel: Telemetry, yaw: float) -> None:

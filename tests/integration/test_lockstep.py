@@ -83,16 +83,24 @@ def test_moving_obstacles_reach_the_planner_on_the_vehicles_clock_with_their_vel
     log, truth_path = tmp_path / "f.mcap", tmp_path / "truth.mcap"
     flight = fly_lockstep(mission, log, truth_path=truth_path)
     assert flight.result.mission_time_s > 10.0, flight.result.reason
-    truth = {round(t, 3): obs for t, obs in read_truth(truth_path).obstacles}
+    samples = read_truth(truth_path).obstacles
+    t_truth = np.array([t for t, _ in samples])
+    c_truth = np.array([{o["id"]: o for o in obs}[5]["center_ned_m"] for _, obs in samples])
     compared = 0
     for _topic, _t, d in json_messages(log, ["/planner/inputs"]):
-        t = round(d["vehicle_time_s"], 3)
+        t = d["vehicle_time_s"]
         seen = {o["id"]: o for o in d["obstacles"]}[5]
-        if t not in truth:
+        k = int(np.searchsorted(t_truth, t))
+        if not 0 < k < len(t_truth):
             continue
-        true = {o["id"]: o for o in truth[t]}[5]
+        # the truth between its samples on either side, where both lie on one leg of the
+        # path (a straight line at the path speed): exact by linear interpolation
+        t0, t1, c0, c1 = t_truth[k - 1], t_truth[k], c_truth[k - 1], c_truth[k]
+        if abs(np.linalg.norm(c1 - c0) - 1.5 * (t1 - t0)) > 1e-9:
+            continue  # a turn of the path between the samples
+        true = c0 + (c1 - c0) * (t - t0) / (t1 - t0)
         # where the planner was told it is, at the tick's vehicle time = where it was
-        np.testing.assert_allclose(seen["center_ned_m"], true["center_ned_m"], atol=1e-6)
+        np.testing.assert_allclose(seen["center_ned_m"], true, atol=1e-6)
         v = np.asarray(seen["velocity_ned_m_s"])
         assert np.linalg.norm(v) == pytest.approx(1.5, abs=1e-9)  # a path obstacle moves
         compared += 1

@@ -85,7 +85,7 @@ def test_mission_flies_end_to_end_and_everyone_lands() -> None:
         assert lk.true_pos_ned_m[0:2] == pytest.approx([20.0 + off[0], off[1]], abs=0.6)
     assert_all_safe(links)
     descs = [d for d, _ in links[0].commands]
-    assert descs[:3] == ["request HOME_POSITION", "arm", "takeoff to 3.0 m"]
+    assert descs[:4] == ["stream telemetry", "request HOME_POSITION", "arm", "takeoff to 3.0 m"]
     assert "set mode offboard" in descs and descs[-1] == "land"
     assert links[0].velocity_setpoints > 20 * 1.0  # pre-streamed and streamed
     assert 0 < result.mission_time_s < 60

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 import time
@@ -175,6 +176,30 @@ def test_on_a_clock_that_waits_one_late_call_is_one_fallback() -> None:
     assert late.compute_s >= 0.12
     nxt = r.plan(0.04, fleet(), None)  # type: ignore[arg-type]
     assert nxt.setpoints is sp and planner.calls == 2
+
+
+def test_inline_runner_does_not_count_the_interpreters_garbage_collection() -> None:
+    """A full collection during the call (here forced, over cyclic garbage that takes
+    longer than the budget to collect) is the process's pause, not the planner's work."""
+    sp = Setpoints(np.zeros((3, 3)), np.zeros(3))
+
+    def collects(t: float) -> Setpoints:
+        t0 = time.perf_counter()
+        gc.collect()
+        assert time.perf_counter() - t0 > 0.005  # the collection alone overran the budget
+        return sp
+
+    gc.disable()  # the garbage waits for the collection in the call
+    try:
+        for _ in range(300_000):
+            a: list[object] = []
+            a.append(a)
+        del a
+        r = InlineRunner(Planner(collects), 0.005, time.perf_counter)
+        out = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
+    finally:
+        gc.enable()
+    assert out.setpoints is sp and out.error is None, out.error
 
 
 def test_inline_runner_reports_what_the_planner_raised_and_lets_ctrl_c_through() -> None:

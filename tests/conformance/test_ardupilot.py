@@ -1,0 +1,167 @@
+"""The service against real ArduPilot Copter SITL, stock parameters, no hand-made setup.
+
+Each test starts its ArduPilot instances from a fresh eeprom at the same moment as the
+service, so the first minute of an autopilot's life (no streams configured, STABILIZE,
+an EKF without GPS that refuses to arm) is part of what is tested. Outcomes are judged
+on the raw frames of the flight log, decoded with plain pymavlink.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from offboard.mission import load_mission
+from offboard.recording.reader import read_flight
+from tests.conformance.peers import (
+    ORIGIN,
+    REPO_ROOT,
+    ardupilot_fleet,
+    ardupilot_missing,
+    mission_toml,
+)
+from tests.conformance.rawlog import final_world_ned_m, of_type, raw_frames
+
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(ardupilot_missing() is not None,
+                                 reason=str(ardupilot_missing()))]
+
+SPEEDUP = 5.0  # ArduPilot's --speedup; the service flies with --speed SPEEDUP
+SPAWNS = [(0.0, -4.0, 0.0), (0.0, 0.0, 0.0), (0.0, 4.0, 0.0)]
+GUIDED, LAND_MODE, BRAKE = 4, 9, 17
+
+
+def _fly(tmp: Path, mission: Path, *extra: str, timeout_s: float = 240.0
+         ) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "offboard", "fly", str(mission), "--speed",
+                           f"{SPEEDUP:g}", "--no-live", "--log", str(tmp / "flight.mcap"),
+                           *extra], capture_output=True, text=True, timeout=timeout_s,
+                          cwd=REPO_ROOT)
+
+
+def _mission(tmp: Path, base_port: int, n: int = 3, autopilot: str = "ardupilot",
+             extra: str = "") -> Path:
+    conns = [f"udpin:127.0.0.1:{base_port + i}" for i in range(n)]
+    path = tmp / "mission.toml"
+    path.write_text(mission_toml("ardupilot_line", SPAWNS[:n], autopilot, conns, extra=extra))
+    return path
+
+
+@pytest.mark.timeout(300)
+def test_three_copters_fly_the_formation_from_a_fresh_boot(tmp_path: Path) -> None:
+    base = 14760
+    mpath = _mission(tmp_path, base)
+    mission = load_mission(mpath)
+    with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP):
+        r = _fly(tmp_path, mpath)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "SUCCESS" in r.stdout
+    frames = raw_frames(tmp_path / "flight.mcap")
+    slots = mission.final_slots_ned_m()
+    for v in mission.vehicles:
+        rx, tx = frames[f"/mavlink/{v.name}/rx"], frames[f"/mavlink/{v.name}/tx"]
+        hb = of_type(rx, "HEARTBEAT")
+        assert hb and all(m.autopilot == 3 and m.get_srcSystem() == v.sysid for m in hb)
+        # stream negotiation: nothing streams on a fresh ArduPilot until asked
+        cmds = of_type(tx, "COMMAND_LONG")
+        asked = {int(c.param1) for c in cmds if c.command == 511}
+        assert {1, 30, 32, 33, 193, 245} <= asked
+        # it was not ready at first: the prearm bit clear, the EKF without a position
+        status = of_type(rx, "SYS_STATUS")
+        assert not status[0].onboard_control_sensors_health & 0x10000000
+        first_arm = next(k for k, c in enumerate(cmds) if c.command == 400 and c.param1 == 1)
+        # GUIDED before the arm, and the takeoff to a relative altitude
+        modes = [k for k, c in enumerate(cmds) if c.command == 176 and int(c.param2) == GUIDED]
+        assert modes and modes[0] < first_arm
+        takeoff = [c for c in cmds if c.command == 22]
+        assert takeoff and takeoff[0].param7 == pytest.approx(mission.takeoff_alt_m)
+        assert any(c.command == 176 and int(c.param2) == LAND_MODE for c in cmds)
+        sp = of_type(tx, "SET_POSITION_TARGET_LOCAL_NED")
+        assert len(sp) > 50 and all(m.type_mask == 0xDC7 | 0x400 for m in sp)
+        # the end: at its goal slot, on the ground, disarmed
+        n_, e_, d_ = final_world_ned_m(rx, ORIGIN)
+        assert math.hypot(n_ - slots[v.index][0], e_ - slots[v.index][1]) <= \
+            mission.goal.radius_m, (v.name, n_, e_)
+        assert abs(d_) < 0.5
+        assert not hb[-1].base_mode & 0x80  # disarmed
+        assert of_type(rx, "EXTENDED_SYS_STATE")[-1].landed_state == 1  # on the ground
+
+
+@pytest.mark.timeout(300)
+def test_ctrl_c_in_the_mission_lands_and_disarms_every_copter(tmp_path: Path) -> None:
+    base = 14770
+    # a goal far enough that the mission phase lasts
+    mpath = _mission(tmp_path, base)
+    mpath.write_text(mpath.read_text().replace("point_ned_m = [12.0", "point_ned_m = [60.0"))
+    log = tmp_path / "flight.mcap"
+    with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP) as aps:
+        proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mpath), "--speed",
+                                 f"{SPEEDUP:g}", "--no-live", "--log", str(log)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                cwd=REPO_ROOT, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 120
+            in_mission = False
+            while time.monotonic() < deadline and not in_mission and proc.poll() is None:
+                time.sleep(0.5)
+                try:
+                    in_mission = any(p.phase == "mission" for p in read_flight(log).phases)
+                except Exception:  # the log's first bytes may not hold a whole record yet
+                    continue
+            assert in_mission, "the flight never reached the mission phase"
+            time.sleep(1.0)
+            os.killpg(proc.pid, signal.SIGINT)
+            out, err = proc.communicate(timeout=150)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert all(ap.proc.poll() is None for ap in aps)  # the autopilots ran throughout
+    assert proc.returncode == 1, out + err
+    assert "stop requested (Ctrl-C)" in out and "STILL ARMED" not in out
+    frames = raw_frames(log)
+    for i in range(3):
+        rx, tx = frames[f"/mavlink/uav{i + 1}/rx"], frames[f"/mavlink/uav{i + 1}/tx"]
+        cmds = of_type(tx, "COMMAND_LONG")
+        assert any(c.command == 176 and int(c.param2) == LAND_MODE for c in cmds)
+        assert not of_type(rx, "HEARTBEAT")[-1].base_mode & 0x80
+        assert abs(final_world_ned_m(rx, ORIGIN)[2]) < 0.5
+
+
+@pytest.mark.timeout(200)
+def test_a_copter_that_can_never_arm_ends_the_run_with_its_own_reason(tmp_path: Path) -> None:
+    """The battery arming check forced to fail (an arming voltage no battery has); the
+    other vehicles stay disarmed."""
+    base = 14780
+    mpath = _mission(tmp_path, base, n=2, extra="ready_timeout_s = 60.0")
+    with ardupilot_fleet(tmp_path, SPAWNS[:2], base, SPEEDUP,
+                         params={1: {"BATT_ARM_VOLT": 30.0}}):
+        r = _fly(tmp_path, mpath)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "uav2" in r.stdout and "ready to arm" in r.stdout
+    assert "Battery" in r.stdout or "battery" in r.stdout, r.stdout  # its STATUSTEXT
+    assert "STILL ARMED" not in r.stdout
+    frames = raw_frames(tmp_path / "flight.mcap")
+    for name in ("uav1", "uav2"):
+        assert not any(c.command == 400 and c.param1 == 1
+                       for c in of_type(frames[f"/mavlink/{name}/tx"], "COMMAND_LONG"))
+
+
+@pytest.mark.timeout(120)
+def test_an_ardupilot_heartbeat_on_a_px4_vehicle_is_refused_before_any_command(
+        tmp_path: Path) -> None:
+    base = 14790
+    mpath = _mission(tmp_path, base, n=1, autopilot="px4")
+    with ardupilot_fleet(tmp_path, SPAWNS[:1], base, SPEEDUP):
+        r = _fly(tmp_path, mpath)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "HEARTBEAT says autopilot ArduPilot (3), the mission says px4 (12)" in r.stdout
+    tx = raw_frames(tmp_path / "flight.mcap").get("/mavlink/uav1/tx", [])
+    assert not of_type(tx, "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED")
