@@ -165,3 +165,50 @@ def test_an_ardupilot_heartbeat_on_a_px4_vehicle_is_refused_before_any_command(
     assert "HEARTBEAT says autopilot ArduPilot (3), the mission says px4 (12)" in r.stdout
     tx = raw_frames(tmp_path / "flight.mcap").get("/mavlink/uav1/tx", [])
     assert not of_type(tx, "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED")
+
+
+@pytest.mark.timeout(300)
+def test_a_copter_whose_process_stops_is_declared_lost_and_the_others_land(
+        tmp_path: Path) -> None:
+    base = 14800
+    mpath = _mission(tmp_path, base)
+    mpath.write_text(mpath.read_text().replace("point_ned_m = [12.0", "point_ned_m = [60.0"))
+    log = tmp_path / "flight.mcap"
+    with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP) as aps:
+        proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mpath), "--speed",
+                                 f"{SPEEDUP:g}", "--no-live", "--log", str(log)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                cwd=REPO_ROOT, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 120
+            in_mission = False
+            while time.monotonic() < deadline and not in_mission and proc.poll() is None:
+                time.sleep(0.5)
+                try:
+                    in_mission = any(p.phase == "mission" for p in read_flight(log).phases)
+                except Exception:  # the log's first bytes may not hold a whole record yet
+                    continue
+            assert in_mission, "the flight never reached the mission phase"
+            time.sleep(1.0)
+            aps[1].proc.send_signal(signal.SIGSTOP)  # uav2's autopilot freezes, armed, aloft
+            out, err = proc.communicate(timeout=150)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    assert proc.returncode == 1, out + err
+    assert "uav2: link lost (no valid frame for" in out, out
+    assert "last known: armed, in air" in out  # reported with its armed state
+    frames = raw_frames(log)
+    for name in ("uav1", "uav3"):
+        rx, tx = frames[f"/mavlink/{name}/rx"], frames[f"/mavlink/{name}/tx"]
+        assert any(c.command == 176 and int(c.param2) == LAND_MODE
+                   for c in of_type(tx, "COMMAND_LONG"))
+        assert not of_type(rx, "HEARTBEAT")[-1].base_mode & 0x80
+        assert abs(final_world_ned_m(rx, ORIGIN)[2]) < 0.5
+    # declared lost within the mission's link timeout (3 s of vehicle time, 0.6 s of wall
+    # time at this speed) of its last frame, plus a margin for the loop and the recorder
+    lost = [p for p in read_flight(log).phases if p.phase == "abort"]
+    assert lost and "uav2: link lost" in lost[0].detail
+    last_rx_ns = frames["/mavlink/uav2/rx"][-1][0]
+    assert 0.0 < (lost[0].t_ns - last_rx_ns) * 1e-9 < 3.0 / SPEEDUP + 1.0

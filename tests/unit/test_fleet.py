@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -274,3 +275,54 @@ def test_without_obstacles_the_settling_window_starts_settle_s_after_mission_sta
     assert result.success, result.reason
     assert result.settled_from_s == pytest.approx(3.0, abs=0.05)  # not before mission start
     assert 0.0 <= result.worst_formation_error_after_settling_m < 1.0
+
+
+def test_a_vehicle_not_ready_yet_is_armed_once_it_is_ready_not_refused() -> None:
+    """It refuses the arm (TEMPORARILY_REJECTED) for its first 8 s: the fleet waits for
+    its readiness and arms it then."""
+    fleet, links, _ = make_fleet({1: FakeFaults(ready_at_s=8.0)})
+    result = fleet.run()
+    assert result.success, result.reason
+    arms = [t for d, t in links[1].commands if d == "arm"]
+    assert arms and arms[0] >= 8.0
+
+
+def test_a_vehicle_that_never_gets_ready_ends_the_run_with_its_reason_and_nothing_armed() -> None:
+    fleet, links, _ = make_fleet({2: FakeFaults(ready_at_s=1e9,
+                                                not_ready_reason="PreArm: Battery low")})
+    fleet.mission = replace(fleet.mission, ready_timeout_s=20.0)
+    result = fleet.run()
+    assert not result.success
+    assert "waiting for every vehicle ready to arm: c: pre-arm checks failing" in result.reason
+    assert '"PreArm: Battery low"' in result.reason
+    assert all(not any(d == "arm" for d, _ in lk.commands) for lk in links)
+    assert result.left_armed == []
+
+
+def test_a_heartbeat_from_another_autopilot_is_refused_before_any_command() -> None:
+    fleet, links, _ = make_fleet({0: FakeFaults(autopilot_id=3)})
+    result = fleet.run()
+    assert not result.success
+    assert ("a (system id 1): its HEARTBEAT says autopilot ArduPilot (3), the mission says "
+            "px4 (12)") in result.reason
+    assert all(lk.commands == [] for lk in links)
+
+
+def test_the_landed_state_is_derived_where_no_extended_sys_state_comes() -> None:
+    from offboard.link import mavlink_link
+    from offboard.link.base import Telemetry
+    from offboard.link.mavlink_link import _derive_landed, _set_local_position
+
+    tel = Telemetry()
+    _derive_landed(tel)
+    assert tel.on_ground  # disarmed: on the ground
+    tel.armed = True
+    _set_local_position(tel, 0, 0.0, 0.0, -0.2, 0.0, 0.0, 0.0)
+    assert tel.landed_state == 0 and not tel.on_ground and not tel.in_air  # unknown
+    _set_local_position(tel, 10, 0.0, 0.0, -0.3, 0.0, 0.0, -0.8)
+    assert tel.in_air  # climbing
+    _set_local_position(tel, 20, 0.0, 0.0, -3.0, 0.0, 0.0, 0.0)
+    assert tel.in_air  # above home
+    tel.landed_state, tel.landed_source = 1, mavlink_link._EXTENDED
+    _set_local_position(tel, 30, 0.0, 0.0, -3.0, 0.0, 0.0, 0.0)
+    assert tel.on_ground  # the autopilot's own word wins once it comes
