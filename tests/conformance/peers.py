@@ -8,6 +8,7 @@ the service over UDP. Set ``OFFBOARD_PEERS_DIR`` to use autopilots elsewhere.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 from collections.abc import Iterator
@@ -22,6 +23,101 @@ PEERS = Path(os.environ.get("OFFBOARD_PEERS_DIR", REPO_ROOT.parent / "shared" / 
 ARDUCOPTER = PEERS / "ardupilot" / "arducopter"
 COPTER_PARM = PEERS / "ardupilot" / "copter.parm"
 ORIGIN = (47.397742, 8.545594, 488.0)
+
+
+PX4_DIR = PEERS / "px4"
+
+
+def px4_tree(cache: Path) -> Path:
+    """A runnable copy of PX4's ``bin``: the ``px4-<module>`` entries must be links to
+    ``px4`` (the shell startup script runs them), and a copy of the tree can hold files
+    whose link-ness was lost (each then holds the text ``px4``). Returns the ``bin``."""
+    out = cache / "px4-bin"
+    if (out / "px4").exists():
+        return out
+    tmp = cache / "px4-bin.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for entry in (PX4_DIR / "bin").iterdir():
+        if entry.name == "px4":
+            shutil.copy2(entry, tmp / "px4")
+        elif entry.is_symlink() or entry.read_bytes().strip() == b"px4":
+            (tmp / entry.name).symlink_to("px4")
+        else:
+            shutil.copy2(entry, tmp / entry.name)
+    tmp.rename(out)
+    return out
+
+
+def px4_missing(cache: Path) -> str | None:
+    """Why PX4 SITL cannot run here, or None."""
+    if not (PX4_DIR / "bin" / "px4").exists():
+        return f"PX4 SITL not found at {PX4_DIR} (set OFFBOARD_PEERS_DIR)"
+    try:
+        binary = px4_tree(cache) / "px4"
+        r = subprocess.run([str(binary), "-h"], capture_output=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"PX4 SITL cannot run here: {exc}"
+    if b"px4" not in (r.stdout + r.stderr).lower():
+        return "PX4 SITL binary does not answer -h"
+    return None
+
+
+@dataclass
+class Px4:
+    instance: int
+    proc: subprocess.Popen[bytes]
+    workdir: Path
+
+    @property
+    def sysid(self) -> int:
+        return self.instance + 1
+
+    @property
+    def port(self) -> int:  # it sends to 127.0.0.1:port
+        return 14540 + self.instance
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+
+
+def start_px4(cache: Path, workdir: Path, instance: int,
+              spawn_ned_m: tuple[float, float, float]) -> Px4:
+    """PX4 SITL with SIH (airframe 10040) as instance N from fresh parameters, homed at
+    ``spawn_ned_m`` from :data:`ORIGIN`: system id N + 1, sending to 14540 + N."""
+    shutil.rmtree(workdir, ignore_errors=True)
+    workdir.mkdir(parents=True)
+    lat, lon, alt = ned_to_geodetic(*ORIGIN, *spawn_ned_m)
+    env = dict(os.environ, PX4_SYS_AUTOSTART="10040", PX4_SIMULATOR="sihsim",
+               PX4_SIM_MODEL="sihsim_quadx", HEADLESS="1", PX4_HOME_LAT=f"{lat:.8f}",
+               PX4_HOME_LON=f"{lon:.8f}", PX4_HOME_ALT=f"{alt:.3f}")
+    log = open(workdir / "px4.log", "wb")
+    proc = subprocess.Popen([str(px4_tree(cache) / "px4"), "-d", "-i", str(instance), "-w",
+                             str(workdir / "run"), str(PX4_DIR / "etc")], env=env, stdout=log,
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    log.close()
+    return Px4(instance, proc, workdir)
+
+
+@contextmanager
+def px4_fleet(cache: Path, tmp: Path, spawns: list[tuple[float, float, float]],
+              first_instance: int) -> Iterator[list[Px4]]:
+    """One PX4 SIH per spawn, vehicle i as instance ``first_instance + i``; all stopped."""
+    pxs: list[Px4] = []
+    try:
+        for i, spawn in enumerate(spawns):
+            pxs.append(start_px4(cache, tmp / f"px4-{i}", first_instance + i, spawn))
+        yield pxs
+    finally:
+        for p in pxs:
+            p.stop()
 
 
 def ardupilot_missing() -> str | None:
@@ -117,10 +213,12 @@ log_path = "flight.mcap"
 shape = "line"
 size_m = 4.0
 
+# a GPS-grade goal: the autopilots' estimates (GPS, with the noise their simulators give
+# it) wander by up to a metre between the goal and the touchdown
 [goal]
 point_ned_m = [{goal_n_m}, 0.0, -3.0]
-radius_m = 1.0
-hold_s = 1.0
+radius_m = 2.0
+hold_s = 3.0
 
 [planner]
 kind = "nsb"

@@ -33,3 +33,23 @@ def final_world_ned_m(rx: list[tuple[int, Any]], origin: tuple[float, float, flo
     """The vehicle's last GLOBAL_POSITION_INT, in the mission's world NED."""
     g = of_type(rx, "GLOBAL_POSITION_INT")[-1]
     return geodetic_to_ned(*origin, g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3)
+
+
+def assert_landed_at_goal(log: Path, mission: Any, autopilot_id: int) -> None:
+    """Every vehicle of ``mission``: heartbeats of the right autopilot and system id, its
+    last position within the goal radius of its slot (horizontally), on the ground (its
+    last EXTENDED_SYS_STATE) and its last heartbeat disarmed; from the raw frames alone.
+    (The estimated altitude of a landed PX4 SIH wanders by more than half a metre.)"""
+    frames = raw_frames(log)
+    slots = mission.final_slots_ned_m()
+    origin = mission.origin.lat_lon_alt
+    for v in mission.vehicles:
+        rx = frames[f"/mavlink/{v.name}/rx"]
+        hb = [m for m in of_type(rx, "HEARTBEAT") if m.get_srcComponent() == v.compid]
+        assert hb and all(m.autopilot == autopilot_id and m.get_srcSystem() == v.sysid
+                          for m in hb), v.name
+        n, e, _d = final_world_ned_m(rx, origin)
+        off = ((n - slots[v.index][0]) ** 2 + (e - slots[v.index][1]) ** 2) ** 0.5
+        assert off <= mission.goal.radius_m, (v.name, n, e, slots[v.index])
+        assert of_type(rx, "EXTENDED_SYS_STATE")[-1].landed_state == 1, f"{v.name} not landed"
+        assert not hb[-1].base_mode & 0x80, f"{v.name} still armed"
