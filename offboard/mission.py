@@ -88,7 +88,7 @@ class VehicleConfig:
     name: str
     index: int
     sysid: int  # the vehicle's MAVLink system id
-    connection: str  # "udpin:HOST:PORT" (listen) or "udpout:HOST:PORT"
+    connection: str  # udpin:HOST:PORT (listen), udpout: or tcp:HOST:PORT, or DEVICE:BAUD
     autopilot: str  # "px4" | "ardupilot"
     spawn_ned_m: tuple[float, float, float]
     route: RouteConfig | None = None  # the vehicle's own goal, when the mission has no formation
@@ -197,17 +197,26 @@ def formation_offsets(shape: str, n: int, size_m: float) -> list[tuple[float, fl
 
 
 def _connection(r: TableReader, key: str, default: str) -> str:
+    """pymavlink's connection strings: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, or
+    a serial device and its baud rate, DEVICE:BAUD (e.g. /dev/ttyACM0:57600)."""
     c = r.string(key, default)
-    parts = c.split(":")
-    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
-        raise r.fail(key, f"expected 'udpin:HOST:PORT' or 'udpout:HOST:PORT', got {c!r}")
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise r.fail(key, f"port must be an integer, got {parts[2]!r}") from None
-    if not 1 <= port <= 65535:
-        raise r.fail(key, f"port must be in 1..65535, got {port}")
-    return c
+    kind, _, rest = c.partition(":")
+    if kind in ("udpin", "udpout", "tcp"):
+        host, _, port_s = rest.rpartition(":")
+        if not host:
+            raise r.fail(key, f"expected '{kind}:HOST:PORT', got {c!r}")
+        try:
+            port = int(port_s)
+        except ValueError:
+            raise r.fail(key, f"port must be an integer, got {port_s!r}") from None
+        if not 1 <= port <= 65535:
+            raise r.fail(key, f"port must be in 1..65535, got {port}")
+        return c
+    device, _, baud_s = c.rpartition(":")
+    if device.startswith("/") and baud_s.isdigit() and int(baud_s) > 0:
+        return c
+    raise r.fail(key, "expected 'udpin:HOST:PORT', 'udpout:HOST:PORT', 'tcp:HOST:PORT' or a "
+                      f"serial 'DEVICE:BAUD' such as '/dev/ttyACM0:57600', got {c!r}")
 
 
 def _route(r: TableReader, point_key: str) -> RouteConfig | None:

@@ -32,7 +32,7 @@ from offboard.common.mavwire import (
 )
 from offboard.link.base import Detection, Mode, PendingCommand, Telemetry
 from offboard.link.flavours import EKF_CONST_POS_MODE, EKF_POSITION_OK, Flavour
-from offboard.link.transport import Address, Transport, UdpTransport
+from offboard.link.transport import Address, StreamTransport, Transport, UdpTransport
 
 __all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
 
@@ -60,9 +60,24 @@ _HEALTH_BITS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_3D
 
 
 def parse_connection(connection: str) -> tuple[str, Address]:
-    """("udpin" | "udpout", (host, port)) of a connection string."""
-    kind, host, port_s = connection.split(":")
-    return kind, (host, int(port_s))
+    """("udpin" | "udpout" | "tcp", (host, port)), or ("serial", (device, baud)), of a
+    connection string (pymavlink's: ``udpin:H:P``, ``udpout:H:P``, ``tcp:H:P``,
+    ``/dev/ttyACM0:57600``)."""
+    kind, _, rest = connection.partition(":")
+    if kind in ("udpin", "udpout", "tcp"):
+        host, _, port_s = rest.rpartition(":")
+        return kind, (host, int(port_s))
+    device, _, baud = connection.rpartition(":")
+    return "serial", (device, int(baud))
+
+
+def transport_for(connection: str) -> Transport:
+    """UDP for ``udpin:``/``udpout:``; a byte stream through pymavlink for ``tcp:`` and a
+    serial device."""
+    kind, _ = parse_connection(connection)
+    if kind in ("udpin", "udpout"):
+        return udp_transport(connection)
+    return StreamTransport(connection)
 
 
 def udp_transport(connection: str) -> UdpTransport:
@@ -75,9 +90,10 @@ def udp_transport(connection: str) -> UdpTransport:
 
 
 class MavlinkLink:
-    """One vehicle on ``connection`` ("udpin:HOST:PORT" listens, "udpout:HOST:PORT" dials).
+    """One vehicle on ``connection``: "udpin:HOST:PORT" listens, "udpout:HOST:PORT" and
+    "tcp:HOST:PORT" dial, "/dev/ttyACM0:57600" opens a serial port.
 
-    ``transport`` defaults to the UDP socket the connection names (:func:`udp_transport`).
+    ``transport`` defaults to the one the connection names (:func:`transport_for`).
     """
 
     # A command is sent again until ACKed: 20 attempts 0.3 s apart (6 s). At 30 % loss in
@@ -108,8 +124,10 @@ class MavlinkLink:
         kind, addr = parse_connection(connection)
         self._listening = kind == "udpin"
         self._dial: Address | None = None if self._listening else addr
-        self._transport: Transport = transport if transport is not None else udp_transport(
+        self._transport: Transport = transport if transport is not None else transport_for(
             connection)
+        self._stream = bool(getattr(self._transport, "stream", False))
+        self._stream_parser = new_parser()
         self._open = False
         self._remote: Address | None = None
         self._pending: list[PendingCommand] = []
@@ -280,6 +298,9 @@ class MavlinkLink:
             if got is None:
                 break
             data, addr = got
+            if self._stream:
+                self._handle_stream(data, now_wall_s)
+                continue
             # a listening link answers whoever speaks for its vehicle, and nobody else
             if self._handle(data, now_wall_s) and self._listening:
                 self._remote = addr
@@ -317,6 +338,31 @@ class MavlinkLink:
             except (ValueError, TypeError, OverflowError, struct.error, mavlink.MAVError):
                 self.bad_frames += 1
         return ours
+
+    def _handle_stream(self, data: bytes, now: float) -> None:
+        """A chunk of a byte stream (TCP, serial): pymavlink's parser keeps a frame split
+        across chunks until the rest comes, and isolates garbage."""
+        try:
+            msgs = self._stream_parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input despite robust mode
+            self.bad_frames += 1
+            return
+        t_ns = self._clock.time_ns()
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.bad_frames += 1
+                if self._tap is not None:
+                    self._tap(self.name, "rx", bytes(msg.data), t_ns)
+                continue
+            if self._tap is not None:
+                self._tap(self.name, "rx", bytes(msg.get_msgbuf()), t_ns)
+            if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != self.compid:
+                continue
+            self.telemetry.seen.add(msg.get_msgId())
+            try:
+                self._update(msg, now)
+            except (ValueError, TypeError, OverflowError):
+                self.bad_frames += 1
 
     def _handle_slow(self, data: bytes, now: float) -> bool:
         """pymavlink's byte-wise parser: isolates and counts garbage, truncation, MAVLink 1."""

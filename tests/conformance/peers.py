@@ -139,7 +139,7 @@ def ardupilot_missing() -> str | None:
 class ArduPilot:
     instance: int
     sysid: int
-    port: int  # it sends to 127.0.0.1:port (the service listens: udpin)
+    port: int | None  # it sends to 127.0.0.1:port (udpin); None: a TCP server
     proc: subprocess.Popen[bytes]
     workdir: Path
 
@@ -154,11 +154,13 @@ class ArduPilot:
                 self.proc.wait(timeout=5)
 
 
-def start_ardupilot(workdir: Path, instance: int, sysid: int, port: int,
+def start_ardupilot(workdir: Path, instance: int, sysid: int, port: int | None,
                     spawn_ned_m: tuple[float, float, float], speedup: float,
                     params: dict[str, float] | None = None) -> ArduPilot:
     """One Copter SITL from a fresh eeprom, homed at ``spawn_ned_m`` from :data:`ORIGIN`,
-    with ``params`` (if any) added after ``copter.parm``."""
+    with ``params`` (if any) added after ``copter.parm``. It sends MAVLink over UDP to
+    ``port``, or (``port`` None) serves it on TCP 5760 + 10 * instance, ArduPilot's own
+    default, and waits there for a client before it boots."""
     workdir.mkdir(parents=True, exist_ok=True)
     (workdir / "eeprom.bin").unlink(missing_ok=True)
     defaults = str(COPTER_PARM)
@@ -168,8 +170,9 @@ def start_ardupilot(workdir: Path, instance: int, sysid: int, port: int,
         defaults += f",{extra}"
     lat, lon, alt = ned_to_geodetic(*ORIGIN, *spawn_ned_m)
     cmd = [str(ARDUCOPTER), "--model", "+", "--speedup", f"{speedup:g}", "--defaults", defaults,
-           "-I", str(instance), "--sysid", str(sysid), "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},0",
-           "--serial0", f"udpclient:127.0.0.1:{port}"]
+           "-I", str(instance), "--sysid", str(sysid), "--home", f"{lat:.8f},{lon:.8f},{alt:.3f},0"]
+    if port is not None:
+        cmd += ["--serial0", f"udpclient:127.0.0.1:{port}"]
     log = open(workdir / "arducopter.log", "wb")
     proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
     log.close()
@@ -177,15 +180,16 @@ def start_ardupilot(workdir: Path, instance: int, sysid: int, port: int,
 
 
 @contextmanager
-def ardupilot_fleet(tmp: Path, spawns: list[tuple[float, float, float]], base_port: int,
+def ardupilot_fleet(tmp: Path, spawns: list[tuple[float, float, float]], base_port: int | None,
                     speedup: float, first_instance: int = 0,
                     params: dict[int, dict[str, float]] | None = None) -> Iterator[list[ArduPilot]]:
     """One ArduPilot per spawn, vehicle i: instance ``first_instance + i``, system id i + 1,
-    sending to ``base_port + i``; all stopped on exit."""
+    sending to ``base_port + i`` (None: TCP servers); all stopped on exit."""
     aps: list[ArduPilot] = []
     try:
         for i, spawn in enumerate(spawns):
-            aps.append(start_ardupilot(tmp / f"ap{i}", first_instance + i, i + 1, base_port + i,
+            aps.append(start_ardupilot(tmp / f"ap{i}", first_instance + i, i + 1,
+                                       None if base_port is None else base_port + i,
                                        spawn, speedup, (params or {}).get(i)))
         yield aps
     finally:

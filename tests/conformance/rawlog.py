@@ -12,15 +12,18 @@ from offboard.common.geodesy import geodetic_to_ned
 
 
 def raw_frames(log: Path) -> dict[str, list[tuple[int, Any]]]:
-    """``/mavlink/<vehicle>/<rx|tx>`` -> [(log_time ns, message)] in file order."""
+    """``/mavlink/<vehicle>/<rx|tx>`` -> [(log_time ns, message)] in file order; the
+    garbage a link received (recorded too, as it came) is left out."""
     frames: dict[str, list[tuple[int, Any]]] = {}
-    parser = plain.MAVLink(None)
     with open(log, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages():
             if channel.message_encoding != "mavlink":
                 continue
+            parser = plain.MAVLink(None)
+            parser.robust_parsing = True
             for m in parser.parse_buffer(message.data) or []:
-                frames.setdefault(channel.topic, []).append((message.log_time, m))
+                if m.get_type() != "BAD_DATA":
+                    frames.setdefault(channel.topic, []).append((message.log_time, m))
     return frames
 
 

@@ -212,3 +212,25 @@ def test_a_copter_whose_process_stops_is_declared_lost_and_the_others_land(
     assert lost and "uav2: link lost" in lost[0].detail
     last_rx_ns = frames["/mavlink/uav2/rx"][-1][0]
     assert 0.0 < (lost[0].t_ns - last_rx_ns) * 1e-9 < 3.0 / SPEEDUP + 1.0
+
+
+@pytest.mark.timeout(200)
+def test_a_copter_flies_over_tcp(tmp_path: Path) -> None:
+    """ArduPilot's own default: SERIAL0 a TCP server on 5760 + 10 I; the service dials."""
+    instance = 3
+    path = tmp_path / "mission.toml"
+    path.write_text(mission_toml("ardupilot_tcp", SPAWNS[:1], "ardupilot",
+                                 [f"tcp:127.0.0.1:{5760 + 10 * instance}"]))
+    with ardupilot_fleet(tmp_path, SPAWNS[:1], None, SPEEDUP, first_instance=instance):
+        time.sleep(1.0)  # its TCP server opens once the process is up
+        r = _fly(tmp_path, path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "SUCCESS" in r.stdout
+    mission = load_mission(path)
+    frames = raw_frames(tmp_path / "flight.mcap")
+    rx = frames["/mavlink/uav1/rx"]
+    assert of_type(rx, "HEARTBEAT") and of_type(rx, "GLOBAL_POSITION_INT")
+    n_, e_, _ = final_world_ned_m(rx, ORIGIN)
+    slot = mission.final_slots_ned_m()[0]
+    assert math.hypot(n_ - slot[0], e_ - slot[1]) <= mission.goal.radius_m
+    assert not of_type(rx, "HEARTBEAT")[-1].base_mode & 0x80

@@ -286,3 +286,53 @@ def test_setpoints_encode_to_the_bytes_pymavlink_sends() -> None:
     finally:
         link.close()
         peer.close()
+
+
+class ChunkStream:
+    """A byte-stream transport (as TCP or serial) that hands out scripted chunks."""
+
+    stream = True
+
+    def __init__(self, chunks: list[bytes]) -> None:
+        self.chunks = list(chunks)
+        self.sent: list[bytes] = []
+
+    def open(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def fileno(self) -> None:
+        return None
+
+    def recv(self) -> tuple[bytes, tuple[str, int]] | None:
+        return (self.chunks.pop(0), ("127.0.0.1", 5760)) if self.chunks else None
+
+    def send(self, data: bytes, addr: tuple[str, int]) -> bool:
+        self.sent.append(data)
+        return True
+
+
+def test_a_stream_link_reassembles_frames_split_across_reads_and_skips_garbage() -> None:
+    mav = MAV.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = MAV.MAVLink_heartbeat_message(2, 3, 0x81, 4, 4, 3).pack(mav)
+    mav.seq += 1
+    lpn = MAV.MAVLink_local_position_ned_message(1234, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3).pack(mav)
+    data = b"\x00garbage" + hb + lpn
+    # cut in the middle of the header of one frame and of the payload of the other
+    chunks = [data[:5], data[5:14], data[14:len(data) - 20], data[len(data) - 20:]]
+    recorded: list[bytes] = []
+    link = MavlinkLink("v", 1, "tcp:127.0.0.1:5760", ARDUPILOT, ORIGIN,
+                       tap=lambda name, d, frame, t: recorded.append(frame) if d == "rx" else None,
+                       transport=ChunkStream(chunks))  # type: ignore[arg-type]
+    link.open()
+    for _ in range(4):
+        link.poll(0.0)
+    tel = link.telemetry
+    assert tel.armed and tel.autopilot_id == 3 and tel.mode == Mode.OFFBOARD  # GUIDED
+    np.testing.assert_allclose(tel.pos_local_ned_m, [1.0, 2.0, -3.0], rtol=1e-6)
+    assert tel.time_boot_ms == 1234
+    assert link.bad_frames >= 1 and hb in recorded and lpn in recorded
+    link.arm(True)  # commands go out on the stream
+    assert link._transport.sent  # type: ignore[attr-defined]
