@@ -42,6 +42,21 @@ def test_seed002_mission_has_the_seeds_parameters() -> None:
     assert d == pytest.approx([6.0] * 6)
     assert offs.mean(axis=0) == pytest.approx([0.0, 0.0, 0.0], abs=1e-12)
     assert m.vehicles[2].connection == "udpin:127.0.0.1:14542"  # from the index, per DESIGN
+    assert [v.sysid for v in m.vehicles] == [1, 2, 3, 4] and {v.compid for v in m.vehicles} == {1}
+
+
+def test_connections_are_pymavlinks_strings_and_ids_come_from_the_mission(
+        tmp_path: Path) -> None:
+    text = SEED002.read_text().replace(
+        '[[vehicles]]\nname = "uav2"',
+        '[[vehicles]]\nname = "uav2"\nconnection = "tcp:127.0.0.1:5770"\nsysid = 7\ncompid = 1',
+        1).replace('[[vehicles]]\nname = "uav3"',
+                   '[[vehicles]]\nname = "uav3"\nconnection = "/dev/ttyACM0:57600"', 1)
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    m = load_mission(path)
+    assert m.vehicles[1].connection == "tcp:127.0.0.1:5770" and m.vehicles[1].sysid == 7
+    assert m.vehicles[2].connection == "/dev/ttyACM0:57600" and m.vehicles[2].sysid == 3
 
 
 def test_formation_shapes() -> None:
@@ -68,8 +83,14 @@ BAD = [
     ("takeoff_alt_m = 5.0", "takeoff_alt_m = 0.2", "mission.takeoff_alt_m", "must be >="),
     ("[[vehicles]]\nname = \"uav2\"", "[[vehicles]]\nname = \"uav2\"\nautopilot = \"inav\"",
      "vehicles[1].autopilot", "must be one of"),
-    ("[[vehicles]]\nname = \"uav2\"", "[[vehicles]]\nname = \"uav2\"\nconnection = \"tcp:x:1\"",
+    ("[[vehicles]]\nname = \"uav2\"", "[[vehicles]]\nname = \"uav2\"\nconnection = \"ftp:x:1\"",
      "vehicles[1].connection", "udpin:HOST:PORT"),
+    ("[[vehicles]]\nname = \"uav2\"", "[[vehicles]]\nname = \"uav2\"\nconnection = \"tcp:x:0\"",
+     "vehicles[1].connection", "port must be in 1..65535"),
+    ("[[vehicles]]\nname = \"uav2\"", "[[vehicles]]\nname = \"uav2\"\nsysid = 1",
+     "vehicles[1].sysid", "own MAVLink system id"),
+    ("[[vehicles]]\nname = \"uav2\"", "[[vehicles]]\nname = \"uav2\"\nsysid = 300",
+     "vehicles[1].sysid", "must be <="),
     ("[[vehicles]]\nname = \"uav2\"", "[[vehicles]]\nname = \"uav1\"", "vehicles[1].name",
      "duplicate"),
     ("radius_m = 2.0\n\n[[world.obstacles]]", "radius_m = 0.0\n\n[[world.obstacles]]",
