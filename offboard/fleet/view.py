@@ -17,6 +17,7 @@ class VehicleView:
     dist_to_goal_m: float
     lost: bool
     landed_state: str = "?"  # "on ground", "takeoff", "in air", "landing"
+    status_text: str = ""  # the vehicle's last STATUSTEXT
 
 
 @dataclass(frozen=True)

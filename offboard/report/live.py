@@ -27,12 +27,14 @@ def _f(x: float, fmt: str = "{:.2f}") -> str:
 def render(snap: FleetSnapshot, mission_name: str) -> Group:
     when = "waiting for telemetry" if not snap.t_known else f"t = {snap.t_s:.1f} s"
     table = Table(title=f"{mission_name}  phase {snap.phase}  {when}")
-    for col in ("vehicle", "mode", "armed", "state", "north", "east", "down", "to goal"):
-        table.add_column(col, justify="left" if col in ("vehicle", "mode", "state") else "right")
+    cols = ("vehicle", "mode", "armed", "state", "north", "east", "down", "to goal", "says")
+    for col in cols:
+        table.add_column(col, justify="left" if col in ("vehicle", "mode", "state", "says")
+                         else "right")
     for v in snap.vehicles:
         table.add_row(v.name + (" (LOST)" if v.lost else ""), v.mode, "yes" if v.armed else "no",
                       v.landed_state, _f(v.pos_ned_m[0]), _f(v.pos_ned_m[1]),
-                      _f(v.pos_ned_m[2]), _f(v.dist_to_goal_m))
+                      _f(v.pos_ned_m[2]), _f(v.dist_to_goal_m), Text(v.status_text))
     foot = Text(f"min separation {_f(snap.min_separation_m)} m   "
                 f"min obstacle clearance {_f(snap.min_obstacle_clearance_m)} m   "
                 f"formation error {_f(snap.formation_error_m)} m   "

@@ -28,6 +28,7 @@ from tests.conformance.peers import (
     mission_toml,
 )
 from tests.conformance.rawlog import final_world_ned_m, of_type, raw_frames
+from tests.integration.truthlog import json_messages
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(ardupilot_missing() is not None,
@@ -152,6 +153,10 @@ def test_a_copter_that_can_never_arm_ends_the_run_with_its_own_reason(tmp_path: 
     for name in ("uav1", "uav2"):
         assert not any(c.command == 400 and c.param1 == 1
                        for c in of_type(frames[f"/mavlink/{name}/tx"], "COMMAND_LONG"))
+    # its words are in the log's decoded channel too
+    decoded = json_messages(tmp_path / "flight.mcap", ["/mavlink/uav2/decoded"])
+    texts = [d["fields"]["text"] for _t, _lt, d in decoded if d["type"] == "STATUSTEXT"]
+    assert any("Battery" in t for t in texts), texts
 
 
 @pytest.mark.timeout(120)

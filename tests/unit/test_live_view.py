@@ -14,14 +14,16 @@ def test_live_view_shows_mode_armed_position_goal_distance_and_fleet_metrics() -
     snap = FleetSnapshot(
         phase="mission", t_s=12.5,
         vehicles=(VehicleView("uav1", "px4:offboard", True, (10.0, -2.5, -5.0), 31.25, False),
-                  VehicleView("uav2", "px4:hold", False, (1.0, 2.0, 0.0), math.nan, True)),
+                  VehicleView("uav2", "px4:hold", False, (1.0, 2.0, 0.0), math.nan, True,
+                              "on ground", "PreArm: Battery 1 low [voltage]")),
         min_separation_m=2.75, min_obstacle_clearance_m=4.5, formation_error_m=0.33)
-    console = Console(record=True, width=120)
+    console = Console(record=True, width=160)
     console.print(render(snap, "demo"))
     text = console.export_text()
     assert "demo" in text and "phase mission" in text and "t = 12.5 s" in text
     assert "uav1" in text and "px4:offboard" in text and "31.25" in text and "-2.50" in text
     assert "uav2 (LOST)" in text
+    assert "PreArm: Battery 1 low [voltage]" in text  # its last STATUSTEXT, as it said it
     assert "min separation 2.75 m" in text and "formation error 0.33 m" in text
 
 
