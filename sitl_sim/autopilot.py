@@ -113,7 +113,10 @@ FORCE_SET = 512
 IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
 
 FORCE_DISARM_MAGIC = 21196.0
-LANDED_HYSTERESIS_S = 0.5
+# on the ground this long before "landed": PX4's land detector goes through ground
+# contact and maybe-landed first; on PX4 v1.16 SIH it declares ON_GROUND about 3 s after
+# touchdown (the differential test measures it)
+LANDED_HYSTERESIS_S = 3.0
 TAKEOFF_DONE_TOLERANCE_M = 0.1
 
 
@@ -144,8 +147,9 @@ class Autopilot:
         if params:
             self.params.update(params)
         self.armed = False
-        self.mode = POSCTL
+        self.mode = LOITER  # PX4 boots in AUTO.LOITER (Hold)
         self.landed = True
+        self.failsafe = False  # offboard lost: descending in POSCTL until on the ground
         self.messages: deque[tuple[int, str]] = deque(maxlen=32)  # (severity, text) to send
         self._on_ground_since: float | None = 0.0
         self._landed_since = 0.0
@@ -156,7 +160,6 @@ class Autopilot:
         self._takeoff_target_d_m = self.home_ned_m[2]
         self._last_setpoint_t: float | None = None
         self._offboard_sp: AutopilotSetpoint | None = None
-        self._failsafe_since: float | None = None
         self._t = 0.0
         self._pos = self.home_ned_m.copy()
         self._yaw = home_yaw_rad
@@ -179,7 +182,9 @@ class Autopilot:
         if mode == self.mode:
             return CommandResult.ACCEPTED
         if mode == OFFBOARD:
-            if not self.offboard_stream_ok():
+            # disarmed, PX4 accepts any mode (arming then checks it can run); armed, it
+            # needs the setpoint stream first
+            if self.armed and not self.offboard_stream_ok():
                 self._say(4, "Switching to Offboard is currently not available")
                 return CommandResult.TEMPORARILY_REJECTED
         elif mode not in PX4_MODES.values():
@@ -196,8 +201,7 @@ class Autopilot:
             self._hold_yaw_rad = self._yaw
         if mode == TAKEOFF and self.landed:
             self._takeoff_target_d_m = min(self._takeoff_target_d_m, self._pos[2] - 0.5)
-        if mode != LOITER:
-            self._failsafe_since = None
+        self.failsafe = False
         self.mode = mode
 
     def arm(self, arm: bool, force: bool = False) -> CommandResult:
@@ -208,8 +212,8 @@ class Autopilot:
                 self._say(3, "Arming denied: vehicle not landed")
                 return CommandResult.DENIED
             if self.mode == OFFBOARD and not self.offboard_stream_ok():
-                self._say(3, "Arming denied: no offboard signal")
-                return CommandResult.DENIED
+                self._say(3, "Resolve system health failures first")
+                return CommandResult.TEMPORARILY_REJECTED
             self.armed = True
             self._armed_at = self._t
             self._took_off = False
@@ -221,12 +225,13 @@ class Autopilot:
             return CommandResult.ACCEPTED
         if not self.landed and not force:
             self._say(3, "Disarming denied: not landed")
-            return CommandResult.DENIED
+            return CommandResult.TEMPORARILY_REJECTED
         self._disarm("external command")
         return CommandResult.ACCEPTED
 
     def _disarm(self, why: str) -> None:
         self.armed = False
+        self.failsafe = False
         self._say(6, f"Disarmed by {why}")
         if self.mode in (LAND, TAKEOFF, LOITER) and self.landed:
             self.mode = LOITER
@@ -239,6 +244,9 @@ class Autopilot:
             target_d = -(alt_amsl_m - origin_alt_m)
         else:
             target_d = self.home_ned_m[2] - self.params["MIS_TAKEOFF_ALT"]
+        if target_d >= self._pos[2]:  # not above where it is: PX4 accepts and stays
+            self._say(4, "Already higher than takeoff altitude")
+            return CommandResult.ACCEPTED
         self._takeoff_target_d_m = target_d
         self._enter(TAKEOFF)
         return CommandResult.ACCEPTED
@@ -329,18 +337,15 @@ class Autopilot:
                   and t_s - self._armed_at >= p["COM_DISARM_PRFLT"]):
                 self._disarm("auto disarm preflight")
 
-        # offboard watchdog: COM_OF_LOSS_T without setpoints -> Hold, then Land
-        if self.mode == OFFBOARD:
+        # offboard watchdog, as PX4 v1.16 with no RC: COM_OF_LOSS_T without setpoints ->
+        # "Failsafe activated", POSCTL, and a descent at once to the ground (no LANDING
+        # state), then the auto-disarm
+        if self.mode == OFFBOARD and self.armed:  # disarmed on the ground it waits in it
             last = self._last_setpoint_t if self._last_setpoint_t is not None else -math.inf
             if t_s - last > p["COM_OF_LOSS_T"]:
-                self._say(4, "Failsafe: offboard signal lost, holding")
-                self._enter(LOITER)
-                self._failsafe_since = t_s
-        if self.mode == LOITER and self._failsafe_since is not None:
-            hold_t = p["COM_OBL_LND_T"]
-            if hold_t >= 0 and t_s - self._failsafe_since >= hold_t and not self.landed:
-                self._say(4, "Failsafe: landing")
-                self._enter(LAND)
+                self._say(4, "Failsafe activated")
+                self._enter(POSCTL)
+                self.failsafe = self.armed and not self.landed
 
         if not self.armed:
             return AutopilotSetpoint(False, _NAN3, _NAN3, _NAN3, math.nan, 0.0)
@@ -361,7 +366,7 @@ class Autopilot:
             return AutopilotSetpoint(True, np.array([hold[0], hold[1], np.nan]),
                                      np.array([np.nan, np.nan, vz]), _NAN3,
                                      self._hold_yaw_rad, math.nan)
-        if self.mode == LAND:
+        if self.mode == LAND or self.failsafe:
             return AutopilotSetpoint(True, np.array([hold[0], hold[1], np.nan]),
                                      np.array([np.nan, np.nan, p["MPC_LAND_SPEED"]]), _NAN3,
                                      self._hold_yaw_rad, math.nan)

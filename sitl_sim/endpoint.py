@@ -54,6 +54,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 0.0,
     MAV.MAVLINK_MSG_ID_VFR_HUD: 0.0,
     MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
+    MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 0.0,
 }
 
 # SYS_STATUS sensor bits: present, enabled and healthy (PX4 on a healthy SITL)
@@ -81,6 +82,7 @@ _CAPABILITIES = (
     | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE  # integers travel bytewise, as PX4's
 )
 # PX4 v1.15.0, official release: major << 24 | minor << 16 | patch << 8 | type
 _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
@@ -328,9 +330,9 @@ class MavlinkEndpoint:
             return
         if mtype in ("HEARTBEAT", "TIMESYNC", "PING") or mtype.startswith("RADIO"):
             if mtype == "TIMESYNC" and msg.tc1 == 0 and link.vehicle is not None:
-                reply = MAV.MAVLink_timesync_message(
-                    tc1=int(self.sim.t_s * 1e9), ts1=msg.ts1,
-                    target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent())
+                # tc1 is never 0 in an answer (0 marks a request)
+                reply = MAV.MAVLink_timesync_message(tc1=max(int(self.sim.t_s * 1e9), 1),
+                                                     ts1=msg.ts1)
                 self._reply(link, link.vehicle, reply, addr)
             return
         handler = _HANDLERS.get(mtype)
@@ -367,6 +369,11 @@ class MavlinkEndpoint:
         elif (result == CommandResult.ACCEPTED
               and msg.command == MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             self._send_requested(link, v, MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION, addr)
+        elif result == CommandResult.ACCEPTED and msg.command == MAV.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(params[0])
+            iv = self._interval_s[v][mid]
+            self._reply(link, v, MAV.MAVLink_message_interval_message(
+                message_id=mid, interval_us=-1 if iv == math.inf else round(iv * 1e6)), addr)
 
     def _command(self, link: _Link, v: int, command: int, p: list[float],
                  addr: Address) -> CommandResult:
@@ -399,6 +406,8 @@ class MavlinkEndpoint:
             if nan[0] or int(p[0]) not in DEFAULT_RATES_HZ:
                 return CommandResult.DENIED
             mid = int(p[0])
+            if mid == MAV.MAVLINK_MSG_ID_HEARTBEAT:  # PX4 keeps its heartbeat at 1 Hz
+                return CommandResult.FAILED
             interval_us = 0.0 if nan[1] else p[1]
             if interval_us == -1:
                 self._interval_s[v][mid] = math.inf
@@ -412,7 +421,9 @@ class MavlinkEndpoint:
             self._next_due[v][mid] = self.sim.t_s
             return CommandResult.ACCEPTED
         if command == MAV.MAV_CMD_GET_MESSAGE_INTERVAL:
-            return CommandResult.UNSUPPORTED
+            # ACCEPTED, then MESSAGE_INTERVAL (-1: not streamed), as PX4 answers
+            return (CommandResult.DENIED if nan[0] or int(p[0]) not in DEFAULT_RATES_HZ
+                    else CommandResult.ACCEPTED)
         return CommandResult.UNSUPPORTED
 
     def _on_position_target(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
@@ -476,6 +487,23 @@ class MavlinkEndpoint:
             target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent(),
             count=0, mission_type=getattr(msg, "mission_type", 0))
         self._reply(link, v, reply, addr)
+
+    def _on_ftp(self, link: _Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        """MAVLink FTP: this simulator has no file system, so every request gets a NAK
+        (opcode 129) with FileNotFound-free ``UnknownCommand`` (4), at once: a client
+        knows it is not there without waiting out its timeout."""
+        req = bytes(msg.payload)
+        out = bytearray(251)
+        seq = (int.from_bytes(req[0:2], "little") + 1) & 0xFFFF
+        out[0:2] = seq.to_bytes(2, "little")
+        out[2] = req[2]  # session
+        out[3] = 129  # NAK
+        out[4] = 1  # size of data: the error code
+        out[5] = req[3]  # the request's opcode
+        out[12] = 4  # kErrUnknownCommand
+        self._reply(link, v, MAV.MAVLink_file_transfer_protocol_message(
+            target_network=0, target_system=msg.get_srcSystem(),
+            target_component=msg.get_srcComponent(), payload=list(out)), addr)
 
     # ------------------------------------------------------------------ send
     def _encode(self, v: int, msg: mavlink.MAVLink_message) -> bytes:
@@ -617,7 +645,8 @@ class MavlinkEndpoint:
             base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _MODE_FLAGS.get(ap.mode.main, 0)
             if ap.armed:
                 base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
-            status = MAV.MAV_STATE_ACTIVE if ap.armed else MAV.MAV_STATE_STANDBY
+            status = (MAV.MAV_STATE_CRITICAL if ap.failsafe else
+                      MAV.MAV_STATE_ACTIVE if ap.armed else MAV.MAV_STATE_STANDBY)
             return MAV.MAVLink_heartbeat_message(
                 type=MAV.MAV_TYPE_QUADROTOR, autopilot=MAV.MAV_AUTOPILOT_PX4, base_mode=base,
                 custom_mode=ap.mode.custom_mode, system_status=status, mavlink_version=3)
@@ -629,6 +658,12 @@ class MavlinkEndpoint:
                 load=250, voltage_battery=16200, current_battery=-1, battery_remaining=100,
                 drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0,
                 errors_count3=0, errors_count4=0)
+        if mid == MAV.MAVLINK_MSG_ID_BATTERY_STATUS:  # a full 4S battery, as SIH's
+            return MAV.MAVLink_battery_status_message(
+                id=0, battery_function=MAV.MAV_BATTERY_FUNCTION_ALL,
+                type=MAV.MAV_BATTERY_TYPE_LIPO, temperature=32767,
+                voltages=[4050] * 4 + [65535] * 6, current_battery=-1, current_consumed=-1,
+                energy_consumed=-1, battery_remaining=100)
         if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
             return MAV.MAVLink_attitude_message(
                 time_boot_ms=tb, roll=x[6], pitch=x[7], yaw=x[8],
@@ -711,6 +746,7 @@ _HANDLERS: dict[str, Callable[..., None]] = {
     "PARAM_REQUEST_READ": MavlinkEndpoint._on_param_request_read,
     "PARAM_SET": MavlinkEndpoint._on_param_set,
     "MISSION_REQUEST_LIST": MavlinkEndpoint._on_mission_request_list,
+    "FILE_TRANSFER_PROTOCOL": MavlinkEndpoint._on_ftp,
 }
 
 

@@ -1,8 +1,7 @@
 """The PX4 parameters the simulated autopilot honours, with PX4's defaults.
 
 Floats travel as MAV_PARAM_TYPE_REAL32, integers as MAV_PARAM_TYPE_INT32 (bytewise
-in the float field, as PX4 does). ``COM_OBL_LND_T`` is this simulator's: after an
-offboard loss the vehicle holds for that long, then lands (negative: hold forever).
+in the float field, as PX4 does).
 """
 
 from __future__ import annotations
@@ -12,7 +11,6 @@ __all__ = ["PARAM_DEFAULTS", "INT_PARAMS"]
 PARAM_DEFAULTS: dict[str, float] = {
     "MIS_TAKEOFF_ALT": 2.5,  # m above home
     "COM_OF_LOSS_T": 1.0,  # s of vehicle time without setpoints before failsafe
-    "COM_OBL_LND_T": 5.0,  # s of hold after offboard loss, then land
     "COM_DISARM_LAND": 2.0,  # s after landing until auto-disarm
     "COM_DISARM_PRFLT": 10.0,  # s armed on the ground without takeoff until auto-disarm
     "MPC_TKO_SPEED": 1.5,  # m/s

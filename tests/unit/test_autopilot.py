@@ -84,7 +84,7 @@ def test_acceleration_and_yaw_rate_setpoints_are_honoured() -> None:
 def test_arming_in_the_air_and_disarming_in_the_air_are_refused_unless_forced() -> None:
     sim = flying()
     ap = sim.autopilots[0]
-    assert ap.arm(False) == CommandResult.DENIED
+    assert ap.arm(False) == CommandResult.TEMPORARILY_REJECTED  # PX4 v1.16's answer
     assert ap.armed
     assert ap.arm(False, force=True) == CommandResult.ACCEPTED
     sim.step(int(0.5 / sim.dt_s))
@@ -95,8 +95,16 @@ def test_arming_in_the_air_and_disarming_in_the_air_are_refused_unless_forced() 
 def test_takeoff_is_refused_when_disarmed_and_offboard_without_stream() -> None:
     sim = Simulation(default_scenario(1))
     ap = sim.autopilots[0]
+    assert ap.mode == LOITER  # PX4 boots in Hold
     assert ap.takeoff(math.nan, sim.origin.alt_m) == CommandResult.DENIED
-    assert ap.set_mode(OFFBOARD) == CommandResult.TEMPORARILY_REJECTED
+    # on the ground and disarmed PX4 v1.16 accepts OFFBOARD, then will not arm in it
+    assert ap.set_mode(OFFBOARD) == CommandResult.ACCEPTED
+    assert ap.arm(True) == CommandResult.TEMPORARILY_REJECTED
+    assert "Resolve system health failures first" in ap.messages[-1][1]
+    assert ap.set_mode(LOITER) == CommandResult.ACCEPTED
+    sim = flying()
+    ap = sim.autopilots[0]
+    assert ap.set_mode(OFFBOARD) == CommandResult.TEMPORARILY_REJECTED  # armed: no stream
     # a stream at 1 Hz is too slow; at 2 Hz or more it is enough
     for _ in range(3):
         ap.handle_position_target(sim.t_s, VEL_ONLY, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0.0, 0.0)
@@ -110,6 +118,35 @@ def test_takeoff_is_refused_when_disarmed_and_offboard_without_stream() -> None:
         sim.step(int(0.25 / sim.dt_s))
     assert ap.set_mode(OFFBOARD) == CommandResult.ACCEPTED
     assert ap.set_mode(FlightMode(5)) == CommandResult.UNSUPPORTED  # ACRO
+
+
+def test_takeoff_below_where_it_is_is_accepted_and_it_stays_on_the_ground() -> None:
+    sim = Simulation(default_scenario(1))
+    ap = sim.autopilots[0]
+    assert ap.arm(True) == CommandResult.ACCEPTED
+    assert ap.takeoff(sim.origin.alt_m - 5.0, sim.origin.alt_m) == CommandResult.ACCEPTED
+    assert ap.messages[-1][1] == "Already higher than takeoff altitude"
+    sim.step(int(3.0 / sim.dt_s))
+    assert ap.landed and sim.x[0, 2] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_offboard_loss_without_rc_descends_at_once_in_posctl_and_disarms_on_the_ground() -> None:
+    """As PX4 v1.16 SIH with no RC: "Failsafe activated", POSCTL, down with no LANDING state."""
+    sim = flying()
+    ap = sim.autopilots[0]
+    stream(sim, 0.5, VEL_ONLY)
+    assert ap.set_mode(OFFBOARD) == CommandResult.ACCEPTED
+    stream(sim, 1.0, VEL_ONLY)
+    t_last = sim.t_s
+    sim.step(int(1.2 / sim.dt_s))
+    assert ap.mode == POSCTL and ap.failsafe
+    assert any(t == "Failsafe activated" for _s, t in ap.messages)
+    states = set()
+    while ap.armed and sim.t_s - t_last < 20.0:
+        states.add(ap.landed_state.name)
+        sim.step(10)
+    assert not ap.armed and sim.x[0, 2] == pytest.approx(0.0, abs=1e-6)
+    assert "LANDING" not in states and "IN_AIR" in states
 
 
 def test_preflight_auto_disarm_after_com_disarm_prflt() -> None:
