@@ -61,7 +61,9 @@ def test_response_times_match_px4_within_20_percent(
         reports: tuple[dict[str, Any], dict[str, Any]], item: str) -> None:
     px4, ours = reports
     assert px4[item] is not None and ours[item] is not None, (item, ours[item], px4[item])
-    assert ours[item] == pytest.approx(px4[item], rel=0.2), (item, ours[item], px4[item])
+    # the disarm is seen in the HEARTBEAT, which both send at 1 Hz: a period more
+    slack = 1.0 if item == "auto_disarm_after_ground_s" else 0.0
+    assert abs(ours[item] - px4[item]) <= 0.2 * px4[item] + slack, (item, ours[item], px4[item])
 
 
 @pytest.mark.timeout(400)
