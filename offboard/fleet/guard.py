@@ -63,7 +63,31 @@ class _Job:
         self.compute_s = math.nan
 
 
-class PlannerRunner:
+class _Calls:
+    """``reset`` and ``plan`` of a runner, on its ``_call(fn, budget_s) -> (result,
+    error, compute_s)``."""
+
+    planner: Planner
+    budget_s: float
+
+    def _call(self, fn: Callable[[], Any], budget_s: float) -> tuple[Any, str | None, float]:
+        raise NotImplementedError
+
+    def reset(self, fleet: FleetState, world: World, budget_s: float = 5.0) -> str | None:
+        """Call ``planner.reset``; returns why it failed, or None."""
+        _, error, _ = self._call(lambda: self.planner.reset(fleet, world), budget_s)
+        return error
+
+    def plan(self, t_s: float, fleet: FleetState, world: World) -> PlanOutcome:
+        result, error, compute_s = self._call(lambda: self.planner.plan(t_s, fleet, world),
+                                              self.budget_s)
+        if error is None and not isinstance(result, Setpoints):
+            error = f"planner returned {type(result).__name__}, not Setpoints"
+            result = None
+        return PlanOutcome(result, error, compute_s)
+
+
+class PlannerRunner(_Calls):
     """Runs a planner's ``reset`` and ``plan`` on one worker thread, with a budget.
 
     ``perf`` is the clock the budget is measured on (seconds). The thread is a daemon:
@@ -119,16 +143,6 @@ class PlannerRunner:
             return None, f"planner raised {type(e).__name__}: {e}", job.compute_s
         return job.result, None, job.compute_s
 
-    def reset(self, fleet: FleetState, world: World, budget_s: float = 5.0) -> str | None:
-        """Call ``planner.reset``; returns why it failed, or None."""
-        _, error, _ = self._call(lambda: self.planner.reset(fleet, world), budget_s)
-        return error
-
-    def plan(self, t_s: float, fleet: FleetState, world: World) -> PlanOutcome:
-        result, error, compute_s = self._call(lambda: self.planner.plan(t_s, fleet, world),
-                                              self.budget_s)
-        return _outcome(result, error, compute_s)
-
     def close(self) -> None:
         with self._cv:
             self._closed = True
@@ -157,7 +171,7 @@ class _GcPauses:
             cls.total_s += time.perf_counter() - cls._start
 
 
-class InlineRunner:
+class InlineRunner(_Calls):
     """Runs ``reset`` and ``plan`` on the caller's thread; for clocks that stand still.
 
     In lockstep the simulation waits while the service works, so a late call costs no
@@ -189,27 +203,11 @@ class InlineRunner:
             return None, f"planner overran its {budget_s * 1e3:.0f} ms budget", compute_s
         return result, None, compute_s
 
-    def reset(self, fleet: FleetState, world: World, budget_s: float = 5.0) -> str | None:
-        _, error, _ = self._call(lambda: self.planner.reset(fleet, world), budget_s)
-        return error
-
-    def plan(self, t_s: float, fleet: FleetState, world: World) -> PlanOutcome:
-        result, error, compute_s = self._call(lambda: self.planner.plan(t_s, fleet, world),
-                                              self.budget_s)
-        return _outcome(result, error, compute_s)
-
     def close(self) -> None:
         pass
 
 
 Runner = PlannerRunner | InlineRunner
-
-
-def _outcome(result: Any, error: str | None, compute_s: float) -> PlanOutcome:
-    if error is None and not isinstance(result, Setpoints):
-        error = f"planner returned {type(result).__name__}, not Setpoints"
-        result = None
-    return PlanOutcome(result, error, compute_s)
 
 
 @dataclass(frozen=True)

@@ -347,22 +347,7 @@ class MavlinkLink:
         except Exception:  # pymavlink raises on some malformed input despite robust mode
             self.bad_frames += 1
             return
-        t_ns = self._clock.time_ns()
-        for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                self.bad_frames += 1
-                if self._tap is not None:
-                    self._tap(self.name, "rx", bytes(msg.data), t_ns)
-                continue
-            if self._tap is not None:
-                self._tap(self.name, "rx", bytes(msg.get_msgbuf()), t_ns)
-            if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != self.compid:
-                continue
-            self.telemetry.seen.add(msg.get_msgId())
-            try:
-                self._update(msg, now)
-            except (ValueError, TypeError, OverflowError):
-                self.bad_frames += 1
+        self._take(msgs, now, self._clock.time_ns())
 
     def _handle_slow(self, data: bytes, now: float) -> bool:
         """pymavlink's byte-wise parser: isolates and counts garbage, truncation, MAVLink 1."""
@@ -372,11 +357,15 @@ class MavlinkLink:
             self.bad_frames += 1
             return False
         t_ns = self._clock.time_ns()
-        ours = False
         if leftover:  # a truncated frame at the end of the datagram
             self.bad_frames += 1
             if self._tap is not None:
                 self._tap(self.name, "rx", leftover, t_ns)
+        return self._take(msgs, now, t_ns)
+
+    def _take(self, msgs: list[mavlink.MAVLink_message], now: float, t_ns: int) -> bool:
+        """Record and apply messages pymavlink decoded; True if one was this vehicle's."""
+        ours = False
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.bad_frames += 1

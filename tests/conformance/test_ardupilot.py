@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -53,6 +54,35 @@ def _mission(tmp: Path, base_port: int, n: int = 3, autopilot: str = "ardupilot"
     path = tmp / "mission.toml"
     path.write_text(mission_toml("ardupilot_line", SPAWNS[:n], autopilot, conns, extra=extra))
     return path
+
+
+def _fly_until_mission(mpath: Path, log: Path,
+                       then: Callable[[subprocess.Popen[str]], None]) -> tuple[int, str, str]:
+    """``offboard fly`` in its own process group; once its log shows the mission phase
+    (the log is flushed every second) and one more second has passed, ``then(process)``;
+    returns (exit code, stdout, stderr)."""
+    proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mpath), "--speed",
+                             f"{SPEEDUP:g}", "--no-live", "--log", str(log)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=REPO_ROOT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        in_mission = False
+        while time.monotonic() < deadline and not in_mission and proc.poll() is None:
+            time.sleep(0.5)
+            try:
+                in_mission = any(p.phase == "mission" for p in read_flight(log).phases)
+            except Exception:  # the log's first bytes may not hold a whole record yet
+                continue
+        assert in_mission, "the flight never reached the mission phase"
+        time.sleep(1.0)
+        then(proc)
+        out, err = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, out, err
 
 
 @pytest.mark.timeout(300)
@@ -103,29 +133,11 @@ def test_ctrl_c_in_the_mission_lands_and_disarms_every_copter(tmp_path: Path) ->
     mpath.write_text(mpath.read_text().replace("point_ned_m = [12.0", "point_ned_m = [60.0"))
     log = tmp_path / "flight.mcap"
     with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP) as aps:
-        proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mpath), "--speed",
-                                 f"{SPEEDUP:g}", "--no-live", "--log", str(log)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                cwd=REPO_ROOT, start_new_session=True)
-        try:
-            deadline = time.monotonic() + 120
-            in_mission = False
-            while time.monotonic() < deadline and not in_mission and proc.poll() is None:
-                time.sleep(0.5)
-                try:
-                    in_mission = any(p.phase == "mission" for p in read_flight(log).phases)
-                except Exception:  # the log's first bytes may not hold a whole record yet
-                    continue
-            assert in_mission, "the flight never reached the mission phase"
-            time.sleep(1.0)
-            os.killpg(proc.pid, signal.SIGINT)
-            out, err = proc.communicate(timeout=150)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.communicate()
+        # what Ctrl-C in a terminal does: SIGINT to the whole group
+        code, out, err = _fly_until_mission(mpath, log,
+                                            lambda p: os.killpg(p.pid, signal.SIGINT))
         assert all(ap.proc.poll() is None for ap in aps)  # the autopilots ran throughout
-    assert proc.returncode == 1, out + err
+    assert code == 1, out + err
     assert "stop requested (Ctrl-C)" in out and "STILL ARMED" not in out
     frames = raw_frames(log)
     for i in range(3):
@@ -180,28 +192,10 @@ def test_a_copter_whose_process_stops_is_declared_lost_and_the_others_land(
     mpath.write_text(mpath.read_text().replace("point_ned_m = [12.0", "point_ned_m = [60.0"))
     log = tmp_path / "flight.mcap"
     with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP) as aps:
-        proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mpath), "--speed",
-                                 f"{SPEEDUP:g}", "--no-live", "--log", str(log)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                cwd=REPO_ROOT, start_new_session=True)
-        try:
-            deadline = time.monotonic() + 120
-            in_mission = False
-            while time.monotonic() < deadline and not in_mission and proc.poll() is None:
-                time.sleep(0.5)
-                try:
-                    in_mission = any(p.phase == "mission" for p in read_flight(log).phases)
-                except Exception:  # the log's first bytes may not hold a whole record yet
-                    continue
-            assert in_mission, "the flight never reached the mission phase"
-            time.sleep(1.0)
-            aps[1].proc.send_signal(signal.SIGSTOP)  # uav2's autopilot freezes, armed, aloft
-            out, err = proc.communicate(timeout=150)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.communicate()
-    assert proc.returncode == 1, out + err
+        # uav2's autopilot freezes, armed, aloft
+        code, out, err = _fly_until_mission(
+            mpath, log, lambda p: aps[1].proc.send_signal(signal.SIGSTOP))
+    assert code == 1, out + err
     assert "uav2: link lost (no valid frame for" in out, out
     assert "last known: armed, in air" in out  # reported with its armed state
     frames = raw_frames(log)
