@@ -16,7 +16,9 @@ class VehicleView:
     pos_ned_m: tuple[float, float, float]  # NaN until the common frame is known
     dist_to_goal_m: float
     lost: bool
-    landed_state: str = "?"  # "on ground", "takeoff", "in air", "landing"
+    # "on ground", "takeoff", "in air", "landing"; "(derived)" when the vehicle sends no
+    # EXTENDED_SYS_STATE and it comes from the armed state, height and vertical speed
+    landed_state: str = "?"
     status_text: str = ""  # the vehicle's last STATUSTEXT
 
 

@@ -195,15 +195,21 @@ class MavlinkLink:
         self._send_frame(encode_frame(self._enc, _SPTLN_ID, payload))
 
     def _command(self, command: int, params: tuple[float, ...], what: str) -> PendingCommand:
+        """Send a COMMAND_LONG, or queue it behind one of the same command still waiting
+        for its ACK: a COMMAND_ACK names only the command, so two of a kind in flight
+        could not be told apart (MAVSDK serialises them the same way)."""
         pc = PendingCommand(command, params, what)
+        queued = any(p.command == command and not p.done for p in self._pending)
         self._pending.append(pc)
-        self._transmit(pc)
-        pc.first_sent_wall_s = pc.sent_wall_s
+        if not queued:
+            self._transmit(pc)
         return pc
 
     def _transmit(self, pc: PendingCommand) -> None:
         pc.attempts += 1
         pc.sent_wall_s = self._clock.monotonic_s()
+        if pc.attempts == 1:
+            pc.first_sent_wall_s = pc.sent_wall_s
         self._send(MAV.MAVLink_command_long_message(
             target_system=self.sysid, target_component=self.compid, command=pc.command,
             confirmation=min(pc.attempts - 1, 255), param1=pc.params[0], param2=pc.params[1],
@@ -304,9 +310,16 @@ class MavlinkLink:
             # a listening link answers whoever speaks for its vehicle, and nobody else
             if self._handle(data, now_wall_s) and self._listening:
                 self._remote = addr
+        in_flight: set[int] = set()
         for pc in self._pending:
             if pc.done:
                 continue
+            if pc.attempts == 0:  # queued behind one of its kind
+                if pc.command not in in_flight:
+                    self._transmit(pc)
+                    in_flight.add(pc.command)
+                continue
+            in_flight.add(pc.command)
             if now_wall_s - pc.sent_wall_s >= self.RETRY_INTERVAL_S - 1e-9:
                 if pc.attempts >= self.MAX_ATTEMPTS:
                     pc.error = (f"{self.name}: {pc.description}: no COMMAND_ACK after "
@@ -432,7 +445,7 @@ class MavlinkLink:
                 del tel.detections[:-500]
         elif mtype == "COMMAND_ACK":
             for pc in self._pending:
-                if pc.command == msg.command and not pc.done:
+                if pc.command == msg.command and not pc.done and pc.attempts > 0:
                     if msg.result == MAV.MAV_RESULT_IN_PROGRESS:
                         continue
                     pc.result = int(msg.result)
@@ -467,7 +480,7 @@ def _set_local_position(tel: Telemetry, time_boot_ms: int, x: float, y: float, z
     tel.pos_local_ned_m = np.array([x, y, z])
     tel.vel_ned_m_s = np.array([vx, vy, vz])
     tel.local_time_boot_ms = time_boot_ms
-    if tel.landed_source is not _EXTENDED:
+    if tel.landed_source != _EXTENDED:
         _derive_landed(tel, z, vz)
 
 
@@ -481,7 +494,7 @@ def _derive_landed(tel: Telemetry, z: float | None = None, vz: float | None = No
     ground; an armed one higher than 1 m above home or climbing or sinking faster than
     0.5 m/s is in the air; an armed one low and still is UNDEFINED (on the ground, or
     hovering low: it is landed, never disarmed)."""
-    if tel.landed_source is _EXTENDED:
+    if tel.landed_source == _EXTENDED:
         return
     if not tel.armed:
         tel.landed_state = 1  # ON_GROUND

@@ -61,3 +61,22 @@ def test_one_mission_file_flies_the_bundled_simulator_and_three_px4_instances(
         cmds = of_type(tx, "COMMAND_LONG")
         assert {511, 400, 22, 176, 21} <= {c.command for c in cmds}
         assert {c.target_system for c in cmds} == {v.sysid}
+
+
+@pytest.mark.timeout(120)
+def test_a_px4_heartbeat_on_an_ardupilot_vehicle_is_refused_before_any_command(
+        tmp_path: Path) -> None:
+    mpath = tmp_path / "mission.toml"
+    mpath.write_text(mission_toml("px4_as_ardupilot", SPAWNS[:1], "ardupilot",
+                                  ["udpin:127.0.0.1:14549"])
+                     .replace("[[vehicles]]\n", "[[vehicles]]\nsysid = 10\n", 1))
+    log = tmp_path / "flight.mcap"
+    with px4_fleet(CACHE, tmp_path, SPAWNS[:1], 9):
+        r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(mpath), "--no-live",
+                            "--log", str(log)], capture_output=True, text=True, timeout=90,
+                           cwd=REPO_ROOT)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert ("uav1 (system id 10): its HEARTBEAT says autopilot PX4 (12), the mission says "
+            "ardupilot (3)") in r.stdout
+    tx = raw_frames(log).get("/mavlink/uav1/tx", [])
+    assert {m.get_type() for _, m in tx} <= {"HEARTBEAT"}  # nothing but the service's own

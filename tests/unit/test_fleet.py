@@ -326,3 +326,13 @@ def test_the_landed_state_is_derived_where_no_extended_sys_state_comes() -> None
     tel.landed_state, tel.landed_source = 1, mavlink_link._EXTENDED
     _set_local_position(tel, 30, 0.0, 0.0, -3.0, 0.0, 0.0, 0.0)
     assert tel.on_ground  # the autopilot's own word wins once it comes
+
+
+def test_the_live_view_says_when_the_landed_state_is_derived() -> None:
+    snaps = []
+    fleet, links, _ = make_fleet(on_update=snaps.append)
+    links[0].telemetry.landed_source = "EXTENDED_SYS_STATE"
+    links[1].telemetry.landed_source = "derived (armed, height above home, vertical speed)"
+    fleet._update_view(force=True)
+    states = {v.name: v.landed_state for v in snaps[-1].vehicles}
+    assert states["b"].endswith("(derived)") and not states["a"].endswith("(derived)")

@@ -336,3 +336,40 @@ def test_a_stream_link_reassembles_frames_split_across_reads_and_skips_garbage()
     assert link.bad_frames >= 1 and hb in recorded and lpn in recorded
     link.arm(True)  # commands go out on the stream
     assert link._transport.sent  # type: ignore[attr-defined]
+
+
+def test_streams_are_asked_for_and_refused_ones_asked_again_by_data_stream(ardupilot) -> None:  # type: ignore[no-untyped-def]
+    """An (older) ArduPilot that refuses SET_MESSAGE_INTERVAL gets REQUEST_DATA_STREAM
+    for the groups that carry what it refused, at the highest rate asked in each."""
+    peer, link = ardupilot
+    pcs = link.request_streams()
+    asked = []
+    for _ in ARDUPILOT.streams:  # one at a time: an ACK names only the command
+        pump(link, 0.05)
+        sent = [m for m in peer.recv_all(0.05) if m.get_type() == "COMMAND_LONG"]
+        assert len(sent) == 1, sent
+        asked += sent
+        peer.send(MAV.MAVLink_command_ack_message(MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                  MAV.MAV_RESULT_UNSUPPORTED, 0, 0, 255, 191))
+        pump(link, 0.05)
+    assert [(int(m.param1), pytest.approx(m.param2, rel=1e-6)) for m in asked] == [
+        (st.msg_id, 1e6 / st.rate_hz) for st in ARDUPILOT.streams]  # float32 on the wire
+    assert all(m.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL for m in asked)
+    assert all(pc.done and not pc.ok for pc in pcs)
+    assert "refused: UNSUPPORTED" in (pcs[0].error or "")
+    assert link.fall_back_streams([int(pc.params[0]) for pc in pcs]) == []
+    reqs = [m for m in peer.recv_all(0.1) if m.get_type() == "REQUEST_DATA_STREAM"]
+    assert {(m.req_stream_id, m.req_message_rate) for m in reqs} == {
+        (2, 5), (6, 30), (10, 50), (12, 2)}  # EXTENDED_STATUS, POSITION, EXTRA1, EXTRA3
+    assert all(m.start_stop == 1 and m.target_system == 1 for m in reqs)
+    # what has not come yet is named; once it comes, nothing is missing
+    assert "LOCAL_POSITION_NED (asked at 30 Hz)" in link.missing_streams()
+    for msg in (MAV.MAVLink_sys_status_message(0x2F, 0x2F, 0x2F, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0),
+                MAV.MAVLink_attitude_message(10, 0, 0, 0, 0, 0, 0),
+                MAV.MAVLink_local_position_ned_message(10, 0, 0, 0, 0, 0, 0),
+                MAV.MAVLink_global_position_int_message(10, 0, 0, 0, 0, 0, 0, 0, 0),
+                MAV.MAVLink_ekf_status_report_message(0x33F, 0, 0, 0, 0, 0)):
+        peer.send(msg)
+    pump(link, 0.2)
+    assert link.missing_streams() == []
+    assert link.readiness() is None  # healthy, no prearm bit reported, EKF position ok
