@@ -15,7 +15,9 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -56,26 +58,26 @@ def _mission(tmp: Path, base_port: int, n: int = 3, autopilot: str = "ardupilot"
     return path
 
 
-def _fly_until_mission(mpath: Path, log: Path,
-                       then: Callable[[subprocess.Popen[str]], None]) -> tuple[int, str, str]:
-    """``offboard fly`` in its own process group; once its log shows the mission phase
-    (the log is flushed every second) and one more second has passed, ``then(process)``;
-    returns (exit code, stdout, stderr)."""
+def _fly_when(mpath: Path, log: Path, phase: str, then: Callable[[subprocess.Popen[str]], Any],
+              delay_s: float = 1.0) -> tuple[int, str, str]:
+    """``offboard fly`` in its own process group; once its log shows ``phase`` (the log is
+    flushed every second) and ``delay_s`` more has passed, ``then(process)``; returns
+    (exit code, stdout, stderr)."""
     proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mpath), "--speed",
                              f"{SPEEDUP:g}", "--no-live", "--log", str(log)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=REPO_ROOT, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
-        in_mission = False
-        while time.monotonic() < deadline and not in_mission and proc.poll() is None:
+        reached = False
+        while time.monotonic() < deadline and not reached and proc.poll() is None:
             time.sleep(0.5)
             try:
-                in_mission = any(p.phase == "mission" for p in read_flight(log).phases)
+                reached = any(p.phase == phase for p in read_flight(log).phases)
             except Exception:  # the log's first bytes may not hold a whole record yet
                 continue
-        assert in_mission, "the flight never reached the mission phase"
-        time.sleep(1.0)
+        assert reached, f"the flight never reached the {phase} phase"
+        time.sleep(delay_s)
         then(proc)
         out, err = proc.communicate(timeout=150)
     finally:
@@ -90,11 +92,15 @@ def test_three_copters_fly_the_formation_from_a_fresh_boot(tmp_path: Path) -> No
     base = 14760
     mpath = _mission(tmp_path, base)
     mission = load_mission(mpath)
-    with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP):
-        r = _fly(tmp_path, mpath)
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "SUCCESS" in r.stdout
-    frames = raw_frames(tmp_path / "flight.mcap")
+    log = tmp_path / "flight.mcap"
+    # the service first (it may compile its kernels on a fresh install), the autopilots
+    # once it waits for them: they boot while it watches
+    with ExitStack() as stack:
+        code, out, err = _fly_when(mpath, log, "connect", lambda p: stack.enter_context(
+            ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP)), delay_s=0.0)
+    assert code == 0, out + err
+    assert "SUCCESS" in out
+    frames = raw_frames(log)
     slots = mission.final_slots_ned_m()
     for v in mission.vehicles:
         rx, tx = frames[f"/mavlink/{v.name}/rx"], frames[f"/mavlink/{v.name}/tx"]
@@ -134,8 +140,8 @@ def test_ctrl_c_in_the_mission_lands_and_disarms_every_copter(tmp_path: Path) ->
     log = tmp_path / "flight.mcap"
     with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP) as aps:
         # what Ctrl-C in a terminal does: SIGINT to the whole group
-        code, out, err = _fly_until_mission(mpath, log,
-                                            lambda p: os.killpg(p.pid, signal.SIGINT))
+        code, out, err = _fly_when(mpath, log, "mission",
+                                   lambda p: os.killpg(p.pid, signal.SIGINT))
         assert all(ap.proc.poll() is None for ap in aps)  # the autopilots ran throughout
     assert code == 1, out + err
     assert "stop requested (Ctrl-C)" in out and "STILL ARMED" not in out
@@ -193,8 +199,8 @@ def test_a_copter_whose_process_stops_is_declared_lost_and_the_others_land(
     log = tmp_path / "flight.mcap"
     with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP) as aps:
         # uav2's autopilot freezes, armed, aloft
-        code, out, err = _fly_until_mission(
-            mpath, log, lambda p: aps[1].proc.send_signal(signal.SIGSTOP))
+        code, out, err = _fly_when(
+            mpath, log, "mission", lambda p: aps[1].proc.send_signal(signal.SIGSTOP))
     assert code == 1, out + err
     assert "uav2: link lost (no valid frame for" in out, out
     assert "last known: armed, in air" in out  # reported with its armed state
