@@ -416,8 +416,12 @@ class Fleet:
         part of readiness (an autopilot may hold some back until its estimator has an
         origin, as ArduPilot does LOCAL_POSITION_NED)."""
         pending = [(lk, lk.request_streams()) for lk in self.links]
+        # one request at a time per link (an ACK names only the command), each done when
+        # ACKed or after its last retry (MavlinkLink: 20 x 0.3 s): on a lossy link that
+        # can take a while, and it always ends
         self._wait("the telemetry requests to be answered",
-                   lambda: all(pc.done for _, pcs in pending for pc in pcs), 10.0)
+                   lambda: all(pc.done for _, pcs in pending for pc in pcs), 60.0,
+                   wall_floor_s=60.0)
         for lk, pcs in pending:
             refused = [pc for pc in pcs if not pc.ok]
             if refused:
