@@ -332,7 +332,7 @@ class Fleet:
                 link.name, tel.mode_name, tel.armed, (float(p[0]), float(p[1]), float(p[2])),
                 float(np.linalg.norm(p - self.slots[i])), bool(self._lost[i]),
                 _LANDED_NAMES.get(tel.landed_state, "?")
-                + ("" if tel.landed_source == "EXTENDED_SYS_STATE" else " (derived)"),
+                + ("" if tel.landed_reported else " (derived)"),
                 tel.last_status_text))
         t = self.vehicle_time_s() if self.clock.started else math.nan
         if not math.isnan(self._mission_t0):

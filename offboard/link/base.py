@@ -25,7 +25,11 @@ __all__ = [
     "LinkLost",
     "VehicleLink",
     "Detection",
+    "LANDED_FROM_AUTOPILOT",
 ]
+
+
+LANDED_FROM_AUTOPILOT = "EXTENDED_SYS_STATE"
 
 
 class Mode(Enum):
@@ -88,9 +92,14 @@ class Telemetry:
     prearm_ok: bool | None = None  # SYS_STATUS prearm bit; None where it is not reported
     ekf_flags: int | None = None  # EKF_STATUS_REPORT flags (ArduPilot)
     seen: set[int] = field(default_factory=set)  # message ids received from the vehicle
-    # where landed_state comes from: "EXTENDED_SYS_STATE", or derived from the armed
-    # state, the height above home and the vertical speed
+    # where landed_state comes from: LANDED_FROM_AUTOPILOT, or LANDED_DERIVED from the
+    # armed state, the height above home and the vertical speed
     landed_source: str = "derived (armed, height above home, vertical speed)"
+
+    @property
+    def landed_reported(self) -> bool:
+        """True once the landed state is the autopilot's own (EXTENDED_SYS_STATE)."""
+        return self.landed_source == LANDED_FROM_AUTOPILOT
 
     @property
     def last_status_text(self) -> str:

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.link.base import Mode, PendingCommand, Telemetry
+from offboard.link.base import LANDED_FROM_AUTOPILOT, Mode, PendingCommand, Telemetry
 
 __all__ = ["FakeClock", "FakeFaults", "FakeLink"]
 
@@ -264,7 +264,7 @@ class FakeLink:
         tel.mode_name = f"fake:{s.mode.value}"
         tel.healthy = True
         tel.home_received = True
-        tel.landed_source = "EXTENDED_SYS_STATE"  # it reports its landed state, as PX4
+        tel.landed_source = LANDED_FROM_AUTOPILOT  # it reports its landed state, as PX4
         tel.landed_state = 1 if s.landed else (3 if s.mode == Mode.TAKEOFF else
                                                4 if s.mode == Mode.LAND else 2)
         tel.time_boot_ms = int(self._t * 1000)

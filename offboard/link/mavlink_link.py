@@ -30,7 +30,13 @@ from offboard.common.mavwire import (
     parse_datagram,
     split_frames,
 )
-from offboard.link.base import Detection, Mode, PendingCommand, Telemetry
+from offboard.link.base import (
+    LANDED_FROM_AUTOPILOT,
+    Detection,
+    Mode,
+    PendingCommand,
+    Telemetry,
+)
 from offboard.link.flavours import EKF_CONST_POS_MODE, EKF_POSITION_OK, Flavour
 from offboard.link.transport import Address, StreamTransport, Transport, UdpTransport
 
@@ -431,7 +437,7 @@ class MavlinkLink:
             tel.home_received = True
         elif mtype == "EXTENDED_SYS_STATE":
             tel.landed_state = int(msg.landed_state)
-            tel.landed_source = _EXTENDED
+            tel.landed_source = LANDED_FROM_AUTOPILOT
         elif mtype == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             tel.status_texts.append(text.rstrip("\x00"))
@@ -480,11 +486,10 @@ def _set_local_position(tel: Telemetry, time_boot_ms: int, x: float, y: float, z
     tel.pos_local_ned_m = np.array([x, y, z])
     tel.vel_ned_m_s = np.array([vx, vy, vz])
     tel.local_time_boot_ms = time_boot_ms
-    if tel.landed_source != _EXTENDED:
+    if not tel.landed_reported:
         _derive_landed(tel, z, vz)
 
 
-_EXTENDED = "EXTENDED_SYS_STATE"
 DERIVED_IN_AIR_HEIGHT_M = 1.0  # above home
 DERIVED_IN_AIR_SPEED_M_S = 0.5  # vertical
 
@@ -494,7 +499,7 @@ def _derive_landed(tel: Telemetry, z: float | None = None, vz: float | None = No
     ground; an armed one higher than 1 m above home or climbing or sinking faster than
     0.5 m/s is in the air; an armed one low and still is UNDEFINED (on the ground, or
     hovering low: it is landed, never disarmed)."""
-    if tel.landed_source == _EXTENDED:
+    if tel.landed_reported:
         return
     if not tel.armed:
         tel.landed_state = 1  # ON_GROUND

@@ -309,8 +309,7 @@ def test_a_heartbeat_from_another_autopilot_is_refused_before_any_command() -> N
 
 
 def test_the_landed_state_is_derived_where_no_extended_sys_state_comes() -> None:
-    from offboard.link import mavlink_link
-    from offboard.link.base import Telemetry
+    from offboard.link.base import LANDED_FROM_AUTOPILOT, Telemetry
     from offboard.link.mavlink_link import _derive_landed, _set_local_position
 
     tel = Telemetry()
@@ -323,7 +322,7 @@ def test_the_landed_state_is_derived_where_no_extended_sys_state_comes() -> None
     assert tel.in_air  # climbing
     _set_local_position(tel, 20, 0.0, 0.0, -3.0, 0.0, 0.0, 0.0)
     assert tel.in_air  # above home
-    tel.landed_state, tel.landed_source = 1, mavlink_link._EXTENDED
+    tel.landed_state, tel.landed_source = 1, LANDED_FROM_AUTOPILOT
     _set_local_position(tel, 30, 0.0, 0.0, -3.0, 0.0, 0.0, 0.0)
     assert tel.on_ground  # the autopilot's own word wins once it comes
 
@@ -331,7 +330,7 @@ def test_the_landed_state_is_derived_where_no_extended_sys_state_comes() -> None
 def test_the_live_view_says_when_the_landed_state_is_derived() -> None:
     snaps = []
     fleet, links, _ = make_fleet(on_update=snaps.append)
-    links[0].telemetry.landed_source = "EXTENDED_SYS_STATE"
+    links[0].telemetry.landed_source = "EXTENDED_SYS_STATE"  # LANDED_FROM_AUTOPILOT
     links[1].telemetry.landed_source = "derived (armed, height above home, vertical speed)"
     fleet._update_view(force=True)
     states = {v.name: v.landed_state for v in snaps[-1].vehicles}
