@@ -440,6 +440,11 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
             prof.dump_stats(str(args.profile))
         if args.breakdown:
             print(breakdown(result.tick_stages_s, result.tick_compute_s), file=sys.stderr)
+        if args.ticks_json is not None:  # every mission tick, in order, by parts (s)
+            args.ticks_json.write_text(json.dumps(
+                [{"tick_s": t, **dict(zip(STAGES, st)), "plan_call_s": p}
+                 for t, st, p in zip(result.tick_compute_s, result.tick_stages_s,
+                                     result.plan_compute_s)]))
 
     ticks = sorted(result.tick_compute_s)
     plans = sorted(p for p in result.plan_compute_s if math.isfinite(p))
@@ -823,6 +828,9 @@ def build_parser() -> argparse.ArgumentParser:
     child.add_argument("--breakdown", action="store_true",
                        help="with --flight: print where the mission ticks' latency goes "
                             "(poll, fleet_state, world, plan, send)")
+    child.add_argument("--ticks-json", type=Path, default=None, metavar="PATH",
+                       help="with --flight: write every mission tick's latency and parts, "
+                            "in order, as JSON")
     child.add_argument("--profile", type=Path, default=None, metavar="PATH.pstats",
                        help="with --flight: cProfile every mission-phase spin, write stats, "
                             "print the top 25 by tottime")

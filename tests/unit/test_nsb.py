@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from offboard.common.config import ConfigError
+from offboard.planning import nsb
 from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Planner, Route, World
 from offboard.planning.nsb import (
     NeighbourPairs,
@@ -1281,3 +1282,81 @@ def test_starting_rows_that_depend_on_each_other_change_nothing() -> None:
     ref = reference_reciprocal(*no_obs, w, ref_rows, veh_rows, act, 2.5, 5.0, 2.0, 100.0, 1.0)
     assert int(warm.on.sum()) == int(cold.on.sum()) == int(ref["on"].sum())
     np.testing.assert_allclose(cold.vel_ned_m_s, ref["vel"], rtol=0, atol=1e-9)
+
+
+def test_dependent_rows_are_solved_by_the_working_set_method(monkeypatch) -> None:
+    """Vehicles hovering exactly on the border of a square grid (as the bundled simulator
+    holds the benchmark's fleet at the start of its mission), each pair's reference and
+    vehicle rows identical, all flying towards the middle: the rows along each side are
+    collinear, and the rows that bind depend on each other. The working-set method takes
+    a dependent row in by a partial step instead of handing the fleet to the
+    least-distance fallback (~90 ms for the first tick at 100 vehicles), and reaches the
+    velocity the least-distance reference gives: unique even where the multipliers are
+    not."""
+    k = 3
+    cells = [((r - 1) * 4.0, (c - 1) * 4.0) for r in range(k) for c in range(k)
+             if r in (0, k - 1) or c in (0, k - 1)]
+    n = len(cells)
+    pos = np.array([[north, east, -4.0] for north, east in cells])
+    act = np.ones(n, dtype=bool)
+    w = -0.5 * pos * [1.0, 1.0, 0.0]
+    no_obs = (np.zeros((n, 0, 3)), np.zeros((n, 0)))
+    ref_rows, veh_rows = neighbour_pairs(pos, act, pos.copy(), 1.0, reach_m=12.0)
+    args = (*no_obs, w, ref_rows, veh_rows, act, 2.0, 1.0, 2.0, 4.0, 1.0, "scale", 0.0)
+
+    def no_fallback(*_a, **_k):
+        raise AssertionError("fell back to the whole-component least-distance solution")
+
+    monkeypatch.setattr(nsb, "_tied_components", no_fallback)
+    res = reciprocal_avoidance(*args)
+    monkeypatch.undo()
+    ref = reference_reciprocal(*args)
+    assert res.feasible and ref["feasible"]
+    assert res.on.any()
+    np.testing.assert_allclose(res.unsaturated_ned_m_s, ref["unsaturated"], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.vel_ned_m_s, ref["vel"], rtol=0, atol=1e-8)
+    rates = res.pairs.rate(res.unsaturated_ned_m_s)
+    assert np.all(rates >= res.floor_m_s - 1e-9)
+
+
+def test_planner_kernels_release_the_gil() -> None:
+    """The planner runs on its own thread and the tick waits for it at most its budget;
+    a compiled kernel that held the interpreter lock would hold the tick past that budget
+    (a 100-vehicle first tick waited 92 ms on a 20 ms budget)."""
+    kernels = [v for v in vars(nsb).values() if hasattr(v, "targetoptions")]
+    assert len(kernels) >= 10
+    assert all(k.targetoptions.get("nogil") for k in kernels), [
+        k.__name__ for k in kernels if not k.targetoptions.get("nogil")]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_working_set_factor_is_the_gram_matrix_of_its_rows(seed: int) -> None:
+    """The kernel keeps the factor of Q_WW from each row's first nonzero column through
+    appends, removals and rebuilds; after a solve with many of them (60-80 vehicles, a
+    random start), R^T R is Q_WW computed densely, the multipliers solve Q_WW lam = lack,
+    and no row outside W is broken."""
+    rng = np.random.default_rng(77 + seed)
+    n = int(rng.integers(60, 81))
+    pos, veh, act, _ = random_fleet(rng, n, True)
+    act[:] = True
+    ref_rows, veh_rows = neighbour_pairs(pos, act, veh, 1.0)
+    pairs = nsb.NeighbourPairs.concat([ref_rows, veh_rows])
+    proj = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    system = nsb._PairSystem(pairs.first, pairs.second, pairs.unit, -pairs.unit, proj, n,
+                             nsb.RCOND)
+    v0 = rng.uniform(-3.0, 3.0, (n, 3))
+    h = nsb.pair_floor(pairs, act, 2.0, 5.0, 2.0, 1.0)
+    lack0 = h - system.rate(v0)
+    start = np.nonzero(rng.random(len(pairs)) < 0.2)[0]
+    found = nsb._binding_rows(system, lack0, start, 1e-9, 4 * len(pairs) + 8)
+    assert found is not None
+    work, lam, upper, _ = found
+    assert len(work) > 20
+    q = system.gram(work, work)
+    np.testing.assert_allclose(upper.T @ upper, q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(q @ lam, lack0[work], rtol=0, atol=1e-8)
+    assert np.all(lam > 0.0)
+    dv = np.zeros((n, 3))
+    np.add.at(dv, system.first[work], lam[:, None] * system.pg_first[work])
+    np.add.at(dv, system.second[work], lam[:, None] * system.pg_second[work])
+    assert np.all(system.rate(v0 + dv) >= h - 1e-8)
