@@ -1287,7 +1287,7 @@ def _binding_kernel(ends: Any, rows: Any, lack0: Any, n: int, start: Any, tol: f
                 fst, fst2 = fst2, fst
                 work, work2 = work2, work
                 lam, lam2 = lam2, lam
-                built = _width(fst, k)
+            built = _width(fst, k)  # kept or not: not tried again until it widens as much
         progress = True
         while True:  # towards the optimum on W, keeping lam >= 0
             for i in range(k):
