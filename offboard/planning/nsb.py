@@ -1445,8 +1445,9 @@ def _tied_components(J_o: Array, s_o: Array, w: Array, v1: Array, rest: Array,
     """Every vehicle of a component (over all the rows) with a late row fused at once:
     the least-distance problem of the component's rows (:func:`least_distance`), then the
     NSB fusion of the rows that bind. Writes ``v1`` and ``rest`` (N, 3) in place; returns
-    (on, feasible, the rows of the components). Used when the working-set method meets
-    dependent rows; exact, and its cost grows with the components."""
+    (on, feasible, the rows of the components). Used when the working-set method finds
+    the rows inconsistent or runs out of pivots; exact, and its cost grows with the
+    components."""
     n = act.shape[0]
     both = act[pairs.first] & act[pairs.second]
     labels = _groups(n, pairs.first[both], pairs.second[both])
@@ -1559,8 +1560,9 @@ def reciprocal_avoidance(
     visits the rows ``v_0`` breaks and those that break as it goes, so only the vehicles
     those rows tie are solved together (``J_1`` is block diagonal over them); every
     other vehicle keeps ``v_0``. ``start_keys`` (the ``on_keys`` of the last tick) seeds
-    the working set; the result does not depend on it. Should that method meet dependent
-    rows, every component of the rows with a late row is solved at once by
+    the working set; the result does not depend on it. Should that method find that no
+    velocity meets the rows (or run out of pivots), every component of the rows with a
+    late row is solved at once by
     :func:`least_distance`; if its rows cannot all be met (a vehicle pinned by obstacle
     rows), its broken rows are all on and fused by least squares. Saturation:
     :func:`saturate_groups`. Inactive vehicles get 0.
