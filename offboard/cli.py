@@ -135,7 +135,8 @@ def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | Non
     print(f"  min separation          {_fmt(result.min_separation_m)}")
     print(f"  min obstacle clearance  {_fmt(result.min_obstacle_clearance_m)}")
     print(f"  worst formation error   {_fmt(result.worst_formation_error_after_settling_m)}"
-          f" (once settled, from t = {_fmt(result.settled_from_s, ' s')} after mission start)")
+          f" (once settled, at t = {_fmt(result.worst_formation_error_at_s, ' s')} after mission"
+          f" start; the bound last came into force at t = {_fmt(result.settled_from_s, ' s')})")
     print(f"  planner tick p99        {_fmt(p99, ' ms')}")
     print(f"  guard fallbacks         {result.fallbacks}"
           + (f" (first: {result.first_fallback})" if result.fallbacks else ""))

@@ -74,7 +74,8 @@ class FlightResult:
     min_separation_m: float = math.inf
     min_obstacle_clearance_m: float = math.inf
     worst_formation_error_after_settling_m: float = math.nan
-    settled_from_s: float = math.nan  # since mission start
+    worst_formation_error_at_s: float = math.nan  # since mission start
+    settled_from_s: float = math.nan  # since mission start: when the bound last came into force
     lost_vehicles: list[str] = field(default_factory=list)
     left_armed: list[ArmedReport] = field(default_factory=list)
     tick_compute_s: list[float] = field(default_factory=list)  # telemetry in -> setpoints out
@@ -601,6 +602,7 @@ class Fleet:
         r.min_separation_m = m.min_separation_m
         r.min_obstacle_clearance_m = m.min_obstacle_clearance_m
         r.worst_formation_error_after_settling_m = m.worst_formation_error_settled_m
+        r.worst_formation_error_at_s = m.worst_formation_error_at_s
         r.settled_from_s = m.settled_from_s
         r.fallbacks = g.fallbacks
         r.first_fallback = g.first_fallback

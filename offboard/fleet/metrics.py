@@ -8,7 +8,12 @@ and the world the planner saw, and keeps:
   that tick, on the same clock), and any entry into a no-fly zone;
 * the formation error ``max_i |(p_i - mean p) - (d_i - mean d)|``, and the bound on it:
   ``max_formation_error_m`` applies from ``settle_s`` after mission start and after the
-  last time any vehicle was within ``d_safe_obstacle_m`` of an obstacle surface;
+  last time any vehicle was within ``d_safe_obstacle_m`` of an obstacle surface. That
+  distance has a hysteresis of :data:`AVOIDANCE_HYSTERESIS_M`: once a vehicle came within
+  ``d_safe_obstacle_m`` it counts as avoiding until it is that much farther out, since a
+  vehicle that slides along the edge of the avoidance region (NSB holds it there, the
+  formation pulled out of shape) crosses the edge back and forth with centimetres of
+  noise, and where it happens to be a hair outside the bound would apply;
 * whether every vehicle has been inside its goal region for ``hold_s``.
 
 The simulator's truth, when there is one, is judged elsewhere (``offboard.harness``).
@@ -26,9 +31,11 @@ from offboard.common.geometry import NoFlyZone, nearest_points, no_fly_clearance
 from offboard.mission import Mission
 from offboard.planning.base import FleetState, World
 
-__all__ = ["FlightMetrics", "FormationBreach"]
+__all__ = ["AVOIDANCE_HYSTERESIS_M", "FlightMetrics", "FormationBreach"]
 
 Array = NDArray[np.float64]
+
+AVOIDANCE_HYSTERESIS_M = 0.5  # a vehicle within d_safe counts as avoiding until d_safe + this
 
 
 @dataclass(frozen=True)
@@ -50,9 +57,11 @@ class FlightMetrics:
         self.no_fly_entries: list[tuple[float, str, int]] = []  # (t since start, vehicle, zone)
         self.formation_error_m = math.nan  # at the last tick
         self.worst_formation_error_settled_m = math.nan
+        self.worst_formation_error_at_s = math.nan  # since mission start
         self.formation_breach: FormationBreach | None = None
         self.settled_from_s = math.nan  # since mission start: when the bound last came into force
         self._disturbed_t = -math.inf
+        self._avoiding = False  # some vehicle is within d_safe, or not yet out past the hysteresis
         self._in_goal_since: float | None = None
         self.goal_reached = False
         self._inside: set[tuple[int, int]] = set()
@@ -76,7 +85,9 @@ class FlightMetrics:
             clear = nearest_points(pos[idx], world.obstacles, centres)[1]
             c = float(clear.min())
             self.min_obstacle_clearance_m = min(self.min_obstacle_clearance_m, c)
-            if c < self.safety.d_safe_obstacle_m:
+            edge = self.safety.d_safe_obstacle_m
+            self._avoiding = c < edge + (AVOIDANCE_HYSTERESIS_M if self._avoiding else 0.0)
+            if self._avoiding:
                 self._disturbed_t = t_s
         if self.zones and len(idx):
             inside = no_fly_clearance_m(pos[idx], self.zones) < 0.0
@@ -95,7 +106,9 @@ class FlightMetrics:
             if t_s - since >= self.safety.settle_s:
                 self.settled_from_s = since + self.safety.settle_s - self.mission_t0
                 w = self.worst_formation_error_settled_m
-                self.worst_formation_error_settled_m = err if math.isnan(w) else max(w, err)
+                if math.isnan(w) or err > w:
+                    self.worst_formation_error_settled_m = err
+                    self.worst_formation_error_at_s = t_s - self.mission_t0
                 if err > self.safety.max_formation_error_m and self.formation_breach is None:
                     self.formation_breach = FormationBreach(t_s - self.mission_t0, err)
         self._update_goal(t_s, pos, reachable)

@@ -335,3 +335,42 @@ def test_the_live_view_says_when_the_landed_state_is_derived() -> None:
     fleet._update_view(force=True)
     states = {v.name: v.landed_state for v in snaps[-1].vehicles}
     assert states["b"].endswith("(derived)") and not states["a"].endswith("(derived)")
+
+
+def test_a_vehicle_sliding_along_the_avoidance_edge_is_still_avoiding() -> None:
+    """A vehicle held on the d_safe edge of an obstacle, a hair outside it (as NSB holds
+    it there, the formation pulled out of shape), keeps the formation bound off until it
+    is AVOIDANCE_HYSTERESIS_M farther out for settle_s; then the bound applies."""
+    from offboard.fleet.metrics import AVOIDANCE_HYSTERESIS_M, FlightMetrics
+    from offboard.planning.base import Goal, ObstacleEstimate, Route
+
+    text = MISSION.replace("[safety]", "[safety]\nmax_formation_error_m = 1.0\nsettle_s = 2.0"
+                           "\nd_safe_obstacle_m = 5.0")
+    m = parse_mission(tomllib.loads(text), "fake.toml", text)
+    offsets = m.offsets_array
+    assert offsets is not None
+    obstacle = ObstacleEstimate(1, "sphere", np.array([0.0, -10.0, -4.0]), 1.0)
+    world = World((obstacle,), Goal(0.5, centre=Route(np.zeros((1, 3)))), offsets, 3.0, 5.0,
+                  2.5)
+    metrics = FlightMetrics(m)
+    metrics.start(0.0)
+    everyone = np.ones(3, dtype=bool)
+
+    def tick(t: float, clearance_m: float) -> None:
+        pos = np.array([-4.0, 0.0, -4.0]) + offsets  # vehicle a 2 m from its slot
+        pos[0] = [0.0, -10.0 + 1.0 + clearance_m, -4.0]
+        vel = np.zeros((3, 3))
+        metrics.update(t, FleetState(t, ("a", "b", "c"), pos, vel, np.zeros(3), everyone),
+                       world, everyone, everyone)
+
+    tick(0.0, 4.9)  # inside d_safe
+    for k in range(1, 401):  # 8 s at 50 Hz on the edge: 5.00-5.04 m, never inside
+        tick(k * 0.02, 5.0 + 0.04 * (k % 2))
+    assert metrics.formation_breach is None
+    assert math.isnan(metrics.worst_formation_error_settled_m)
+    out = 5.0 + AVOIDANCE_HYSTERESIS_M + 0.01
+    for k in range(401, 601):  # out past the hysteresis: the bound applies settle_s later
+        tick(k * 0.02, out)
+    assert metrics.formation_breach is not None
+    assert metrics.formation_breach.t_s == pytest.approx(8.02 + 2.0, abs=0.03)
+    assert metrics.worst_formation_error_at_s == pytest.approx(metrics.formation_breach.t_s)
