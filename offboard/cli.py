@@ -32,19 +32,35 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from offboard import __version__
+from offboard.common.cliargs import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILURE,
+    CliError,
+    OneLineParser,
+    check_output_file,
+    check_ports_free,
+    ensure_fd_budget,
+    fail,
+    finite,
+    make_parent,
+)
 from offboard.mission import Mission, MissionError, load_mission
 
 if TYPE_CHECKING:  # loaded when they run: --sitl and --lockstep bring the simulator
     from offboard.fleet import Fleet, FlightResult
+    from offboard.report.jsonlines import JsonLines
     from offboard.report.live import LiveView
 
 __all__ = ["main", "build_parser"]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="offboard", description="Offboard formation planner.")
+    p = OneLineParser(prog="offboard", description="Offboard formation planner. Exit codes: "
+                      "0 the mission succeeded; 1 it failed or was stopped (every vehicle "
+                      "was landed and disarmed) or could not start; 2 bad input (no vehicle "
+                      "was touched).")
     p.add_argument("--version", action="version", version=f"offboard {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     fly = sub.add_parser("fly", help="fly a mission")
     fly.add_argument("mission", type=Path, help="mission file (TOML)")
     sim = fly.add_mutually_exclusive_group()
@@ -54,16 +70,20 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--lockstep", action="store_true",
                      help="fly the bundled simulator in this process, in lockstep, as fast "
                           "as the CPU allows (no network)")
-    fly.add_argument("--speed", type=float, default=1.0,
+    fly.add_argument("--speed", type=finite(0.0, lo_open=True), default=1.0,
                      help="simulation speed (with --sitl; or the speed of an external sim)")
     fly.add_argument("--log", type=Path, default=None,
-                     help="flight log path (default: the mission's log_path)")
+                     help="flight log path (default: the mission's log_path, relative to the "
+                          "working directory)")
     fly.add_argument("--no-live", action="store_true", help="no live terminal view")
+    fly.add_argument("--json", action="store_true",
+                     help="JSON lines on stdout instead of the live view and the summary: the "
+                          "fleet's state 4 times a second, then the result")
     fly.add_argument("--seed", type=int, default=0,
                      help="seed of the simulator's link faults (--sitl, --lockstep)")
-    fly.add_argument("--loss", type=float, default=None,
+    fly.add_argument("--loss", type=finite(0.0, 1.0), default=None,
                      help="packet loss probability on every simulated link (--sitl, --lockstep)")
-    fly.add_argument("--latency-ms", type=float, default=None,
+    fly.add_argument("--latency-ms", type=finite(0.0, 1e4), default=None,
                      help="one-way latency on every simulated link (--sitl, --lockstep)")
     return p
 
@@ -102,21 +122,27 @@ def _start_sitl(mission: Mission, args: argparse.Namespace,
            "--speed", str(args.speed), "--seed", str(args.seed),
            "--client-base-port", str(base), "--base-port", str(bind),
            "--gcs-port", str(gcs), "--gcs-bind-port", str(gcs_bind),
-           "--truth-log", str(truth_log)]
+           "--truth-log", str(truth_log), "--exit-with-parent"]
     if args.loss is not None:
         cmd += ["--loss", str(args.loss)]
     if args.latency_ms is not None:
         cmd += ["--latency-ms", str(args.latency_ms)]
     # its own session: a Ctrl-C in the terminal reaches only this service, which then
-    # lands the fleet before it stops the simulator
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=None, text=True,
-                            start_new_session=True)
+    # lands the fleet before it stops the simulator. Its standard input is a pipe this
+    # process holds open and never writes: when this process ends, however it ends, the
+    # pipe closes and the simulator lets the vehicles land by their failsafes, then exits.
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=None,
+                            text=True, start_new_session=True)
     assert proc.stdout is not None
     deadline = time.monotonic() + 60.0
     line = proc.stdout.readline()
     while "sitl-sim ready" not in line:
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
+            proc.wait(timeout=10)
+            for pipe in (proc.stdin, proc.stdout):
+                if pipe is not None:
+                    pipe.close()
             raise RuntimeError(f"the simulator did not start ({line.strip() or 'no output'})")
         line = proc.stdout.readline()
     return proc
@@ -126,10 +152,14 @@ def _fmt(x: float, unit: str = " m") -> str:
     return "n/a" if not math.isfinite(x) else f"{x:.2f}{unit}"
 
 
+def _p99_ms(result: FlightResult) -> float:
+    ticks = sorted(result.tick_compute_s)
+    return ticks[min(len(ticks) - 1, int(0.99 * len(ticks)))] * 1e3 if ticks else math.nan
+
+
 def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | None,
              extra: list[str]) -> None:
-    ticks = sorted(result.tick_compute_s)
-    p99 = ticks[min(len(ticks) - 1, int(0.99 * len(ticks)))] * 1e3 if ticks else math.nan
+    p99 = _p99_ms(result)
     print(f"offboard: {'SUCCESS' if result.success else 'FAILED'}: {result.reason}")
     print(f"  mission time            {_fmt(result.mission_time_s, ' s')}")
     print(f"  min separation          {_fmt(result.min_separation_m)}")
@@ -155,25 +185,16 @@ def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | Non
 
 
 def fly(args: argparse.Namespace) -> int:
+    """Check every input, then fly; a fault before the flight raises :class:`CliError`."""
     try:
         mission = load_mission(args.mission)
     except MissionError as exc:
-        print(f"offboard: error: {exc}", file=sys.stderr)
-        return 2
-    if not (math.isfinite(args.speed) and args.speed > 0):
-        print(f"offboard: error: --speed: must be > 0, got {args.speed}", file=sys.stderr)
-        return 2
-    for name, value, hi in (("--loss", args.loss, 1.0), ("--latency-ms", args.latency_ms, 1e4)):
-        if value is not None and not (0.0 <= value <= hi):
-            print(f"offboard: error: {name}: must be in [0, {hi:g}], got {value}",
-                  file=sys.stderr)
-            return 2
+        raise CliError("", str(exc)) from exc
+    for name, value in (("--loss", args.loss), ("--latency-ms", args.latency_ms)):
         if value is not None and not (args.sitl or args.lockstep):
-            print(f"offboard: error: {name} needs --sitl or --lockstep", file=sys.stderr)
-            return 2
+            raise CliError(name, "needs --sitl or --lockstep (it sets the simulator's links)")
     if args.sitl and (problem := _sitl_problem(mission)) is not None:
-        print(f"offboard: error: {problem}", file=sys.stderr)
-        return 2
+        raise CliError("", problem)
     simulated = args.sitl or args.lockstep
     scenario: Any = None  # the simulator's reading of the mission (offboard.harness)
     if simulated:
@@ -183,17 +204,28 @@ def fly(args: argparse.Namespace) -> int:
         try:
             scenario = load_sim_scenario(mission, args.loss, args.latency_ms)
         except MissionError as exc:
-            print(f"offboard: error: {exc}", file=sys.stderr)
-            return 2
+            raise CliError("", str(exc)) from exc
+    log_path = args.log or Path(mission.log_path)
+    what = "--log" if args.log else f"{mission.source}: mission.log_path"
+    check_output_file(log_path, what)
+    truth_path = log_path.with_name(log_path.stem + ".truth.mcap") if simulated else None
+    if truth_path is not None:
+        check_output_file(truth_path, f"{what} (its truth log)")
+    n = len(mission.vehicles)
+    ensure_fd_budget(2 * n + 1 if args.sitl else n, f"{n} vehicles")
+    if not args.lockstep:
+        check_ports_free(_bound_ports(mission, args.sitl))
+    make_parent(log_path, what)
 
     from offboard.service import tune_for_latency
 
-    log_path = args.log or Path(mission.log_path)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    truth_path = log_path.with_name(log_path.stem + ".truth.mcap") if simulated else None
     tune_for_latency()
-    live = None
-    if not args.no_live and sys.stdout.isatty():
+    live: LiveView | JsonLines | None = None
+    if args.json:
+        from offboard.report.jsonlines import JsonLines
+
+        live = live_json = JsonLines()
+    elif not args.no_live and sys.stdout.isatty():
         from offboard.report.live import LiveView
 
         live = LiveView(mission)
@@ -213,10 +245,31 @@ def fly(args: argparse.Namespace) -> int:
                 if live is not None:
                     live.stop()
     except RuntimeError as exc:
-        print(f"offboard: error: {exc}", file=sys.stderr)
-        return 1
-    _summary(result, log_path, truth_path, extra)
-    return 0 if result.success else 1
+        raise CliError("", str(exc), EXIT_FAILURE) from exc
+    if args.json:
+        live_json.result(result, log_path, truth_path, _p99_ms(result))
+    else:
+        _summary(result, log_path, truth_path, extra)
+    return 0 if result.success else EXIT_FAILURE
+
+
+def _bound_ports(mission: Mission, sitl: bool) -> list[tuple[str, int, str]]:
+    """The UDP ports this flight binds: each ``udpin`` link's, and with ``--sitl`` the
+    simulator's, each named by whose it is."""
+    from offboard.link.mavlink_link import parse_connection
+
+    ports = []
+    for v in mission.vehicles:
+        kind, (host, port) = parse_connection(v.connection)
+        if kind == "udpin":
+            ports.append((str(host), int(port),
+                          f"{v.name}'s link, vehicles[{v.index}].connection"))
+    if sitl:
+        bind, _gcs, gcs_bind = sitl_ports(mission)
+        ports += [("127.0.0.1", bind + v.index, f"the simulator's {v.name}")
+                  for v in mission.vehicles]
+        ports.append(("127.0.0.1", gcs_bind, "the simulator's GCS link"))
+    return ports
 
 
 class _Stopper:
@@ -253,7 +306,7 @@ def _stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
 
 
 def _fly_lockstep(args: argparse.Namespace, mission: Mission, scenario: Any,
-                  log_path: Path, truth_path: Path | None, live: LiveView | None,
+                  log_path: Path, truth_path: Path | None, live: LiveView | JsonLines | None,
                   stopper: _Stopper) -> tuple[FlightResult, list[str]]:
     from offboard.harness.lockstep import fly_lockstep
 
@@ -267,7 +320,7 @@ def _fly_lockstep(args: argparse.Namespace, mission: Mission, scenario: Any,
 
 
 def _fly_links(args: argparse.Namespace, mission: Mission, log_path: Path,
-               truth_path: Path | None, live: LiveView | None,
+               truth_path: Path | None, live: LiveView | JsonLines | None,
                stopper: _Stopper) -> tuple[FlightResult, list[str]]:
     """Fly over the vehicles' own links (UDP), against the bundled simulator with --sitl."""
     from offboard.fleet import Fleet
@@ -301,9 +354,12 @@ def _fly_links(args: argparse.Namespace, mission: Mission, log_path: Path,
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "fly":
-        return fly(args)
-    return 2
+    try:
+        if args.command == "fly":
+            return fly(args)
+    except CliError as exc:
+        return fail("offboard", exc, exc.code)
+    return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

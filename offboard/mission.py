@@ -29,7 +29,7 @@ A mission either has a formation and a goal for its centre, or a goal per vehicl
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ from offboard.common.missionfile import (
     parse_vehicle_name,
     parse_world,
     read_mission_toml,
+    signing_keys,
     vehicle_tables,
 )
 from offboard.planning import registry
@@ -93,6 +94,8 @@ class VehicleConfig:
     spawn_ned_m: tuple[float, float, float]
     route: RouteConfig | None = None  # the vehicle's own goal, when the mission has no formation
     compid: int = 1  # its autopilot's component id
+    # MAVLink 2 signing key (signing_key_file), or None: frames unsigned
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -265,7 +268,10 @@ def _planner(root: TableReader, base_dir: Path | None) -> PlannerConfig:
 
 
 def parse_mission(data: dict[str, Any], src: str, text: str = "",
-                  base_dir: Path | None = None) -> Mission:
+                  base_dir: Path | None = None, world_only: bool = False) -> Mission:
+    """The mission in ``data``. With ``world_only`` a file without any goal (and without a
+    formation) passes too, every key and type checked the same: a world for the simulator
+    alone (``sitl-sim --mission``), in which each vehicle's goal is where it spawns."""
     root = TableReader(src, data, "")
     root.only(TOP_KEYS)
     m = root.table("mission")
@@ -280,6 +286,7 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
         raise m.fail("frame", f"must be 'home_position' or 'spawn', got {frame!r}")
 
     vehicles = []
+    keys = signing_keys(root, base_dir)
     for i, vr in enumerate(vehicle_tables(root)):
         autopilot = vr.string("autopilot", "px4")
         if autopilot not in _AUTOPILOTS:
@@ -293,7 +300,7 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
             connection=_connection(vr, "connection", f"udpin:127.0.0.1:{client_base + i}"),
             autopilot=autopilot,
             spawn_ned_m=vr.vector("spawn_ned_m", 3),  # type: ignore[arg-type]
-            route=_route(vr, "goal_ned_m")))
+            route=_route(vr, "goal_ned_m"), signing_key=keys[i]))
     n = len(vehicles)
     conns = [v.connection for v in vehicles]
     if len(set(conns)) != n:
@@ -319,6 +326,10 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
         raise root.fail(f"vehicles[{own.index(True)}].goal_ned_m",
                         "a mission has either a goal for the formation centre ([goal]) or a "
                         "goal per vehicle, not both")
+    staying = world_only and centre is None and not any(own) and not root.table("formation").data
+    if staying:
+        vehicles = [replace(v, route=RouteConfig((v.spawn_ned_m,))) for v in vehicles]
+        own = [True] * n
     if centre is None and not all(own):
         if not any(own):
             raise g.fail("point_ned_m", "missing: give the formation centre's point_ned_m or "
@@ -376,7 +387,7 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
                     raise f.fail("offsets_ned_m" if "offsets_ned_m" in f.data else "size_m",
                                  f"vehicles {j} and {i} sit {d:.2f} m apart in the formation, "
                                  f"inside d_safe_vehicle_m = {safety.d_safe_vehicle_m}")
-    else:
+    elif not staying:
         finals = [v.route.final_ned_m for v in vehicles if v.route is not None]
         for i, fin in enumerate(finals):
             for j in range(i):
@@ -400,6 +411,7 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
     )
 
 
-def load_mission(path: str | Path) -> Mission:
+def load_mission(path: str | Path, world_only: bool = False) -> Mission:
+    """The mission file at ``path`` (see :func:`parse_mission` for ``world_only``)."""
     data, text = read_mission_toml(path)
-    return parse_mission(data, str(path), text, Path(path).parent)
+    return parse_mission(data, str(path), text, Path(path).parent, world_only)

@@ -36,7 +36,7 @@ def open_recorder(mission: Mission, log_path: Path) -> BackgroundRecorder:
                              software_version=__version__, mission_name=mission.name)
     rec.open()
     for v in mission.vehicles:
-        rec.add_vehicle(v.name, v.sysid, 1, v.connection)
+        rec.add_vehicle(v.name, v.sysid, 1, v.connection, signing=v.signing_key is not None)
     return rec
 
 
@@ -51,6 +51,7 @@ def build_links(mission: Mission, recorder: BackgroundRecorder | None,
     tap = recorder.frame if recorder is not None else None
     return [MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot),
                         mission.origin.lat_lon_alt, tap=tap, clock=clock, compid=v.compid,
+                        signing_key=v.signing_key,
                         transport=None if transport is None else transport(v.index,
                                                                            v.connection))
             for v in mission.vehicles]
@@ -79,5 +80,6 @@ def stop_sitl(proc: subprocess.Popen[str]) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
-    if proc.stdout is not None:
-        proc.stdout.close()
+    for pipe in (proc.stdin, proc.stdout):
+        if pipe is not None:
+            pipe.close()

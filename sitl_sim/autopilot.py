@@ -240,12 +240,15 @@ class Autopilot:
         if not self.armed:
             self._say(3, "Takeoff denied: disarmed")
             return CommandResult.DENIED
+        # as PX4's navigator: a finite p7 is the target as given (AMSL; MIS_TAKEOFF_ALT is
+        # no minimum), NaN is MIS_TAKEOFF_ALT above home, said at info level
         if math.isfinite(alt_amsl_m):
             target_d = -(alt_amsl_m - origin_alt_m)
         else:
             target_d = self.home_ned_m[2] - self.params["MIS_TAKEOFF_ALT"]
-        if target_d >= self._pos[2]:  # not above where it is: PX4 accepts and stays
-            self._say(4, "Already higher than takeoff altitude")
+            self._say(6, f"Using default takeoff altitude: {self.params['MIS_TAKEOFF_ALT']:.1f} m")
+        if target_d >= self._pos[2]:  # not above where it is: PX4 accepts and stays (CRITICAL)
+            self._say(2, "Already higher than takeoff altitude")
             return CommandResult.ACCEPTED
         self._takeoff_target_d_m = target_d
         self._enter(TAKEOFF)
@@ -331,11 +334,11 @@ class Autopilot:
 
         if self.armed:
             if self.landed and self._took_off and t_s - self._landed_since >= p["COM_DISARM_LAND"]:
-                self._disarm("auto disarm on land")
+                self._disarm("landing")  # PX4: "Disarmed by landing"
             elif (self.landed and not self._took_off and self.mode != TAKEOFF
                   and p["COM_DISARM_PRFLT"] > 0
                   and t_s - self._armed_at >= p["COM_DISARM_PRFLT"]):
-                self._disarm("auto disarm preflight")
+                self._disarm("auto preflight disarming")  # as PX4 says it
 
         # offboard watchdog, as PX4 v1.16 with no RC: COM_OF_LOSS_T without setpoints ->
         # "Failsafe activated", POSCTL, and a descent at once to the ground (no LANDING

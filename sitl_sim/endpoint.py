@@ -33,6 +33,7 @@ from offboard.common.mavwire import (
     parse_datagram,
     split_frames,
 )
+from offboard.common.signing import RejectCounts, Verifier, attach
 from sitl_sim.autopilot import Autopilot, CommandResult, FlightMode, MainMode
 from sitl_sim.core import Simulation
 from sitl_sim.transport import Address, DatagramPort, PortFactory, udp_port
@@ -119,6 +120,7 @@ class LinkStats:
     rejected_setpoints: int = 0
     dropped_by_fault: int = 0
     tx_frames: int = 0
+    refused: RejectCounts = field(default_factory=RejectCounts)  # MAVLink 2 signing
 
 
 @dataclass
@@ -134,6 +136,7 @@ class _Link:
     loss: float = 0.0
     latency_s: float = 0.0
     outage_after_s: float = math.inf  # vehicle time from which the link carries nothing
+    verifiers: tuple[Verifier, ...] = ()  # signing on: a frame must pass one of these
 
 
 @dataclass(order=True)
@@ -168,6 +171,12 @@ class MavlinkEndpoint:
         self.sysids = [v.sysid or i + 1 for i, v in enumerate(sim.scenario.vehicles)]
         self._enc = [mavlink.MAVLink(self._sinks[i], srcSystem=self.sysids[i], srcComponent=1)
                      for i in range(sim.n)]
+        # MAVLink 2 signing, per vehicle: it signs all it sends, and its port accepts only
+        # frames signed with its key; the GCS port accepts frames signed with any of them
+        self._keys = [v.signing_key for v in sim.scenario.vehicles]
+        for enc, key in zip(self._enc, self._keys):
+            if key is not None:
+                attach(enc, key, 0)
         self._interval_s = [
             {mid: (1.0 / hz if hz > 0 else math.inf) for mid, hz in DEFAULT_RATES_HZ.items()}
             for _ in range(sim.n)
@@ -186,12 +195,16 @@ class MavlinkEndpoint:
             for i, spawn in enumerate(self.sim.scenario.vehicles):
                 sock = self._bind(host, self.ports.base_port + i)
                 remote = (host, self.ports.client_base_port + i)
+                key = self._keys[i]
                 self.links.append(_Link(sock, remote, i, self._parser(), loss=spawn.link.loss,
                                         latency_s=spawn.link.latency_ms / 1000.0,
-                                        outage_after_s=spawn.link.outage_after_s))
+                                        outage_after_s=spawn.link.outage_after_s,
+                                        verifiers=() if key is None else (Verifier(key),)))
             if self.ports.gcs_port is not None:
                 sock = self._bind(host, self.ports.gcs_bind_port)
-                self._gcs = _Link(sock, (host, self.ports.gcs_port), None, self._parser())
+                keys = list(dict.fromkeys(k for k in self._keys if k is not None))
+                self._gcs = _Link(sock, (host, self.ports.gcs_port), None, self._parser(),
+                                  verifiers=tuple(Verifier(k) for k in keys))
                 self.links.append(self._gcs)
         except OSError:
             self.close()
@@ -280,6 +293,8 @@ class MavlinkEndpoint:
         frames = split_frames(data)
         if frames is not None:  # clean MAVLink 2 frames with valid checksums: decode each whole
             for _msgid, _sysid, _compid, frame in frames:
+                if link.verifiers and not self._signed_ok(link, frame):
+                    continue
                 try:
                     msg = link.parser.decode(bytearray(frame))
                 except Exception:  # pymavlink refuses a field it cannot unpack
@@ -298,7 +313,23 @@ class MavlinkEndpoint:
             if msg.get_type() == "BAD_DATA" or msg.get_msgId() < 0:
                 link.stats.bad_frames += 1
                 continue
-            self._handle_message(link, msg, bytes(msg.get_msgbuf()), addr)
+            frame = bytes(msg.get_msgbuf())
+            if link.verifiers and not self._signed_ok(link, frame):
+                continue
+            self._handle_message(link, msg, frame, addr)
+
+    @staticmethod
+    def _signed_ok(link: _Link, frame: bytes) -> bool:
+        """Signing is on for this link: is ``frame`` signed with one of its keys, and new?
+        A refusal is counted by its cause."""
+        why = ""
+        for v in link.verifiers:
+            why = v.verdict(frame)
+            if not why:
+                return True
+        refused = link.stats.refused
+        setattr(refused, why, getattr(refused, why) + 1)
+        return False
 
     def _handle_message(self, link: _Link, msg: mavlink.MAVLink_message, frame: bytes,
                         addr: Address) -> None:
@@ -488,19 +519,33 @@ class MavlinkEndpoint:
             count=0, mission_type=getattr(msg, "mission_type", 0))
         self._reply(link, v, reply, addr)
 
+    # MAVLink FTP opcodes and error codes (the FTP microservice's tables)
+    _FTP_SESSION_OPS = frozenset({1, 5, 7, 15})  # Terminate, Read, Write, BurstRead
+    _FTP_PATH_OPS = frozenset({3, 4, 8, 10, 12, 13, 14})  # List, OpenRO, Remove, ..., CRC32
+    _FTP_WRITE_OPS = frozenset({6, 9, 11})  # CreateFile, CreateDirectory, OpenFileWO
+
     def _on_ftp(self, link: _Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
-        """MAVLink FTP: this simulator has no file system, so every request gets a NAK
-        (opcode 129) with FileNotFound-free ``UnknownCommand`` (4), at once: a client
-        knows it is not there without waiting out its timeout."""
+        """MAVLink FTP, answered at once as PX4 answers for a path it does not have: this
+        simulator has no file system. ResetSessions is ACKed; a path (ListDirectory,
+        OpenFileRO of ``@PARAM/param.pck``, ...) gets NAK FileNotFound (10); an operation
+        on a session gets NAK InvalidSession (4), since none can be open; creating gets
+        NAK Fail (1); an unknown opcode NAK UnknownCommand (7). So MAVProxy and QGC fall
+        back to the parameter protocol without waiting out a timeout, as with PX4. The
+        reply's sequence number is the request's + 1 and the session is echoed (PX4)."""
         req = bytes(msg.payload)
+        op = req[3]
         out = bytearray(251)
         seq = (int.from_bytes(req[0:2], "little") + 1) & 0xFFFF
         out[0:2] = seq.to_bytes(2, "little")
         out[2] = req[2]  # session
-        out[3] = 129  # NAK
-        out[4] = 1  # size of data: the error code
-        out[5] = req[3]  # the request's opcode
-        out[12] = 4  # kErrUnknownCommand
+        out[5] = op  # the request's opcode
+        if op == 2:  # ResetSessions
+            out[3] = 128  # ACK, no data
+        else:
+            out[3] = 129  # NAK, one byte of data: the error code
+            out[4] = 1
+            out[12] = (4 if op in self._FTP_SESSION_OPS else 10 if op in self._FTP_PATH_OPS
+                       else 1 if op in self._FTP_WRITE_OPS else 7)
         self._reply(link, v, MAV.MAVLink_file_transfer_protocol_message(
             target_network=0, target_system=msg.get_srcSystem(),
             target_component=msg.get_srcComponent(), payload=list(out)), addr)

@@ -4,8 +4,9 @@ A mission TOML is shared with the planner service. The tables both read (origin,
 vehicles, world items) are parsed by :mod:`offboard.common.missionfile`; this module
 adds the simulator's own and ignores the service's::
 
-    [mission]            origin = { lat_deg, lon_deg, alt_m }   (geodetic origin of world NED)
-    [[vehicles]]         name, spawn_ned_m, spawn_yaw_deg,
+    [mission]            origin = { lat_deg, lon_deg, alt_m }   (geodetic origin of world NED),
+                         signing_key_file (MAVLink 2 signing, every vehicle)
+    [[vehicles]]         name, spawn_ned_m, spawn_yaw_deg, signing_key_file,
                          link = { loss, latency_ms, outage_after_s }
     [world]              [[world.obstacles]], [[world.no_fly_zones]], terrain = {...},
                          wind = {...}
@@ -36,6 +37,7 @@ from offboard.common.missionfile import (
     parse_vehicle_name,
     parse_world,
     read_mission_toml,
+    signing_keys,
     vehicle_tables,
 )
 from sitl_sim.world import SensorConfig, Wind
@@ -65,6 +67,8 @@ class VehicleSpawn:
     spawn_yaw_rad: float = 0.0
     link: LinkFaults = field(default_factory=LinkFaults)
     sysid: int = 0  # its MAVLink system id; 0: index + 1
+    # MAVLink 2 signing key: with one, only frames signed with it are accepted
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -106,6 +110,7 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
     default_link = _link(sim.table("link"), LinkFaults())
 
     vehicles = []
+    keys = signing_keys(root, base_dir)
     for i, vr in enumerate(vehicle_tables(root)):
         vehicles.append(VehicleSpawn(
             name=parse_vehicle_name(vr, i),
@@ -113,6 +118,7 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
             spawn_yaw_rad=math.radians(vr.number("spawn_yaw_deg", 0.0, lo=-360.0, hi=360.0)),
             link=_link(vr.table("link"), default_link),
             sysid=vr.integer("sysid", i + 1, lo=1, hi=255),
+            signing_key=keys[i],
         ))
         if vehicles[-1].sysid in [v.sysid for v in vehicles[:-1]]:
             raise vr.fail("sysid", f"{vehicles[-1].sysid} is taken by another vehicle; each "
@@ -159,6 +165,15 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
             raise params_r.fail(k, f"unknown parameter (known: {', '.join(sorted(PARAM_DEFAULTS))})")
         params.append((k, params_r.number(k)))
 
+    radius = sim.number("vehicle_radius_m", 0.3, lo=0.0, lo_open=True)
+    for j, b in enumerate(vehicles):
+        for a in vehicles[:j]:
+            gap = math.dist(a.spawn_ned_m, b.spawn_ned_m)
+            if gap < 2.0 * radius:
+                raise ConfigError(src, f"vehicles[{j}].spawn_ned_m",
+                                  f"{b.name} spawns {gap:.2f} m from {a.name}, closer than a "
+                                  f"vehicle's diameter ({2.0 * radius:g} m, "
+                                  "sim.vehicle_radius_m): they would collide at t = 0")
     return Scenario(
         vehicles=tuple(vehicles),
         airframe=airframe,
@@ -170,7 +185,7 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
         sensor=sensor,
         params=tuple(params),
         physics_rate_hz=sim.number("physics_rate_hz", 500.0, lo=500.0, hi=5000.0),
-        vehicle_radius_m=sim.number("vehicle_radius_m", 0.3, lo=0.0, lo_open=True),
+        vehicle_radius_m=radius,
         seed=sim.integer("seed", 0),
         source=src,
     )

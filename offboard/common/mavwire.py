@@ -12,12 +12,16 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from offboard.common.signing import SIGNATURE_LEN, SIGNED_FLAG, sign_frame
+
 __all__ = ["FrameSink", "new_parser", "parse_datagram", "split_frames", "frame_crc",
            "encode_frame", "MessageEncoder"]
 
 _CRC_EXTRA: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
 _V2_MAGIC = mavlink.PROTOCOL_MARKER_V2
 _V2_OVERHEAD = mavlink.HEADER_LEN_V2 + 2  # header (magic included) and checksum
+_SIGNED = SIGNED_FLAG
+_SIGNATURE_LEN = SIGNATURE_LEN
 
 _mcrf4xx: Callable[[bytes, int], int] | None
 try:  # the C CRC that pymavlink itself uses when it is installed (a pymavlink dependency)
@@ -69,26 +73,28 @@ def parse_datagram(parser: mavlink.MAVLink,
 def split_frames(data: bytes) -> list[tuple[int, int, int, bytes]] | None:
     """The fast path for clean input: ``(msgid, sysid, compid, frame)`` of each frame.
 
-    Returns a list only if ``data`` is exactly a run of whole, unsigned MAVLink 2
-    frames of known message ids with valid checksums, the common case on a UDP
-    link, at about a fifth of the cost of pymavlink's byte-wise parser. For anything
-    else (MAVLink 1, signing, garbage, a truncated tail, an unknown id) it returns
-    None and the caller runs :func:`parse_datagram`, which counts and isolates the
-    bad bytes. The payload is not decoded here.
+    Returns a list only if ``data`` is exactly a run of whole MAVLink 2 frames of
+    known message ids with valid checksums, the common case on a UDP link, at about a
+    fifth of the cost of pymavlink's byte-wise parser. A signed frame comes with its
+    signature block (checking it is :class:`offboard.common.signing.Verifier`'s job).
+    For anything else (MAVLink 1, garbage, a truncated tail, an unknown id, an unknown
+    incompat flag) it returns None and the caller runs :func:`parse_datagram`, which
+    counts and isolates the bad bytes. The payload is not decoded here.
     """
     out: list[tuple[int, int, int, bytes]] = []
     i = 0
     n = len(data)
     while i < n:
-        if n - i < _V2_OVERHEAD or data[i] != _V2_MAGIC or data[i + 2] != 0:
+        if n - i < _V2_OVERHEAD or data[i] != _V2_MAGIC or data[i + 2] & ~_SIGNED:
             return None
-        end = i + _V2_OVERHEAD + data[i + 1]
+        crc_end = i + _V2_OVERHEAD + data[i + 1]
+        end = crc_end + (_SIGNATURE_LEN if data[i + 2] else 0)
         if end > n:
             return None
         msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
         extra = _CRC_EXTRA.get(msgid)
-        if extra is None or frame_crc(data[i + 1:end - 2], extra) != (
-                data[end - 2] | data[end - 1] << 8):
+        if extra is None or frame_crc(data[i + 1:crc_end - 2], extra) != (
+                data[crc_end - 2] | data[crc_end - 1] << 8):
             return None
         out.append((msgid, data[i + 5], data[i + 6], data[i:end]))
         i = end
@@ -104,16 +110,17 @@ def encode_frame(mav: mavlink.MAVLink, msgid: int, payload: bytes) -> bytes:
     MAVLink 2, trailing zeros stripped, ``mav``'s ids and sequence number (advanced).
 
     For the per-tick setpoint stream, where building a pymavlink message object for
-    every vehicle costs more than the encoding itself. Signing is pymavlink's job.
+    every vehicle costs more than the encoding itself. With ``mav.signing.sign_outgoing``
+    the frame is signed as pymavlink signs it, on ``mav``'s key, link id and timestamp.
     """
-    if mav.signing.sign_outgoing:
-        raise ValueError("encode_frame does not sign; use pymavlink's MAVLink.send")
+    signed = bool(mav.signing.sign_outgoing)
     body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 keeps at least one byte
-    head = _V2_HEADER.pack(_V2_MAGIC, len(body), 0, 0, mav.seq, mav.srcSystem,
-                           mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
+    head = _V2_HEADER.pack(_V2_MAGIC, len(body), _SIGNED if signed else 0, 0, mav.seq,
+                           mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
     mav.seq = (mav.seq + 1) % 256
     crc = frame_crc(head[1:] + body, _CRC_EXTRA[msgid])
-    return head + body + crc.to_bytes(2, "little")
+    frame = head + body + crc.to_bytes(2, "little")
+    return sign_frame(mav, frame) if signed else frame
 
 
 class MessageEncoder:

@@ -6,9 +6,11 @@ geodetic origin, the vehicles' names and spawn points, and the world (obstacles,
 no-fly zones, terrain), and lists every key of the shared tables, so that each
 program can refuse an unknown key without knowing the other's tables in detail::
 
-    [mission]            name, origin = { lat_deg, lon_deg, alt_m }, and the service's keys
-    [[vehicles]]         name, spawn_ned_m; the simulator's spawn_yaw_deg, link; the
-                         service's connection, autopilot, goal_ned_m, waypoints_ned_m, times_s
+    [mission]            name, origin = { lat_deg, lon_deg, alt_m }, signing_key_file, and
+                         the service's keys
+    [[vehicles]]         name, spawn_ned_m, signing_key_file; the simulator's spawn_yaw_deg,
+                         link; the service's connection, autopilot, goal_ned_m,
+                         waypoints_ned_m, times_s
     [world]              [[world.obstacles]], [[world.no_fly_zones]], [world.terrain];
                          the simulator's [world.wind]
     [formation] [goal] [planner] [safety]   the service's
@@ -27,6 +29,7 @@ from typing import Any
 
 from offboard.common.config import ConfigError, TableReader
 from offboard.common.geometry import NoFlyZone, Obstacle, Peak, Terrain
+from offboard.common.signing import load_key
 
 __all__ = [
     "TOP_KEYS",
@@ -40,6 +43,7 @@ __all__ = [
     "read_mission_toml",
     "parse_origin",
     "vehicle_tables",
+    "signing_keys",
     "parse_vehicle_name",
     "parse_world",
 ]
@@ -47,8 +51,9 @@ __all__ = [
 TOP_KEYS = frozenset({"mission", "vehicles", "formation", "goal", "planner", "safety", "world",
                       "sim"})
 MISSION_KEYS = frozenset({"name", "origin", "takeoff_alt_m", "time_limit_s", "log_path",
-                          "frame", "client_base_port", "link_timeout_s", "ready_timeout_s"})
-SIM_VEHICLE_KEYS = frozenset({"spawn_yaw_deg", "link"})
+                          "frame", "client_base_port", "link_timeout_s", "ready_timeout_s",
+                          "signing_key_file"})
+SIM_VEHICLE_KEYS = frozenset({"spawn_yaw_deg", "link", "signing_key_file"})
 SERVICE_VEHICLE_KEYS = frozenset({"connection", "autopilot", "sysid", "compid", "goal_ned_m",
                                   "waypoints_ned_m", "times_s"})
 VEHICLE_KEYS = frozenset({"name", "spawn_ned_m"}) | SIM_VEHICLE_KEYS | SERVICE_VEHICLE_KEYS
@@ -110,6 +115,27 @@ def parse_origin(root: TableReader) -> Origin:
         lon_deg=origin_r.number("lon_deg", d.lon_deg, lo=-180.0, hi=180.0),
         alt_m=origin_r.number("alt_m", d.alt_m, lo=-500.0, hi=9000.0),
     )
+
+
+def signing_keys(root: TableReader, base_dir: Path | None) -> list[bytes | None]:
+    """Each vehicle's MAVLink 2 signing key, or None: the vehicle's ``signing_key_file``,
+    else the fleet's (``[mission] signing_key_file``). A relative path is relative to the
+    mission file's directory. The mission names the file, never the key: missions are
+    stored in every log."""
+
+    def key(r: TableReader) -> bytes | None:
+        if "signing_key_file" not in r.data:
+            return None
+        path = Path(r.string("signing_key_file"))
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        try:
+            return load_key(path, r.key("signing_key_file"))
+        except ConfigError as exc:
+            raise r.fail("signing_key_file", f"{path}: {exc.problem}") from None
+
+    fleet = key(root.table("mission"))
+    return [own if (own := key(vr)) is not None else fleet for vr in vehicle_tables(root)]
 
 
 def vehicle_tables(root: TableReader) -> list[TableReader]:

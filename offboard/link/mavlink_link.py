@@ -30,6 +30,7 @@ from offboard.common.mavwire import (
     parse_datagram,
     split_frames,
 )
+from offboard.common.signing import Verifier, attach
 from offboard.link.base import (
     LANDED_FROM_AUTOPILOT,
     Detection,
@@ -40,7 +41,9 @@ from offboard.link.base import (
 from offboard.link.flavours import EKF_CONST_POS_MODE, EKF_POSITION_OK, Flavour
 from offboard.link.transport import Address, StreamTransport, Transport, UdpTransport
 
-__all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
+__all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES", "SIGNING_LINK_ID"]
+
+SIGNING_LINK_ID = 1  # the link id this service signs with (the simulator's vehicles use 0)
 
 MAV = mavlink
 FrameTap = Callable[[str, str, bytes, int], None]  # (vehicle, "rx" | "tx", frame, t_ns)
@@ -112,7 +115,7 @@ class MavlinkLink:
                  origin: tuple[float, float, float], tap: FrameTap | None = None,
                  own_sysid: int = 255, own_compid: int = 191,
                  clock: WallClock | None = None, transport: Transport | None = None,
-                 compid: int = 1) -> None:
+                 compid: int = 1, signing_key: bytes | None = None) -> None:
         self.name = name
         self.sysid = sysid
         self.compid = compid  # the autopilot's component id
@@ -126,6 +129,12 @@ class MavlinkLink:
         self._clock: WallClock = clock if clock is not None else SystemClock()
         self._sink = FrameSink()
         self._enc = mavlink.MAVLink(self._sink, srcSystem=own_sysid, srcComponent=own_compid)
+        # MAVLink 2 signing: everything sent is signed; the vehicle's frames count only
+        # with a good signature (unsigned, forged and replayed ones are refused, counted)
+        self.verifier: Verifier | None = None
+        if signing_key is not None:
+            attach(self._enc, signing_key, SIGNING_LINK_ID)
+            self.verifier = Verifier(signing_key)
         self._parser = new_parser()
         kind, addr = parse_connection(connection)
         self._listening = kind == "udpin"
@@ -346,6 +355,8 @@ class MavlinkLink:
                 self._tap(self.name, "rx", frame, t_ns)
             if sysid != self.sysid or compid != self.compid:
                 continue
+            if self.verifier is not None and not self.verifier.check(frame):
+                continue
             ours = True
             self.telemetry.seen.add(msgid)
             try:
@@ -394,6 +405,8 @@ class MavlinkLink:
             if self._tap is not None:
                 self._tap(self.name, "rx", bytes(msg.get_msgbuf()), t_ns)
             if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != self.compid:
+                continue
+            if self.verifier is not None and not self.verifier.check(bytes(msg.get_msgbuf())):
                 continue
             ours = True
             self.telemetry.seen.add(msg.get_msgId())
@@ -537,7 +550,7 @@ def _payload_reader(cls: Any, *names: str) -> Callable[[bytes], tuple[Any, ...]]
     pick = operator.itemgetter(*(cls.ordered_fieldnames.index(n) for n in names))
 
     def read(frame: bytes) -> tuple[Any, ...]:
-        payload = frame[mavlink.HEADER_LEN_V2:-2]
+        payload = frame[mavlink.HEADER_LEN_V2:mavlink.HEADER_LEN_V2 + frame[1]]  # signed or not
         if len(payload) < size:  # MAVLink 2 drops trailing zero bytes of the payload
             payload = payload + bytes(size - len(payload))
         return pick(unpacker.unpack(payload[:size]))

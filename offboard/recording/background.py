@@ -168,8 +168,9 @@ class BackgroundRecorder:
         if self._proc.exitcode != 0:
             raise RuntimeError(f"flight recorder process failed (exit code {self._proc.exitcode})")
 
-    def add_vehicle(self, name: str, sysid: int, compid: int, remote: str) -> None:
-        self._put("add_vehicle", name, sysid, compid, remote)
+    def add_vehicle(self, name: str, sysid: int, compid: int, remote: str,
+                    signing: bool = False) -> None:
+        self._put("add_vehicle", name, sysid, compid, remote, signing)
 
     def frame(self, name: str, direction: str, data: bytes, t_ns: int) -> None:
         self._put("frame", name, direction, data, t_ns)

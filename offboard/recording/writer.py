@@ -6,7 +6,9 @@ against it). Topics, all ``log_time`` = ``publish_time`` = wall time in ns
 
 * ``/mavlink/<vehicle>/rx`` and ``/mavlink/<vehicle>/tx``: message encoding
   ``mavlink``, schema id 0 (no schema); the data is one frame's exact wire bytes.
-  Channel metadata: ``sysid``, ``compid``, ``direction`` (``rx``/``tx``), ``remote``.
+  Channel metadata: ``sysid``, ``compid``, ``direction`` (``rx``/``tx``), ``remote``,
+  ``signing`` (``on``: MAVLink 2 signing was required on this link, the frames carry
+  their signatures; ``off``). The key is never recorded.
 * ``/mavlink/<vehicle>/decoded``: JSON view of the same frames, decoded here with
   pymavlink: ``direction``, ``type``, ``msgid``, ``sysid``, ``compid``, ``seq``,
   ``fields``. Non-finite floats become ``null`` (JSON has no NaN); char arrays are
@@ -372,7 +374,8 @@ class FlightRecorder:
 
     # -- MAVLink -------------------------------------------------------------------------
 
-    def add_vehicle(self, name: str, sysid: int, compid: int, remote: str) -> None:
+    def add_vehicle(self, name: str, sysid: int, compid: int, remote: str,
+                    signing: bool = False) -> None:
         """Register ``/mavlink/<name>/rx``, ``/tx`` and ``/decoded``.
 
         ``remote`` is the peer address as text, e.g. ``"udp:127.0.0.1:14580"``.
@@ -390,14 +393,16 @@ class FlightRecorder:
                                          metadata={"sysid": str(int(sysid)),
                                                    "compid": str(int(compid)),
                                                    "direction": direction,
-                                                   "remote": str(remote)})
+                                                   "remote": str(remote),
+                                                   "signing": "on" if signing else "off"})
                 self._channels[topic] = cid
                 ids.append(cid)
             dec = self._register_json_locked(mavlink_topic(name, "decoded"),
                                              "offboard.MavlinkDecoded", SCHEMA_DECODED,
                                              metadata={"sysid": str(int(sysid)),
                                                        "compid": str(int(compid)),
-                                                       "remote": str(remote)})
+                                                       "remote": str(remote),
+                                                       "signing": "on" if signing else "off"})
             self._vehicles[name] = (ids[0], ids[1], dec)
 
     def frame(self, name: str, direction: str, data: bytes, t_ns: int) -> None:

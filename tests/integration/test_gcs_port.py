@@ -49,3 +49,41 @@ def test_gcs_port_sees_every_vehicle_and_arms_one(tmp_path: Path) -> None:
             if m is not None:
                 systems.add(m.get_srcSystem())
         assert systems == {1, 2, 3, 4}
+
+
+def _ftp(gcs, target: int, seq: int, session: int, opcode: int, path: bytes = b""):  # type: ignore[no-untyped-def]
+    payload = bytearray(251)
+    payload[0:2] = seq.to_bytes(2, "little")
+    payload[2], payload[3], payload[4] = session, opcode, len(path)
+    payload[12:12 + len(path)] = path
+    gcs.mav.file_transfer_protocol_send(0, target, 1, list(payload))
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        m = gcs.recv_match(type="FILE_TRANSFER_PROTOCOL", blocking=True, timeout=0.1)
+        if m is not None and m.get_srcSystem() == target:
+            return bytes(m.payload)
+    raise AssertionError(f"no FTP reply to opcode {opcode}")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_mavlink_ftp_is_answered_at_once_as_px4_answers_a_missing_file(tmp_path: Path) -> None:
+    """The replies real PX4 v1.16 gives (observed): MAVProxy's parameter download over FTP
+    (OpenFileRO ``@PARAM/param.pck?withdefaults=1``) gets NAK FileNotFound, its
+    TerminateSession then NAK InvalidSession; seq is the request's + 1, the session echoed."""
+    with sitl(base_port=26680, speed=1.0, vehicles=2, tmp_path=tmp_path) as sim:
+        gcs = sim.listen(sim.gcs_port)
+        assert gcs.wait_heartbeat(timeout=10) is not None
+        t0 = time.monotonic()
+        r = _ftp(gcs, 2, 0, 230, 4, b"@PARAM/param.pck?withdefaults=1")
+        assert time.monotonic() - t0 < 0.5
+        seq, session, opcode, size, req_op = int.from_bytes(r[0:2], "little"), r[2], r[3], r[4], r[5]
+        assert (seq, session, opcode, size, req_op, r[12]) == (1, 230, 129, 1, 4, 10)
+        r = _ftp(gcs, 2, 1, 230, 1)  # TerminateSession
+        assert (r[3], r[5], r[12]) == (129, 1, 4)
+        r = _ftp(gcs, 2, 2, 0, 2)  # ResetSessions: ACK, no data
+        assert (r[3], r[4], r[5]) == (128, 0, 2)
+        r = _ftp(gcs, 2, 3, 0, 3, b"/")  # ListDirectory: nothing there
+        assert (r[3], r[5], r[12]) == (129, 3, 10)
+        r = _ftp(gcs, 2, 4, 0, 99)  # an unknown opcode
+        assert (r[3], r[5], r[12]) == (129, 99, 7)

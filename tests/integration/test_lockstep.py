@@ -133,5 +133,6 @@ def test_a_no_fly_zone_is_known_to_the_planner_and_kept_out_of(tmp_path: Path) -
     horiz = np.linalg.norm(truth.pos_ned_m[:, :, :2] - np.array([20.0, 1.5]), axis=2) - 1.5
     assert 0.0 < horiz.min() < mission.safety.d_safe_obstacle_m
     # and the planner's diagnostics went out with the ticks: avoidance rows were active
-    ticks = [d for _topic, _t, d in json_messages(log, ["/planner/tick"])]
+    # (a tick the guard replaced, on a loaded machine, has no planner diagnostics)
+    ticks = [d for _topic, _t, d in json_messages(log, ["/planner/tick"]) if not d["fallback"]]
     assert max(d["diagnostics"]["avoidance_rows"] for d in ticks) >= 1

@@ -206,3 +206,17 @@ def test_every_nsb_parameter_can_be_set_from_the_mission(tmp_path: Path) -> None
     f.write_text(text)
     params = load_mission(f).planner.params
     assert dataclasses.asdict(params) == changed
+
+
+def test_a_world_for_the_simulator_alone_has_no_goal_but_every_key_is_checked(
+        tmp_path: Path) -> None:
+    world = REPO / "config" / "missions" / "sitl_world_demo.toml"
+    with pytest.raises(MissionError, match="goal.point_ned_m: missing"):
+        load_mission(world)  # offboard cannot fly it
+    m = load_mission(world, world_only=True)  # sitl-sim --mission takes it
+    assert [v.route.final_ned_m for v in m.vehicles if v.route] == [v.spawn_ned_m for v in m.vehicles]
+    bad = tmp_path / "w.toml"
+    bad.write_text(world.read_text().replace("[mission]\n", "[mission]\nspeed = 3\n", 1))
+    with pytest.raises(MissionError) as info:
+        load_mission(bad, world_only=True)
+    assert info.value.key == "mission.speed"

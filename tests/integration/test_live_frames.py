@@ -1,0 +1,80 @@
+"""The live view over a whole flight: every phase in order, the last frame the final state."""
+
+from __future__ import annotations
+
+import io
+import re
+from pathlib import Path
+
+import pytest
+from rich.console import Console
+
+from offboard.fleet import FleetSnapshot
+from offboard.harness.lockstep import fly_lockstep
+from offboard.mission import load_mission
+from offboard.report.live import render
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
+PHASES = ["connect", "streams", "health", "arm", "takeoff", "prestream", "offboard",
+          "mission", "hold", "land", "done"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_the_live_view_shows_every_phase_in_order_and_ends_on_the_final_state(
+        tmp_path: Path) -> None:
+    mission = load_mission(DEMO)
+    frames: list[str] = []
+
+    def on_update(snap: FleetSnapshot) -> None:
+        console = Console(record=True, width=160, file=io.StringIO())
+        console.print(render(snap, mission.name))
+        frames.append(console.export_text())
+
+    flight = fly_lockstep(mission, tmp_path / "f.mcap", on_update=on_update)
+    assert flight.result.success, flight.result.reason
+    shown = []
+    for text in frames:
+        m = re.search(r"phase (\w+)", text)
+        assert m, text
+        if not shown or shown[-1] != m.group(1):
+            shown.append(m.group(1))
+    assert shown == PHASES, shown
+    # a table in every phase: one row per vehicle, from the first frame on
+    for text in frames:
+        assert all(re.search(rf"^\W*{v.name}\b", text, re.M) for v in mission.vehicles), text
+    mission_frames = [f for f in frames if "phase mission" in f]
+    assert len(mission_frames) > 10  # it keeps updating through the mission
+    last = frames[-1]
+    assert "SUCCESS" in last
+    for v in mission.vehicles:
+        row = re.search(rf"^\W*{v.name}\b(.*)$", last, re.M)
+        assert row and re.search(r"\bno\b", row.group(1)), last  # disarmed
+        assert "on ground" in row.group(1), row.group(1)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_json_lines_give_every_phase_then_the_result(tmp_path: Path) -> None:
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(DEMO), "--lockstep", "--json",
+                        "--log", str(tmp_path / "f.mcap")], capture_output=True, text=True,
+                       timeout=100, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    events = [json.loads(line) for line in r.stdout.splitlines()]  # nothing else on stdout
+    states, result = events[:-1], events[-1]
+    assert {e["event"] for e in states} == {"state"}
+    shown: list[str] = []
+    for e in states:
+        if not shown or shown[-1] != e["phase"]:
+            shown.append(e["phase"])
+    assert shown == PHASES, shown
+    assert [v["armed"] for v in states[-1]["vehicles"]] == [False] * 3
+    assert result["event"] == "result" and result["success"] is True
+    assert result["truth_collisions"] == [] and result["left_armed"] == []
+    assert result["flight_log"] == str(tmp_path / "f.mcap")
+    assert (tmp_path / "f.truth.mcap").exists()

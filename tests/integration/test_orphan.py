@@ -1,0 +1,95 @@
+"""SIGKILL to ``offboard fly --sitl`` mid-flight: the simulator outlives it only until the
+vehicles have landed by their own failsafes, then exits and frees every port."""
+
+from __future__ import annotations
+
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offboard.recording.reader import read_flight
+from tests.integration.truthlog import read_truth
+
+REPO = Path(__file__).resolve().parents[2]
+MISSION = REPO / "config" / "missions" / "demo_triangle.toml"
+BASE = 33540
+COM_OF_LOSS_T = 1.0  # PX4's default, the simulator's too
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
+        tmp_path: Path) -> None:
+    # without the demo's obstacle: a vehicle keeps its last setpoint for COM_OF_LOSS_T,
+    # as PX4 does, so one killed on its way to an obstacle flies on blind for up to 4 m
+    # (the README says so); this test is about what happens after
+    text = MISSION.read_text().replace("[mission]\n", f"[mission]\nclient_base_port = {BASE}\n", 1)
+    start, end = text.index("[[world.obstacles]]"), text.index("[sim]")
+    mission = tmp_path / "demo.toml"
+    mission.write_text(text[:start] + text[end:])
+    log = tmp_path / "flight.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mission), "--sitl",
+                             "--speed", "2", "--log", str(log), "--no-live"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            cwd=REPO)
+    assert proc.stderr is not None
+    try:
+        deadline = time.monotonic() + 90
+        in_mission = False
+        while time.monotonic() < deadline and not in_mission:
+            time.sleep(0.5)
+            try:
+                in_mission = any(p.phase == "mission" for p in read_flight(log).phases)
+            except Exception:  # not there yet, or not a whole record yet
+                continue
+        assert in_mission, "the flight never reached the mission phase"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGKILL)  # no handler runs: the service just ends
+        proc.wait(timeout=10)
+        # the simulator holds the service's stderr: it reaches EOF when the simulator ends
+        t_kill = time.monotonic()
+        err = proc.stderr.read()
+        exited_after_s = time.monotonic() - t_kill
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stderr.close()
+    gone = re.search(r"sitl-sim: t=([\d.]+)s: the process that started the simulator ended", err)
+    assert gone, err
+    t_orphan = float(gone.group(1))
+    assert "every vehicle landed and disarmed; stopping" in err, err
+    assert "landing it" not in err  # the failsafes did it, not the simulator's last resort
+    assert exited_after_s < 60.0
+    for port in [BASE + i for i in range(3)] + [BASE + 40 + i for i in range(3)] + [BASE + 10]:
+        assert _port_free(port), port
+
+    # the truth log reads to the end: every vehicle left OFFBOARD within COM_OF_LOSS_T
+    # (PX4 without RC: the failsafe, a descent in POSCTL), then landed and disarmed
+    truth = read_truth(tmp_path / "flight.truth.mcap")
+    t = truth.t_s
+    assert t[-1] >= t_orphan
+    before = t <= t_orphan
+    assert all(m == "OFFBOARD" for m in truth.modes[int(np.nonzero(before)[0][-1])])
+    for i, name in enumerate(truth.names):
+        left = [k for k in range(len(t)) if t[k] > t_orphan and truth.modes[k][i] != "OFFBOARD"]
+        assert left, name
+        assert t[left[0]] - t_orphan <= COM_OF_LOSS_T + 0.2, (name, t[left[0]] - t_orphan)
+        assert truth.modes[left[0]][i] == "POSCTL", truth.modes[left[0]][i]
+    assert truth.landed_and_disarmed()
+    assert truth.collisions == []
