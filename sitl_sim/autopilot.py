@@ -346,7 +346,7 @@ class Autopilot:
         if self.mode == OFFBOARD and self.armed:  # disarmed on the ground it waits in it
             last = self._last_setpoint_t if self._last_setpoint_t is not None else -math.inf
             if t_s - last > p["COM_OF_LOSS_T"]:
-                self._say(4, "Failsafe activated")
+                self._say(2, "Failsafe activated")  # CRITICAL, as PX4 v1.16
                 self._enter(POSCTL)
                 self.failsafe = self.armed and not self.landed
 

@@ -382,7 +382,11 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
     with tempfile.TemporaryDirectory(prefix="bench_offboard_") as tmp:
         tmpd = Path(tmp)
         mpath = tmpd / f"bench_{n}.toml"
-        mpath.write_text(mission_toml(n, args.client_base_port, limit, args.spacing))
+        text = mission_toml(n, args.client_base_port, limit, args.spacing)
+        if args.signing:  # MAVLink 2 signing on every link, both ends (a fixed test key)
+            (tmpd / "bench.key").write_text(bytes(range(32)).hex())
+            text = text.replace("[mission]\n", '[mission]\nsigning_key_file = "bench.key"\n', 1)
+        mpath.write_text(text)
         mission = load_mission(mpath)
 
         # as offboard.cli.fly does it
@@ -823,6 +827,8 @@ def build_parser() -> argparse.ArgumentParser:
     child.add_argument("--nsb", type=int, default=None, metavar="N",
                        help="time NsbPlanner.plan for N vehicles and print one JSON line")
     child.add_argument("--no-record", action="store_true", help="with --flight: recorder=None")
+    child.add_argument("--signing", action="store_true",
+                       help="with --flight: MAVLink 2 signing on every link (a test key)")
     child.add_argument("--cpu", type=int, default=None, help="pin this process to CPU")
     child.add_argument("--sim-cpu", type=int, default=None, help="pin the simulator to CPU")
     child.add_argument("--breakdown", action="store_true",

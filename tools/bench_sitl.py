@@ -247,12 +247,21 @@ def _maxrss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
+SIGNING_KEY: bytes | None = None  # set by --signing
+
+
 def _hovering_sim(n: int, warmup_s: float, check: bool = True) -> Simulation:
     """N default-scenario vehicles, armed, taken off and hovering after ``warmup_s``."""
     from sitl_sim.core import Simulation
     from sitl_sim.scenario import default_scenario
 
-    sim = Simulation(default_scenario(n))
+    scenario = default_scenario(n)
+    if SIGNING_KEY is not None:  # --signing: every vehicle signs its telemetry
+        from dataclasses import replace
+
+        scenario = replace(scenario, vehicles=tuple(replace(v, signing_key=SIGNING_KEY)
+                                                    for v in scenario.vehicles))
+    sim = Simulation(scenario)
     for ap in sim.autopilots:
         ap.arm(True)
         ap.takeoff(math.nan, sim.origin.alt_m)
@@ -368,6 +377,8 @@ def _child_cmd(n: int, args: argparse.Namespace, cpu: int | None,
         cmd += ["--cpu", str(cpu)]
     if drain_cpu is not None:
         cmd += ["--drain-cpu", str(drain_cpu)]
+    if args.signing:
+        cmd.append("--signing")
     return cmd
 
 
@@ -506,6 +517,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="also write every run's raw result as JSON lines")
     child = p.add_argument_group("child mode (used by the parent, or by hand for profiling)")
+    p.add_argument("--signing", action="store_true",
+                   help="MAVLink 2 signing on every vehicle (a fixed test key)")
     child.add_argument("--one", type=int, default=None, metavar="N",
                        help="measure N vehicles once in this process and print one JSON line")
     child.add_argument("--cpu", type=int, default=None, help="pin this process to CPU")
@@ -525,6 +538,9 @@ def main(argv: list[str] | None = None) -> int:
         return run_all(args)
     if args.one < 1:
         raise SystemExit("bench_sitl: --one must be >= 1")
+    if args.signing:
+        global SIGNING_KEY
+        SIGNING_KEY = bytes(range(32))
     result = measure_one(args.one, args)
     print(json.dumps(asdict(result)), flush=True)
     if args.profile is not None:

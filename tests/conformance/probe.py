@@ -45,9 +45,11 @@ class Vehicle:
         self.rel_alt_m = math.nan
         self.vel = (math.nan, math.nan, math.nan)
         self.texts: list[str] = []
+        self.said: list[tuple[int, str]] = []  # (severity, text) of every STATUSTEXT
         self.acks: list[Any] = []
         self.other: list[Any] = []
         self.prearm = False
+        self._hb_due = 0.0
 
     def close(self) -> None:
         self.conn.close()
@@ -55,6 +57,10 @@ class Vehicle:
     def pump(self, seconds: float = 0.0) -> None:
         deadline = time.monotonic() + seconds
         while True:
+            if time.monotonic() >= self._hb_due:  # a GCS heartbeat at 1 Hz, as any GCS
+                # (PX4 sends STATUSTEXT on a link only once it hears one there)
+                self._hb_due = time.monotonic() + 1.0
+                self.conn.mav.heartbeat_send(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             m = self.conn.recv_match(blocking=seconds > 0, timeout=0.02)
             if m is None:
                 if time.monotonic() >= deadline:
@@ -78,6 +84,7 @@ class Vehicle:
                 self.vel = (m.vx, m.vy, m.vz)
             elif t == "STATUSTEXT":
                 self.texts.append(m.text)
+                self.said.append((int(m.severity), m.text.strip()))  # PX4 ends some in a TAB
             elif t == "COMMAND_ACK":
                 self.acks.append(m)
             elif t in ("AUTOPILOT_VERSION", "TIMESYNC", "PARAM_VALUE", "MESSAGE_INTERVAL",
@@ -166,6 +173,17 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
                                          and m.tc1 != 0) is not None
         v.conn.mav.file_transfer_protocol_send(0, sysid, 1, [0] * 251)
         out["ftp_answered"] = v.got("FILE_TRANSFER_PROTOCOL") is not None
+        # MAVProxy's parameter download over FTP: (seq, session, opcode, size, req_opcode,
+        # error) of the reply; PX4 has no such file
+        path = b"@PARAM/param.pck?withdefaults=1"
+        req = bytearray(251)
+        req[0:2] = (41).to_bytes(2, "little")
+        req[2], req[3], req[4] = 230, 4, len(path)  # session, OpenFileRO, size
+        req[12:12 + len(path)] = path
+        v.conn.mav.file_transfer_protocol_send(0, sysid, 1, list(req))
+        r = v.got("FILE_TRANSFER_PROTOCOL", lambda m: bytes(m.payload)[5] == 4)
+        out["ftp_param_pck"] = None if r is None else list(bytes(r.payload)[:6]) + [
+            bytes(r.payload)[12]]
         out["set_interval_unstreamed"] = v.command(511, 147, 500000)  # BATTERY_STATUS 2 Hz
         out["get_interval_attitude"] = v.command(510, 30)
         out["request_message_unstreamed"] = v.command(512, 147)
@@ -188,11 +206,14 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         # takeoff with p7 below home: stays on the ground?
         if v.command(400, 1) == "ACCEPTED":
             v.texts.clear()
+            said0 = len(v.said)
             out["takeoff_below_home"] = v.command(22, math.nan, 0, 0, math.nan, math.nan,
                                                   math.nan, home_amsl_m - 5.0)
             v.wait(lambda: False, 3.0, 10.0)
             out["takeoff_below_home_alt_m"] = round(v.rel_alt_m, 2)
             out["takeoff_below_home_text"] = " / ".join(v.texts[-3:])
+            out["takeoff_below_home_said"] = [list(x) for x in v.said[said0:]
+                                              if "takeoff" in x[1].lower()]
             v.command(400, 0)
         v.wait(lambda: not v.armed, 5.0)
 
@@ -230,6 +251,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         # offboard loss, no RC: what happens after the last setpoint
         t_last = v.t_s
         v.texts.clear()
+        said0 = len(v.said)
         v.wait(lambda: False, 2.5, 8.0)  # COM_OF_LOSS_T (1 s) and a heartbeat period
         out["offboard_loss_mode_2p5s"] = v.mode
         seq = []
@@ -238,6 +260,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         out["offboard_loss_to_ground_s"] = round(v.t_s - t_last, 1) if landed else None
         out["offboard_loss_landed_states"] = seq.copy()
         out["offboard_loss_text"] = " / ".join(v.texts[:3])
+        out["offboard_loss_said"] = [list(x) for x in v.said[said0:said0 + 2]]
         t_ground = v.t_s
         v.wait(lambda: not v.armed, 15.0)
         out["auto_disarm_after_ground_s"] = round(v.t_s - t_ground, 1) if not v.armed else None

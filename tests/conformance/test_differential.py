@@ -24,12 +24,13 @@ pytestmark = [pytest.mark.slow,
 HOME_AMSL_M = 488.0
 EXACT = [
     "boot_mode", "heartbeat_at_20hz", "request_autopilot_version",
-    "capability_param_encode_bytewise", "timesync_answered", "ftp_answered",
+    "capability_param_encode_bytewise", "timesync_answered", "ftp_answered", "ftp_param_pck",
     "set_interval_unstreamed", "get_interval_attitude", "request_message_unstreamed",
     "param_type_int", "param_type_float", "ready", "offboard_on_ground_no_setpoints",
     "arm_after_offboard_request", "takeoff_below_home", "takeoff_landed_states",
-    "takeoff", "disarm_in_air", "offboard_with_setpoints", "offboard_loss_mode_2p5s",
-    "offboard_loss_lands", "offboard_loss_landed_states", "nav_land",
+    "takeoff_below_home_said", "takeoff", "disarm_in_air", "offboard_with_setpoints",
+    "offboard_loss_mode_2p5s",
+    "offboard_loss_lands", "offboard_loss_landed_states", "offboard_loss_said", "nav_land",
     "nav_land_landed_states",
 ]
 WITHIN_20_PERCENT = ["offboard_loss_to_ground_s", "auto_disarm_after_ground_s"]
@@ -71,7 +72,9 @@ def test_a_takeoff_below_home_stays_on_the_ground_on_both(
         reports: tuple[dict[str, Any], dict[str, Any]]) -> None:
     for r in reports:
         assert r["takeoff_below_home"] == "ACCEPTED"
-        assert abs(r["takeoff_below_home_alt_m"]) < 0.3
+        # PX4 SIH's relative altitude (GPS) wanders by up to 0.3 m on the ground; a
+        # takeoff that went anywhere would climb metres
+        assert abs(r["takeoff_below_home_alt_m"]) < 0.5
 
 
 @pytest.mark.timeout(400)

@@ -78,3 +78,58 @@ def test_json_lines_give_every_phase_then_the_result(tmp_path: Path) -> None:
     assert result["truth_collisions"] == [] and result["left_armed"] == []
     assert result["flight_log"] == str(tmp_path / "f.mcap")
     assert (tmp_path / "f.truth.mcap").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_sigterm_in_a_terminal_lands_the_fleet_and_gives_the_cursor_back(tmp_path: Path) -> None:
+    """In a real terminal (a pty) the live view hides the cursor; a SIGTERM mid-flight
+    ends the flight safely and the terminal gets its cursor back before the summary."""
+    import os
+    import pty
+    import select
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(DEMO), "--sitl",
+                             "--speed", "2", "--log", str(tmp_path / "f.mcap")],
+                            stdin=follower, stdout=follower, stderr=follower, cwd=tmp_path,
+                            env={**os.environ, "TERM": "xterm-256color", "COLUMNS": "160"},
+                            start_new_session=True)
+    os.close(follower)
+    out = b""
+    deadline = time.monotonic() + 90
+    sent = False
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([leader], [], [], 0.2)
+            if ready:
+                try:
+                    chunk = os.read(leader, 65536)
+                except OSError:  # the other side closed: the process ended
+                    break
+                if not chunk:
+                    break
+                out += chunk
+            if not sent and b"phase mission" in out:
+                proc.send_signal(signal.SIGTERM)
+                sent = True
+            if proc.poll() is not None and not ready:
+                break
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(leader)
+    text = out.decode(errors="replace")
+    assert sent, text[-2000:]
+    assert proc.returncode == 1, text[-2000:]
+    assert "FAILED: stop requested" in text and "STILL ARMED" not in text, text[-2000:]
+    hide, show = "\x1b[?25l", "\x1b[?25h"
+    assert hide in text  # the live view ran in the terminal
+    assert text.rfind(show) > text.rfind(hide), "the cursor was left hidden"
+    assert text.rfind(show) < text.find("offboard: FAILED")

@@ -210,7 +210,8 @@ def test_channels_topics_encodings_and_metadata_follow_the_log_contract(tmp_path
             assert ch.message_encoding == "mavlink"
             assert ch.schema_id == 0
             assert ch.metadata == {"sysid": str(sysid), "compid": "1", "direction": direction,
-                                   "remote": f"udp:127.0.0.1:{14579 + sysid}"}
+                                   "remote": f"udp:127.0.0.1:{14579 + sysid}",
+                                   "signing": "off"}
         dec = by_topic[f"/mavlink/{name}/decoded"]
         assert dec.message_encoding == "json"
         assert summary.schemas[dec.schema_id].encoding == "jsonschema"

@@ -1,0 +1,93 @@
+"""The README's commands, run as written (or named where they run: .ci/run, a test, or
+by hand for the benchmark tables)."""
+
+from __future__ import annotations
+
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+README = (REPO / "README.md").read_text()
+
+# every command the README gives, and where it is run as written
+RUN_HERE = {  # this module runs them, from the repository root, and checks the outcome
+    "offboard fly config/missions/demo_triangle.toml --lockstep": "SUCCESS",
+    "offboard fly config/missions/demo_triangle.toml --sitl --speed 4": "SUCCESS",
+    "python -m sitl_sim.demo": "",
+}
+ELSEWHERE = {
+    # the quickstart's two lines: .ci/run installs with pip install -e '.[test]' (which
+    # installs -e . and more) and runs python -m pytest; its flight is RUN_HERE's
+    "python -m pip install -e . && offboard fly config/missions/demo_triangle.toml --sitl --speed 4":
+        ".ci/run + RUN_HERE",
+    "python -m pip install -e '.[test]' && python -m pytest": ".ci/run",
+    "mavproxy.py --master=udpin:127.0.0.1:14550": "tests/integration/test_mavproxy.py",
+    # the benchmark tables' commands: minutes each, run by hand for the README's figures
+    "python tools/bench_autopilots.py": "benchmark",
+    "python tools/bench_lockstep.py": "benchmark",
+    "python tools/bench_nsb_phases.py --sizes 100": "benchmark",
+    "python tools/bench_offboard.py --flight 100 --cpu 0 --sim-cpu 1 --ticks-json T.json":
+        "benchmark",
+    "python tools/bench_offboard.py --repeats 3": "benchmark",
+    "python tools/bench_signing.py": "benchmark",
+    "python tools/bench_sitl.py": "benchmark",
+}
+
+
+def _is_command(cmd: str) -> bool:
+    """A whole command line: it names what it runs (a mission file, a module, a tool),
+    not a mode mentioned in prose (``offboard fly --sitl``), a synopsis with [options]
+    or output (``sitl-sim: error: ...``)."""
+    return (bool(re.match(r"(offboard fly|sitl-sim|python|mavproxy\.py) ", cmd))
+            and not re.search(r"\[-", cmd) and ": error:" not in cmd
+            and bool(re.search(r"\.toml\b|tools/|-m |mavproxy\.py|pytest", cmd))
+            and not re.search(r"\b(FILE|MISSION|PATH)\b", cmd))
+
+
+def readme_commands() -> set[str]:
+    """Commands in the README, in code blocks and in inline code."""
+    found: set[str] = set()
+    for block in re.finditer(r"```[a-z]*\n(.*?)```", README, re.S):
+        for line in block.group(1).splitlines():
+            cmd = line.split("  #")[0].strip()
+            if _is_command(cmd):
+                found.add(cmd)
+    prose = re.sub(r"```.*?```", "", README, flags=re.S)
+    for m in re.finditer(r"`([^`]+)`", prose):
+        cmd = " ".join(m.group(1).split())
+        if _is_command(cmd):
+            found.add(cmd)
+    return found
+
+
+def test_every_command_in_the_readme_is_run_somewhere() -> None:
+    unaccounted = readme_commands() - set(RUN_HERE) - set(ELSEWHERE)
+    assert not unaccounted, f"README commands nobody runs: {sorted(unaccounted)}"
+    ci = (REPO / ".ci" / "run").read_text()
+    assert "pip install -e '.[test]'" in ci and "python -m pytest" in ci
+    mavproxy_test = (REPO / "tests/integration/test_mavproxy.py").read_text()
+    assert '"--master={master}"' in mavproxy_test and 'f"udpin:127.0.0.1:' in mavproxy_test
+    for cmd, where in ELSEWHERE.items():
+        if where == "benchmark":
+            assert (REPO / shlex.split(cmd)[1]).is_file(), cmd
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("cmd", sorted(RUN_HERE))
+def test_the_readme_command_runs_as_written(cmd: str, tmp_path: Path) -> None:
+    argv = shlex.split(cmd)
+    exe = {"offboard": [sys.executable, "-m", "offboard"],
+           "python": [sys.executable]}[argv[0]]
+    if argv[0] == "offboard":
+        # as written, but the logs go to this test's directory (the mission's log_path
+        # would write logs/ into the checkout)
+        argv += ["--log", str(tmp_path / "demo.mcap"), "--no-live"]
+    r = subprocess.run(exe + argv[1:], cwd=REPO, capture_output=True, text=True, timeout=280)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert RUN_HERE[cmd] in r.stdout
