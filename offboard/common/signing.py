@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -75,13 +76,18 @@ def attach(mav: Any, key: bytes, link_id: int,
     mav.signing.sign_outgoing = True
 
 
+_LINK_TS = struct.Struct("<BIH")  # link id, timestamp (48 bits: low 32, high 16)
+_sha256 = hashlib.sha256
+
+
 def sign_frame(mav: Any, unsigned_with_flag: bytes) -> bytes:
     """Append the signature block to a frame whose header already has the signed flag
     and whose checksum covers it, advancing ``mav``'s timestamp (as pymavlink does)."""
     s = mav.signing
-    head = unsigned_with_flag + bytes((s.link_id,)) + s.timestamp.to_bytes(6, "little")
-    s.timestamp += 1
-    return head + hashlib.sha256(s.secret_key + head).digest()[:6]
+    ts = s.timestamp
+    head = unsigned_with_flag + _LINK_TS.pack(s.link_id, ts & 0xFFFFFFFF, ts >> 32)
+    s.timestamp = ts + 1
+    return head + _sha256(s.secret_key + head).digest()[:6]
 
 
 @dataclass
