@@ -22,7 +22,7 @@ Each (size, repeat) runs in a fresh child process (``--one N``) pinned to one CP
 (``os.sched_setaffinity``), with the drain process pinned to another CPU when there
 is one; the parent collects one JSON line per child and prints medians over
 ``--repeats``, because shared machines are noisy. The output is a markdown table for
-the README with PASS/FAIL against the targets (>= 5x at 10 vehicles and >= 1x at 100
+the README with PASS/FAIL against the targets (>= 15x at 10 vehicles and >= 5x at 100
 vehicles with full telemetry), the baseline figures from the issue
 (gym-pybullet-drones: 2.1x at 10 drones, 0.8x at 80) and one line describing the machine.
 
@@ -68,7 +68,7 @@ BASELINES: tuple[tuple[str, int, float], ...] = (
     ("gym-pybullet-drones (issue)", 10, 2.1),
     ("gym-pybullet-drones (issue)", 80, 0.8),
 )
-TARGETS_RTF: dict[int, float] = {10: 5.0, 100: 1.0}  # full telemetry, one core
+TARGETS_RTF: dict[int, float] = {10: 15.0, 100: 5.0}  # full telemetry, one core
 DRAIN_QUIET_S = 0.2  # a link is drained once nothing arrived for this long
 DRAIN_RCVBUF = 4 << 20
 

@@ -252,10 +252,23 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         t_last = v.t_s
         v.texts.clear()
         said0 = len(v.said)
-        v.wait(lambda: False, 2.5, 8.0)  # COM_OF_LOSS_T (1 s) and a heartbeat period
+        loss_profile: list[tuple[float, float, float, str]] = []
+
+        def track_loss() -> bool:  # (time since the last setpoint, height, vz, landed)
+            if not loss_profile or v.t_s - t_last - loss_profile[-1][0] >= 0.5:
+                loss_profile.append((round(v.t_s - t_last, 1), round(v.rel_alt_m, 2),
+                                     round(v.vel[2], 2), LANDED.get(v.landed, "?")))
+            return v.landed == 1
+
+        v.wait(lambda: (track_loss(), False)[1], 2.5, 8.0)  # COM_OF_LOSS_T and a heartbeat
         out["offboard_loss_mode_2p5s"] = v.mode
         seq = []
-        landed = v.wait(lambda: (note(), v.landed == 1)[1], 40.0)
+        landed = v.wait(lambda: (note(), track_loss())[1], 40.0)
+        out["offboard_loss_profile"] = loss_profile
+        # the failsafe's descent speed: vz once the failsafe began, above the last 0.3 m
+        descent = sorted(vz for t, h, vz, _ in loss_profile if t >= 1.5 and h > 0.3)
+        out["offboard_loss_descent_m_s"] = (round(descent[len(descent) // 2], 2) if descent
+                                            else None)
         out["offboard_loss_lands"] = landed
         out["offboard_loss_to_ground_s"] = round(v.t_s - t_last, 1) if landed else None
         out["offboard_loss_landed_states"] = seq.copy()

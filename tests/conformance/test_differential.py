@@ -33,7 +33,9 @@ EXACT = [
     "offboard_loss_lands", "offboard_loss_landed_states", "offboard_loss_said", "nav_land",
     "nav_land_landed_states",
 ]
-WITHIN_20_PERCENT = ["offboard_loss_to_ground_s", "auto_disarm_after_ground_s"]
+# (the time to the ground after an offboard loss is not compared: it follows from the
+# height the velocity step before it left, and PX4 sags about 0.9 m in that step)
+WITHIN_20_PERCENT = ["offboard_loss_descent_m_s", "auto_disarm_after_ground_s"]
 # listed in the README's "Differences from PX4" table, with the reason
 KNOWN_DIFFERENCES = ["vx_at_1s", "vx_at_2s", "vx_at_4s", "nav_land_to_ground_s"]
 
@@ -85,7 +87,8 @@ def test_every_remaining_difference_is_in_the_readme_with_both_figures(
     section = section[:section.index("\n## ")]
     covered = set(EXACT) | set(WITHIN_20_PERCENT) | set(KNOWN_DIFFERENCES) | {
         "takeoff_below_home_alt_m", "takeoff_below_home_text", "offboard_loss_text",
-        "step_height_loss_m", "nav_land_profile"}
+        "step_height_loss_m", "nav_land_profile", "offboard_loss_profile",
+        "offboard_loss_to_ground_s"}  # shown, not compared (see WITHIN_20_PERCENT)
     px4, ours = reports
     assert set(px4) <= covered and set(ours) <= covered, set(px4) - covered
     for item in KNOWN_DIFFERENCES:
