@@ -8,7 +8,11 @@ Two figures, each measured ``--repeats`` times with signing off and on alternate
    signed both ways, every frame in checked). The tick includes the parse and
    signature check of every frame received, and the signing of every setpoint sent.
 2. **Simulator**: the real-time factor with full telemetry at 10 vehicles, as
-   ``tools/bench_sitl.py --one 10`` measures it (``--signing``: every frame signed).
+   ``tools/bench_sitl.py --one 10`` measures it (a drain process on the other core
+   receives every frame), but off and on alternate inside one child process, in
+   ``--sim-pairs`` pairs of 5 s of vehicle time each: the machine's load swings the RTF
+   by up to 2x between runs, which separate processes per case would mistake for
+   signing. The figure is the median of the pairs' ratios.
 
 Target: signing costs under 10 % on each (the ratio on / off of the medians).
 
@@ -42,12 +46,41 @@ def _child(cmd: list[str], timeout_s: float) -> dict:  # type: ignore[type-arg]
     return dict(json.loads(lines[-1]))
 
 
+def sim_ab(n: int, pairs: int, cpu: int | None, drain_cpu: int | None) -> dict:  # type: ignore[type-arg]
+    """The ``--sim-ab N`` child: RTF with signing off and on, alternating, in this process."""
+    import os
+
+    import bench_sitl as b
+
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+    args = b.build_parser().parse_args([])
+    ports = b._ports_of(args)
+    b._hovering_sim(2, 0.1, check=False)  # compile the kernels outside the timed runs
+    off, on = [], []
+    with b.Drain(ports, n, drain_cpu) as drain:
+        for k in range(pairs):
+            for signing in ((False, True) if k % 2 == 0 else (True, False)):
+                b.SIGNING_KEY = bytes(range(32)) if signing else None
+                vs, wall, _rtf, _tx = b._telemetry_run(n, ports, 1.0, 5.0)
+                (on if signing else off).append(vs / wall)
+                drain.counts()
+    return {"off": off, "on": on}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--vehicles-service", type=int, default=20)
     p.add_argument("--vehicles-sim", type=int, default=10)
+    p.add_argument("--sim-pairs", type=int, default=6)
+    p.add_argument("--sim-ab", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--cpu", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--drain-cpu", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.sim_ab is not None:
+        print(json.dumps(sim_ab(args.sim_ab, args.sim_pairs, args.cpu, args.drain_cpu)))
+        return 0
     cpu, other = two_cpus()
     pin = [] if cpu is None else ["--cpu", str(cpu)]
     tick: dict[bool, list[float]] = {False: [], True: []}
@@ -61,20 +94,24 @@ def main(argv: list[str] | None = None) -> int:
             if not f["success"]:
                 raise SystemExit(f"bench_signing: the flight failed: {f['reason']}")
             tick[signing].append(f["tick_p99_ms"])
-            s = _child([sys.executable, str(HERE / "bench_sitl.py"), "--one",
-                        str(args.vehicles_sim), "--tracemalloc-duration", "0", *pin,
-                        *([] if other is None else ["--drain-cpu", str(other)]), *flag], 900)
-            rtf[signing].append(s["telemetry_rtf"])
             print(f"run {rep + 1}/{args.repeats} signing {'on ' if signing else 'off'}: "
-                  f"tick p99 {tick[signing][-1]:.2f} ms ({args.vehicles_service} vehicles), "
-                  f"simulator {rtf[signing][-1]:.2f}x ({args.vehicles_sim} vehicles)",
+                  f"tick p99 {tick[signing][-1]:.2f} ms ({args.vehicles_service} vehicles)",
                   file=sys.stderr, flush=True)
+    s = _child([sys.executable, str(Path(__file__).resolve()), "--sim-ab",
+                str(args.vehicles_sim), "--sim-pairs", str(args.sim_pairs), *pin,
+                *([] if other is None else ["--drain-cpu", str(other)])], 1800)
+    rtf[False], rtf[True] = s["off"], s["on"]
+    print(f"simulator, {args.vehicles_sim} vehicles, off: "
+          f"{' '.join(f'{x:.1f}' for x in rtf[False])}; on: "
+          f"{' '.join(f'{x:.1f}' for x in rtf[True])}", file=sys.stderr, flush=True)
     med = statistics.median
     t_off, t_on = med(tick[False]), med(tick[True])
     r_off, r_on = med(rtf[False]), med(rtf[True])
     cost_tick = t_on / t_off - 1.0
-    cost_rtf = 1.0 - r_on / r_off
-    print(f"Signing cost, medians of {args.repeats}, off and on interleaved in one run\n")
+    cost_rtf = 1.0 - med([b / a for a, b in zip(rtf[False], rtf[True])])
+    print(f"Signing cost, off and on interleaved in one run: tick p99 medians of "
+          f"{args.repeats} flights each; simulator RTF medians of {args.sim_pairs} pairs in one "
+          "process, cost = the median of the pairs' ratios\n")
     print("| figure | signing off | signing on | cost | target |")
     print("|---|---:|---:|---:|---|")
     print(f"| planner tick p99, {args.vehicles_service} vehicles, 2x | {t_off:.2f} ms | "
