@@ -43,6 +43,7 @@ from offboard.common.cliargs import (
     fail,
     finite,
     make_parent,
+    natural,
 )
 from offboard.mission import Mission, MissionError, load_mission
 
@@ -79,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--json", action="store_true",
                      help="JSON lines on stdout instead of the live view and the summary: the "
                           "fleet's state 4 times a second, then the result")
-    fly.add_argument("--seed", type=int, default=0,
+    fly.add_argument("--seed", type=natural, default=0,
                      help="seed of the simulator's link faults (--sitl, --lockstep)")
     fly.add_argument("--loss", type=finite(0.0, 1.0), default=None,
                      help="packet loss probability on every simulated link (--sitl, --lockstep)")
@@ -326,24 +327,27 @@ def _fly_links(args: argparse.Namespace, mission: Mission, log_path: Path,
     from offboard.fleet import Fleet
     from offboard.service import build_links, build_planner, open_recorder, stop_sitl
 
-    recorder = open_recorder(mission, log_path)
-    links = build_links(mission, recorder)
-    fleet = Fleet(mission, links, build_planner(mission), recorder=recorder, speed=args.speed,
-                  on_update=live.update if live is not None else None)
-    stopper.attach(fleet)
     sim = None
+    if args.sitl:  # first: a simulator that cannot start leaves no flight log behind
+        assert truth_path is not None
+        sim = _start_sitl(mission, args, truth_path)
+    recorder = None
     try:
-        if args.sitl:
-            assert truth_path is not None
-            sim = _start_sitl(mission, args, truth_path)
+        recorder = open_recorder(mission, log_path)
+        links = build_links(mission, recorder)
+        fleet = Fleet(mission, links, build_planner(mission), recorder=recorder,
+                      speed=args.speed, on_update=live.update if live is not None else None)
+        stopper.attach(fleet)
         result = fleet.run()
     finally:
         if sim is not None:
             stop_sitl(sim)
-        try:
-            recorder.close()
-        except RuntimeError as exc:
-            print(f"offboard: error: {exc}; the flight log may be incomplete", file=sys.stderr)
+        if recorder is not None:
+            try:
+                recorder.close()
+            except RuntimeError as exc:
+                print(f"offboard: error: {exc}; the flight log may be incomplete",
+                      file=sys.stderr)
     if sim is not None:
         from offboard.harness.truth import judge, read_truth_collisions
 

@@ -51,7 +51,7 @@ def build_links(mission: Mission, recorder: BackgroundRecorder | None,
     tap = recorder.frame if recorder is not None else None
     return [MavlinkLink(v.name, v.sysid, v.connection, flavour(v.autopilot),
                         mission.origin.lat_lon_alt, tap=tap, clock=clock, compid=v.compid,
-                        signing_key=v.signing_key,
+                        signing_key=v.signing_key, signing_link_id=v.index,
                         transport=None if transport is None else transport(v.index,
                                                                            v.connection))
             for v in mission.vehicles]

@@ -8,6 +8,7 @@ import os
 import select
 import signal
 import socket
+import stat
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -25,6 +26,7 @@ from offboard.common.cliargs import (
     fail,
     finite,
     make_parent,
+    natural,
 )
 from offboard.common.config import ConfigError
 from offboard.common.signing import load_key
@@ -81,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write ground truth (vehicles, obstacles, collisions) to an MCAP file")
     p.add_argument("--duration", type=finite(0.0, lo_open=True), default=None, metavar="S",
                    help="stop after S seconds of vehicle time")
-    p.add_argument("--seed", type=int, default=0, help="seed of the link-fault generator")
+    p.add_argument("--seed", type=natural, default=0, help="seed of the link-fault generator")
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="MAVLink 2 signing for every vehicle with the 32-byte key in FILE (64 "
                         "hex digits or 32 raw bytes), instead of the mission's")
@@ -170,24 +172,44 @@ class ParentWatch:
     """The process that started this one ended once its end of our standard input (a
     pipe) closes, however it ended: SIGKILL included. From then on the vehicles are on
     their own, as real ones would be: each flies its failsafe (offboard lost: descend,
-    land, auto-disarm). :meth:`done` is True once every vehicle is disarmed. A vehicle
-    still flying ``ORPHAN_LAND_AFTER_S`` of vehicle time later (one in a hold mode, which
-    PX4 keeps until its battery fails) is landed, with a message, so that the simulator
-    always ends."""
+    land, auto-disarm). :meth:`done` is True once every vehicle is disarmed, so that the
+    simulator always ends:
+
+    * a vehicle still armed ``ORPHAN_LAND_AFTER_S`` of vehicle time later (one in a hold
+      mode, which PX4 keeps until its battery fails) is landed, with a message;
+    * one still armed on the ground twice as long after (auto-disarm turned off) is
+      disarmed; and three times as long after, the simulator stops whatever the state.
+
+    Standard input must be a pipe or a socket (checked by :meth:`check`): a terminal or
+    /dev/null has no other end to close. The watch polls for the hang-up and reads
+    nothing."""
 
     ORPHAN_LAND_AFTER_S = 60.0
 
     def __init__(self, sim: Simulation, fd: int = 0) -> None:
         self.sim, self.fd = sim, fd
         self.orphaned_at: float | None = None
-        self._landing_forced = False
+        self._stage = 0
+        self._poll = select.poll()
+        self._poll.register(fd, select.POLLHUP | select.POLLERR)
+
+    @staticmethod
+    def check(fd: int = 0) -> None:
+        try:
+            mode = os.fstat(fd).st_mode
+        except OSError:
+            raise CliError("--exit-with-parent", "standard input is closed; it must be a pipe "
+                           "from the process to outlive") from None
+        if not (stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode)):
+            raise CliError("--exit-with-parent", "standard input must be a pipe from the "
+                           "process to outlive (it is a terminal or a file)")
 
     def _parent_gone(self) -> bool:
-        try:
-            readable, _, _ = select.select([self.fd], [], [], 0.0)
-            return bool(readable) and os.read(self.fd, 4096) == b""
-        except OSError:  # no such descriptor: nobody to wait for
-            return True
+        return any(ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL)
+                   for _fd, ev in self._poll.poll(0))
+
+    def _say(self, text: str) -> None:
+        print(f"sitl-sim: t={self.sim.t_s:.2f}s: {text}", file=sys.stderr, flush=True)
 
     def done(self) -> bool:
         sim = self.sim
@@ -195,21 +217,30 @@ class ParentWatch:
             if not self._parent_gone():
                 return False
             self.orphaned_at = sim.t_s
-            print(f"sitl-sim: t={sim.t_s:.2f}s: the process that started the simulator "
-                  "ended; the vehicles fly their failsafes until every one has landed and "
-                  "disarmed", file=sys.stderr, flush=True)
+            self._say("the process that started the simulator ended; the vehicles fly "
+                      "their failsafes until every one has landed and disarmed")
         if not any(ap.armed for ap in sim.autopilots):
-            print(f"sitl-sim: t={sim.t_s:.2f}s: every vehicle landed and disarmed; stopping",
-                  file=sys.stderr, flush=True)
+            self._say("every vehicle landed and disarmed; stopping")
             return True
-        if not self._landing_forced and sim.t_s - self.orphaned_at >= self.ORPHAN_LAND_AFTER_S:
-            self._landing_forced = True
+        alone = sim.t_s - self.orphaned_at
+        if self._stage == 0 and alone >= self.ORPHAN_LAND_AFTER_S:
+            self._stage = 1
             for ap, spawn in zip(sim.autopilots, sim.scenario.vehicles):
                 if ap.armed:
-                    print(f"sitl-sim: {spawn.name} still armed {self.ORPHAN_LAND_AFTER_S:.0f} s "
-                          "after the simulator was left alone: landing it", file=sys.stderr,
-                          flush=True)
+                    self._say(f"{spawn.name} still armed {alone:.0f} s after the simulator "
+                              "was left alone: landing it")
                     ap.land()
+        elif self._stage == 1 and alone >= 2 * self.ORPHAN_LAND_AFTER_S:
+            self._stage = 2
+            for ap, spawn in zip(sim.autopilots, sim.scenario.vehicles):
+                if ap.armed and ap.landed:
+                    self._say(f"{spawn.name} still armed on the ground: disarming it")
+                    ap.arm(False, force=True)
+        elif self._stage == 2 and alone >= 3 * self.ORPHAN_LAND_AFTER_S:
+            self._say("vehicles still armed " + ", ".join(
+                sp.name for ap, sp in zip(sim.autopilots, sim.scenario.vehicles) if ap.armed)
+                + f" {alone:.0f} s after the simulator was left alone; stopping anyway")
+            return True
         return False
 
 
@@ -220,6 +251,8 @@ def _main(args: argparse.Namespace) -> int:
     if args.truth_log is not None:
         check_output_file(args.truth_log, "--truth-log")
     ensure_fd_budget(n + 1, f"{n} vehicles")
+    if args.exit_with_parent:
+        ParentWatch.check()
     if args.truth_log is not None:
         make_parent(args.truth_log, "--truth-log")
 

@@ -33,7 +33,7 @@ from offboard.common.mavwire import (
     parse_datagram,
     split_frames,
 )
-from offboard.common.signing import RejectCounts, Verifier, attach
+from offboard.common.signing import RejectCounts, Verifier, attach, catch_up
 from sitl_sim.autopilot import Autopilot, CommandResult, FlightMode, MainMode
 from sitl_sim.core import Simulation
 from sitl_sim.transport import Address, DatagramPort, PortFactory, udp_port
@@ -136,7 +136,6 @@ class _Link:
     loss: float = 0.0
     latency_s: float = 0.0
     outage_after_s: float = math.inf  # vehicle time from which the link carries nothing
-    verifiers: tuple[Verifier, ...] = ()  # signing on: a frame must pass one of these
 
 
 @dataclass(order=True)
@@ -177,6 +176,9 @@ class MavlinkEndpoint:
         for enc, key in zip(self._enc, self._keys):
             if key is not None:
                 attach(enc, key, 0)
+        # one verifier per key for the whole endpoint: a frame accepted on one port is
+        # as old on every other (no replay from port to port)
+        self._verifiers = {k: Verifier(k) for k in self._keys if k is not None}
         self._interval_s = [
             {mid: (1.0 / hz if hz > 0 else math.inf) for mid, hz in DEFAULT_RATES_HZ.items()}
             for _ in range(sim.n)
@@ -195,16 +197,12 @@ class MavlinkEndpoint:
             for i, spawn in enumerate(self.sim.scenario.vehicles):
                 sock = self._bind(host, self.ports.base_port + i)
                 remote = (host, self.ports.client_base_port + i)
-                key = self._keys[i]
                 self.links.append(_Link(sock, remote, i, self._parser(), loss=spawn.link.loss,
                                         latency_s=spawn.link.latency_ms / 1000.0,
-                                        outage_after_s=spawn.link.outage_after_s,
-                                        verifiers=() if key is None else (Verifier(key),)))
+                                        outage_after_s=spawn.link.outage_after_s))
             if self.ports.gcs_port is not None:
                 sock = self._bind(host, self.ports.gcs_bind_port)
-                keys = list(dict.fromkeys(k for k in self._keys if k is not None))
-                self._gcs = _Link(sock, (host, self.ports.gcs_port), None, self._parser(),
-                                  verifiers=tuple(Verifier(k) for k in keys))
+                self._gcs = _Link(sock, (host, self.ports.gcs_port), None, self._parser())
                 self.links.append(self._gcs)
         except OSError:
             self.close()
@@ -288,13 +286,9 @@ class MavlinkEndpoint:
 
     def _handle_datagram(self, idx: int, data: bytes, addr: Address) -> None:
         link = self.links[idx]
-        if addr != link.remote:
-            link.peers.add(addr)
         frames = split_frames(data)
         if frames is not None:  # clean MAVLink 2 frames with valid checksums: decode each whole
             for _msgid, _sysid, _compid, frame in frames:
-                if link.verifiers and not self._signed_ok(link, frame):
-                    continue
                 try:
                     msg = link.parser.decode(bytearray(frame))
                 except Exception:  # pymavlink refuses a field it cannot unpack
@@ -313,18 +307,28 @@ class MavlinkEndpoint:
             if msg.get_type() == "BAD_DATA" or msg.get_msgId() < 0:
                 link.stats.bad_frames += 1
                 continue
-            frame = bytes(msg.get_msgbuf())
-            if link.verifiers and not self._signed_ok(link, frame):
-                continue
-            self._handle_message(link, msg, frame, addr)
+            self._handle_message(link, msg, bytes(msg.get_msgbuf()), addr)
 
-    @staticmethod
-    def _signed_ok(link: _Link, frame: bytes) -> bool:
-        """Signing is on for this link: is ``frame`` signed with one of its keys, and new?
-        A refusal is counted by its cause."""
+    def _signed_ok(self, link: _Link, msg: mavlink.MAVLink_message, frame: bytes) -> bool:
+        """With signing on: is ``frame`` signed with the key of the vehicle it is for, and
+        newer than the last of its stream? On a vehicle's port that is the vehicle's key;
+        on the GCS port, the key of the vehicle the message targets, and for a message
+        that targets none (a GCS heartbeat), any vehicle's. A refusal is counted by cause."""
+        if link.vehicle is not None:
+            key = self._keys[link.vehicle]
+            keys = [] if key is None else [key]
+        else:
+            target = getattr(msg, "target_system", 0)
+            if target and target in self.sysids:
+                key = self._keys[self.sysids.index(target)]
+                keys = [] if key is None else [key]
+            else:
+                keys = [] if None in self._keys else list(self._verifiers)
+        if not keys:
+            return True  # that vehicle does not sign
         why = ""
-        for v in link.verifiers:
-            why = v.verdict(frame)
+        for k in keys:
+            why = self._verifiers[k].verdict(frame)
             if not why:
                 return True
         refused = link.stats.refused
@@ -333,6 +337,10 @@ class MavlinkEndpoint:
 
     def _handle_message(self, link: _Link, msg: mavlink.MAVLink_message, frame: bytes,
                         addr: Address) -> None:
+        if self._verifiers and not self._signed_ok(link, msg, frame):
+            return
+        if addr != link.remote:  # telemetry goes to whoever speaks validly on the port
+            link.peers.add(addr)
         link.stats.rx_messages += 1
         if self._tap is not None:
             self._tap(link.vehicle, "rx", frame)
@@ -552,6 +560,8 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------ send
     def _encode(self, v: int, msg: mavlink.MAVLink_message) -> bytes:
+        if self._keys[v] is not None:
+            catch_up(self._enc[v])
         self._enc[v].send(msg)
         return self._sinks[v].frame
 

@@ -35,6 +35,7 @@ __all__ = [
     "fail",
     "finite",
     "make_parent",
+    "natural",
     "MAX_VEHICLES",
 ]
 
@@ -81,14 +82,34 @@ def finite(lo: float | None = None, hi: float | None = None,
     return parse
 
 
+def natural(text: str) -> int:
+    """An argparse ``type`` for an integer >= 0 (a seed)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return v
+
+
+def _probe(path: Path, what: str) -> tuple[bool, bool]:
+    """(is a directory, exists), or a CliError if it cannot be looked at."""
+    try:
+        return path.is_dir(), path.exists()
+    except OSError as exc:
+        raise CliError(what, f"{path}: cannot be looked at: {exc.strerror or exc}") from exc
+
+
 def check_output_file(path: Path, what: str) -> None:
     """``path`` can be created or overwritten as a file: it is not a directory, and its
     nearest existing ancestor is a directory this process can create a file in (tried,
     with a temporary file, since permission bits do not tell for root or a read-only
     mount). Creates no directory: a failed run leaves nothing behind."""
-    if path.is_dir():
+    is_dir, exists = _probe(path, what)
+    if is_dir:
         raise CliError(what, f"{path}: is a directory, not a file")
-    if path.exists():
+    if exists:
         try:
             with open(path, "ab"):
                 pass
@@ -96,7 +117,7 @@ def check_output_file(path: Path, what: str) -> None:
             raise CliError(what, f"{path}: not writable: {exc.strerror or exc}") from exc
         return
     parent = path.absolute().parent
-    while not parent.exists():
+    while not _probe(parent, what)[1]:
         parent = parent.parent
     if not parent.is_dir():
         raise CliError(what, f"{path}: cannot be created: {parent} is not a directory")

@@ -85,9 +85,13 @@ class WorldItems:
 def read_mission_toml(path: str | Path) -> tuple[dict[str, Any], str]:
     """(parsed table, text) of a mission file; a file that cannot be read is a ConfigError."""
     p = Path(path)
-    if p.is_dir():
+    try:
+        is_dir, is_file = p.is_dir(), p.is_file()
+    except OSError as exc:  # a directory on the way that cannot be entered
+        raise ConfigError(str(p), "<file>", f"cannot be looked at: {exc.strerror}") from exc
+    if is_dir:
         raise ConfigError(str(p), "<file>", "is a directory, not a mission file")
-    if not p.is_file():
+    if not is_file:
         raise ConfigError(str(p), "<file>", "no such file")
     try:
         raw = p.read_bytes()

@@ -31,7 +31,7 @@ from typing import Any
 from offboard.common.config import ConfigError
 
 __all__ = ["KEY_BYTES", "SIGNED_FLAG", "SIGNATURE_LEN", "load_key", "signing_timestamp",
-           "attach", "Verifier", "RejectCounts"]
+           "attach", "catch_up", "sign_frame", "Verifier", "RejectCounts"]
 
 KEY_BYTES = 32
 SIGNED_FLAG = 0x01  # MAVLINK_IFLAG_SIGNED in incompat_flags
@@ -80,11 +80,22 @@ _LINK_TS = struct.Struct("<BIH")  # link id, timestamp (48 bits: low 32, high 16
 _sha256 = hashlib.sha256
 
 
+def catch_up(mav: Any) -> None:
+    """Before a signed send: ``mav``'s timestamp is at least the wall clock's. pymavlink
+    only adds one per frame, so at 100 frames a second it falls behind real time by
+    about a second every second, and a receiver that starts a minute later would take
+    the stream for a stale one."""
+    now = signing_timestamp()
+    if mav.signing.timestamp < now:
+        mav.signing.timestamp = now
+
+
 def sign_frame(mav: Any, unsigned_with_flag: bytes) -> bytes:
     """Append the signature block to a frame whose header already has the signed flag
-    and whose checksum covers it, advancing ``mav``'s timestamp (as pymavlink does)."""
+    and whose checksum covers it: timestamp the wall clock's or one more than the last,
+    advanced (as pymavlink does)."""
     s = mav.signing
-    ts = s.timestamp
+    ts = max(s.timestamp, signing_timestamp())
     head = unsigned_with_flag + _LINK_TS.pack(s.link_id, ts & 0xFFFFFFFF, ts >> 32)
     s.timestamp = ts + 1
     return head + _sha256(s.secret_key + head).digest()[:6]
@@ -117,7 +128,7 @@ class RejectCounts:
 class Verifier:
     """Checks the signature of incoming frames with one key (see the module's rules)."""
 
-    key: bytes
+    key: bytes = field(repr=False)
     now: Callable[[], float] = time.time
     rejected: RejectCounts = field(default_factory=RejectCounts)
     accepted: int = 0

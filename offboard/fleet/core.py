@@ -144,6 +144,7 @@ class Fleet:
         self.wall: WallClock = clock if clock is not None else SystemClock()
         self.clock = FleetClock(self.wall, self.links)
         self._on_update = on_update
+        self.view_error = ""  # why the view was turned off, if it failed
         self.n = len(self.links)
         self.names = tuple(v.name for v in mission.vehicles)
         self.phase = "init"
@@ -339,9 +340,14 @@ class Fleet:
         if not math.isnan(self._mission_t0):
             t -= self._mission_t0
         m = self.metrics
-        self._on_update(FleetSnapshot(self.phase, t, tuple(views), m.min_separation_m,
-                                      m.min_obstacle_clearance_m, m.formation_error_m,
-                                      outcome=outcome, fallbacks=self.guard.stats.fallbacks))
+        try:
+            self._on_update(FleetSnapshot(self.phase, t, tuple(views), m.min_separation_m,
+                                          m.min_obstacle_clearance_m, m.formation_error_m,
+                                          outcome=outcome,
+                                          fallbacks=self.guard.stats.fallbacks))
+        except Exception as exc:  # a display never stops the flight or its safe stop
+            self._on_update = None
+            self.view_error = f"{type(exc).__name__}: {exc}"
 
     # ------------------------------------------------------------------ sequence
     def run(self) -> FlightResult:

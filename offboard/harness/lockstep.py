@@ -134,7 +134,8 @@ class Lockstep:
             conn = f"udpin:{HOST}:{self.mission.client_base_port + v.index}"
             out.append(MavlinkLink(v.name, v.sysid, conn, flavour(v.autopilot),
                                    self.mission.origin.lat_lon_alt, tap=tap, clock=self.clock,
-                                   signing_key=v.signing_key, transport=self.net.port(HOST, self.mission.client_base_port
+                                   signing_key=v.signing_key, signing_link_id=v.index,
+                                   transport=self.net.port(HOST, self.mission.client_base_port
                                                            + v.index)))
         return out
 

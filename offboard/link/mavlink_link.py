@@ -30,7 +30,7 @@ from offboard.common.mavwire import (
     parse_datagram,
     split_frames,
 )
-from offboard.common.signing import Verifier, attach
+from offboard.common.signing import Verifier, attach, catch_up
 from offboard.link.base import (
     LANDED_FROM_AUTOPILOT,
     Detection,
@@ -41,9 +41,7 @@ from offboard.link.base import (
 from offboard.link.flavours import EKF_CONST_POS_MODE, EKF_POSITION_OK, Flavour
 from offboard.link.transport import Address, StreamTransport, Transport, UdpTransport
 
-__all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES", "SIGNING_LINK_ID"]
-
-SIGNING_LINK_ID = 1  # the link id this service signs with (the simulator's vehicles use 0)
+__all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
 
 MAV = mavlink
 FrameTap = Callable[[str, str, bytes, int], None]  # (vehicle, "rx" | "tx", frame, t_ns)
@@ -115,7 +113,8 @@ class MavlinkLink:
                  origin: tuple[float, float, float], tap: FrameTap | None = None,
                  own_sysid: int = 255, own_compid: int = 191,
                  clock: WallClock | None = None, transport: Transport | None = None,
-                 compid: int = 1, signing_key: bytes | None = None) -> None:
+                 compid: int = 1, signing_key: bytes | None = None,
+                 signing_link_id: int = 0) -> None:
         self.name = name
         self.sysid = sysid
         self.compid = compid  # the autopilot's component id
@@ -133,7 +132,7 @@ class MavlinkLink:
         # with a good signature (unsigned, forged and replayed ones are refused, counted)
         self.verifier: Verifier | None = None
         if signing_key is not None:
-            attach(self._enc, signing_key, SIGNING_LINK_ID)
+            attach(self._enc, signing_key, signing_link_id)
             self.verifier = Verifier(signing_key)
         self._parser = new_parser()
         kind, addr = parse_connection(connection)
@@ -171,6 +170,8 @@ class MavlinkLink:
     def _send(self, msg: mavlink.MAVLink_message) -> None:
         if not self._open or self._remote is None:
             return  # udpin: nothing heard yet, nowhere to send
+        if self.verifier is not None:
+            catch_up(self._enc)
         self._enc.send(msg)
         self._send_frame(self._sink.frame)
 

@@ -11,12 +11,19 @@ One object per line, each with an ``event``:
   log paths.
 
 A number that is not known yet (no frame, no obstacle) is ``null``.
+
+The flight never waits for the reader: state lines are written without blocking, and
+while the reader lags by more than ``MAX_BACKLOG_BYTES`` new state lines are dropped
+(counted in the result's ``dropped_state_lines``), whole lines only. A reader that goes
+away (``| head -1``) ends the output, not the flight. The result line is written
+blocking, at the end.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -39,18 +46,49 @@ def _clean(x: Any) -> Any:
 
 
 class JsonLines:
+    MAX_BACKLOG_BYTES = 1 << 20
+
     def __init__(self, out: TextIO | None = None) -> None:
         self.out = out if out is not None else sys.stdout
+        try:
+            self._fd: int | None = self.out.fileno()
+        except (AttributeError, OSError, ValueError):  # not a file (a test's StringIO)
+            self._fd = None
+        self._backlog = b""
+        self._closed = False
+        self.dropped = 0
 
     def start(self) -> None:
-        pass
+        if self._fd is not None:
+            self.out.flush()
+            os.set_blocking(self._fd, False)
 
     def stop(self) -> None:
-        pass
+        if self._fd is not None and not self._closed:
+            os.set_blocking(self._fd, True)
 
-    def _write(self, obj: dict[str, Any]) -> None:
-        self.out.write(json.dumps(_clean(obj), separators=(",", ":")) + "\n")
-        self.out.flush()
+    def _write(self, obj: dict[str, Any], final: bool = False) -> None:
+        line = (json.dumps(_clean(obj), separators=(",", ":")) + "\n").encode()
+        if self._closed:
+            return
+        if self._fd is None:
+            self.out.write(line.decode())
+            self.out.flush()
+            return
+        if not final and len(self._backlog) > self.MAX_BACKLOG_BYTES:
+            self.dropped += 1
+            return
+        self._backlog += line
+        try:
+            if final:
+                os.set_blocking(self._fd, True)
+            while self._backlog:
+                n = os.write(self._fd, self._backlog)
+                self._backlog = self._backlog[n:]
+        except BlockingIOError:
+            pass  # the reader lags: the rest goes with the next line
+        except OSError:  # the reader went away (EPIPE): no more output, the flight goes on
+            self._closed = True
 
     def update(self, snap: FleetSnapshot) -> None:
         d = asdict(snap)
@@ -59,7 +97,7 @@ class JsonLines:
 
     def result(self, r: FlightResult, log_path: Path | None, truth_path: Path | None,
                p99_ms: float) -> None:
-        self._write({
+        self._write(final=True, obj={
             "event": "result", "success": r.success, "reason": r.reason,
             "mission_time_s": r.mission_time_s, "min_separation_m": r.min_separation_m,
             "min_obstacle_clearance_m": r.min_obstacle_clearance_m,
@@ -70,4 +108,5 @@ class JsonLines:
             "left_armed": [{"name": a.name, "detail": a.detail} for a in r.left_armed],
             "flight_log": str(log_path) if log_path is not None else None,
             "truth_log": str(truth_path) if truth_path is not None else None,
+            "dropped_state_lines": self.dropped,
         })

@@ -85,7 +85,9 @@ OFFBOARD = [
          ("--latency-ms", ">= 0")),
     Case("loss-without-a-simulator", lambda t: ["fly", _mission(t), "--loss", "0.1"],
          ("--loss", "needs --sitl or --lockstep")),
-    Case("seed-not-an-int", lambda t: ["fly", _mission(t), "--seed", "x"], ("--seed", "invalid int")),
+    Case("seed-not-an-int", lambda t: ["fly", _mission(t), "--seed", "x"], ("--seed", "integer")),
+    Case("seed-negative", lambda t: ["fly", _mission(t), "--lockstep", "--seed", "-1"],
+         ("--seed", ">= 0")),
     Case("sitl-ports-past-65535",
          lambda t: ["fly", _mission(t, _sub(f"client_base_port = {BASE}", "client_base_port = 65000")),
                     "--sitl"], ("client_base_port", "too high")),
@@ -122,6 +124,9 @@ SITL = [
     Case("sim-duration-negative", lambda t: ["--duration", "-5"], ("--duration", "> 0")),
     Case("sim-duration-nan", lambda t: ["--duration", "nan"], ("--duration", "finite")),
     Case("sim-speed-zero", lambda t: ["--speed", "0"], ("--speed", "> 0")),
+    Case("sim-seed-negative", lambda t: ["--seed", "-1"], ("--seed", ">= 0")),
+    Case("sim-exit-with-parent-not-a-pipe", lambda t: ["--exit-with-parent"],
+         ("--exit-with-parent", "must be a pipe")),
     Case("sim-loss-above-one", lambda t: ["--loss", "1.5"], ("--loss", "<= 1")),
     Case("sim-gcs-bind-in-vehicle-range", lambda t: ["--vehicles", "20", "--gcs-bind-port", "14590"],
          ("--gcs-bind-port", "vehicle 11's port")),
@@ -171,7 +176,7 @@ def test_bad_input_is_one_line_and_the_exit_code(case: Case, tmp_path: Path) -> 
         holder.bind(("127.0.0.1", case.busy))
     try:
         r = subprocess.run([sys.executable, "-m", MODULE[case.prog], *argv], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=45)
+                           stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=45)
     finally:
         if holder is not None:
             holder.close()

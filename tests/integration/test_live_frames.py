@@ -133,3 +133,28 @@ def test_sigterm_in_a_terminal_lands_the_fleet_and_gives_the_cursor_back(tmp_pat
     assert hide in text  # the live view ran in the terminal
     assert text.rfind(show) > text.rfind(hide), "the cursor was left hidden"
     assert text.rfind(show) < text.find("offboard: FAILED")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_json_reader_that_goes_away_ends_the_output_not_the_flight(tmp_path: Path) -> None:
+    """``offboard fly --json | head -1``: the pipe breaks after one line; the flight goes
+    on, lands everyone and succeeds."""
+    import subprocess
+    import sys
+
+    from tests.integration.truthlog import read_truth
+
+    proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(DEMO), "--lockstep",
+                             "--json", "--log", str(tmp_path / "f.mcap")], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    first = proc.stdout.readline()
+    proc.stdout.close()  # the reader goes away
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    assert proc.wait(timeout=100) == 0, err
+    assert first.startswith(b'{"event":"state"')
+    assert "Traceback" not in err
+    truth = read_truth(tmp_path / "f.truth.mcap")
+    assert truth.landed_and_disarmed() and truth.collisions == []

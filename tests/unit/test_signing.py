@@ -40,7 +40,8 @@ def test_the_fast_encoder_signs_byte_for_byte_as_pymavlink() -> None:
     ours = mavlink.MAVLink(FrameSink(), srcSystem=7, srcComponent=1)
     attach(ours, KEY, 2)
     theirs = _pymavlink(KEY)
-    theirs.signing.timestamp = ours.signing.timestamp
+    # ahead of the wall clock, so both count one up per frame (ours never goes behind it)
+    ours.signing.timestamp = theirs.signing.timestamp = signing_timestamp() + 10**8
     for _ in range(3):
         frame = MessageEncoder(mavlink.MAVLink_heartbeat_message).encode(ours, *HEARTBEAT)
         assert frame == _signed_by_pymavlink(theirs)
@@ -104,3 +105,66 @@ def test_key_files(tmp_path: Path) -> None:
         load_key(short, "signing_key_file")
     with pytest.raises(ConfigError, match="cannot read"):
         load_key(tmp_path / "none", "signing_key_file")
+
+
+def test_a_long_running_sender_is_not_stale_to_a_receiver_that_starts_later() -> None:
+    """pymavlink adds one per frame: 100 frames a second fall behind the wall clock by
+    about a second every second. Signed sends catch up with the wall clock."""
+    from offboard.common.signing import catch_up, signing_timestamp
+
+    mav = mavlink.MAVLink(FrameSink(), srcSystem=7, srcComponent=1)
+    attach(mav, KEY, 2)
+    mav.signing.timestamp = signing_timestamp() - 90 * 100_000  # 90 s of frames ago
+    fast = MessageEncoder(mavlink.MAVLink_heartbeat_message).encode(mav, *HEARTBEAT)
+    assert Verifier(KEY).check(fast)
+    mav.signing.timestamp = signing_timestamp() - 90 * 100_000
+    catch_up(mav)
+    assert Verifier(KEY).check(_signed_by_pymavlink(mav))
+    assert "key" not in repr(Verifier(KEY)).split("(", 1)[1].split(",")[0]
+    assert KEY.hex() not in repr(Verifier(KEY)) and str(KEY) not in repr(Verifier(KEY))
+
+
+def test_the_simulator_checks_each_frame_against_its_target_vehicles_key() -> None:
+    """uav1's key does not command uav2 through the GCS port, and a frame accepted on one
+    port is a replay on another."""
+    from dataclasses import replace
+
+    from offboard.harness.memory import MemoryNetwork
+    from sitl_sim.core import Simulation
+    from sitl_sim.endpoint import MavlinkEndpoint, PortConfig
+    from sitl_sim.scenario import default_scenario
+
+    k1, k2 = bytes(range(32)), bytes(range(1, 33))
+    scenario = default_scenario(2)
+    scenario = replace(scenario, vehicles=(replace(scenario.vehicles[0], signing_key=k1),
+                                           replace(scenario.vehicles[1], signing_key=k2)))
+    net = MemoryNetwork()
+    ports = PortConfig(host="127.0.0.1", base_port=9000, client_base_port=9100, gcs_port=9200,
+                       gcs_bind_port=9300)
+    endpoint = MavlinkEndpoint(Simulation(scenario), ports, port_factory=net.bind)
+    endpoint.open()
+    client = net.port("127.0.0.1", 9500)
+    client.open()
+
+    def arm(key: bytes, target: int, dst: int) -> bytes:
+        mav = _pymavlink(key, sysid=255, link_id=4)
+        msg = mavlink.MAVLink_command_long_message(target, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        frame = bytes(msg.pack(mav))
+        client.send(frame, ("127.0.0.1", dst))
+        endpoint.poll(0.0)
+        return frame
+
+    aps = endpoint.sim.autopilots
+    arm(k1, 2, 9300)  # uav1's key, uav2 as the target, through the GCS port
+    assert not aps[1].armed
+    frame = arm(k1, 1, 9000)  # uav1's key to uav1's own port: accepted
+    assert aps[0].armed
+    aps[0].arm(False)
+    client.send(frame, ("127.0.0.1", 9300))  # the same frame again, on the GCS port
+    endpoint.poll(0.0)
+    assert not aps[0].armed
+    arm(k2, 2, 9300)  # uav2's key for uav2 on the GCS port
+    assert aps[1].armed
+    refused = endpoint.stats().refused
+    assert (refused.bad_signature, refused.replayed) == (1, 1)
+    endpoint.close()
