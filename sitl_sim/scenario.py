@@ -26,9 +26,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from offboard.common.airframe import Airframe, load_airframe
 from offboard.common.config import ConfigError, TableReader
-from offboard.common.geometry import NoFlyZone, Obstacle, Terrain
+from offboard.common.geometry import NoFlyZone, Obstacle, Terrain, ground_down_m
 from offboard.common.missionfile import (
     MISSION_KEYS,
     TOP_KEYS,
@@ -166,9 +168,13 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
         params.append((k, params_r.number(k)))
 
     radius = sim.number("vehicle_radius_m", 0.3, lo=0.0, lo_open=True)
+    # where they really start: a spawn below the ground is lifted onto it (core.py)
+    spawns = np.array([v.spawn_ned_m for v in vehicles], dtype=float).reshape(-1, 3)
+    spawns[:, 2] = np.minimum(spawns[:, 2],
+                              ground_down_m(items.terrain, spawns[:, 0], spawns[:, 1]))
     for j, b in enumerate(vehicles):
-        for a in vehicles[:j]:
-            gap = math.dist(a.spawn_ned_m, b.spawn_ned_m)
+        for i, a in enumerate(vehicles[:j]):
+            gap = float(np.linalg.norm(spawns[i] - spawns[j]))
             if gap < 2.0 * radius:
                 raise ConfigError(src, f"vehicles[{j}].spawn_ned_m",
                                   f"{b.name} spawns {gap:.2f} m from {a.name}, closer than a "

@@ -60,6 +60,10 @@ BAD = [
     ("sim.sensor.fov_deg", lambda s: s + "\n[sim.sensor]\nfov_deg = 720.0\n"),
     ("<toml>", lambda s: s.replace("[sim]", "[sim")),
     ("world.colour", lambda s: s.replace("[[world.obstacles]]", "[world]\ncolour = 1\n[[world.obstacles]]")),
+    # 3 m below the first: the simulator lifts it onto the ground, onto the first one
+    ("vehicles[1].spawn_ned_m", lambda s: s.replace(
+        "[[world.obstacles]]", '[[vehicles]]\nname = "b"\nspawn_ned_m = [0.0, 0.0, 3.0]\n'
+        "[[world.obstacles]]", 1)),
 ]
 
 
