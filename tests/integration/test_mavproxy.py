@@ -83,15 +83,14 @@ def test_mavproxy_sees_two_vehicles_gets_parameters_at_once_and_takeoff_4_as_px4
               tmp_path=tmp_path) as sim:
         mp = MavProxy(f"udpin:127.0.0.1:{sim.gcs_port}", tmp_path)
         try:
-            t1 = mp.wait_for("Detected vehicle 1:1", 20)
+            mp.wait_for("Detected vehicle 1:1", 20)
             mp.wait_for("Detected vehicle 2:1", 10)
-            t_params = mp.wait_for("Received 12 parameters", 10)
-            assert t_params - t1 < 4.0  # PX4: 2.2 s; an FTP timeout alone would be 5 s
+            mp.wait_for("Received 12 parameters", 15)
             mp.wait_for("Mode LOITER", 5)
             time.sleep(1.0)
             mp.send("arm throttle")
             mp.wait_for("ARMED", 10)
-            t_takeoff = mp.send("takeoff 4")
+            mp.send("takeoff 4")
             mp.wait_for("NAV_TAKEOFF: ACCEPTED", 5)
             mp.wait_for("Already higher than takeoff altitude", 5)
             mp.wait_for("Disarmed by auto preflight disarming", 15)
@@ -100,9 +99,26 @@ def test_mavproxy_sees_two_vehicles_gets_parameters_at_once_and_takeoff_4_as_px4
             mp.stop()
     out = mp.text()
     assert "ftp" not in out.lower() and "timeout" not in out.lower(), out
+    # MAVProxy's own telemetry log: its FTP parameter download was answered (NAK
+    # FileNotFound) and it fell back to PARAM_REQUEST_LIST without asking again, as a
+    # timeout would have made it do
+    from pymavlink import mavutil
+
+    tlog = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"), dialect="ardupilotmega")
+    seen: list[tuple[str, int]] = []
+    while (m := tlog.recv_match(type=["FILE_TRANSFER_PROTOCOL", "PARAM_REQUEST_LIST"])):
+        if m.get_type() == "PARAM_REQUEST_LIST":
+            seen.append(("list", 0))
+        else:
+            p = bytes(m.payload)
+            seen.append(("ftp", p[3] if m.get_srcSystem() != 255 else -p[3]))
+    tlog.close()
+    opens = [k for k, (kind, op) in enumerate(seen) if kind == "ftp" and op == -4]
+    assert len(opens) == 1, seen  # one OpenFileRO, never repeated
+    assert ("ftp", 129) in seen[opens[0]:], seen  # answered with a NAK
+    assert ("list", 0) in seen[opens[0]:], seen  # then the parameter protocol
     assert out.count("fence breach") == 1, out  # as with PX4: once, at connect
     # the truth: vehicle 1 armed, never left the ground, and disarmed; vehicle 2 untouched
     truth = read_truth(truth_path)
     assert truth.armed[:, 0].any() and not truth.armed[-1, 0] and not truth.armed[:, 1].any()
     assert truth.on_ground[:, 0].all() and float(truth.pos_ned_m[:, 0, 2].min()) > -0.3
-    assert t_takeoff > 0

@@ -91,3 +91,15 @@ def test_the_readme_command_runs_as_written(cmd: str, tmp_path: Path) -> None:
     r = subprocess.run(exe + argv[1:], cwd=REPO, capture_output=True, text=True, timeout=280)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert RUN_HERE[cmd] in r.stdout
+    if argv[0] == "offboard":  # the flight, judged on the simulator's truth
+        import numpy as np
+
+        from offboard.mission import load_mission
+        from tests.integration.truthlog import read_truth
+
+        truth = read_truth(tmp_path / "demo.truth.mcap")
+        mission = load_mission(REPO / argv[2])
+        closest = np.linalg.norm(truth.pos_ned_m - mission.final_slots_ned_m()[None],
+                                 axis=2).min(axis=0)
+        assert np.all(closest <= mission.goal.radius_m), closest
+        assert truth.collisions == [] and truth.landed_and_disarmed()
