@@ -208,18 +208,18 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
-def _sanitize(v: Any) -> Any:
+def json_safe(v: Any) -> Any:
     """Replace non-finite floats anywhere in a JSON-like value with None."""
     if isinstance(v, float):
         return v if math.isfinite(v) else None
     if isinstance(v, dict):
-        return {k: _sanitize(x) for k, x in v.items()}
+        return {k: json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_sanitize(x) for x in v]
+        return [json_safe(x) for x in v]
     if isinstance(v, np.ndarray):
-        return _sanitize(v.tolist())
+        return json_safe(v.tolist())
     if isinstance(v, np.generic):
-        return _sanitize(v.item())
+        return json_safe(v.item())
     return v
 
 
@@ -228,7 +228,7 @@ def _dumps(payload: Any) -> bytes:
     try:
         return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
     except (ValueError, TypeError):
-        return json.dumps(_sanitize(payload), separators=(",", ":"), allow_nan=False).encode()
+        return json.dumps(json_safe(payload), separators=(",", ":"), allow_nan=False).encode()
 
 
 def _stamp(t_ns: int) -> dict[str, int]:

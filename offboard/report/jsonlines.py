@@ -22,7 +22,6 @@ blocking, at the end.
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 from dataclasses import asdict
@@ -30,19 +29,9 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from offboard.fleet import FleetSnapshot, FlightResult
+from offboard.recording.writer import json_safe
 
 __all__ = ["JsonLines"]
-
-
-def _clean(x: Any) -> Any:
-    """JSON without NaN or infinity: those become null."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
 
 
 class JsonLines:
@@ -68,7 +57,7 @@ class JsonLines:
             os.set_blocking(self._fd, True)
 
     def _write(self, obj: dict[str, Any], final: bool = False) -> None:
-        line = (json.dumps(_clean(obj), separators=(",", ":")) + "\n").encode()
+        line = (json.dumps(json_safe(obj), separators=(",", ":"), allow_nan=False) + "\n").encode()
         if self._closed:
             return
         if self._fd is None:

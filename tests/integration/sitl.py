@@ -86,6 +86,18 @@ def sitl(*args: str, base_port: int, speed: float = 1.0, vehicles: int | None = 
         log.close()
 
 
+def port_free(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether a UDP port can be bound now (nothing holds it)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
 def command_long(conn: Any, target: int, command: int, *params: float, timeout_s: float = 3.0,
                  retries: int = 3) -> Any:
     """Send COMMAND_LONG until its COMMAND_ACK arrives; returns the ACK."""

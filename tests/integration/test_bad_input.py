@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.integration.sitl import port_free
+
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
 BASE = 31540  # the missions' client_base_port here: away from every other test's ports
@@ -157,15 +159,6 @@ def _processes_naming(text: str) -> list[str]:
     return found
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
 def test_bad_input_is_one_line_and_the_exit_code(case: Case, tmp_path: Path) -> None:
@@ -193,5 +186,5 @@ def test_bad_input_is_one_line_and_the_exit_code(case: Case, tmp_path: Path) -> 
     assert _processes_naming(str(tmp_path)) == []
     for port in (BASE, BASE + 1, BASE + 2, BASE + 40, BASE + 41, BASE + 42, BASE + 4030, 14580,
                  18570):
-        assert _port_free(port), port
+        assert port_free(port), port
     assert not list(tmp_path.rglob("*.mcap"))

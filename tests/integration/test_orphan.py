@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,21 +14,13 @@ import numpy as np
 import pytest
 
 from offboard.recording.reader import read_flight
+from tests.integration.sitl import port_free
 from tests.integration.truthlog import read_truth
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "demo_triangle.toml"
 BASE = 33540
 COM_OF_LOSS_T = 1.0  # PX4's default, the simulator's too
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 @pytest.mark.slow
@@ -77,7 +68,7 @@ def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
     assert "landing it" not in err  # the failsafes did it, not the simulator's last resort
     assert exited_after_s < 60.0
     for port in [BASE + i for i in range(3)] + [BASE + 40 + i for i in range(3)] + [BASE + 10]:
-        assert _port_free(port), port
+        assert port_free(port), port
 
     # the truth log reads to the end: every vehicle left OFFBOARD within COM_OF_LOSS_T
     # (PX4 without RC: the failsafe, a descent in POSCTL), then landed and disarmed
