@@ -41,7 +41,8 @@ def test_a_signed_fleet_flies_the_demo_and_every_frame_is_signed(tmp_path: Path)
     assert flight.result.success, flight.result.reason
     truth = read_truth(truth_path)
     assert truth.collisions == [] and truth.landed_and_disarmed()
-    assert float(-truth.pos_ned_m[:, :, 2].max(axis=0).min()) > -10  # they flew
+    # every vehicle climbed to its takeoff height and flew north to the goal
+    assert float((-truth.pos_ned_m[:, :, 2]).max(axis=0).min()) > mission.takeoff_alt_m - 0.5
     assert float(np.abs(truth.pos_ned_m[:, :, 0]).max()) > 30.0
 
     # every frame each way carries a signature that pymavlink accepts with the key,
