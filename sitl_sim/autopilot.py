@@ -17,7 +17,7 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_sim.params import INT_PARAMS, PARAM_DEFAULTS
+from sitl_sim.params import INT_PARAMS, PARAM_DEFAULTS, choice_error
 
 __all__ = [
     "MainMode",
@@ -170,6 +170,9 @@ class Autopilot:
 
     def set_param(self, name: str, value: float) -> bool:
         if name not in self.params or not math.isfinite(value):
+            return False
+        if choice_error(name, value) is not None:
+            self._say(4, f"{name}: {value:g} not supported")  # kept, as PX4 keeps a bad value out
             return False
         self.params[name] = float(int(value)) if name in INT_PARAMS else float(value)
         return True
@@ -341,14 +344,21 @@ class Autopilot:
                 self._disarm("auto preflight disarming")  # as PX4 says it
 
         # offboard watchdog, as PX4 v1.16 with no RC: COM_OF_LOSS_T without setpoints ->
-        # "Failsafe activated", POSCTL, and a descent at once to the ground (no LANDING
-        # state), then the auto-disarm
+        # "Failsafe activated", then COM_OBL_RC_ACT: 0 (the default) POSCTL and a descent
+        # at once to the ground (no LANDING state), then the auto-disarm; 4 AUTO.LAND;
+        # 5 AUTO.LOITER (Hold) where the vehicle is
         if self.mode == OFFBOARD and self.armed:  # disarmed on the ground it waits in it
             last = self._last_setpoint_t if self._last_setpoint_t is not None else -math.inf
             if t_s - last > p["COM_OF_LOSS_T"]:
                 self._say(2, "Failsafe activated")  # CRITICAL, as PX4 v1.16
-                self._enter(POSCTL)
-                self.failsafe = self.armed and not self.landed
+                action = int(p["COM_OBL_RC_ACT"])
+                if action == 5:
+                    self._enter(LOITER)
+                elif action == 4:
+                    self._enter(LAND)
+                else:
+                    self._enter(POSCTL)
+                    self.failsafe = self.armed and not self.landed
 
         if not self.armed:
             return AutopilotSetpoint(False, _NAN3, _NAN3, _NAN3, math.nan, 0.0)

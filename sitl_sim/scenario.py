@@ -159,13 +159,18 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
         raise ConfigError(src, "sim.airframe", str(exc)) from exc
 
     params_r = sim.table("params")
-    from sitl_sim.params import PARAM_DEFAULTS  # local import: params imports nothing of ours
+    # local import: params imports nothing of ours
+    from sitl_sim.params import PARAM_DEFAULTS, choice_error
 
     params = []
     for k in params_r.data:
         if k not in PARAM_DEFAULTS:
             raise params_r.fail(k, f"unknown parameter (known: {', '.join(sorted(PARAM_DEFAULTS))})")
-        params.append((k, params_r.number(k)))
+        value = params_r.number(k)
+        why = choice_error(k, value)
+        if why is not None:
+            raise params_r.fail(k, why)
+        params.append((k, value))
 
     radius = sim.number("vehicle_radius_m", 0.3, lo=0.0, lo_open=True)
     # where they really start: a spawn below the ground is lifted onto it (core.py)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import time
 from typing import Any
 
@@ -302,6 +303,33 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
             v.wait(lambda: not v.armed, 15.0)
             if v.armed:
                 v.command(400, 0)
+
+        # offboard loss with COM_OBL_RC_ACT = 5: Hold where the vehicle is
+        five = struct.unpack("<f", struct.pack("<i", 5))[0]  # INT32, bytewise
+        v.conn.mav.param_set_send(sysid, 1, b"COM_OBL_RC_ACT", five,
+                                  MAV.MAV_PARAM_TYPE_INT32)
+        p = v.got("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
+        out["obl_hold_param_echo"] = None if p is None else struct.unpack(
+            "<i", struct.pack("<f", p.param_value))[0]
+        v.command(176, 1, 4, 3)
+        if v.command(400, 1) == "ACCEPTED":
+            v.command(22, math.nan, 0, 0, math.nan, math.nan, math.nan, home_amsl_m + 2.5)
+            v.wait(lambda: v.rel_alt_m > 2.3 and v.mode == "AUTO.LOITER", 30.0)
+            v.wait(lambda: False, 1.0)
+            v.stream_velocity((0.0, 0.0, 0.0), 1.0)
+            v.command(176, 1, 6)
+            v.stream_velocity((1.0, 0.0, 0.0), 2.0)
+            said0 = len(v.said)
+            z_loss = v.rel_alt_m
+            v.wait(lambda: False, 2.5, 8.0)  # COM_OF_LOSS_T and a heartbeat
+            out["obl_hold_mode_2p5s"] = v.mode
+            v.wait(lambda: False, 5.0)
+            out["obl_hold_mode_7p5s"] = v.mode
+            out["obl_hold_armed_7p5s"] = v.armed
+            out["obl_hold_height_change_m"] = round(v.rel_alt_m - z_loss, 2)
+            out["obl_hold_said"] = [list(x) for x in v.said[said0:said0 + 1]]
+            v.command(21, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+            v.wait(lambda: not v.armed, 40.0)
     finally:
         v.close()
     return out

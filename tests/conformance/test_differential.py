@@ -31,7 +31,8 @@ EXACT = [
     "takeoff_below_home_said", "takeoff", "disarm_in_air", "offboard_with_setpoints",
     "offboard_loss_mode_2p5s",
     "offboard_loss_lands", "offboard_loss_landed_states", "offboard_loss_said", "nav_land",
-    "nav_land_landed_states",
+    "nav_land_landed_states", "obl_hold_param_echo", "obl_hold_mode_2p5s",
+    "obl_hold_mode_7p5s", "obl_hold_armed_7p5s", "obl_hold_said",
 ]
 # (the time to the ground after an offboard loss is not compared: it follows from the
 # height the velocity step before it left, and PX4 sags about 0.9 m in that step)
@@ -80,6 +81,13 @@ def test_a_takeoff_below_home_stays_on_the_ground_on_both(
 
 
 @pytest.mark.timeout(400)
+def test_an_offboard_loss_with_hold_set_holds_height_on_both(
+        reports: tuple[dict[str, Any], dict[str, Any]]) -> None:
+    for r in reports:  # COM_OBL_RC_ACT = 5: no descent (PX4 SIH's height wanders 0.3 m)
+        assert abs(r["obl_hold_height_change_m"]) < 0.5, r["obl_hold_height_change_m"]
+
+
+@pytest.mark.timeout(400)
 def test_every_remaining_difference_is_in_the_readme_with_both_figures(
         reports: tuple[dict[str, Any], dict[str, Any]]) -> None:
     readme = (REPO_ROOT / "README.md").read_text()
@@ -88,7 +96,8 @@ def test_every_remaining_difference_is_in_the_readme_with_both_figures(
     covered = set(EXACT) | set(WITHIN_20_PERCENT) | set(KNOWN_DIFFERENCES) | {
         "takeoff_below_home_alt_m", "takeoff_below_home_text", "offboard_loss_text",
         "step_height_loss_m", "nav_land_profile", "offboard_loss_profile",
-        "offboard_loss_to_ground_s"}  # shown, not compared (see WITHIN_20_PERCENT)
+        "offboard_loss_to_ground_s",
+        "obl_hold_height_change_m"}  # shown, not compared (see WITHIN_20_PERCENT)
     px4, ours = reports
     assert set(px4) <= covered and set(ours) <= covered, set(px4) - covered
     for item in KNOWN_DIFFERENCES:

@@ -25,15 +25,17 @@ COM_OF_LOSS_T = 1.0  # PX4's default, the simulator's too
 
 @pytest.mark.slow
 @pytest.mark.timeout(180)
+@pytest.mark.parametrize("action, failsafe_mode", [
+    (0, "POSCTL"),  # PX4's default without RC: a descent in POSCTL, then auto-disarm
+    (5, "AUTO.LOITER"),  # Hold where it is; the simulator, left alone, lands it later
+])
 def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
-        tmp_path: Path) -> None:
-    # without the demo's obstacle: a vehicle keeps its last setpoint for COM_OF_LOSS_T,
-    # as PX4 does, so one killed on its way to an obstacle flies on blind for up to 4 m
-    # (the README says so); this test is about what happens after
+        tmp_path: Path, action: int, failsafe_mode: str) -> None:
     text = MISSION.read_text().replace("[mission]\n", f"[mission]\nclient_base_port = {BASE}\n", 1)
     start, end = text.index("[[world.obstacles]]"), text.index("[sim]")
+    assert "[sim.params]" not in text
     mission = tmp_path / "demo.toml"
-    mission.write_text(text[:start] + text[end:])
+    mission.write_text(text[:start] + text[end:] + f"\n[sim.params]\nCOM_OBL_RC_ACT = {action}\n")
     log = tmp_path / "flight.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mission), "--sitl",
                              "--speed", "2", "--log", str(log), "--no-live"],
@@ -65,13 +67,17 @@ def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
     assert gone, err
     t_orphan = float(gone.group(1))
     assert "every vehicle landed and disarmed; stopping" in err, err
-    assert "landing it" not in err  # the failsafes did it, not the simulator's last resort
-    assert exited_after_s < 60.0
+    if action == 0:  # the failsafe landed them, not the simulator's last resort
+        assert "landing it" not in err
+        assert exited_after_s < 60.0
+    else:  # Hold lasts until the simulator lands them, 60 s of vehicle time (30 s at 2x)
+        assert err.count("landing it") == 3, err
+        assert exited_after_s < 60.0
     for port in [BASE + i for i in range(3)] + [BASE + 40 + i for i in range(3)] + [BASE + 10]:
         assert port_free(port), port
 
-    # the truth log reads to the end: every vehicle left OFFBOARD within COM_OF_LOSS_T
-    # (PX4 without RC: the failsafe, a descent in POSCTL), then landed and disarmed
+    # the truth log reads to the end: every vehicle left OFFBOARD for its failsafe
+    # within COM_OF_LOSS_T, then landed and disarmed
     truth = read_truth(tmp_path / "flight.truth.mcap")
     t = truth.t_s
     assert t[-1] >= t_orphan
@@ -81,6 +87,14 @@ def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
         left = [k for k in range(len(t)) if t[k] > t_orphan and truth.modes[k][i] != "OFFBOARD"]
         assert left, name
         assert t[left[0]] - t_orphan <= COM_OF_LOSS_T + 0.2, (name, t[left[0]] - t_orphan)
-        assert truth.modes[left[0]][i] == "POSCTL", truth.modes[left[0]][i]
+        assert truth.modes[left[0]][i] == failsafe_mode, truth.modes[left[0]][i]
+        if action == 5:  # and held for 20 s: braked, then still, at the same height
+            k0 = left[0]
+            held = [k for k in range(k0, len(t)) if t[k] - t[k0] <= 20.0]
+            assert all(truth.modes[k][i] == "AUTO.LOITER" for k in held), name
+            still = [k for k in held if t[k] - t[k0] >= 5.0]
+            p = truth.pos_ned_m[still, i]
+            assert np.linalg.norm(p - p[0], axis=1).max() < 0.3, name
+            assert np.abs(truth.pos_ned_m[held, i, 2] - truth.pos_ned_m[k0, i, 2]).max() < 0.5
     assert truth.landed_and_disarmed()
     assert truth.collisions == []

@@ -149,6 +149,36 @@ def test_offboard_loss_without_rc_descends_at_once_in_posctl_and_disarms_on_the_
     assert "LANDING" not in states and "IN_AIR" in states
 
 
+@pytest.mark.parametrize("action, mode", [(5, LOITER), (4, LAND)])
+def test_offboard_loss_flies_com_obl_rc_act(action: int, mode: FlightMode) -> None:
+    """COM_OBL_RC_ACT 5 holds where the vehicle is (PX4 v1.16 SIH does, side by side in
+    tests/conformance), 4 lands."""
+    sim = flying()
+    ap = sim.autopilots[0]
+    assert ap.set_param("COM_OBL_RC_ACT", action)
+    stream(sim, 0.5, VEL_ONLY)
+    assert ap.set_mode(OFFBOARD) == CommandResult.ACCEPTED
+    stream(sim, 1.0, VEL_ONLY, vel=(1.0, 0.0, 0.0))
+    z_loss = float(sim.x[0, 2])
+    sim.step(int(1.2 / sim.dt_s))
+    assert ap.mode == mode and not ap.failsafe
+    assert any(t == "Failsafe activated" for _s, t in ap.messages)
+    sim.step(int(8.0 / sim.dt_s))
+    if action == 5:
+        assert ap.armed and abs(float(sim.x[0, 2]) - z_loss) < 0.2
+        assert np.linalg.norm(sim.x[0, 3:6]) < 0.1  # still
+    else:
+        assert ap.landed
+
+
+def test_com_obl_rc_act_values_not_simulated_are_refused() -> None:
+    ap = flying().autopilots[0]
+    for value in (1, 2, 3, 6, 7, 4.5):
+        assert not ap.set_param("COM_OBL_RC_ACT", value)
+    assert ap.params["COM_OBL_RC_ACT"] == 0
+    assert any("COM_OBL_RC_ACT" in t for _s, t in ap.messages)
+
+
 def test_preflight_auto_disarm_after_com_disarm_prflt() -> None:
     sim = Simulation(default_scenario(1))
     ap = sim.autopilots[0]
