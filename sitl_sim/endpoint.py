@@ -76,6 +76,12 @@ _SENSORS = (
     | MAV.MAV_SYS_STATUS_PREARM_CHECK
 )
 
+# There is no geofence, so none is breached: the geofence health bit is set without the
+# present and enabled bits, as ArduPilot reports a fence it does not enforce. PX4 v1.16
+# leaves the bit clear, which MAVProxy's fence module (it starts out "healthy") reads as
+# a breach and announces at connect; this one difference from PX4 spares that.
+_FENCE_NOT_BREACHED = MAV.MAV_SYS_STATUS_GEOFENCE
+
 _CAPABILITIES = (
     MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -709,7 +715,7 @@ class MavlinkEndpoint:
             return MAV.MAVLink_sys_status_message(
                 onboard_control_sensors_present=_SENSORS,
                 onboard_control_sensors_enabled=_SENSORS,
-                onboard_control_sensors_health=_SENSORS,
+                onboard_control_sensors_health=_SENSORS | _FENCE_NOT_BREACHED,
                 load=250, voltage_battery=16200, current_battery=-1, battery_remaining=100,
                 drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0,
                 errors_count3=0, errors_count4=0)

@@ -3,10 +3,14 @@
 What real PX4 v1.16 SITL does with MAVProxy 1.8.75 (observed side by side): every
 vehicle is detected; the parameter download over FTP (``@PARAM/param.pck``) is answered
 at once with NAK FileNotFound, so MAVProxy falls back to PARAM_REQUEST_LIST without a
-timeout or a warning; "fence breach" is printed once at connect, since PX4 never sets
-the geofence bit of SYS_STATUS and MAVProxy's fence module starts out "healthy"; and
+timeout or a warning; and
 ``takeoff 4`` (param7 = 4, read as AMSL) is accepted, answered "Already higher than
 takeoff altitude", and the vehicle stays on the ground until the preflight auto-disarm.
+
+One difference, on purpose: PX4 leaves SYS_STATUS's geofence health bit clear, which
+MAVProxy's fence module (it starts out "healthy") announces as "fence breach" at
+connect. The simulator has no fence and sets that health bit alone, as ArduPilot does
+for a fence it does not enforce, so MAVProxy reports no fence breach.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from pathlib import Path
 
 import pytest
 
+from sitl_sim.params import PARAM_DEFAULTS
 from tests.integration.sitl import sitl
 from tests.integration.truthlog import read_truth
 
@@ -85,7 +90,7 @@ def test_mavproxy_sees_two_vehicles_gets_parameters_at_once_and_takeoff_4_as_px4
         try:
             mp.wait_for("Detected vehicle 1:1", 20)
             mp.wait_for("Detected vehicle 2:1", 10)
-            mp.wait_for("Received 12 parameters", 15)
+            mp.wait_for(f"Received {len(PARAM_DEFAULTS)} parameters", 15)
             mp.wait_for("Mode LOITER", 5)
             time.sleep(1.0)
             mp.send("arm throttle")
@@ -117,7 +122,7 @@ def test_mavproxy_sees_two_vehicles_gets_parameters_at_once_and_takeoff_4_as_px4
     assert len(opens) == 1, seen  # one OpenFileRO, never repeated
     assert ("ftp", 129) in seen[opens[0]:], seen  # answered with a NAK
     assert ("list", 0) in seen[opens[0]:], seen  # then the parameter protocol
-    assert out.count("fence breach") == 1, out  # as with PX4: once, at connect
+    assert "fence breach" not in out and "fence" not in out.lower(), out
     # the truth: vehicle 1 armed, never left the ground, and disarmed; vehicle 2 untouched
     truth = read_truth(truth_path)
     assert truth.armed[:, 0].any() and not truth.armed[-1, 0] and not truth.armed[:, 1].any()
