@@ -21,6 +21,8 @@ names the key::
                  max_fallbacks, and the bounds a flight must keep:
                  min_obstacle_clearance_m, min_separation_m, max_formation_error_m, settle_s
     [world]      obstacles, no-fly zones and terrain (known ones are given to the planner)
+    [tracking]   enabled (true), model ("cv" | "imm"), and the tracker's settings (see
+                 :class:`offboard.estimation.tracker.TrackerConfig`)
 
 A mission either has a formation and a goal for its centre, or a goal per vehicle
 (and no formation).
@@ -50,6 +52,7 @@ from offboard.common.missionfile import (
     signing_keys,
     vehicle_tables,
 )
+from offboard.estimation.tracker import TrackerConfig
 from offboard.planning import registry
 from offboard.planning.params import parse_params
 
@@ -147,6 +150,8 @@ class Mission:
     # how long a vehicle may take to report it can arm (vehicle time; ArduPilot's EKF
     # needs ~30 s after boot), and to accept the arm command once it does
     ready_timeout_s: float = 120.0
+    # the obstacle tracker's settings; None: tracking off (detections reach no planner)
+    tracking: TrackerConfig | None = field(default_factory=TrackerConfig)
 
     @property
     def known_obstacles(self) -> tuple[Obstacle, ...]:
@@ -397,6 +402,7 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
                                     f"{d:.2f} m from the goal of vehicles[{j}], inside "
                                     f"d_safe_vehicle_m = {safety.d_safe_vehicle_m}")
 
+    tracking = _tracking(root)
     return Mission(
         name=name, source=src, text=text, origin=origin, vehicles=tuple(vehicles),
         formation_offsets_ned_m=None if offsets is None else tuple(
@@ -408,7 +414,41 @@ def parse_mission(data: dict[str, Any], src: str, text: str = "",
         frame=frame, client_base_port=client_base,
         link_timeout_s=m.number("link_timeout_s", 3.0, lo=0.5, hi=60.0),
         ready_timeout_s=m.number("ready_timeout_s", 120.0, lo=1.0, hi=3600.0),
+        tracking=tracking,
     )
+
+
+def _tracking(root: TableReader) -> TrackerConfig | None:
+    """The ``[tracking]`` table: on by default, with :class:`TrackerConfig`'s defaults."""
+    t = root.table("tracking")
+    d = TrackerConfig()
+    floats = {  # key: (lower bound, open)
+        "measurement_noise_m": (0.0, True), "process_noise_m_s2": (0.0, True),
+        "manoeuvre_noise_m_s3": (0.0, True), "initial_speed_m_s": (0.0, True),
+        "max_silent_s": (0.0, True), "max_unseen_s": (0.0, True),
+        "sensor_range_m": (0.0, True), "obstacle_radius_m": (0.0, False),
+        "fleet_exclusion_m": (0.0, False), "declared_exclusion_m": (0.0, False)}
+    t.only({"enabled", "model", "gate_probability", "imm_switch_probability",
+            "confirm_hits", "confirm_window", "sensor_fov_deg"} | set(floats))
+    if not t.boolean("enabled", True):
+        return None
+    model = t.string("model", d.model)
+    if model not in ("cv", "imm"):
+        raise t.fail("model", f"must be 'cv' or 'imm', got {model!r}")
+    values: dict[str, Any] = {k: t.number(k, getattr(d, k), lo=lo, lo_open=open_)
+                              for k, (lo, open_) in floats.items()}
+    window = t.integer("confirm_window", d.confirm_window, lo=1, hi=64)
+    hits = t.integer("confirm_hits", d.confirm_hits, lo=1)
+    if hits > window:
+        raise t.fail("confirm_hits", f"{hits} hits cannot come in confirm_window = {window}")
+    return TrackerConfig(
+        model=model, confirm_hits=hits, confirm_window=window,
+        gate_probability=t.number("gate_probability", d.gate_probability, lo=0.5, hi=0.999999),
+        imm_switch_probability=t.number("imm_switch_probability", d.imm_switch_probability,
+                                        lo=0.0, lo_open=True, hi=0.5),
+        sensor_fov_deg=t.number("sensor_fov_deg", d.sensor_fov_deg, lo=0.0, lo_open=True,
+                                hi=360.0),
+        **values)
 
 
 def load_mission(path: str | Path, world_only: bool = False) -> Mission:

@@ -222,7 +222,8 @@ class Simulation:
             if self.scenario.sensor.enabled and self.step_count % self._sensor_every == 0:
                 self.detections.extend(
                     detect(self.x[:, 0:3], self.x[:, 6:9], self.scenario.obstacles, self.t_s,
-                           self.scenario.sensor, self._sensor_rng)
+                           self.scenario.sensor, self._sensor_rng,
+                           self.scenario.vehicle_radius_m)
                 )
 
     def _ground_contact(self, x: Array) -> None:

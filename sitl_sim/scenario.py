@@ -12,7 +12,8 @@ adds the simulator's own and ignores the service's::
                          wind = {...}
     [sim]                airframe, physics_rate_hz, vehicle_radius_m, seed
     [sim.params]         PX4 parameter overrides (MIS_TAKEOFF_ALT, COM_OF_LOSS_T, ...)
-    [sim.sensor]         obstacle sensor: range_m, fov_deg, noise_std_m, rate_hz, report_ids
+    [sim.sensor]         obstacle sensor: range_m, fov_deg, noise_std_m, rate_hz, report_ids,
+                         report ("surface" | "centre"), detect_vehicles
     [sim.link]           default link faults: loss, latency_ms, outage_after_s
 
 Every check lives here or in the shared reader; a bad value raises :class:`ConfigError`
@@ -138,7 +139,11 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
     )
 
     sensor_r = sim.table("sensor")
-    sensor_r.only({"enabled", "range_m", "fov_deg", "noise_std_m", "rate_hz", "report_ids", "seed"})
+    sensor_r.only({"enabled", "range_m", "fov_deg", "noise_std_m", "rate_hz", "report_ids", "seed",
+                   "report", "detect_vehicles"})
+    report = sensor_r.string("report", "surface")
+    if report not in ("surface", "centre"):
+        raise sensor_r.fail("report", f"must be 'surface' or 'centre', got {report!r}")
     sensor = SensorConfig(
         enabled=sensor_r.boolean("enabled", True),
         range_m=sensor_r.number("range_m", 10.0, lo=0.0, lo_open=True),
@@ -147,6 +152,8 @@ def parse_scenario(data: dict[str, Any], src: str, base_dir: Path | None = None)
         rate_hz=sensor_r.number("rate_hz", 10.0, lo=0.0, lo_open=True, hi=100.0),
         report_ids=sensor_r.boolean("report_ids", False),
         seed=sensor_r.integer("seed", 0),
+        report=report,
+        detect_vehicles=sensor_r.boolean("detect_vehicles", False),
     )
 
     airframe_name = sim.string("airframe", "seed002_1p4kg")

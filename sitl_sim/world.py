@@ -106,6 +106,11 @@ class SensorConfig:
     rate_hz: float = 10.0
     report_ids: bool = False
     seed: int = 0
+    # what a detection locates: "surface", the obstacle's nearest point (a range sensor),
+    # or "centre", its centre (a detector that reports an object's position)
+    report: str = "surface"
+    # the other vehicles are detected too (as spheres of the vehicle radius)
+    detect_vehicles: bool = False
 
 
 @dataclass(frozen=True)
@@ -122,27 +127,56 @@ def detect(
     t_s: float,
     cfg: SensorConfig,
     rng: np.random.Generator,
+    vehicle_radius_m: float = 0.3,
 ) -> list[Detection]:
-    """Detections of the nearest surface point of each obstacle, in body FRD.
+    """What each vehicle's sensor sees, in body FRD: each obstacle's nearest surface point
+    (``report = "surface"``) or its centre (``"centre"``), and with ``detect_vehicles``
+    the other vehicles the same way (id 65535; with ``report_ids``, 70000 + index is
+    not sent: vehicles stay unlabelled).
 
-    An obstacle is seen when its nearest point lies within ``range_m`` and within
-    half of ``fov_deg`` of the body x axis (front). Gaussian noise is added per axis.
+    A thing is seen when its nearest point lies within ``range_m`` and within half of
+    ``fov_deg`` of the body x axis (front). Gaussian noise is added per axis.
     """
-    if not obstacles:
+    n = pos.shape[0]
+    rel = np.zeros((n, 0, 3))
+    surface = np.zeros((n, 0, 3))
+    ids: list[int] = []
+    if obstacles:
+        centres = obstacle_centres(obstacles, t_s)
+        surface, _clear = nearest_points(pos, obstacles, centres)
+        if cfg.report == "centre":
+            rel = centres[None, :, :] - pos[:, None, :]
+            for j, o in enumerate(obstacles):
+                if o.kind == "cylinder":  # a cylinder's "centre" is its axis at our height
+                    rel[:, j, 2] = 0.0
+        else:
+            rel = surface
+        ids = [o.obstacle_id if cfg.report_ids else 65535 for o in obstacles]
+    if cfg.detect_vehicles and n > 1:
+        d = pos[None, :, :] - pos[:, None, :]  # (i, j): j relative to i
+        dist = np.linalg.norm(d, axis=2, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            near = np.where(dist > 1e-9, d - d / dist * vehicle_radius_m, d)
+        surface = np.concatenate([surface, near], axis=1)
+        rel = np.concatenate([rel, near if cfg.report != "centre" else d], axis=1)
+        ids = ids + [65535] * n
+    if not ids:
         return []
-    rel, clear = nearest_points(pos, obstacles, obstacle_centres(obstacles, t_s))
     rot = rotation_body_to_ned(euler)  # (N, 3, 3)
-    rel_b = np.einsum("nji,nmj->nmi", rot, rel)  # R^T rel
-    dist = np.linalg.norm(rel_b, axis=2)
+    surf_b = np.einsum("nji,nmj->nmi", rot, surface)  # R^T rel: what decides being seen
+    rel_b = np.einsum("nji,nmj->nmi", rot, rel)
+    dist = np.linalg.norm(surf_b, axis=2)
     cos_half = np.cos(np.deg2rad(cfg.fov_deg) / 2.0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cos_ang = np.where(dist > 1e-9, rel_b[:, :, 0] / dist, 1.0)
+        cos_ang = np.where(dist > 1e-9, surf_b[:, :, 0] / dist, 1.0)
     seen = (dist <= cfg.range_m) & (cos_ang >= cos_half - 1e-12)
+    if cfg.detect_vehicles and n > 1:
+        m0 = len(ids) - n
+        seen[np.arange(n), m0 + np.arange(n)] = False  # not itself
     out: list[Detection] = []
     for i, j in zip(*np.nonzero(seen)):
         noisy = rel_b[i, j] + cfg.noise_std_m * rng.standard_normal(3)
-        oid = obstacles[j].obstacle_id if cfg.report_ids else 65535
-        out.append(Detection(int(i), oid, (float(noisy[0]), float(noisy[1]), float(noisy[2]))))
+        out.append(Detection(int(i), ids[j], (float(noisy[0]), float(noisy[1]), float(noisy[2]))))
     return out
 
 

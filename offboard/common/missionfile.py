@@ -49,7 +49,7 @@ __all__ = [
 ]
 
 TOP_KEYS = frozenset({"mission", "vehicles", "formation", "goal", "planner", "safety", "world",
-                      "sim"})
+                      "tracking", "sim"})
 MISSION_KEYS = frozenset({"name", "origin", "takeoff_alt_m", "time_limit_s", "log_path",
                           "frame", "client_base_port", "link_timeout_s", "ready_timeout_s",
                           "signing_key_file"})

@@ -2,24 +2,30 @@
 
 :class:`DeclaredWorld` gives the mission's known obstacles at the tick's vehicle time
 (centre and velocity, from one clock), its no-fly zones and terrain, and passes the
-vehicles' raw detections on unprocessed. Obstacle tracking replaces it behind the same
-:class:`WorldEstimator` interface.
+vehicles' raw detections on unprocessed. :class:`TrackedWorld` adds the confirmed
+obstacle tracks (:mod:`offboard.estimation.tracker`) beside the declared obstacles,
+behind the same :class:`WorldEstimator` interface.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Protocol
+from typing import Any, Protocol
 
 from offboard.common.geometry import Obstacle
+from offboard.estimation.tracker import Tracker
 from offboard.planning.base import FleetState, ObstacleEstimate, SensedObstacle, World
 
-__all__ = ["WorldEstimator", "DeclaredWorld"]
+__all__ = ["WorldEstimator", "DeclaredWorld", "TrackedWorld"]
 
 
 class WorldEstimator(Protocol):
     def world(self, t_s: float, fleet: FleetState,
               detections: tuple[SensedObstacle, ...]) -> World: ...
+
+    def record(self, t_s: float) -> dict[str, Any] | None:
+        """What to record of this tick's estimate (the tracks), or None."""
+        ...
 
 
 class DeclaredWorld:
@@ -42,3 +48,28 @@ class DeclaredWorld:
         obs = tuple(f if f is not None else self._estimate(o, t_s)
                     for o, f in zip(self.obstacles, self._fixed))
         return replace(self.template, obstacles=obs, detections=detections)
+
+    def record(self, t_s: float) -> dict[str, Any] | None:
+        return None
+
+
+class TrackedWorld:
+    """The declared world, with every confirmed track of ``tracker`` beside the declared
+    obstacles. Detections matching a fleet member or a declared obstacle are the
+    tracker's to drop; the rest update it at each tick."""
+
+    def __init__(self, declared: DeclaredWorld, tracker: Tracker) -> None:
+        self.declared = declared
+        self.tracker = tracker
+
+    def world(self, t_s: float, fleet: FleetState,
+              detections: tuple[SensedObstacle, ...] = ()) -> World:
+        base = self.declared.world(t_s, fleet, detections)
+        self.tracker.step(t_s, detections, fleet, base.obstacles)
+        tracks = self.tracker.estimates(t_s)
+        if not tracks:
+            return base
+        return replace(base, obstacles=base.obstacles + tracks)
+
+    def record(self, t_s: float) -> dict[str, Any] | None:
+        return self.tracker.to_json(t_s)

@@ -25,7 +25,8 @@ from numpy.typing import NDArray
 
 from offboard.clock import SystemClock, WallClock
 from offboard.estimation import DeclaredWorld
-from offboard.estimation.world import WorldEstimator
+from offboard.estimation.tracker import Tracker
+from offboard.estimation.world import TrackedWorld, WorldEstimator
 from offboard.fleet.clock import FleetClock
 from offboard.fleet.guard import InlineRunner, PlannerFault, PlannerRunner, SetpointGuard
 from offboard.fleet.metrics import FlightMetrics
@@ -116,6 +117,15 @@ def mission_world(mission: Mission) -> World:
                  terrain=mission.terrain)
 
 
+def world_estimator_for(mission: Mission) -> WorldEstimator:
+    """The mission's declared obstacles, with the tracks of what the vehicles sense beside
+    them unless the mission turns tracking off."""
+    declared = DeclaredWorld(mission_world(mission), mission.known_obstacles)
+    if mission.tracking is None:
+        return declared
+    return TrackedWorld(declared, Tracker(mission.tracking))
+
+
 class Fleet:
     """Sequences ``links`` (one per mission vehicle, in order) through ``mission``.
 
@@ -159,8 +169,7 @@ class Fleet:
         self._last_state: list[str] = [""] * self.n
         self.tick = TickPipeline(
             self.names, self.links, self.clock, self.wall,
-            world_estimator if world_estimator is not None
-            else DeclaredWorld(mission_world(mission), mission.known_obstacles),
+            world_estimator if world_estimator is not None else world_estimator_for(mission),
             self.guard, self.metrics, self._lost, recorder, planner.name)
         self._hb_due: list[float] | None = None  # when each link's next heartbeat goes out
         self._last_view = -math.inf

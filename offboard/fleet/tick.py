@@ -28,7 +28,7 @@ from offboard.estimation.world import WorldEstimator
 from offboard.fleet.clock import FleetClock
 from offboard.fleet.guard import GuardResult, Runner, SetpointGuard
 from offboard.fleet.metrics import FlightMetrics
-from offboard.link.base import VehicleLink
+from offboard.link.base import Detection, VehicleLink
 from offboard.planning.base import FleetState, SensedObstacle, World
 
 __all__ = ["TickInputs", "TickStats", "Recorder", "TickPipeline"]
@@ -58,9 +58,13 @@ class TickInputs:
                            "center_ned_m": np.asarray(o.center_ned_m).tolist(),
                            "radius_m": o.radius_m,
                            "velocity_ned_m_s": np.asarray(o.velocity_ned_m_s).tolist(),
-                           "height_m": o.height_m} for o in w.obstacles],
+                           "height_m": o.height_m, "source": o.source} for o in w.obstacles],
             "detections": [{"vehicle": d.vehicle, "t_s": d.t_s, "obstacle_id": d.obstacle_id,
-                            "rel_frd_m": list(d.rel_frd_m), "max_distance_m": d.max_distance_m}
+                            "rel_frd_m": list(d.rel_frd_m), "max_distance_m": d.max_distance_m,
+                            "vehicle_pos_ned_m": (None if d.vehicle_pos_ned_m is None
+                                                  else list(d.vehicle_pos_ned_m)),
+                            "vehicle_euler_rad": (None if d.vehicle_euler_rad is None
+                                                  else list(d.vehicle_euler_rad))}
                            for d in w.detections],
         }
 
@@ -84,6 +88,7 @@ class Recorder(Protocol):
     def tick(self, t_ns: int, compute_s: float, planner: str,
              extra: dict[str, Any] | None = None) -> None: ...
     def inputs(self, t_ns: int, payload: dict[str, Any]) -> None: ...
+    def tracks(self, t_ns: int, payload: dict[str, Any]) -> None: ...
     def scene(self, t_ns: int, positions: dict[str, tuple[float, float, float]],
               obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = ...
               ) -> None: ...
@@ -126,10 +131,9 @@ class TickPipeline:
         if take_detections:
             for i, tel in enumerate(tels):
                 if tel.detections:
+                    origin = self.origins_ned_m[i]
                     for d in tel.detections:
-                        dets.append(SensedObstacle(
-                            i, self.clock.one_to_fleet_s(i, d.time_boot_ms), d.obstacle_id,
-                            d.rel_frd_m, d.max_distance_m))
+                        dets.append(self._sensed(i, d, origin))
                     tel.detections.clear()
         local_t = self.clock.to_fleet_s(np.array([tel.local_time_boot_ms for tel in tels],
                                                  dtype=float))
@@ -141,6 +145,25 @@ class TickPipeline:
             origin_ned_m=self.origins_ned_m,
             armed=np.array([tel.armed for tel in tels], dtype=bool),
             reachable=~self.lost, detections=tuple(dets))
+
+    MAX_POSE_EXTRAPOLATION_S = 0.2
+
+    def _sensed(self, i: int, d: Detection, origin: Array) -> SensedObstacle:
+        """A link's detection on the fleet's clock, with the vehicle's world-frame pose at
+        the detection's time (its last position carried by its velocity, 0.2 s at most)."""
+        t_det = self.clock.one_to_fleet_s(i, d.time_boot_ms)
+        pose: tuple[float, float, float] | None = None
+        if d.pos_time_boot_ms >= 0 and np.all(np.isfinite(origin)):
+            ahead = t_det - self.clock.one_to_fleet_s(i, d.pos_time_boot_ms)
+            ahead = min(max(ahead, -self.MAX_POSE_EXTRAPOLATION_S),
+                        self.MAX_POSE_EXTRAPOLATION_S)
+            vel = [v if math.isfinite(v) else 0.0 for v in d.vel_ned_m_s]
+            p = [float(origin[k]) + d.pos_local_ned_m[k] + vel[k] * ahead for k in range(3)]
+            if all(math.isfinite(v) for v in p):
+                pose = (p[0], p[1], p[2])
+        euler = d.euler_rad if all(math.isfinite(a) for a in d.euler_rad) else None
+        return SensedObstacle(i, t_det, d.obstacle_id, d.rel_frd_m, d.max_distance_m,
+                              pose, euler)
 
     def inputs(self, t_s: float) -> TickInputs:
         """Observe and estimate: the one value a tick's planner works on."""
@@ -214,6 +237,9 @@ class TickPipeline:
                 "plan_s": plan_s, "fallback": verdict.fallback, "reason": verdict.reason,
                 "limited": verdict.limited, "diagnostics": diagnostics})
             rec.inputs(now_ns, inputs.to_json())
+        estimate = self.world_estimator.record(t_s)
+        if estimate is not None:
+            rec.tracks(now_ns, estimate)
         if t_s - self._last_scene_t >= self.SCENE_PERIOD_S:
             self._last_scene_t = t_s
             w = inputs.world

@@ -52,12 +52,21 @@ class LinkLost(RuntimeError):
 
 @dataclass(frozen=True)
 class Detection:
-    """One OBSTACLE_DISTANCE_3D: position relative to the vehicle, body FRD, metres."""
+    """One OBSTACLE_DISTANCE_3D: position relative to the vehicle, body FRD, metres.
+
+    With it, the vehicle's pose as its telemetry last gave it when the detection came:
+    attitude (roll, pitch, yaw) and local NED position and velocity, stamped
+    ``pos_time_boot_ms`` (NaN and -1 before the first ATTITUDE and LOCAL_POSITION_NED).
+    """
 
     time_boot_ms: int
     obstacle_id: int
     rel_frd_m: tuple[float, float, float]
     max_distance_m: float
+    euler_rad: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    pos_local_ned_m: tuple[float, ...] = (math.nan, math.nan, math.nan)
+    vel_ned_m_s: tuple[float, ...] = (math.nan, math.nan, math.nan)
+    pos_time_boot_ms: int = -1
 
 
 @dataclass
@@ -81,6 +90,8 @@ class Telemetry:
     local_time_boot_ms: int = -1
     pos_local_ned_m: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
     vel_ned_m_s: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
+    roll_rad: float = math.nan
+    pitch_rad: float = math.nan
     yaw_rad: float = math.nan
     global_lat_lon_alt: tuple[float, float, float] | None = None
     home_lat_lon_alt: tuple[float, float, float] | None = None

@@ -441,7 +441,7 @@ class MavlinkLink:
             _set_local_position(tel, int(msg.time_boot_ms), msg.x, msg.y, msg.z,
                                 msg.vx, msg.vy, msg.vz)
         elif mtype == "ATTITUDE":
-            _set_attitude(tel, msg.yaw)
+            _set_attitude(tel, msg.roll, msg.pitch, msg.yaw)
         elif mtype == "GLOBAL_POSITION_INT":
             _set_global_position(tel, msg.lat, msg.lon, msg.alt)
         elif mtype == "HOME_POSITION":
@@ -460,8 +460,11 @@ class MavlinkLink:
             del tel.status_times[:-50]
         elif mtype == "OBSTACLE_DISTANCE_3D":
             if msg.frame == MAV.MAV_FRAME_BODY_FRD:
-                tel.detections.append(Detection(int(msg.time_boot_ms), int(msg.obstacle_id),
-                                                (msg.x, msg.y, msg.z), float(msg.max_distance)))
+                tel.detections.append(Detection(
+                    int(msg.time_boot_ms), int(msg.obstacle_id), (msg.x, msg.y, msg.z),
+                    float(msg.max_distance), (tel.roll_rad, tel.pitch_rad, tel.yaw_rad),
+                    tuple(tel.pos_local_ned_m.tolist()), tuple(tel.vel_ned_m_s.tolist()),
+                    tel.local_time_boot_ms))
                 del tel.detections[:-500]
         elif mtype == "COMMAND_ACK":
             for pc in self._pending:
@@ -525,7 +528,9 @@ def _derive_landed(tel: Telemetry, z: float | None = None, vz: float | None = No
     tel.landed_state = 2 if in_air else 0  # IN_AIR | UNDEFINED
 
 
-def _set_attitude(tel: Telemetry, yaw: float) -> None:
+def _set_attitude(tel: Telemetry, roll: float, pitch: float, yaw: float) -> None:
+    tel.roll_rad = float(roll)
+    tel.pitch_rad = float(pitch)
     tel.yaw_rad = float(yaw)
 
 
@@ -561,7 +566,8 @@ def _payload_reader(cls: Any, *names: str) -> Callable[[bytes], tuple[Any, ...]]
 
 _read_lpn = _payload_reader(MAV.MAVLink_local_position_ned_message, "time_boot_ms",
                             "x", "y", "z", "vx", "vy", "vz")
-_read_att = _payload_reader(MAV.MAVLink_attitude_message, "time_boot_ms", "yaw")
+_read_att = _payload_reader(MAV.MAVLink_attitude_message, "time_boot_ms", "roll", "pitch",
+                            "yaw")
 _read_gpi = _payload_reader(MAV.MAVLink_global_position_int_message, "time_boot_ms",
                             "lat", "lon", "alt")
 
@@ -573,9 +579,9 @@ def _fast_lpn(tel: Telemetry, frame: bytes, now: float) -> None:
 
 
 def _fast_att(tel: Telemetry, frame: bytes, now: float) -> None:
-    tb, yaw = _read_att(frame)
+    tb, roll, pitch, yaw = _read_att(frame)
     _received(tel, tb, now)
-    _set_attitude(tel, yaw)
+    _set_attitude(tel, roll, pitch, yaw)
 
 
 def _fast_gpi(tel: Telemetry, frame: bytes, now: float) -> None:

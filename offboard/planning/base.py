@@ -64,14 +64,27 @@ class ObstacleEstimate:
     radius_m: float
     velocity_ned_m_s: Array = field(default_factory=lambda: np.zeros(3))
     height_m: float = float("inf")
+    # a track's uncertainty (None for a declared obstacle: known exactly)
+    position_cov_m2: Array | None = None  # (3, 3)
+    velocity_cov_m2_s2: Array | None = None  # (3, 3)
+    source: str = "declared"  # "declared" | "track"
+
+    @property
+    def position_sigma_m(self) -> float:
+        """The largest standard deviation of the position (0 for a declared obstacle)."""
+        if self.position_cov_m2 is None:
+            return 0.0
+        return float(np.sqrt(max(0.0, float(np.linalg.eigvalsh(self.position_cov_m2)[-1]))))
 
 
 @dataclass(frozen=True)
 class SensedObstacle:
     """One obstacle detection as a vehicle reported it (OBSTACLE_DISTANCE_3D), unprocessed.
 
-    ``rel_frd_m`` is the obstacle's nearest point relative to the vehicle, in its body
-    FRD frame, at the vehicle's ``t_s``; ``obstacle_id`` is 65535 when unknown.
+    ``rel_frd_m`` is the obstacle relative to the vehicle, in its body FRD frame, at the
+    vehicle's ``t_s``; ``obstacle_id`` is 65535 when unknown. ``vehicle_pos_ned_m`` (world
+    NED) and ``vehicle_euler_rad`` (roll, pitch, yaw) are the sensing vehicle's pose at
+    ``t_s``, as its telemetry gave it; None when it was not known yet.
     """
 
     vehicle: int
@@ -79,6 +92,8 @@ class SensedObstacle:
     obstacle_id: int
     rel_frd_m: tuple[float, float, float]
     max_distance_m: float
+    vehicle_pos_ned_m: tuple[float, float, float] | None = None
+    vehicle_euler_rad: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)

@@ -62,7 +62,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numba
@@ -1795,6 +1795,10 @@ class NsbParams:
         1.0, ge=0.0, le=5.0,
         doc="time a vehicle takes to follow a new velocity, added to 1/lambda_o in the "
             "closing-speed limit (s; reciprocal rule)")
+    track_margin_sigma: float = param(
+        2.0, ge=0.0, le=10.0,
+        doc="a sensor track's radius grows by this many standard deviations of its "
+            "position (the largest), so an uncertain track is given more room")
     sidestep_gain: float = param(
         1.0, ge=0.0, le=2.0,
         doc="share of a pair's blocked closing rate turned to the right (roundabout; "
@@ -1938,7 +1942,8 @@ class NsbPlanner:
 
         # task 1: stacked avoidance rows, J_o (N, K, 3), sigma_dot_o (N, K)
         guard = measured if prm.integrate_reference and prm.avoid_closer_position else None
-        obstacles = tuple(world.obstacles) + tuple(_zone_obstacle(z) for z in world.no_fly_zones)
+        obstacles = tuple(_inflated(o, prm.track_margin_sigma) for o in world.obstacles) + tuple(
+            _zone_obstacle(z) for z in world.no_fly_zones)
         diagnostics: dict[str, float | int | str | bool]
         veh_rows: NeighbourPairs | None = None
         if prm.neighbour_rule == "lower_id":
@@ -2100,3 +2105,11 @@ def _zone_obstacle(zone: NoFlyZone) -> ObstacleEstimate:
     c = zone.center_ne_m
     return ObstacleEstimate(zone.zone_id, "cylinder", np.array([c[0], c[1], 0.0]),
                             zone.radius_m, np.zeros(3), zone.height_m)
+
+
+def _inflated(o: ObstacleEstimate, sigmas: float) -> ObstacleEstimate:
+    """A track with its radius grown by ``sigmas`` position standard deviations; a
+    declared obstacle as it is."""
+    if o.position_cov_m2 is None or sigmas == 0.0:
+        return o
+    return replace(o, radius_m=o.radius_m + sigmas * o.position_sigma_m)

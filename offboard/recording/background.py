@@ -191,6 +191,9 @@ class BackgroundRecorder:
     def inputs(self, t_ns: int, payload: dict[str, Any]) -> None:
         self._put("inputs", t_ns, payload)
 
+    def tracks(self, t_ns: int, payload: dict[str, Any]) -> None:
+        self._put("tracks", t_ns, payload)
+
     def json(self, topic: str, t_ns: int, payload: Any) -> None:
         self._put("json", topic, t_ns, payload)
 

@@ -53,6 +53,7 @@ __all__ = [
     "TOPIC_TF",
     "TOPIC_TICK",
     "TOPIC_INPUTS",
+    "TOPIC_TRACKS",
     "mavlink_topic",
     "force_chunk_boundary",
 ]
@@ -63,6 +64,7 @@ TOPIC_SETPOINTS = "/planner/setpoints"
 TOPIC_PHASE = "/planner/phase"
 TOPIC_TICK = "/planner/tick"
 TOPIC_INPUTS = "/planner/inputs"
+TOPIC_TRACKS = "/tracks"
 TOPIC_SCENE = "/scene"
 TOPIC_TF = "/tf"
 
@@ -189,6 +191,23 @@ SCHEMA_INPUTS: dict[str, Any] = _obj({
     "obstacles": {"type": "array", "items": {"type": "object"}},
     "detections": {"type": "array", "items": {"type": "object"}},
 }, title="offboard.TickInputs")
+_MAT3 = {"type": "array", "items": _NUM_ARRAY, "minItems": 3, "maxItems": 3}
+_VEC3 = {"type": "array", "items": _NUM_OR_NULL, "minItems": 3, "maxItems": 3}
+SCHEMA_TRACKS: dict[str, Any] = _obj({
+    "vehicle_time_s": _NUM,
+    "model": {"type": "string", "enum": ["cv", "imm"]},
+    "tracks": {"type": "array", "items": _obj({
+        "id": {"type": "integer"},
+        "status": {"type": "string", "enum": ["tentative", "confirmed"]},
+        "position_ned_m": _VEC3, "velocity_ned_m_s": _VEC3,
+        "position_cov_m2": _MAT3, "velocity_cov_m2_s2": _MAT3,
+        "radius_m": _NUM, "hits": {"type": "integer"}, "age_s": _NUM, "since_hit_s": _NUM,
+        "model_probabilities": {"type": "array", "items": _NUM},
+    }, required=["id", "status", "position_ned_m", "velocity_ned_m_s", "position_cov_m2",
+                 "velocity_cov_m2_s2", "radius_m", "hits", "age_s", "since_hit_s"])},
+    "deleted": {"type": "integer"}, "excluded_fleet": {"type": "integer"},
+    "excluded_declared": {"type": "integer"},
+}, required=["vehicle_time_s", "model", "tracks"], title="offboard.Tracks")
 SCHEMA_GENERIC: dict[str, Any] = {"type": "object"}
 
 
@@ -329,6 +348,7 @@ class FlightRecorder:
                     (TOPIC_PHASE, "offboard.Phase", SCHEMA_PHASE),
                     (TOPIC_TICK, "offboard.Tick", SCHEMA_TICK),
                     (TOPIC_INPUTS, "offboard.TickInputs", SCHEMA_INPUTS),
+                    (TOPIC_TRACKS, "offboard.Tracks", SCHEMA_TRACKS),
                     (TOPIC_SCENE, "foxglove.SceneUpdate", SCHEMA_SCENE_UPDATE),
                     (TOPIC_TF, "foxglove.FrameTransforms", SCHEMA_FRAME_TRANSFORMS)):
                 self._register_json_locked(topic, name, schema)
@@ -480,6 +500,10 @@ class FlightRecorder:
         """One tick's inputs (vehicle time, fleet state, obstacles, detections), as the
         planner saw them; with the mission in the log, enough to re-run the tick."""
         self._write_json(TOPIC_INPUTS, t_ns, dict(payload))
+
+    def tracks(self, t_ns: int, payload: Mapping[str, Any]) -> None:
+        """The obstacle tracker's tracks at one tick (``Tracker.to_json``)."""
+        self._write_json(TOPIC_TRACKS, t_ns, dict(payload))
 
     def json(self, topic: str, t_ns: int, payload: Mapping[str, Any]) -> None:
         """A JSON message on any other planner topic (tracks, solver statistics, ...).
