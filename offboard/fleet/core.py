@@ -375,7 +375,10 @@ class Fleet:
             self.tick.runner = runner(self.planner, self.mission.planner.budget_s,
                                       self.wall.perf_s)
             self._sequence()
-            self.result.reason = "mission complete: every vehicle reached the goal and landed"
+            if self.result.success:
+                self.result.reason = "mission complete: every vehicle reached the goal and landed"
+            else:  # ended by the planner (goal unreachable): landed all the same
+                self.result.reason += "; every vehicle held, landed and disarmed"
         except TakeoverRefused as exc:
             touched = False  # nothing was sent to any vehicle, and nothing will be
             self.result.fail(str(exc))
@@ -550,7 +553,12 @@ class Fleet:
         if error is not None:
             raise PlannerFault(f"planner fault: reset failed: {error}")
         self._stream_mode = "plan"
-        self._wait("the goal", lambda: self.metrics.goal_reached, m.time_limit_s)
+        self._wait("the goal", lambda: self.metrics.goal_reached or self.tick.unreachable is not None,
+                   m.time_limit_s)
+        if self.tick.unreachable is not None and not self.metrics.goal_reached:
+            # the planner found no way: a defined end, not a wait for the time limit
+            self.result.fail(f"goal unreachable: {self.tick.unreachable}")
+            self._set_phase("unreachable", self.tick.unreachable)
         self.result.mission_time_s = self.vehicle_time_s() - self._mission_t0
         self._mission_end_t = self.vehicle_time_s()
         self._set_phase("hold")

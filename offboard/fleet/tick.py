@@ -120,6 +120,9 @@ class TickPipeline:
         self.origins_ned_m = np.full((self.n, 3), np.nan)
         self.stats = TickStats()
         self.last_fleet: FleetState | None = None
+        # a planner that finds no way to the goal says why in its diagnostics
+        # ("unreachable"); the fleet then ends the mission: hold, land, a failed result
+        self.unreachable: str | None = None
         self._last_scene_t = -math.inf
 
     # ------------------------------------------------------------------ observe, estimate
@@ -201,6 +204,9 @@ class TickPipeline:
             vel, yaw = verdict.vel_ned_m_s, verdict.yaw_rad
             if outcome.setpoints is not None and not verdict.fallback:
                 diagnostics = dict(outcome.setpoints.diagnostics)
+                why = diagnostics.get("unreachable")
+                if why and self.unreachable is None:
+                    self.unreachable = str(why)
         else:
             vel = np.zeros((self.n, 3))
             yaw = np.full(self.n, np.nan)

@@ -48,7 +48,29 @@ def _nsb() -> PlannerSpec:
                        "null-space behavioural fusion (seed 002)")
 
 
-_BUILTIN: dict[str, Callable[[], PlannerSpec]] = {"nsb": _nsb}
+def _geometric() -> PlannerSpec:
+    from offboard.planning.reactive.geometric import GeometricParams, GeometricPlanner
+
+    return PlannerSpec("geometric", GeometricParams, lambda p, ctx: GeometricPlanner(p),
+                       "point of closest approach and miss distance (seed 004)")
+
+
+def _repulsion() -> PlannerSpec:
+    from offboard.planning.reactive.repulsion import RepulsionParams, RepulsionPlanner
+
+    return PlannerSpec("repulsion", RepulsionParams, lambda p, ctx: RepulsionPlanner(p),
+                       "velocity-dependent repulsion forces (seed 004)")
+
+
+def _astar() -> PlannerSpec:
+    from offboard.planning.reactive.astar import AstarParams, AstarPlanner
+
+    return PlannerSpec("astar", AstarParams, lambda p, ctx: AstarPlanner(p),
+                       "grid path re-planning with A* search (seed 004)")
+
+
+_BUILTIN: dict[str, Callable[[], PlannerSpec]] = {
+    "nsb": _nsb, "geometric": _geometric, "repulsion": _repulsion, "astar": _astar}
 _registered: dict[str, PlannerSpec] = {}
 
 

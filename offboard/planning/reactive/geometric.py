@@ -1,0 +1,158 @@
+"""Seed 004's geometric method: point of closest approach (PCA) and miss distance.
+
+For a vehicle with desired velocity ``v_A`` (its reference's) and an obstacle at ``r_i``
+from it moving at ``v_B``, with ``c = v_B - v_A`` the obstacle's velocity relative to
+the vehicle, the straight-line extrapolation gives (seed 004, equations 5-9)::
+
+    tau = -(r_i . c) / (c . c)         time to the PCA (> 0: approaching)
+    r_m = r_i + c tau                  miss distance vector, r_m . c = 0
+    r_f = r_s - |r_m|                  how far inside the safety distance the PCA is
+
+A conflict is ``tau > 0`` and ``r_f > 0`` (here ``r_s`` is the obstacle's radius plus
+the world's ``d_safe_obstacle_m``, and ``tau`` within ``horizon_s``). The vehicle then
+compensates its part of the miss distance (equation 10)::
+
+    r_A = share * (r_f / |r_m|) * (-r_m)
+
+and turns to ``u_A = (v_A tau + r_A) / |v_A tau + r_A|`` at its own speed (equation 11).
+Against an obstacle (non-cooperative) the share is 1: the vehicle makes up the whole
+miss distance. Between two vehicles of the fleet (cooperative "vector sharing") each
+takes ``|v_B| / (|v_A| + |v_B|)`` of it, so that ``r_s = |r_A| + |r_B| + |r_m|``
+(equation 12), with ``r_s`` the world's ``d_safe_vehicle_m``. On a frontal course
+``r_m`` is zero; as seed 004 suggests, it is varied for one side: the vehicle turns to
+its right. The most imminent conflict (smallest ``tau``) is resolved each tick. Once a
+vehicle has picked the side it passes a conflict on, it keeps it while that conflict
+lasts: a miss distance near zero would otherwise flip sides with the sensor's noise.
+
+Seed 004 limits the method to the horizontal plane (its altitude loop oscillated with
+the reference velocities the 3-D variant gave): ``planar`` (the default) works on the
+horizontal components and leaves the vertical one to the reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.planning.base import FleetState, Setpoints, World
+from offboard.planning.params import param
+from offboard.planning.reactive.common import (
+    ReferenceParams,
+    References,
+    heading_yaw,
+    limit_speed,
+    obstacle_arrays,
+)
+
+__all__ = ["GeometricParams", "GeometricPlanner", "pca"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class GeometricParams(ReferenceParams):
+    planar: bool = param(True, doc="avoid in the horizontal plane only (seed 004)")
+    cooperative: bool = param(True, doc="vector sharing between the fleet's own vehicles")
+    horizon_s: float = param(10.0, gt=0.0, doc="conflicts further ahead than this are left")
+    track_margin_sigma: float = param(2.0, ge=0.0,
+                                      doc="a track's radius grows by this many sigmas")
+
+
+def pca(r: Array, c: Array) -> tuple[float, Array]:
+    """(tau, r_m) of seed 004's equations 5-8 for relative position ``r`` and relative
+    velocity ``c``; tau is -inf when there is no relative motion."""
+    cc = float(c @ c)
+    if cc < 1e-12:
+        return -np.inf, r.copy()
+    tau = -float(r @ c) / cc
+    return tau, r + c * tau
+
+
+class GeometricPlanner:
+    name = "geometric"
+
+    def __init__(self, params: GeometricParams | None = None) -> None:
+        self.params = params if params is not None else GeometricParams()
+        self.refs = References(self.params)
+        self._ready = False
+        self._side: dict[tuple[int, int], Array] = {}  # (vehicle, other) -> dodge direction
+
+    def reset(self, fleet: FleetState, world: World) -> None:
+        self.refs.reset(fleet, world)
+        self._side = {}
+        self._ready = True
+
+    def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
+        if not self._ready:
+            self.reset(fleet, world)
+        prm = self.params
+        v_lim = min(prm.max_speed_m_s, world.v_max_m_s)
+        v_des = limit_speed(self.refs.command(t_s, fleet), v_lim)
+        pos = np.asarray(fleet.pos_ned_m, dtype=float)
+        vel = np.nan_to_num(np.asarray(fleet.vel_ned_m_s, dtype=float))
+        obs = obstacle_arrays(world.obstacles, prm.track_margin_sigma)
+        mask = np.array([1.0, 1.0, 0.0]) if prm.planar else np.ones(3)
+        out = v_des.copy()
+        conflicts = 0
+        for i in range(fleet.n):
+            if not fleet.active[i]:
+                out[i] = 0.0
+                continue
+            v_a = v_des[i] * mask
+            # tau, r_m, r_f, share, key of the other
+            best: tuple[float, Array, float, float, tuple[int, int]] | None = None
+            if len(obs):
+                rel, _ = obs.relative(pos[i])
+                for j in range(len(obs)):
+                    r = rel[j] * mask
+                    c = obs.velocity[j] * mask - v_a
+                    tau, r_m = pca(r, c)
+                    r_s = obs.radius[j] + world.d_safe_obstacle_m
+                    r_f = r_s - float(np.linalg.norm(r_m))
+                    if 0.0 < tau <= prm.horizon_s and r_f > 0.0 and (best is None or tau < best[0]):
+                        best = (tau, r_m, r_f, 1.0, (i, int(world.obstacles[j].obstacle_id)))
+            if prm.cooperative:
+                for j in range(fleet.n):
+                    if j == i or not np.all(np.isfinite(pos[j])):
+                        continue
+                    v_b = (v_des[j] if fleet.active[j] else vel[j]) * mask
+                    r = (pos[j] - pos[i]) * mask
+                    tau, r_m = pca(r, v_b - v_a)
+                    r_f = world.d_safe_vehicle_m - float(np.linalg.norm(r_m))
+                    if 0.0 < tau <= prm.horizon_s and r_f > 0.0 and (best is None or tau < best[0]):
+                        na, nb = float(np.linalg.norm(v_a)), float(np.linalg.norm(v_b))
+                        share = nb / (na + nb) if fleet.active[j] and na + nb > 1e-9 else 1.0
+                        best = (tau, r_m, r_f, share, (i, -1 - j))
+            if best is None:
+                for key in [k for k in self._side if k[0] == i]:
+                    del self._side[key]
+                continue
+            conflicts += 1
+            tau, r_m, r_f, share, key = best
+            for old in [k for k in self._side if k[0] == i and k != key]:
+                del self._side[old]
+            n_m = float(np.linalg.norm(r_m))
+            if n_m < 1e-3:  # frontal: vary r_m so that the vehicle turns to its right
+                d = v_a / max(float(np.linalg.norm(v_a)), 1e-9)
+                right = np.array([-d[1], d[0], 0.0])
+                if float(np.linalg.norm(right)) < 1e-9:  # straight up or down: north
+                    right = np.array([1.0, 0.0, 0.0])
+                dodge = right
+            else:
+                dodge = -r_m / n_m
+            kept = self._side.get(key)
+            if kept is not None and float(dodge @ kept) < 0.0:
+                dodge = kept  # the side chosen when this conflict began
+            self._side[key] = dodge
+            r_a = share * r_f * dodge
+            aim = v_a * tau + r_a
+            n_aim = float(np.linalg.norm(aim))
+            speed = float(np.linalg.norm(v_a))
+            if n_aim > 1e-9:
+                turned = aim / n_aim * speed
+                out[i] = turned + (v_des[i] * (1.0 - mask))  # the vertical part as it was
+        out = limit_speed(out, v_lim)
+        out[~np.asarray(fleet.active, dtype=bool)] = 0.0
+        return Setpoints(out, heading_yaw(out, prm.face_velocity), {"conflicts": conflicts})

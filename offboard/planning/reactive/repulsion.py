@@ -1,0 +1,134 @@
+"""Seed 004's repulsion-force method.
+
+Each obstacle ``i`` within sensing range pushes the vehicle away with (seed 004,
+equations 13-14)::
+
+    F_i = sat( (cos(alpha_i) (c1 + c2 |v_r| / v_max) / (r_i - r_s))^2 )
+    F   = sum_i F_i (-r_hat_i)
+
+where ``r_i`` is the distance to the obstacle, ``r_s`` the safety distance at which
+the force is greatest, ``v_r`` the vehicle's velocity relative to the obstacle,
+``alpha_i`` the angle between ``v_r`` and the direction to the obstacle, and ``sat``
+the largest force allowed (``max_force_m_s``). Seed 004 takes c1 = c2 = 30. Here the
+distance is to the obstacle's surface and ``r_s`` the world's ``d_safe_obstacle_m`` (a
+track's radius grown by its covariance); closer than ``r_s``, or closer than ``r_s``
+plus a hair, the force is the saturation. Only an approach repels (``cos alpha > 0``).
+Other vehicles of the fleet repel the same way, with ``d_safe_vehicle_m`` for ``r_s``
+and centre-to-centre distances.
+
+The force is a velocity correction (m/s): the command is the reference velocity plus
+``F``, limited to the speed limit. The relative velocity uses the desired (reference)
+velocity of the vehicle, so a vehicle hovering by an obstacle with its reference beyond
+it is still pushed back (its reference pulls it on), and holds at the distance where push
+and pull balance (seed 004's "librating in a constant distance" when the goal is inside
+an obstacle). Without relative motion there is no force.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.planning.base import FleetState, Setpoints, World
+from offboard.planning.params import param
+from offboard.planning.reactive.common import (
+    ReferenceParams,
+    References,
+    heading_yaw,
+    limit_speed,
+    obstacle_arrays,
+)
+
+__all__ = ["RepulsionParams", "RepulsionPlanner", "repulsion_magnitude"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RepulsionParams(ReferenceParams):
+    c1: float = param(30.0, ge=0.0, doc="force calibration at zero speed (seed 004: 30)")
+    c2: float = param(30.0, ge=0.0, doc="force calibration at the maximum speed (seed 004: 30)")
+    max_force_m_s: float = param(10.0, gt=0.0, doc="the saturation of one obstacle's force")
+    sensing_range_m: float = param(10.0, gt=0.0,
+                                   doc="obstacles further than this (surface) do not repel")
+    track_margin_sigma: float = param(2.0, ge=0.0,
+                                      doc="a track's radius grows by this many sigmas")
+    planar: bool = param(True, doc="forces in the horizontal plane only: a push and a pull "
+                                   "along one line would otherwise slide the vehicle round "
+                                   "an obstacle, down to the ground")
+
+
+def repulsion_magnitude(cos_alpha: Array, rel_speed: Array, v_max: float, r: Array,
+                        r_s: Array | float, c1: float, c2: float, f_max: float) -> Array:
+    """Equation 13 for arrays of obstacles: the saturated force, 0 when not approaching."""
+    gap = np.asarray(r, dtype=float) - r_s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        raw = (cos_alpha * (c1 + c2 * rel_speed / v_max) / gap) ** 2
+    f = np.where(gap <= 1e-6, f_max, np.minimum(raw, f_max))
+    return np.where(cos_alpha > 0.0, f, 0.0)
+
+
+class RepulsionPlanner:
+    name = "repulsion"
+
+    def __init__(self, params: RepulsionParams | None = None) -> None:
+        self.params = params if params is not None else RepulsionParams()
+        self.refs = References(self.params)
+        self._ready = False
+
+    def reset(self, fleet: FleetState, world: World) -> None:
+        self.refs.reset(fleet, world)
+        self._ready = True
+
+    def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
+        if not self._ready:
+            self.reset(fleet, world)
+        prm = self.params
+        v_lim = min(prm.max_speed_m_s, world.v_max_m_s)
+        v_des = limit_speed(self.refs.command(t_s, fleet), v_lim)
+        pos = np.asarray(fleet.pos_ned_m, dtype=float)
+        vel = np.nan_to_num(np.asarray(fleet.vel_ned_m_s, dtype=float))
+        obs = obstacle_arrays(world.obstacles, prm.track_margin_sigma)
+        out = v_des.copy()
+        pushed = 0
+        for i in range(fleet.n):
+            if not fleet.active[i]:
+                continue
+            force = np.zeros(3)
+            if len(obs):
+                rel, dist = obs.relative(pos[i])
+                near = dist <= prm.sensing_range_m
+                if near.any():
+                    force += self._push(rel[near], dist[near], v_des[i] - obs.velocity[near],
+                                        world.d_safe_obstacle_m, v_lim)
+            others = [j for j in range(fleet.n) if j != i and np.all(np.isfinite(pos[j]))]
+            if others:
+                rel = pos[others] - pos[i]
+                dist = np.linalg.norm(rel, axis=1)
+                v_b = np.array([v_des[j] if fleet.active[j] else vel[j] for j in others])
+                near = dist <= prm.sensing_range_m
+                if near.any():
+                    force += self._push(rel[near], dist[near], v_des[i] - v_b[near],
+                                        world.d_safe_vehicle_m, v_lim)
+            if prm.planar:
+                force[2] = 0.0
+            if np.any(force):
+                pushed += 1
+            out[i] = v_des[i] + force
+        out = limit_speed(out, v_lim)
+        out[~np.asarray(fleet.active, dtype=bool)] = 0.0
+        return Setpoints(out, heading_yaw(out, prm.face_velocity), {"pushed": pushed})
+
+    def _push(self, rel: Array, dist: Array, v_rel: Array, r_s: float, v_max: float) -> Array:
+        prm = self.params
+        n = np.linalg.norm(rel, axis=1)
+        unit = rel / np.maximum(n, 1e-9)[:, None]
+        speed = np.linalg.norm(v_rel, axis=1)
+        # no relative motion: not approaching, no force (vehicles flying one formation)
+        cos_a = np.where(speed > 1e-6,
+                         np.einsum("ij,ij->i", v_rel, unit) / np.maximum(speed, 1e-9), 0.0)
+        f = repulsion_magnitude(cos_a, speed, v_max, dist, r_s, prm.c1, prm.c2,
+                                prm.max_force_m_s)
+        return -(f[:, None] * unit).sum(axis=0)

@@ -1,0 +1,244 @@
+"""Seed 004's three planners against the seed's own equations and plain geometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Route, World
+from offboard.planning.reactive.astar import AstarParams, AstarPlanner, Grid, astar_search
+from offboard.planning.reactive.geometric import GeometricParams, GeometricPlanner, pca
+from offboard.planning.reactive.reference import SplineReference, cruise_speed
+from offboard.planning.reactive.repulsion import (
+    RepulsionParams,
+    RepulsionPlanner,
+    repulsion_magnitude,
+)
+
+
+def world(goal: tuple[float, float, float] | list, obstacles: tuple[ObstacleEstimate, ...] = (),
+          n: int = 1, v_max: float = 10.0) -> World:
+    goals = [goal] if n == 1 and not isinstance(goal, list) else goal
+    return World(obstacles=obstacles,
+                 goal=Goal(0.5, vehicles=tuple(Route(np.array([g], dtype=float)) for g in goals)),
+                 formation_offsets_ned_m=None, v_max_m_s=v_max, d_safe_obstacle_m=2.5,
+                 d_safe_vehicle_m=3.0)
+
+
+def fleet(pos: list[list[float]], vel: list[list[float]] | None = None, t: float = 0.0) -> FleetState:
+    p = np.array(pos, dtype=float)
+    v = np.zeros_like(p) if vel is None else np.array(vel, dtype=float)
+    return FleetState(t, tuple(f"uav{i + 1}" for i in range(len(p))), p, v,
+                      np.zeros(len(p)), np.ones(len(p), dtype=bool))
+
+
+# -- the reference -------------------------------------------------------------------------
+
+def test_cruise_speed_gives_the_average_asked() -> None:
+    for length, avg in ((200.0, 7.5), (80.0, 5.0), (500.0, 9.0)):
+        v = cruise_speed(length, avg, 30.0, 2.5)
+        t = length / v + v / 2.5  # accelerate, cruise, brake (each at 2.5 m/s^2)
+        assert length / t == pytest.approx(avg, rel=1e-9)
+    # too short for the average: the best a trapezoid does, sqrt(a L)/2 on average
+    assert cruise_speed(10.0, 7.5, 30.0, 2.5) == pytest.approx(5.0)
+    assert cruise_speed(1000.0, 9.99, 10.0, 2.5) == 10.0  # capped at the maximum
+
+
+def test_a_spline_reference_passes_its_waypoints_and_averages_its_speed() -> None:
+    pts = np.array([[0.0, 0.0, -5.0], [30.0, 10.0, -5.0], [60.0, 0.0, -8.0], [90.0, 20.0, -5.0]])
+    ref = SplineReference(pts, 7.5, 10.0, 2.5)
+    for p in pts:  # the curve goes through every waypoint
+        assert min(np.linalg.norm(ref._xyz - p, axis=1)) < 0.2
+    t, dt = 0.0, 0.01
+    while not ref.done and t < 200:  # a vehicle on its reference
+        ref.advance(dt, ref.point(ref.progress_m), 3.0)
+        t += dt
+    assert ref.length_m / t == pytest.approx(7.5, rel=0.03)
+    assert np.allclose(ref.point(ref.length_m), pts[-1], atol=1e-6)
+
+
+def test_the_reference_waits_for_a_vehicle_held_back() -> None:
+    ref = SplineReference(np.array([[0.0, 0, -5], [50.0, 0, -5]]), 7.5, 10.0)
+    ref.advance(1.0, np.array([0.0, 0, -5]), 3.0)
+    s = ref.progress_m
+    ref.advance(1.0, np.array([-10.0, 0, -5]), 3.0)  # the vehicle is 10 m behind
+    assert ref.progress_m == s
+
+
+# -- geometric ----------------------------------------------------------------------------
+
+def test_pca_follows_equations_5_to_8() -> None:
+    r = np.array([10.0, 1.0, 0.0])
+    c = np.array([-5.0, 0.0, 0.0])
+    tau, r_m = pca(r, c)
+    assert tau == pytest.approx(2.0) and np.allclose(r_m, [0.0, 1.0, 0.0])
+    assert float(r_m @ c) == pytest.approx(0.0)  # equation 6
+    tau, _ = pca(np.array([10.0, 0, 0]), np.array([5.0, 0, 0]))  # veering away
+    assert tau < 0
+
+
+def test_geometric_turns_as_equation_11_says() -> None:
+    """An obstacle 1 m left of a straight northbound course: the vehicle turns to
+    u = (v tau + r_A)/|.|, r_A = (r_s - |r_m|)/|r_m| (-r_m), at its own speed."""
+    obstacle = ObstacleEstimate(1, "sphere", np.array([20.0, -1.0, -5.0]), 0.5)
+    w = world((100.0, 0.0, -5.0), (obstacle,))
+    planner = GeometricPlanner(GeometricParams(position_gain=0.0, cooperative=False))
+    f = fleet([[0.0, 0.0, -5.0]])
+    planner.reset(f, w)
+    for _ in range(40):  # let the reference get up to speed, the vehicle on it
+        ref = planner.refs.refs[0]
+        ref.advance(0.05, ref.point(ref.progress_m), 3.0)
+    ref = planner.refs.refs[0]
+    v_a = ref.tangent(ref.progress_m) * ref.speed_at(ref.progress_m)
+    p = ref.point(ref.progress_m)
+    out = planner.plan(0.0, fleet([p.tolist()]), w).vel_ned_m_s[0]
+    r = obstacle.center_ned_m - p
+    r[2] = 0.0
+    tau, r_m = pca(r, -v_a)
+    r_f = 0.5 + 2.5 - np.linalg.norm(r_m)
+    u = v_a * tau + r_f / np.linalg.norm(r_m) * (-r_m)
+    expected = u / np.linalg.norm(u) * np.linalg.norm(v_a)
+    assert np.allclose(out, expected, atol=1e-6)
+    assert out[1] > 0.0  # away from the obstacle, to the right
+
+
+def test_geometric_vector_sharing_splits_the_miss_distance_as_equation_12() -> None:
+    """Two vehicles of the fleet head for each other: each takes |v_B|/(|v_A|+|v_B|) of
+    the miss distance, so r_s = |r_A| + |r_B| + |r_m|."""
+    p = np.array([[0.0, 0.0, -5.0], [6.0, 0.5, -5.0]])
+    w = world([(60.0, 0.0, -5.0), (-30.0, 0.5, -5.0)], n=2)
+    planner = GeometricPlanner(GeometricParams(position_gain=0.0))
+    f = fleet(p.tolist())
+    planner.reset(f, w)
+    v_des = planner.refs.command(0.0, f)
+    planner.refs.reset(f, w)  # plan() advances the same references again from the start
+    out = planner.plan(0.0, f, w).vel_ned_m_s
+    va, vb = v_des[0], v_des[1]
+    r = p[1] - p[0]
+    tau, r_m = pca(r, vb - va)
+    r_f = 3.0 - np.linalg.norm(r_m)
+    na, nb = np.linalg.norm(va), np.linalg.norm(vb)
+    r_a = nb / (na + nb) * r_f / np.linalg.norm(r_m) * (-r_m)
+    r_b = na / (na + nb) * r_f / np.linalg.norm(r_m) * r_m
+    assert 0.0 < tau <= 10.0 and r_f > 0.0  # a conflict
+    assert np.linalg.norm(r_a) + np.linalg.norm(r_b) + np.linalg.norm(r_m) == pytest.approx(3.0)
+    u_a = va * tau + r_a
+    assert np.allclose(out[0], u_a / np.linalg.norm(u_a) * na, atol=1e-6)
+    u_b = vb * tau + r_b
+    assert np.allclose(out[1], u_b / np.linalg.norm(u_b) * nb, atol=1e-6)
+
+
+def test_geometric_keeps_its_side_on_a_frontal_course() -> None:
+    obstacle = ObstacleEstimate(1, "sphere", np.array([4.0, 0.0, -5.0]), 0.5)
+    w = world((100.0, 0.0, -5.0), (obstacle,))
+    planner = GeometricPlanner(GeometricParams(cooperative=False))
+    planner.reset(fleet([[0.0, 0.0, -5.0]]), w)
+    sides = []
+    for k, y in enumerate([0.0, -0.01, 0.01, -0.02, 0.02]):  # noise on the miss distance
+        out = planner.plan(0.05 * k, fleet([[0.02 * k, y, -5.0]]), w).vel_ned_m_s[0]
+        sides.append(np.sign(out[1]))
+    assert sides == [1.0] * 5  # right, every time
+
+
+# -- repulsion ----------------------------------------------------------------------------
+
+def test_repulsion_force_is_equation_13() -> None:
+    cos_a, v_r, v_max, r, r_s = 0.8, 4.0, 10.0, 7.0, 2.5
+    expected = (cos_a * (30 + 30 * v_r / v_max) / (r - r_s)) ** 2
+    got = repulsion_magnitude(np.array([cos_a]), np.array([v_r]), v_max, np.array([r]), r_s,
+                              30.0, 30.0, 1e9)
+    assert got[0] == pytest.approx(expected)
+    sat = repulsion_magnitude(np.array([cos_a, 0.5, -0.5]), np.array([4.0, 1.0, 1.0]), v_max,
+                              np.array([7.0, 2.0, 5.0]), r_s, 30.0, 30.0, 10.0)
+    assert sat.tolist() == [10.0, 10.0, 0.0]  # saturated; inside r_s; receding: none
+
+
+def test_repulsion_pushes_away_from_the_obstacle_and_sums_over_obstacles() -> None:
+    obs = (ObstacleEstimate(1, "sphere", np.array([8.0, 2.0, -5.0]), 0.5),
+           ObstacleEstimate(2, "sphere", np.array([8.0, -2.0, -5.0]), 0.5))
+    w = world((100.0, 0.0, -5.0), obs)
+    planner = RepulsionPlanner(RepulsionParams(max_force_m_s=1e9))
+    f = fleet([[0.0, 0.0, -5.0]])
+    planner.reset(f, w)
+    v_des = planner.refs.command(0.0, f)[0]
+    planner.reset(f, w)
+    out = planner.plan(0.0, f, w).vel_ned_m_s[0]
+    force = np.zeros(3)
+    for o in obs:
+        rel = o.center_ned_m - f.pos_ned_m[0]
+        r = np.linalg.norm(rel) - 0.5
+        cos_a = float(v_des @ rel) / (np.linalg.norm(v_des) * np.linalg.norm(rel))
+        mag = (cos_a * (30 + 30 * np.linalg.norm(v_des) / 10.0) / (r - 2.5)) ** 2
+        force -= mag * rel / np.linalg.norm(rel)
+    force[2] = 0.0
+    expected = v_des + force
+    expected *= min(1.0, 10.0 / np.linalg.norm(expected))
+    assert np.allclose(out, expected, atol=1e-9)
+    assert abs(out[1]) < 1e-9  # symmetric: the lateral pushes cancel
+
+
+# -- A* -----------------------------------------------------------------------------------
+
+def test_astar_on_an_empty_grid_is_the_grid_distance() -> None:
+    grid = Grid(np.zeros(3), 1.0, (21, 11, 1))
+    cost = np.ones(21 * 11)
+    path = astar_search(grid, cost, np.array([0.0, 0, 0]), np.array([20.0, 5, 0]), planar=True)
+    assert path is not None
+    length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    assert length == pytest.approx(15.0 + 5.0 * math.sqrt(2.0))  # octile distance
+
+
+def test_astar_goes_through_the_gap_in_a_wall() -> None:
+    grid = Grid(np.zeros(3), 1.0, (21, 21, 1))
+    cost = np.ones(21 * 21)
+    for y in range(21):
+        if y != 15:
+            cost[grid.flat((10, y, 0))] = np.inf
+    path = astar_search(grid, cost, np.array([0.0, 10, 0]), np.array([20.0, 10, 0]), True)
+    assert path is not None
+    assert any(np.allclose(p[:2], [10.0, 15.0]) for p in path)
+    cost[grid.flat((10, 15, 0))] = np.inf
+    assert astar_search(grid, cost, np.array([0.0, 10, 0]), np.array([20.0, 10, 0]), True) is None
+
+
+def test_astar_reports_a_goal_inside_an_obstacle_unreachable_and_holds() -> None:
+    obstacle = ObstacleEstimate(1, "sphere", np.array([20.0, 0.0, -5.0]), 0.5)
+    w = world((20.0, 0.0, -5.0), (obstacle,))
+    planner = AstarPlanner()
+    f = fleet([[0.0, 0.0, -5.0]])
+    planner.reset(f, w)
+    sp = planner.plan(0.0, f, w)
+    assert "unreachable" in sp.diagnostics and "safety distance" in str(sp.diagnostics["unreachable"])
+    assert np.allclose(sp.vel_ned_m_s, 0.0)
+
+
+def test_astar_flies_round_an_obstacle_with_its_safety_distance() -> None:
+    obstacle = ObstacleEstimate(1, "sphere", np.array([15.0, 0.0, -5.0]), 0.5)
+    w = world((30.0, 0.0, -5.0), (obstacle,))
+    planner = AstarPlanner(AstarParams(planar=True))
+    f = fleet([[0.0, 0.0, -5.0]])
+    planner.reset(f, w)
+    sp = planner.plan(0.0, f, w)
+    assert "unreachable" not in sp.diagnostics
+    path = planner._plans[0].path
+    assert path is not None
+    # every leg keeps the safety distance (3 m from the centre), to the grid's resolution
+    for a, b in zip(path[:-1], path[1:]):
+        s = np.linspace(0, 1, 50)[:, None]
+        d = np.linalg.norm(a + (b - a) * s - obstacle.center_ned_m, axis=1)
+        assert d.min() >= 3.0 - 0.75, d.min()
+    assert np.allclose(path[-1], [30.0, 0.0, -5.0])
+
+
+def test_astar_with_no_way_through_says_so() -> None:
+    """A wall of obstacles across the whole grid: no path."""
+    wall = tuple(ObstacleEstimate(k, "cylinder", np.array([15.0, float(y), 0.0]), 1.0)
+                 for k, y in enumerate(range(-40, 41, 2)))
+    w = world((30.0, 0.0, -5.0), wall)
+    planner = AstarPlanner(AstarParams(planar=True))
+    f = fleet([[0.0, 0.0, -5.0]])
+    planner.reset(f, w)
+    sp = planner.plan(0.0, f, w)
+    assert "no path" in str(sp.diagnostics.get("unreachable"))
