@@ -153,7 +153,8 @@ class TickPipeline:
 
     def _sensed(self, i: int, d: Detection, origin: Array) -> SensedObstacle:
         """A link's detection on the fleet's clock, with the vehicle's world-frame pose at
-        the detection's time (its last position carried by its velocity, 0.2 s at most)."""
+        the detection's time (its last position carried by its velocity and its attitude
+        by its rates, 0.2 s at most)."""
         t_det = self.clock.one_to_fleet_s(i, d.time_boot_ms)
         pose: tuple[float, float, float] | None = None
         if d.pos_time_boot_ms >= 0 and np.all(np.isfinite(origin)):
@@ -164,7 +165,17 @@ class TickPipeline:
             p = [float(origin[k]) + d.pos_local_ned_m[k] + vel[k] * ahead for k in range(3)]
             if all(math.isfinite(v) for v in p):
                 pose = (p[0], p[1], p[2])
-        euler = d.euler_rad if all(math.isfinite(a) for a in d.euler_rad) else None
+        euler: tuple[float, float, float] | None = None
+        if all(math.isfinite(a) for a in d.euler_rad):
+            # carried to the detection's time with the body rates (Euler rates for the
+            # small tilts of flight): 20 ms of a turn at 2 rad/s is 0.4 m at 10 m range
+            dt = 0.0
+            if d.att_time_boot_ms >= 0:
+                dt = t_det - self.clock.one_to_fleet_s(i, d.att_time_boot_ms)
+                dt = min(max(dt, -self.MAX_POSE_EXTRAPOLATION_S), self.MAX_POSE_EXTRAPOLATION_S)
+            r = [v if math.isfinite(v) else 0.0 for v in d.rates_rad_s]
+            euler = (d.euler_rad[0] + r[0] * dt, d.euler_rad[1] + r[1] * dt,
+                     d.euler_rad[2] + r[2] * dt)
         return SensedObstacle(i, t_det, d.obstacle_id, d.rel_frd_m, d.max_distance_m,
                               pose, euler)
 

@@ -107,6 +107,7 @@ class Lockstep:
         self.truth = (None if truth_path is None
                       else TruthRecorder(truth_path, self.sim, mission_text=mission.text))
         self.steps = 0
+        self.on_step: Callable[[], None] | None = None  # after each step (evaluation's truth)
 
     def open(self) -> None:
         self.endpoint.open()
@@ -126,6 +127,8 @@ class Lockstep:
         if self.truth is not None:
             self.truth.sample()
         self.steps += 1
+        if self.on_step is not None:
+            self.on_step()
 
     def links(self, tap: Callable[[str, str, bytes, int], None] | None = None
               ) -> list[MavlinkLink]:

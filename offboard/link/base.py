@@ -55,8 +55,9 @@ class Detection:
     """One OBSTACLE_DISTANCE_3D: position relative to the vehicle, body FRD, metres.
 
     With it, the vehicle's pose as its telemetry last gave it when the detection came:
-    attitude (roll, pitch, yaw) and local NED position and velocity, stamped
-    ``pos_time_boot_ms`` (NaN and -1 before the first ATTITUDE and LOCAL_POSITION_NED).
+    attitude (roll, pitch, yaw) and its rates, stamped ``att_time_boot_ms``, and local
+    NED position and velocity, stamped ``pos_time_boot_ms`` (NaN and -1 before the
+    first ATTITUDE and LOCAL_POSITION_NED).
     """
 
     time_boot_ms: int
@@ -64,6 +65,8 @@ class Detection:
     rel_frd_m: tuple[float, float, float]
     max_distance_m: float
     euler_rad: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    rates_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ATTITUDE's rollspeed, ...
+    att_time_boot_ms: int = -1
     pos_local_ned_m: tuple[float, ...] = (math.nan, math.nan, math.nan)
     vel_ned_m_s: tuple[float, ...] = (math.nan, math.nan, math.nan)
     pos_time_boot_ms: int = -1
@@ -93,6 +96,8 @@ class Telemetry:
     roll_rad: float = math.nan
     pitch_rad: float = math.nan
     yaw_rad: float = math.nan
+    rates_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    att_time_boot_ms: int = -1
     global_lat_lon_alt: tuple[float, float, float] | None = None
     home_lat_lon_alt: tuple[float, float, float] | None = None
     home_local_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)

@@ -441,7 +441,8 @@ class MavlinkLink:
             _set_local_position(tel, int(msg.time_boot_ms), msg.x, msg.y, msg.z,
                                 msg.vx, msg.vy, msg.vz)
         elif mtype == "ATTITUDE":
-            _set_attitude(tel, msg.roll, msg.pitch, msg.yaw)
+            _set_attitude(tel, msg.roll, msg.pitch, msg.yaw,
+                          (msg.rollspeed, msg.pitchspeed, msg.yawspeed), int(msg.time_boot_ms))
         elif mtype == "GLOBAL_POSITION_INT":
             _set_global_position(tel, msg.lat, msg.lon, msg.alt)
         elif mtype == "HOME_POSITION":
@@ -463,6 +464,7 @@ class MavlinkLink:
                 tel.detections.append(Detection(
                     int(msg.time_boot_ms), int(msg.obstacle_id), (msg.x, msg.y, msg.z),
                     float(msg.max_distance), (tel.roll_rad, tel.pitch_rad, tel.yaw_rad),
+                    tel.rates_rad_s, tel.att_time_boot_ms,
                     tuple(tel.pos_local_ned_m.tolist()), tuple(tel.vel_ned_m_s.tolist()),
                     tel.local_time_boot_ms))
                 del tel.detections[:-500]
@@ -528,10 +530,14 @@ def _derive_landed(tel: Telemetry, z: float | None = None, vz: float | None = No
     tel.landed_state = 2 if in_air else 0  # IN_AIR | UNDEFINED
 
 
-def _set_attitude(tel: Telemetry, roll: float, pitch: float, yaw: float) -> None:
+def _set_attitude(tel: Telemetry, roll: float, pitch: float, yaw: float,
+                  rates: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                  time_boot_ms: int = -1) -> None:
     tel.roll_rad = float(roll)
     tel.pitch_rad = float(pitch)
     tel.yaw_rad = float(yaw)
+    tel.rates_rad_s = (float(rates[0]), float(rates[1]), float(rates[2]))
+    tel.att_time_boot_ms = int(time_boot_ms)
 
 
 def _set_global_position(tel: Telemetry, lat_e7: int, lon_e7: int, alt_mm: int) -> None:
@@ -567,7 +573,7 @@ def _payload_reader(cls: Any, *names: str) -> Callable[[bytes], tuple[Any, ...]]
 _read_lpn = _payload_reader(MAV.MAVLink_local_position_ned_message, "time_boot_ms",
                             "x", "y", "z", "vx", "vy", "vz")
 _read_att = _payload_reader(MAV.MAVLink_attitude_message, "time_boot_ms", "roll", "pitch",
-                            "yaw")
+                            "yaw", "rollspeed", "pitchspeed", "yawspeed")
 _read_gpi = _payload_reader(MAV.MAVLink_global_position_int_message, "time_boot_ms",
                             "lat", "lon", "alt")
 
@@ -579,9 +585,9 @@ def _fast_lpn(tel: Telemetry, frame: bytes, now: float) -> None:
 
 
 def _fast_att(tel: Telemetry, frame: bytes, now: float) -> None:
-    tb, roll, pitch, yaw = _read_att(frame)
+    tb, roll, pitch, yaw, p, q, r = _read_att(frame)
     _received(tel, tb, now)
-    _set_attitude(tel, roll, pitch, yaw)
+    _set_attitude(tel, roll, pitch, yaw, (p, q, r), tb)
 
 
 def _fast_gpi(tel: Telemetry, frame: bytes, now: float) -> None:

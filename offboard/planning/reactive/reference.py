@@ -9,8 +9,9 @@ Seed 004 flies 7.5 m/s on average and 10 m/s at most.
 
 A vehicle follows its reference with a P law on position, as the seed's navigation does:
 ``v = v_ref(s) + kp (p_ref(s) - p)``. The reference's progress ``s`` advances at the
-profile's speed only while the vehicle keeps within ``leash_m`` of it, so an avoidance
-manoeuvre does not leave the vehicle chasing a reference far ahead.
+profile's speed only while the vehicle is at most ``leash_m`` behind it along the way,
+so a vehicle held back (braking, pushed back) does not chase a reference far ahead,
+while one beside the reference (passing an obstacle) is led on past it.
 """
 
 from __future__ import annotations
@@ -110,10 +111,12 @@ class SplineReference:
 
     def advance(self, dt_s: float, pos: Array, leash_m: float) -> None:
         """Move the reference's progress on by ``dt_s`` unless the vehicle at ``pos`` is
-        more than ``leash_m`` behind it."""
+        more than ``leash_m`` behind it along the reference (a vehicle beside it, going
+        round an obstacle, does not hold it up: the reference then leads it past)."""
         if dt_s <= 0.0:
             return
-        if float(np.linalg.norm(self.point(self.progress_m) - pos)) > leash_m:
+        s = self.progress_m
+        if float((self.point(s) - pos) @ self.tangent(s)) > leash_m:
             return
         self.progress_m = min(self.length_m,
                               self.progress_m + self.speed_at(self.progress_m) * dt_s)

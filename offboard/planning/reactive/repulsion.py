@@ -16,6 +16,12 @@ plus a hair, the force is the saturation. Only an approach repels (``cos alpha >
 Other vehicles of the fleet repel the same way, with ``d_safe_vehicle_m`` for ``r_s``
 and centre-to-centre distances.
 
+The seed leaves each force's direction open. Straight away from the obstacle (``-r_hat``)
+stalls a vehicle whose obstacle lies on its line, where push and pull cancel (the local
+minimum of every potential field); so each force points between ``-r_hat`` and the side
+the vehicle is passing on (the part of ``-r_hat`` across the relative velocity, or the
+vehicle's right when it is head-on), at ``side_weight`` (0: straight away).
+
 The force is a velocity correction (m/s): the command is the reference velocity plus
 ``F``, limited to the speed limit. The relative velocity uses the desired (reference)
 velocity of the vehicle, so a vehicle hovering by an obstacle with its reference beyond
@@ -55,6 +61,8 @@ class RepulsionParams(ReferenceParams):
                                    doc="obstacles further than this (surface) do not repel")
     track_margin_sigma: float = param(2.0, ge=0.0,
                                       doc="a track's radius grows by this many sigmas")
+    side_weight: float = param(1.0, ge=0.0, le=10.0,
+                               doc="how far each force turns to the side being passed on")
     planar: bool = param(True, doc="forces in the horizontal plane only: a push and a pull "
                                    "along one line would otherwise slide the vehicle round "
                                    "an obstacle, down to the ground")
@@ -131,4 +139,16 @@ class RepulsionPlanner:
                          np.einsum("ij,ij->i", v_rel, unit) / np.maximum(speed, 1e-9), 0.0)
         f = repulsion_magnitude(cos_a, speed, v_max, dist, r_s, prm.c1, prm.c2,
                                 prm.max_force_m_s)
-        return -(f[:, None] * unit).sum(axis=0)
+        away = -unit
+        if prm.side_weight > 0.0:
+            v_hat = v_rel / np.maximum(speed, 1e-9)[:, None]
+            across = away - np.einsum("ij,ij->i", away, v_hat)[:, None] * v_hat
+            if prm.planar:
+                across[:, 2] = 0.0
+            n_across = np.linalg.norm(across, axis=1)
+            right = np.column_stack([-v_hat[:, 1], v_hat[:, 0], np.zeros(len(v_hat))])
+            side = np.where((n_across > 1e-3)[:, None],
+                            across / np.maximum(n_across, 1e-9)[:, None], right)
+            d = away + prm.side_weight * side
+            away = d / np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
+        return (f[:, None] * away).sum(axis=0)
