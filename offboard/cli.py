@@ -158,12 +158,13 @@ def evaluate_command(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     table = Table(title=f"{suite.name}: {len({r['mission'] for r in rows})} missions, "
                         f"{args.repeat} repeat(s), {wall:.0f} s")
-    table.add_column("criterion")
+    table.add_column("criterion", no_wrap=True)
     for p in planners:
         table.add_column(p, justify="right")
     for label, cells in ev.table_rows(rows, planners):
         table.add_row(label, *cells)
-    Console().print(table)
+    # wide enough for one column per planner when stdout is a file or a pipe
+    Console(width=None if sys.stdout.isatty() else 48 + 13 * len(planners)).print(table)
     vehicle_s = sum(r["vehicle_time_s"] for r in rows)
     meta = {"suite": suite.name, "planners": list(planners), "repeats": args.repeat,
             "fast": args.fast, "workers": args.workers, "dask": args.dask,

@@ -429,12 +429,16 @@ def _tracking(root: TableReader) -> TrackerConfig | None:
         "sensor_range_m": (0.0, True), "obstacle_radius_m": (0.0, False),
         "fleet_exclusion_m": (0.0, False), "declared_exclusion_m": (0.0, False)}
     t.only({"enabled", "model", "gate_probability", "imm_switch_probability",
-            "confirm_hits", "confirm_window", "sensor_fov_deg"} | set(floats))
+            "confirm_hits", "confirm_window", "sensor_fov_deg", "detection_point"}
+           | set(floats))
     if not t.boolean("enabled", True):
         return None
     model = t.string("model", d.model)
     if model not in ("cv", "imm"):
         raise t.fail("model", f"must be 'cv' or 'imm', got {model!r}")
+    point = t.string("detection_point", d.detection_point)
+    if point not in ("surface", "centre"):
+        raise t.fail("detection_point", f"must be 'surface' or 'centre', got {point!r}")
     values: dict[str, Any] = {k: t.number(k, getattr(d, k), lo=lo, lo_open=open_)
                               for k, (lo, open_) in floats.items()}
     window = t.integer("confirm_window", d.confirm_window, lo=1, hi=64)
@@ -442,7 +446,7 @@ def _tracking(root: TableReader) -> TrackerConfig | None:
     if hits > window:
         raise t.fail("confirm_hits", f"{hits} hits cannot come in confirm_window = {window}")
     return TrackerConfig(
-        model=model, confirm_hits=hits, confirm_window=window,
+        model=model, confirm_hits=hits, confirm_window=window, detection_point=point,
         gate_probability=t.number("gate_probability", d.gate_probability, lo=0.5, hi=0.999999),
         imm_switch_probability=t.number("imm_switch_probability", d.imm_switch_probability,
                                         lo=0.0, lo_open=True, hi=0.5),

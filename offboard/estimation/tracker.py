@@ -71,15 +71,21 @@ class TrackerConfig:
     max_unseen_s: float = 2.0  # deleted: out of every sensor's view for this long
     sensor_range_m: float = 10.0  # the vehicles' sensors, as the service knows them
     sensor_fov_deg: float = 180.0
-    # the size given to a tracked obstacle: 0 when detections are an obstacle's nearest
-    # point (a range sensor; the simulator's default), its radius when they are its centre
+    # the size given to a tracked obstacle (0: a point)
     obstacle_radius_m: float = 0.0
+    # what a detection locates: "surface", the obstacle's nearest point (a range sensor;
+    # the simulator's default), moved on by obstacle_radius_m along the line of sight to
+    # where the centre would be, so that vehicles seeing one obstacle from different
+    # sides agree on it; or "centre" (a detector that reports an object's position)
+    detection_point: str = "surface"
     fleet_exclusion_m: float = 1.0  # a detection this close to a fleet member is that member
     declared_exclusion_m: float = 1.0  # ... this close to a declared obstacle's surface, it
 
     def __post_init__(self) -> None:
         if self.model not in ("cv", "imm"):
             raise ValueError(f"model {self.model!r} (known: cv, imm)")
+        if self.detection_point not in ("surface", "centre"):
+            raise ValueError(f"detection_point {self.detection_point!r} (known: surface, centre)")
         if not 1 <= self.confirm_hits <= self.confirm_window:
             raise ValueError("confirm_hits must be 1..confirm_window")
 
@@ -307,6 +313,11 @@ class Tracker:
         rel = np.array([d.rel_frd_m for d in dets], dtype=float)
         t_det = np.array([d.t_s for d in dets], dtype=float)
         z = pos + np.einsum("kij,kj->ki", rotations_frd_to_ned(eul), rel)
+        r = self.config.obstacle_radius_m
+        if self.config.detection_point == "surface" and r > 0.0:
+            sight = z - pos
+            n = np.linalg.norm(sight, axis=1, keepdims=True)
+            z = z + r * sight / np.maximum(n, 1e-9)
         ok = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(eul), axis=1)
         self.no_pose += int(np.count_nonzero(~ok))
         known = self._known_many(z, t_det, fleet, declared, t_s)

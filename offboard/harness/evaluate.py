@@ -315,7 +315,7 @@ def table_rows(rows: Sequence[dict[str, Any]], planners: Sequence[str]
     reps = {p: max(1, len({r["repeat"] for r in by[p]})) for p in planners}
     for label, key in TABLE_CRITERIA:
         out.append((label, [_num(sum(r[key] for r in by[p]) / reps[p]) for p in planners]))
-    out.append(("Goals reached / unreachable / not reached", [
+    out.append(("Goals: reached / unreachable / not", [
         "{} / {} / {}".format(
             sum(isinstance(r["time_to_goal_s"], float) for r in by[p]),
             sum(r["time_to_goal_s"] == "unreachable" for r in by[p]),

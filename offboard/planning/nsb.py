@@ -1795,6 +1795,10 @@ class NsbParams:
         1.0, ge=0.0, le=5.0,
         doc="time a vehicle takes to follow a new velocity, added to 1/lambda_o in the "
             "closing-speed limit (s; reciprocal rule)")
+    track_closing_limit: bool = param(
+        True, doc="towards a sensor track, close no faster than allows stopping at "
+                  "d_safe_obstacle_m (braking_m_s2 after reaction_s + 1/lambda_o), and turn "
+                  "what is held back to the right (sidestep_gain)")
     track_margin_sigma: float = param(
         2.0, ge=0.0, le=10.0,
         doc="a sensor track's radius grows by this many standard deviations of its "
@@ -2017,6 +2021,15 @@ class NsbPlanner:
             self.reference_ned_m = pos
             self._reference_vel = vel
             vel = np.where(act[:, None], cmd, 0.0)
+        if prm.track_closing_limit:
+            tracks = [o for o in obstacles if o.source == "track"]
+            if tracks:
+                vel, held = closing_limit(vel, measured, tracks, world.d_safe_obstacle_m,
+                                          v_max, prm.braking_m_s2,
+                                          prm.reaction_s + 1.0 / prm.lambda_o,
+                                          prm.sidestep_gain)
+                vel = np.where(act[:, None], vel, 0.0)
+                diagnostics = {**diagnostics, "closing_limited": held}
         return Setpoints(vel_ned_m_s=vel, yaw_rad=np.full(n, np.nan), diagnostics=diagnostics)
 
     # -- goals ---------------------------------------------------------------------------
@@ -2113,3 +2126,67 @@ def _inflated(o: ObstacleEstimate, sigmas: float) -> ObstacleEstimate:
     if o.position_cov_m2 is None or sigmas == 0.0:
         return o
     return replace(o, radius_m=o.radius_m + sigmas * o.position_sigma_m)
+
+
+def closing_speed_limit(gap_m: Array, braking_m_s2: float, reaction_s: float) -> Array:
+    """The closing speed c from which a vehicle stops within ``gap_m``: it keeps c for
+    ``reaction_s``, then brakes at ``braking_m_s2`` (c t + c^2 / 2a = gap); 0 at no gap."""
+    g = np.maximum(np.asarray(gap_m, dtype=float), 0.0)
+    a, t = braking_m_s2, reaction_s
+    return a * (-t + np.sqrt(t * t + 2.0 * g / a))
+
+
+def closing_limit(vel: Array, pos: Array, tracks: Sequence[ObstacleEstimate], d_safe_m: float,
+                  v_max: float, braking_m_s2: float, reaction_s: float,
+                  sidestep: float) -> tuple[Array, int]:
+    """``vel`` (N, 3) with each vehicle's closing speed on each track held to
+    :func:`closing_speed_limit` of the gap to ``d_safe_m`` from the track's surface, the
+    way PX4's collision prevention holds a vehicle to what its range sensor can stop
+    for: an obstacle that comes on faster than that pushes the vehicle back (in the
+    horizontal plane, so that it is never pushed into the ground). What is
+    held back is turned, ``sidestep`` times, to the vehicle's right of the obstacle
+    (horizontal), so a vehicle met head-on also moves aside. The result is kept within
+    ``v_max``: the sideways part first, up to 0.7 ``v_max`` (an obstacle coming on at
+    ``v_max`` cannot be outrun, only passed), then the radial part. Returns (velocities,
+    number of vehicles held)."""
+    out = np.array(vel, dtype=float, copy=True)
+    held = 0
+    for i in range(out.shape[0]):
+        if not np.all(np.isfinite(pos[i])):
+            continue
+        limited = False
+        radial_keep = np.zeros(3)
+        for o in tracks:
+            rel = np.asarray(o.center_ned_m, dtype=float) - pos[i]
+            dist = float(np.linalg.norm(rel))
+            flat = float(math.hypot(rel[0], rel[1]))
+            if flat < 1e-6:
+                continue
+            nh = np.array([rel[0] / flat, rel[1] / flat, 0.0])  # level: never pushed down
+            gap = dist - o.radius_m - d_safe_m
+            c_max = float(closing_speed_limit(np.array(gap), braking_m_s2, reaction_s))
+            closing = float((out[i] - np.asarray(o.velocity_ned_m_s, dtype=float)) @ nh)
+            if closing <= c_max:
+                continue
+            excess = closing - c_max
+            out[i] -= excess * nh
+            right = np.array([-nh[1], nh[0], 0.0])
+            nr = float(np.linalg.norm(right))
+            if sidestep > 0.0 and nr > 1e-6:
+                out[i] += sidestep * excess * right / nr
+            radial_keep = nh
+            limited = True
+        if limited:
+            held += 1
+            speed = float(np.linalg.norm(out[i]))
+            if speed > v_max:
+                # an obstacle that comes on at v_max or more cannot be outrun: the sideways
+                # part (up to 0.7 v_max) goes first, the radial part gets the rest
+                radial = float(out[i] @ radial_keep) * radial_keep
+                rest = out[i] - radial
+                t_n = float(np.linalg.norm(rest))
+                side = rest * (min(t_n, 0.7 * v_max) / t_n) if t_n > 1e-9 else rest
+                room = math.sqrt(max(v_max * v_max - float(side @ side), 0.0))
+                r_n = float(np.linalg.norm(radial))
+                out[i] = side + (radial * (room / r_n) if r_n > room else radial)
+    return out, held

@@ -1,0 +1,145 @@
+"""Seed 004's findings, flown: the suite's missions on the lockstep harness, judged on the
+simulator's truth (the vehicle's true track against the obstacles' true centres).
+
+Mission (a), the goal at a static obstacle's centre: the geometric method circles the
+obstacle; A* finds no path, says the goal is unreachable and ends the mission; the
+repulsion method holds off outside r_s, librating in and out. Mission (c), three moving obstacles
+crossing: no method collides.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from offboard.fleet import Fleet
+from offboard.harness.evaluate import ROW_FIELDS, Job, load_suite, run_job
+from offboard.harness.lockstep import Lockstep
+from offboard.service import build_planner
+
+REPO = Path(__file__).resolve().parents[2]
+SUITE = REPO / "config" / "suites" / "seed004"
+
+
+def _job(mission: str, planner: str) -> Job:
+    suite = load_suite(SUITE)
+    name, src, text = next(m for m in suite.missions if m[0] == mission)
+    return Job(name, text, src, planner, 0, suite.rs_m, suite.collision_m)
+
+
+def _flown(mission: str, planner: str) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    """(row, true vehicle positions (T, 3), true obstacle centre (3,)) of one flight."""
+    from offboard.harness import evaluate as ev
+
+    job = _job(mission, planner)
+    m, scenario, _budget = ev._mission_for(job)
+    harness = Lockstep(m, scenario, seed=scenario.sensor.seed)
+    track: list[np.ndarray] = []
+    harness.on_step = lambda: track.append(harness.sim.x[0, 0:3].copy())
+    harness.open()
+    try:
+        result = Fleet(m, harness.links(), build_planner(m), clock=harness.clock).run()
+    finally:
+        harness.close()
+    centre = np.array(scenario.obstacles[0].center_ned_m)
+    return {"result": result, "collisions": harness.sim.collisions}, np.array(track), centre
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_geometric_circles_the_obstacle_on_the_goal() -> None:
+    out, pos, c = _flown("a_goal_in_obstacle", "geometric")
+    assert out["collisions"] == []
+    rel = pos[:, :2] - c[:2]
+    dist = np.linalg.norm(rel, axis=1)
+    near = dist < 10.0
+    angle = np.unwrap(np.arctan2(rel[near, 1], rel[near, 0]))
+    turns = abs(angle[-1] - angle[0]) / (2 * np.pi)
+    assert turns >= 1.0, turns  # round and round: marginally stable, as seed 004 found
+    assert dist[near].min() > 1.0  # never within a collision of it
+    assert not out["result"].success  # the goal is never reached
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_astar_finds_no_path_and_ends_the_mission() -> None:
+    out, pos, c = _flown("a_goal_in_obstacle", "astar")
+    r = out["result"]
+    assert not r.success and r.reason.startswith("goal unreachable"), r.reason
+    assert r.mission_time_s < 20.0  # ended when it knew, not at the 70 s time limit
+    assert out["collisions"] == [] and r.left_armed == []
+    assert np.linalg.norm(pos[-1] - c) > 3.0 and pos[-1][2] > -0.2  # landed short of it
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_repulsion_holds_off_outside_the_safety_distance() -> None:
+    out, pos, c = _flown("a_goal_in_obstacle", "repulsion")
+    assert out["collisions"] == [] and not out["result"].success
+    dist = np.linalg.norm(pos - c, axis=1)
+    first = int(np.argmax(dist < 10.5))  # first within sensing range
+    held = dist[first + 500: first + 500 + 4000]  # from 5 s after, for 40 s
+    assert len(held) == 4000
+    assert held.min() > 3.0  # outside r_s all along, librating in and out
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("planner", ["geometric", "repulsion", "astar"])
+def test_c_no_method_collides_with_three_crossing_obstacles(planner: str) -> None:
+    row = run_job(_job("c_three_crossing", planner))
+    assert row["moving_collisions"] == 0, row["encounters"]
+    assert row["truth_collisions"] == []
+    assert all(e["closest_m"] is not None and e["closest_m"] > 1.0 for e in row["encounters"])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_evaluate_fast_form_prints_the_table_and_writes_every_row(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    r = subprocess.run([sys.executable, "-m", "offboard", "evaluate", str(SUITE), "--fast",
+                        "--out", str(out), "--workers", "2"],
+                       capture_output=True, text=True, timeout=280, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    for line in ("r_s violations (static obstacles)", "Collisions (moving obstacles)",
+                 "nsb", "geometric", "repulsion", "astar"):
+        assert line in r.stdout, r.stdout
+    data = json.loads((out / "results.json").read_text())
+    suite = tomllib.loads((SUITE / "suite.toml").read_text())
+    missions = suite["fast"]["missions"]
+    assert len(data["rows"]) == len(missions) * 4
+    for row in data["rows"]:
+        assert set(ROW_FIELDS) <= set(row)
+        assert row["mission"] in missions
+    assert (out / "results.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_dask_cluster_gives_the_rows_of_one_local_worker() -> None:
+    from dask.distributed import LocalCluster
+
+    from offboard.harness.evaluate import evaluate
+
+    suite = load_suite(SUITE)
+    suite = type(suite)(**{**suite.__dict__, "fast_missions": ("b_head_on",)})
+    planners = ("nsb", "astar")
+    local = evaluate(suite, planners, repeats=2, workers=1, fast=True)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None, host="127.0.0.1") as cluster:
+        remote = evaluate(suite, planners, repeats=2, dask=cluster.scheduler_address, fast=True)
+    timing = {"wall_s", "plan_median_ms", "plan_p99_ms", "ticks_over_budget"}
+
+    def scores(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return [{k: v for k, v in r.items() if k not in timing} for r in rows]
+
+    assert len(local) == 4
+    assert scores(remote) == scores(local)
+    assert local[0]["seed"] != local[1]["seed"]  # repeats differ in their noise seed

@@ -1,0 +1,58 @@
+"""Obstacles nobody declared, moving across the fleet's path, flown over UDP.
+
+``offboard fly --sitl`` flies ``config/missions/undeclared_crossing.toml``: three vehicles
+with NSB, two 1 m spheres crossing at 2 m/s that the mission does not declare. The
+vehicles' sensors report them, the tracker makes tracks of the reports, and NSB avoids
+the tracks. Judged on the simulator's truth log: no contact, and every vehicle's centre
+at least 1 m from every obstacle's surface at every sample.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.integration.sitl import port_free
+from tests.integration.truthlog import json_messages, read_truth
+
+REPO = Path(__file__).resolve().parents[2]
+MISSION = REPO / "config" / "missions" / "undeclared_crossing.toml"
+BASE = 36540
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+def test_nsb_flies_round_undeclared_moving_spheres_over_udp(tmp_path: Path) -> None:
+    mission = tmp_path / "crossing.toml"
+    mission.write_text(MISSION.read_text().replace(
+        "[mission]\n", f"[mission]\nclient_base_port = {BASE}\n", 1))
+    log = tmp_path / "flight.mcap"
+    r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(mission), "--sitl",
+                        "--speed", "2", "--no-live", "--log", str(log)],
+                       capture_output=True, text=True, timeout=180, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    truth = read_truth(tmp_path / "flight.truth.mcap")
+    assert truth.collisions == [] and truth.landed_and_disarmed()
+    # every obstacle's true centre at every truth sample, from the truth log itself
+    t_obs = np.array([t for t, _ in truth.obstacles])
+    declared = truth.obstacles[0][1]
+    assert len(declared) == 2
+    for j, ob in enumerate(declared):
+        c = np.array([obs[j]["center_ned_m"] for _, obs in truth.obstacles])
+        at = np.column_stack([np.interp(truth.t_s, t_obs, c[:, k]) for k in range(3)])
+        clearance = np.linalg.norm(truth.pos_ned_m - at[:, None, :], axis=2) - ob["radius_m"]
+        assert clearance.min() >= 1.0, (ob["id"], float(clearance.min()))
+        assert np.ptp(c[:, 1]) > 20.0  # it did move across
+    # the planner knew of them only as tracks
+    confirmed = {tr["id"] for _topic, _t, d in json_messages(log, ["/tracks"])
+                 for tr in d["tracks"] if tr["status"] == "confirmed"}
+    assert len(confirmed) >= 2
+    planned = {o["id"] for _topic, _t, d in json_messages(log, ["/planner/inputs"])
+               for o in d["obstacles"]}
+    assert planned and all(i >= 100_000 for i in planned)
+    for port in [BASE + i for i in range(3)] + [BASE + 40 + i for i in range(3)]:
+        assert port_free(port), port
