@@ -13,7 +13,9 @@ and the world the planner saw, and keeps:
   ``d_safe_obstacle_m`` it counts as avoiding until it is that much farther out, since a
   vehicle that slides along the edge of the avoidance region (NSB holds it there, the
   formation pulled out of shape) crosses the edge back and forth with centimetres of
-  noise, and where it happens to be a hair outside the bound would apply;
+  noise, and where it happens to be a hair outside the bound would apply. A sensor
+  track counts from the tracker's ``sensor_range_m``: a planner may give way to it from
+  as far as it is seen;
 * whether every vehicle has been inside its goal region for ``hold_s``.
 
 The simulator's truth, when there is one, is judged elsewhere (``offboard.harness``).
@@ -51,6 +53,8 @@ class FlightMetrics:
         self.offsets = mission.offsets_array
         self.slots = mission.final_slots_ned_m()
         self.zones: tuple[NoFlyZone, ...] = mission.no_fly_zones
+        self.track_range_m = (0.0 if mission.tracking is None
+                              else mission.tracking.sensor_range_m)
         self.mission_t0 = math.nan
         self.min_separation_m = math.inf
         self.min_obstacle_clearance_m = math.inf
@@ -87,6 +91,12 @@ class FlightMetrics:
             self.min_obstacle_clearance_m = min(self.min_obstacle_clearance_m, c)
             edge = self.safety.d_safe_obstacle_m
             self._avoiding = c < edge + (AVOIDANCE_HYSTERESIS_M if self._avoiding else 0.0)
+            # a sensor track is an encounter as long as it is in sensing range: a planner
+            # gives way to it from there (NSB's closing-speed limit)
+            track = np.array([o.source == "track" for o in world.obstacles])
+            if track.any() and self.track_range_m > 0.0:
+                near = float(clear[:, track].min()) < self.track_range_m
+                self._avoiding = self._avoiding or near
             if self._avoiding:
                 self._disturbed_t = t_s
         if self.zones and len(idx):

@@ -1799,6 +1799,9 @@ class NsbParams:
         True, doc="towards a sensor track, close no faster than allows stopping at "
                   "d_safe_obstacle_m (braking_m_s2 after reaction_s + 1/lambda_o), and turn "
                   "what is held back to the right (sidestep_gain)")
+    track_as_column: bool = param(
+        True, doc="avoid a sensor track as a column from the ground up to its top, so "
+                  "that a track above a vehicle never pushes it down into the ground")
     track_margin_sigma: float = param(
         2.0, ge=0.0, le=10.0,
         doc="a sensor track's radius grows by this many standard deviations of its "
@@ -1946,7 +1949,8 @@ class NsbPlanner:
 
         # task 1: stacked avoidance rows, J_o (N, K, 3), sigma_dot_o (N, K)
         guard = measured if prm.integrate_reference and prm.avoid_closer_position else None
-        obstacles = tuple(_inflated(o, prm.track_margin_sigma) for o in world.obstacles) + tuple(
+        obstacles = tuple(_inflated(o, prm.track_margin_sigma, prm.track_as_column)
+                          for o in world.obstacles) + tuple(
             _zone_obstacle(z) for z in world.no_fly_zones)
         diagnostics: dict[str, float | int | str | bool]
         veh_rows: NeighbourPairs | None = None
@@ -2120,12 +2124,17 @@ def _zone_obstacle(zone: NoFlyZone) -> ObstacleEstimate:
                             zone.radius_m, np.zeros(3), zone.height_m)
 
 
-def _inflated(o: ObstacleEstimate, sigmas: float) -> ObstacleEstimate:
-    """A track with its radius grown by ``sigmas`` position standard deviations; a
-    declared obstacle as it is."""
-    if o.position_cov_m2 is None or sigmas == 0.0:
+def _inflated(o: ObstacleEstimate, sigmas: float, column: bool) -> ObstacleEstimate:
+    """A track with its radius grown by ``sigmas`` position standard deviations, and with
+    ``column`` made a vertical cylinder from the ground up to its top; a declared
+    obstacle as it is."""
+    if o.source != "track":
         return o
-    return replace(o, radius_m=o.radius_m + sigmas * o.position_sigma_m)
+    r = o.radius_m + sigmas * o.position_sigma_m
+    if not column or o.kind != "sphere":
+        return replace(o, radius_m=r)
+    top_m = max(0.0, -float(o.center_ned_m[2]) + r)  # height of its top (NED: up is -)
+    return replace(o, kind="cylinder", radius_m=r, height_m=top_m)
 
 
 def closing_speed_limit(gap_m: Array, braking_m_s2: float, reaction_s: float) -> Array:

@@ -71,7 +71,7 @@ def test_formation_shapes() -> None:
 # (what to change in the seed 002 mission, the dotted key the error must name, words it must say)
 BAD = [
     ("[planner]\nkind = \"nsb\"", "[planner]\nkind = \"magic\"", "planner.kind",
-     "unknown planner kind 'magic' (known: nsb"),
+     "unknown planner kind 'magic' (known: astar, geometric, nsb, repulsion)"),
     ("v_max_m_s = 8.0", "v_max_m_s = -8.0", "safety.v_max_m_s", "must be >"),
     ("v_max_m_s = 8.0", 'v_max_m_s = "fast"', "safety.v_max_m_s", "expected a number"),
     ("size_m = 6.0", "size_m = 1.0", "formation.size_m", "inside d_safe_vehicle_m"),
@@ -197,7 +197,8 @@ def test_every_nsb_parameter_can_be_set_from_the_mission(tmp_path: Path) -> None
                "feedforward_obstacle_velocity": False, "feedforward_neighbour_velocity": False,
                "avoid_closer_position": False, "neighbour_rule": "lower_id",
                "braking_m_s2": 3.0, "reaction_s": 0.5, "sidestep_gain": 0.5,
-               "track_margin_sigma": 1.0, "track_closing_limit": False}
+               "track_margin_sigma": 1.0, "track_closing_limit": False,
+               "track_as_column": False}
     assert set(changed) == {f.name for f in dataclasses.fields(NsbParams)}
     lines = [f"{k} = {v!r}".replace("'", '"').replace("True", "true").replace("False", "false")
              for k, v in changed.items()]
