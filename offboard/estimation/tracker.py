@@ -240,6 +240,8 @@ class Tracker:
         self._cos_half_fov = math.cos(math.radians(c.sensor_fov_deg) / 2.0)
         self._fov_margin_m = 2.0 * c.measurement_noise_m
         self.deleted = 0  # tracks deleted so far
+        self._version = 0  # bumped whenever a filter or the track list changes
+        self._cache: tuple[tuple[float, int], tuple[Array, Array, Array, Array]] | None = None
         self.excluded_fleet = 0  # detections dropped as fleet members
         self.excluded_declared = 0  # ... as declared obstacles
         self.no_pose = 0  # ... for want of the vehicle's pose
@@ -370,16 +372,29 @@ class Tracker:
         """Every track's position (T, 3) and its covariance (T, 3, 3), carried to ``t_s``
         at constant velocity, for gating and the field-of-view test; the filters
         themselves are predicted only when a detection is theirs."""
-        x = np.array([tr.x[:6] for tr in self.tracks])
-        P = np.array([tr.P[:6, :6] for tr in self.tracks])
+        pos, cov, _x, _pvv = self._predicted_all(t_s)
+        return pos, cov
+
+    def _predicted_all(self, t_s: float) -> tuple[Array, Array, Array, Array]:
+        """(position, its covariance, the filters' states (T, 6), velocity covariance),
+        kept until a filter or the track list changes."""
+        key = (t_s, self._version)
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        x = np.array([tr.x[:6] for tr in self.tracks]).reshape(-1, 6)
+        P = np.array([tr.P[:6, :6] for tr in self.tracks]).reshape(-1, 6, 6)
         dt = np.maximum(0.0, t_s - np.array([tr.t_s for tr in self.tracks]))
         sig2 = np.array([tr.models[0].sigma ** 2 for tr in self.tracks])
         d = dt[:, None, None]
         pos = x[:, :3] + x[:, 3:6] * dt[:, None]
         pxv = P[:, :3, 3:6]
+        eye = np.eye(3)
         cov = (P[:, :3, :3] + d * (pxv + pxv.transpose(0, 2, 1)) + d * d * P[:, 3:6, 3:6]
-               + (sig2 * dt**4 / 4.0)[:, None, None] * np.eye(3))
-        return pos, cov
+               + (sig2 * dt**4 / 4.0)[:, None, None] * eye)
+        pvv = P[:, 3:6, 3:6] + (sig2 * dt**2)[:, None, None] * eye
+        out = (pos, cov, x, pvv)
+        self._cache = (key, out)
+        return out
 
     def _scan(self, t_s: float, zs: list[Array], pos: Array, yaw: float) -> None:
         tracks = self.tracks
@@ -400,6 +415,7 @@ class Tracker:
                     tr = tracks[i]
                     tr.predict_to(t_s)
                     tr.filt.update(Z[j].reshape(3, 1))
+                    self._version += 1
                     tr.hits += 1
                     tr.last_hit_s = tr.last_in_view_s = t_s
                     hit[i] = used[j] = True
@@ -415,6 +431,7 @@ class Tracker:
                 tr.recent.append(True)
                 self._next_id += 1
                 self.tracks.append(tr)
+                self._version += 1
 
     def _chance(self, tr: Track, hit: bool) -> None:
         c = self.config
@@ -428,7 +445,8 @@ class Tracker:
         c = self.config
         if not self.tracks:
             return
-        p, _ = self._predicted(t_s)
+        p, _cov, x, _pvv = self._predicted_all(t_s)
+        finite = np.all(np.isfinite(x), axis=1)
         seen = np.zeros(len(self.tracks), dtype=bool)
         if fleet is not None:
             for i in range(fleet.n):
@@ -442,26 +460,27 @@ class Tracker:
             unseen = t_s - tr.last_in_view_s > c.max_unseen_s
             failed = (not tr.confirmed and tr.chances >= c.confirm_window
                       and sum(tr.recent) < c.confirm_hits)
-            if silent or unseen or failed or not np.all(np.isfinite(tr.x)):
+            if silent or unseen or failed or not finite[k]:
                 self.deleted += 1
                 continue
             keep.append(tr)
+        if len(keep) != len(self.tracks):
+            self._version += 1
         self.tracks = keep
 
     # ------------------------------------------------------------------ output
     def estimates(self, t_s: float) -> tuple[ObstacleEstimate, ...]:
-        """The confirmed tracks at ``t_s``, as obstacles for the planners."""
-        out = []
+        """The confirmed tracks at ``t_s``, as obstacles for the planners (carried to
+        ``t_s`` at constant velocity)."""
+        if not self.tracks:
+            return ()
+        pos, cov, x, pvv = self._predicted_all(t_s)
         r = self.config.obstacle_radius_m
-        for tr in self.tracks:
-            if not tr.confirmed:
-                continue
-            x, P = tr.state_at(t_s)
-            out.append(ObstacleEstimate(
-                tr.track_id, "sphere", x[:3].copy(), r, x[3:6].copy(),
-                position_cov_m2=P[:3, :3].copy(), velocity_cov_m2_s2=P[3:6, 3:6].copy(),
-                source="track"))
-        return tuple(out)
+        return tuple(
+            ObstacleEstimate(tr.track_id, "sphere", pos[k].copy(), r, x[k, 3:6].copy(),
+                             position_cov_m2=cov[k], velocity_cov_m2_s2=pvv[k],
+                             source="track")
+            for k, tr in enumerate(self.tracks) if tr.confirmed)
 
     def to_json(self, t_s: float) -> dict[str, Any]:
         """Every track (tentative ones too) at ``t_s``, as recorded on ``/tracks``."""
