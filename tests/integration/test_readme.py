@@ -19,6 +19,7 @@ RUN_HERE = {  # this module runs them, from the repository root, and checks the 
     "offboard fly config/missions/demo_triangle.toml --lockstep": "SUCCESS",
     "offboard fly config/missions/demo_triangle.toml --sitl --speed 4": "SUCCESS",
     "python -m sitl_sim.demo": "",
+    "offboard evaluate config/suites/seed004 --fast": "r_s violations (static obstacles)",
 }
 ELSEWHERE = {
     # the quickstart's two lines: .ci/run installs with pip install -e '.[test]' (which
@@ -36,6 +37,10 @@ ELSEWHERE = {
     "python tools/bench_offboard.py --repeats 3": "benchmark",
     "python tools/bench_signing.py": "benchmark",
     "python tools/bench_sitl.py": "benchmark",
+    "python tools/bench_tracker.py": "benchmark",
+    "python tools/bench_evaluate.py": "benchmark",
+    # the suite's table: the whole suite, 3 repeats (about 1.5 minutes on 2 cores)
+    "offboard evaluate config/suites/seed004 --workers 2 --repeat 3": "by hand",
 }
 
 
@@ -43,10 +48,11 @@ def _is_command(cmd: str) -> bool:
     """A whole command line: it names what it runs (a mission file, a module, a tool),
     not a mode mentioned in prose (``offboard fly --sitl``), a synopsis with [options]
     or output (``sitl-sim: error: ...``)."""
-    return (bool(re.match(r"(offboard fly|sitl-sim|python|mavproxy\.py) ", cmd))
+    return (bool(re.match(r"(offboard fly|offboard evaluate|sitl-sim|python|mavproxy\.py) ",
+                          cmd))
             and not re.search(r"\[-", cmd) and ": error:" not in cmd
-            and bool(re.search(r"\.toml\b|tools/|-m |mavproxy\.py|pytest", cmd))
-            and not re.search(r"\b(FILE|MISSION|PATH)\b", cmd))
+            and bool(re.search(r"\.toml\b|tools/|-m |mavproxy\.py|pytest|suites/", cmd))
+            and not re.search(r"\b(FILE|MISSION|PATH|SUITE)\b", cmd))
 
 
 def readme_commands() -> set[str]:
@@ -84,14 +90,16 @@ def test_the_readme_command_runs_as_written(cmd: str, tmp_path: Path) -> None:
     argv = shlex.split(cmd)
     exe = {"offboard": [sys.executable, "-m", "offboard"],
            "python": [sys.executable]}[argv[0]]
-    if argv[0] == "offboard":
+    if argv[:2] == ["offboard", "fly"]:
         # as written, but the logs go to this test's directory (the mission's log_path
         # would write logs/ into the checkout)
         argv += ["--log", str(tmp_path / "demo.mcap"), "--no-live"]
+    elif argv[:2] == ["offboard", "evaluate"]:  # and its results (default: eval/)
+        argv += ["--out", str(tmp_path / "eval")]
     r = subprocess.run(exe + argv[1:], cwd=REPO, capture_output=True, text=True, timeout=280)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert RUN_HERE[cmd] in r.stdout
-    if argv[0] == "offboard":  # the flight, judged on the simulator's truth
+    if argv[:2] == ["offboard", "fly"]:  # the flight, judged on the simulator's truth
         import numpy as np
 
         from offboard.mission import load_mission
