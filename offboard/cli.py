@@ -129,7 +129,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
             raise CliError("--planners", f"unknown planner {p!r} (known: {', '.join(sorted(known))})")
     if not planners:
         raise CliError("--planners", "names no planner")
-    jobs = ev.jobs_for(suite, planners, args.repeat, args.fast)
+    n_jobs = len(ev.jobs_for(suite, planners, args.repeat, args.fast))
     for _name, src, text in suite.missions:  # every mission parses, before anything flies
         try:
             ev.check_mission(src, text)
@@ -144,7 +144,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
     with Progress(TextColumn("[bold]evaluate[/] {task.description}"), BarColumn(),
                   MofNCompleteColumn(), TimeElapsedColumn(), console=console,
                   transient=False) as bar:
-        task = bar.add_task(f"{suite.name}: {len(jobs)} flights", total=len(jobs))
+        task = bar.add_task(f"{suite.name}: {n_jobs} flights", total=n_jobs)
 
         def progress(k: int, total: int, row: dict[str, object]) -> None:
             bar.update(task, completed=k,

@@ -171,8 +171,8 @@ class Autopilot:
     def set_param(self, name: str, value: float) -> bool:
         if name not in self.params or not math.isfinite(value):
             return False
-        if choice_error(name, value) is not None:
-            self._say(4, f"{name}: {value:g} not supported")  # kept, as PX4 keeps a bad value out
+        if choice_error(name, value) is not None:  # kept (and PARAM_VALUE says so)
+            self._say(4, f"{name} {value:g}: not simulated")  # (STATUSTEXT holds 50)
             return False
         self.params[name] = float(int(value)) if name in INT_PARAMS else float(value)
         return True

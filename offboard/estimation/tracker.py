@@ -7,7 +7,8 @@ dropped: those are known already. The rest are associated with tracks, one senso
 scan (one vehicle, one time) at a time, so detections of one obstacle from several
 vehicles fuse into one track:
 
-* every track is predicted to the scan's time;
+* every track's position and covariance are carried to the scan's time (the filters
+  themselves are predicted when a detection is theirs);
 * a detection may go to a track only inside the track's chi-square gate on the squared
   Mahalanobis distance of the innovation (3 degrees of freedom);
 * global nearest neighbour: :func:`scipy.optimize.linear_sum_assignment` on those
@@ -16,9 +17,10 @@ vehicles fuse into one track:
 
 Lifecycle: a tentative track is confirmed after ``confirm_hits`` (M) hits within its
 first ``confirm_window`` (N) chances to be seen (scans of a vehicle whose field of view
-held it), and deleted if it cannot reach M in N. Any track is deleted when it has had no
-hit for ``max_silent_s`` while some vehicle's sensor should have seen it, or when it has
-been out of every sensor's view for ``max_unseen_s``.
+held it), and deleted if it has not after N. Any track is deleted when it has had no
+hit for ``max_silent_s`` while some vehicle's sensor should have seen it (counted from
+when it last came into view), or when it has been out of every sensor's view for
+``max_unseen_s``.
 
 The motion model is constant velocity (a filterpy ``KalmanFilter``, state position and
 velocity), or filterpy's ``IMMEstimator`` of a constant-velocity and a
@@ -183,6 +185,8 @@ class Track:
     recent: deque[bool] = field(default_factory=lambda: deque(maxlen=64))
     last_hit_s: float = 0.0
     last_in_view_s: float = 0.0
+    in_view_since_s: float = -math.inf  # when it last came (back) into some sensor's view
+    in_view: bool = True
 
     @property
     def x(self) -> Array:
@@ -236,6 +240,10 @@ class Tracker:
         self.tracks: list[Track] = []
         self._next_id = TRACK_ID_BASE
         self._gate = float(chi2.ppf(c.gate_probability, 3))
+        # the motion models, shared by every track (and their matrices cached by dt)
+        self._models: tuple[Any, ...] = (
+            (_Model("cv", 6, c.process_noise_m_s2),) if c.model == "cv"
+            else (_Model("cv", 9, c.process_noise_m_s2), _Model("ca", 9, c.manoeuvre_noise_m_s3)))
         self._R = np.eye(3) * c.measurement_noise_m**2
         self._cos_half_fov = math.cos(math.radians(c.sensor_fov_deg) / 2.0)
         self._fov_margin_m = 2.0 * c.measurement_noise_m
@@ -257,11 +265,7 @@ class Tracker:
             P0[6:, 6:] = np.eye(3) * (c.manoeuvre_noise_m_s3 * 0.5) ** 2
         H = np.zeros((3, dim))
         H[:, :3] = np.eye(3)
-        if c.model == "cv":
-            models: tuple[Any, ...] = (_Model("cv", 6, c.process_noise_m_s2),)
-        else:
-            models = (_Model("cv", 9, c.process_noise_m_s2),
-                      _Model("ca", 9, c.manoeuvre_noise_m_s3))
+        models = self._models
         filters = []
         for m in models:
             kf = KalmanFilter(dim_x=dim, dim_z=3)
@@ -315,14 +319,16 @@ class Tracker:
         rel = np.array([d.rel_frd_m for d in dets], dtype=float)
         t_det = np.array([d.t_s for d in dets], dtype=float)
         z = pos + np.einsum("kij,kj->ki", rotations_frd_to_ned(eul), rel)
+        ok = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(eul), axis=1)
+        self.no_pose += int(np.count_nonzero(~ok))
+        # what was seen is checked where it was seen, before any shift to a centre
+        sensing = np.array([d.vehicle for d in dets], dtype=int)
+        known = self._known_many(z, t_det, sensing, fleet, declared, t_s)
         r = self.config.obstacle_radius_m
         if self.config.detection_point == "surface" and r > 0.0:
             sight = z - pos
             n = np.linalg.norm(sight, axis=1, keepdims=True)
             z = z + r * sight / np.maximum(n, 1e-9)
-        ok = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(eul), axis=1)
-        self.no_pose += int(np.count_nonzero(~ok))
-        known = self._known_many(z, t_det, fleet, declared, t_s)
         scans: dict[tuple[float, int], list[Array]] = {}
         poses: dict[tuple[float, int], tuple[Array, float]] = {}
         for k, d in enumerate(dets):
@@ -336,16 +342,21 @@ class Tracker:
         for key in sorted(scans):
             self._scan(key[0], scans[key], *poses[key])
 
-    def _known_many(self, z: Array, t_det: Array, fleet: FleetState | None,
-                    declared: Sequence[ObstacleEstimate], t_s: float) -> NDArray[np.bool_]:
-        """Which of the points ``z`` (K, 3), seen at ``t_det`` (K,), are a fleet member or
-        a declared obstacle (as of ``t_s``, moved on to each detection's time)."""
+    def _known_many(self, z: Array, t_det: Array, sensing: NDArray[np.int_],
+                    fleet: FleetState | None, declared: Sequence[ObstacleEstimate],
+                    t_s: float) -> NDArray[np.bool_]:
+        """Which of the points ``z`` (K, 3), seen at ``t_det`` (K,) by vehicles
+        ``sensing`` (K,), are another fleet member or a declared obstacle (as of ``t_s``,
+        moved on to each detection's time). A vehicle's own position is not compared:
+        whatever it sees close by is not itself."""
         c = self.config
         known = np.zeros(len(z), dtype=bool)
         if fleet is not None and fleet.n:
             ahead = (t_det - fleet.t_s)[:, None, None]
             members = fleet.pos_ned_m[None] + np.nan_to_num(fleet.vel_ned_m_s)[None] * ahead
             gap = np.linalg.norm(members - z[:, None, :], axis=2)  # (K, N), NaN for unknown
+            own = (sensing >= 0) & (sensing < fleet.n)
+            gap[np.nonzero(own)[0], sensing[own]] = np.inf
             with np.errstate(invalid="ignore"):
                 fleet_hit = np.any(gap <= c.fleet_exclusion_m, axis=1)
             self.excluded_fleet += int(np.count_nonzero(fleet_hit))
@@ -355,7 +366,8 @@ class Tracker:
             vel = np.array([o.velocity_ned_m_s for o in declared], dtype=float)
             radius = np.array([o.radius_m for o in declared], dtype=float)
             cyl = np.array([o.kind == "cylinder" for o in declared])
-            top = centre[:, 2] - np.array([o.height_m for o in declared], dtype=float)
+            # a cylinder stands on the ground (down 0), height_m tall (as geometry.py)
+            top = -np.array([o.height_m for o in declared], dtype=float)
             c_at = centre[None] + vel[None] * (t_det - t_s)[:, None, None]  # (K, M, 3)
             d = z[:, None, :] - c_at
             sphere_gap = np.linalg.norm(d, axis=2) - radius
@@ -455,8 +467,12 @@ class Tracker:
         keep: list[Track] = []
         for k, tr in enumerate(self.tracks):
             if seen[k]:
+                if t_s - tr.last_in_view_s > 1e-9 and not tr.in_view:
+                    tr.in_view_since_s = t_s  # back in view: its silence counts from now
                 tr.last_in_view_s = t_s
-            silent = bool(seen[k]) and t_s - tr.last_hit_s > c.max_silent_s
+            tr.in_view = bool(seen[k])
+            silent = (bool(seen[k])
+                      and t_s - max(tr.last_hit_s, tr.in_view_since_s) > c.max_silent_s)
             unseen = t_s - tr.last_in_view_s > c.max_unseen_s
             failed = (not tr.confirmed and tr.chances >= c.confirm_window
                       and sum(tr.recent) < c.confirm_hits)
@@ -478,20 +494,21 @@ class Tracker:
         r = self.config.obstacle_radius_m
         return tuple(
             ObstacleEstimate(tr.track_id, "sphere", pos[k].copy(), r, x[k, 3:6].copy(),
-                             position_cov_m2=cov[k], velocity_cov_m2_s2=pvv[k],
+                             position_cov_m2=cov[k].copy(), velocity_cov_m2_s2=pvv[k].copy(),
                              source="track")
             for k, tr in enumerate(self.tracks) if tr.confirmed)
 
     def to_json(self, t_s: float) -> dict[str, Any]:
         """Every track (tentative ones too) at ``t_s``, as recorded on ``/tracks``."""
         rows = []
-        for tr in self.tracks:
-            x, P = tr.state_at(t_s)
+        if self.tracks:
+            pos, cov, x, pvv = self._predicted_all(t_s)
+        for k, tr in enumerate(self.tracks):
             row: dict[str, Any] = {
                 "id": tr.track_id, "status": tr.status,
-                "position_ned_m": x[:3].tolist(), "velocity_ned_m_s": x[3:6].tolist(),
-                "position_cov_m2": P[:3, :3].tolist(),
-                "velocity_cov_m2_s2": P[3:6, 3:6].tolist(),
+                "position_ned_m": pos[k].tolist(), "velocity_ned_m_s": x[k, 3:6].tolist(),
+                "position_cov_m2": cov[k].tolist(),
+                "velocity_cov_m2_s2": pvv[k].tolist(),
                 "radius_m": self.config.obstacle_radius_m,
                 "hits": tr.hits, "age_s": t_s - tr.created_s,
                 "since_hit_s": t_s - tr.last_hit_s}

@@ -61,15 +61,30 @@ class TrackedWorld:
     def __init__(self, declared: DeclaredWorld, tracker: Tracker) -> None:
         self.declared = declared
         self.tracker = tracker
+        self.errors = 0  # ticks at which the tracker raised (its tracks then left out)
+        self.last_error = ""
 
     def world(self, t_s: float, fleet: FleetState,
               detections: tuple[SensedObstacle, ...] = ()) -> World:
         base = self.declared.world(t_s, fleet, detections)
-        self.tracker.step(t_s, detections, fleet, base.obstacles)
-        tracks = self.tracker.estimates(t_s)
+        try:
+            self.tracker.step(t_s, detections, fleet, base.obstacles)
+            tracks = self.tracker.estimates(t_s)
+        except Exception as exc:  # a tracker bug must not stop the flight: declared only
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            return base
         if not tracks:
             return base
         return replace(base, obstacles=base.obstacles + tracks)
 
     def record(self, t_s: float) -> dict[str, Any] | None:
-        return self.tracker.to_json(t_s)
+        try:
+            out = self.tracker.to_json(t_s)
+        except Exception as exc:
+            out = {"vehicle_time_s": t_s, "model": self.tracker.config.model, "tracks": []}
+            self.last_error = f"{type(exc).__name__}: {exc}"
+        if self.errors:
+            out["errors"] = self.errors
+            out["last_error"] = self.last_error
+        return out

@@ -4,8 +4,9 @@ Once per planner tick of the mission phase :class:`FlightMetrics` takes the flee
 and the world the planner saw, and keeps:
 
 * the minimum separation between airborne vehicles;
-* the minimum clearance to every obstacle the service knows (the world's obstacles at
-  that tick, on the same clock), and any entry into a no-fly zone;
+* the minimum clearance to every declared obstacle (the world's obstacles at that tick,
+  on the same clock; sensor tracks are estimates, and the truth judges those), and any
+  entry into a no-fly zone;
 * the formation error ``max_i |(p_i - mean p) - (d_i - mean d)|``, and the bound on it:
   ``max_formation_error_m`` applies from ``settle_s`` after mission start and after the
   last time any vehicle was within ``d_safe_obstacle_m`` of an obstacle surface. That
@@ -87,13 +88,16 @@ class FlightMetrics:
         if world.obstacles and len(idx):
             centres = np.array([o.center_ned_m for o in world.obstacles], dtype=float)
             clear = nearest_points(pos[idx], world.obstacles, centres)[1]
-            c = float(clear.min())
+            track = np.array([o.source == "track" for o in world.obstacles])
+            # the clearance bound is on the declared obstacles (the truth judges the rest:
+            # a track is an estimate, and a spurious one must not fail a flight)
+            c = float(clear[:, ~track].min()) if (~track).any() else math.inf
             self.min_obstacle_clearance_m = min(self.min_obstacle_clearance_m, c)
             edge = self.safety.d_safe_obstacle_m
-            self._avoiding = c < edge + (AVOIDANCE_HYSTERESIS_M if self._avoiding else 0.0)
+            c_all = float(clear.min())
+            self._avoiding = c_all < edge + (AVOIDANCE_HYSTERESIS_M if self._avoiding else 0.0)
             # a sensor track is an encounter as long as it is in sensing range: a planner
             # gives way to it from there (NSB's closing-speed limit)
-            track = np.array([o.source == "track" for o in world.obstacles])
             if track.any() and self.track_range_m > 0.0:
                 near = float(clear[:, track].min()) < self.track_range_m
                 self._avoiding = self._avoiding or near

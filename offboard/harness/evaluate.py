@@ -24,8 +24,8 @@ Scores come from the simulator's ground truth, sampled at every 10 ms step:
   the vehicle came closer to than ``rs_m`` is one r_s violation, closer than
   ``collision_m`` (or that the simulator saw it touch) one collision; static and moving
   obstacles apart;
-* time to goal (the mission time when every vehicle reached it), or "unreachable" when
-  the planner said so, or None;
+* time to goal (the mission time until every vehicle had been in its goal region for
+  the goal's ``hold_s``), or "unreachable" when the planner said so, or None;
 * path length in the mission phase;
 * tracking: RMSE of confirmed tracks against the true centres they are matched to
   (Hungarian assignment within 3 m, every 0.1 s), and swaps (a track matched to another
@@ -44,7 +44,7 @@ import time
 import tomllib
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -161,7 +161,7 @@ def _mission_for(job: Job) -> tuple[Mission, Any, float]:
 class _Sampler:
     """Truth, every step: closest approach to each obstacle, path length, tracking."""
 
-    def __init__(self, harness: Lockstep, fleet: Fleet, rs_m: float) -> None:
+    def __init__(self, harness: Lockstep, fleet: Fleet) -> None:
         self.h, self.fleet = harness, fleet
         obs = harness.sim.scenario.obstacles
         self.obstacles = obs
@@ -218,7 +218,7 @@ def run_job(job: Job) -> dict[str, Any]:
     harness.open()
     try:
         fleet = Fleet(mission, harness.links(), build_planner(mission), clock=harness.clock)
-        s = _Sampler(harness, fleet, job.rs_m)
+        s = _Sampler(harness, fleet)
         harness.on_step = s
         result = fleet.run()
     finally:
@@ -237,7 +237,7 @@ def run_job(job: Job) -> dict[str, Any]:
         encounters.append({"obstacle": o.obstacle_id, "kind": kind,
                            "closest_m": None if not math.isfinite(d) else round(float(d), 3),
                            "rs_violation": violated, "collision": hit})
-    unreachable = "goal unreachable" in result.reason
+    unreachable = fleet.tick.unreachable is not None and not result.success
     plan = np.array(result.plan_compute_s) if result.plan_compute_s else np.zeros(1)
     row: dict[str, Any] = {
         "mission": job.mission, "planner": job.planner, "repeat": job.repeat,
@@ -385,6 +385,3 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                else (os.cpu_count() or 1))
 
-
-def as_dict(job: Job) -> dict[str, Any]:
-    return asdict(job)

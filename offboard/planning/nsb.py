@@ -2167,23 +2167,21 @@ def closing_limit(vel: Array, pos: Array, tracks: Sequence[ObstacleEstimate], d_
         radial_keep = np.zeros(3)
         for o in tracks:
             rel = np.asarray(o.center_ned_m, dtype=float) - pos[i]
-            dist = float(np.linalg.norm(rel))
             flat = float(math.hypot(rel[0], rel[1]))
             if flat < 1e-6:
                 continue
             nh = np.array([rel[0] / flat, rel[1] / flat, 0.0])  # level: never pushed down
-            gap = dist - o.radius_m - d_safe_m
+            surface, _grad = surface_distance(pos[i:i + 1], o)  # sphere or column alike
+            gap = float(surface[0]) - d_safe_m
             c_max = float(closing_speed_limit(np.array(gap), braking_m_s2, reaction_s))
             closing = float((out[i] - np.asarray(o.velocity_ned_m_s, dtype=float)) @ nh)
             if closing <= c_max:
                 continue
             excess = closing - c_max
             out[i] -= excess * nh
-            right = np.array([-nh[1], nh[0], 0.0])
-            nr = float(np.linalg.norm(right))
-            if sidestep > 0.0 and nr > 1e-6:
-                out[i] += sidestep * excess * right / nr
-            radial_keep = nh
+            if sidestep > 0.0:  # nh is level and unit: its right is too
+                out[i] += sidestep * excess * np.array([-nh[1], nh[0], 0.0])
+            radial_keep = nh  # (the last track held; the speed limit keeps its part first)
             limited = True
         if limited:
             held += 1

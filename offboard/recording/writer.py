@@ -207,6 +207,7 @@ SCHEMA_TRACKS: dict[str, Any] = _obj({
                  "velocity_cov_m2_s2", "radius_m", "hits", "age_s", "since_hit_s"])},
     "deleted": {"type": "integer"}, "excluded_fleet": {"type": "integer"},
     "excluded_declared": {"type": "integer"},
+    "errors": {"type": "integer"}, "last_error": _STR,
 }, required=["vehicle_time_s", "model", "tracks"], title="offboard.Tracks")
 SCHEMA_GENERIC: dict[str, Any] = {"type": "object"}
 

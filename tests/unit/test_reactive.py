@@ -156,27 +156,54 @@ def test_repulsion_force_is_equation_13() -> None:
 
 
 def test_repulsion_pushes_away_from_the_obstacle_and_sums_over_obstacles() -> None:
-    obs = (ObstacleEstimate(1, "sphere", np.array([8.0, 2.0, -5.0]), 0.5),
-           ObstacleEstimate(2, "sphere", np.array([8.0, -2.0, -5.0]), 0.5))
-    w = world((100.0, 0.0, -5.0), obs)
-    planner = RepulsionPlanner(RepulsionParams(max_force_m_s=1e9))
-    f = fleet([[0.0, 0.0, -5.0]])
-    planner.reset(f, w)
-    v_des = planner.refs.command(0.0, f)[0]
-    planner.reset(f, w)
-    out = planner.plan(0.0, f, w).vel_ned_m_s[0]
-    force = np.zeros(3)
-    for o in obs:
-        rel = o.center_ned_m - f.pos_ned_m[0]
-        r = np.linalg.norm(rel) - 0.5
-        cos_a = float(v_des @ rel) / (np.linalg.norm(v_des) * np.linalg.norm(rel))
-        mag = (cos_a * (30 + 30 * np.linalg.norm(v_des) / 10.0) / (r - 2.5)) ** 2
-        force -= mag * rel / np.linalg.norm(rel)
-    force[2] = 0.0
-    expected = v_des + force
-    expected *= min(1.0, 10.0 / np.linalg.norm(expected))
-    assert np.allclose(out, expected, atol=1e-9)
-    assert abs(out[1]) < 1e-9  # symmetric: the lateral pushes cancel
+    """The sum of equation 13's forces, each straight away from its obstacle (side_weight
+    0), then with side_weight 1 turned halfway to the side being passed; before the
+    speed limit (the force itself)."""
+    rel = np.array([[8.0, 2.0, 0.0], [8.0, -3.0, 0.0]])  # to two obstacles, unequal
+    dist = np.linalg.norm(rel, axis=1) - 0.5
+    v_rel = np.array([[4.0, 0.0, 0.0], [4.0, 1.0, 0.0]])
+    away = -rel / np.linalg.norm(rel, axis=1)[:, None]
+    mags = []
+    for k in range(2):
+        speed = np.linalg.norm(v_rel[k])
+        cos_a = float(v_rel[k] @ -away[k]) / speed
+        mags.append((cos_a * (30 + 30 * speed / 10.0) / (dist[k] - 2.5)) ** 2)
+    straight = RepulsionPlanner(RepulsionParams(max_force_m_s=1e9, side_weight=0.0))
+    got = straight._push(rel, dist, v_rel, 2.5, 10.0)
+    assert np.allclose(got, mags[0] * away[0] + mags[1] * away[1])
+    turned = RepulsionPlanner(RepulsionParams(max_force_m_s=1e9, side_weight=1.0))
+    got = turned._push(rel, dist, v_rel, 2.5, 10.0)
+    expected = np.zeros(3)
+    for k in range(2):
+        v_hat = v_rel[k] / np.linalg.norm(v_rel[k])
+        across = away[k] - (away[k] @ v_hat) * v_hat
+        d = away[k] + across / np.linalg.norm(across)
+        expected += mags[k] * d / np.linalg.norm(d)
+    assert np.allclose(got, expected)
+    # with no relative motion there is no force
+    assert np.allclose(straight._push(rel, dist, np.zeros((2, 3)), 2.5, 10.0), 0.0)
+
+
+def test_the_nsb_closing_limit_lets_a_vehicle_stop_at_d_safe() -> None:
+    """Closing at c_max from a gap g, then braking at a after t: it stops at d_safe."""
+    from offboard.planning.nsb import closing_limit, closing_speed_limit
+
+    a, t = 2.0, 1.2
+    for g in (0.5, 3.0, 7.0):
+        c = float(closing_speed_limit(np.array(g), a, t))
+        assert c * t + c * c / (2 * a) == pytest.approx(g)
+    track = ObstacleEstimate(100000, "sphere", np.array([10.0, 0.0, -5.0]), 0.5,
+                             np.array([-3.0, 0.0, 0.0]), source="track")
+    vel, held = closing_limit(np.array([[4.0, 0.0, 0.0]]), np.array([[0.0, 0.0, -5.0]]),
+                              [track], 2.5, 10.0, a, t, 1.0)
+    c_max = float(closing_speed_limit(np.array(10.0 - 0.5 - 2.5), a, t))
+    assert held == 1
+    assert vel[0, 0] - (-3.0) == pytest.approx(c_max)  # closing held to the limit
+    assert vel[0, 1] == pytest.approx(4.0 + 3.0 - c_max)  # and what was held back: right
+    assert vel[0, 2] == 0.0
+    far = closing_limit(np.array([[1.0, 0.0, 0.0]]), np.array([[-30.0, 0.0, -5.0]]), [track],
+                        2.5, 10.0, a, t, 1.0)
+    assert far[1] == 0 and np.allclose(far[0], [[1.0, 0.0, 0.0]])
 
 
 # -- A* -----------------------------------------------------------------------------------
@@ -210,8 +237,27 @@ def test_astar_reports_a_goal_inside_an_obstacle_unreachable_and_holds() -> None
     f = fleet([[0.0, 0.0, -5.0]])
     planner.reset(f, w)
     sp = planner.plan(0.0, f, w)
-    assert "unreachable" in sp.diagnostics and "safety distance" in str(sp.diagnostics["unreachable"])
+    assert "unreachable" not in sp.diagnostics  # not yet: it holds for unreachable_after_s
     assert np.allclose(sp.vel_ned_m_s, 0.0)
+    for t in (0.5, 0.9):
+        assert "unreachable" not in planner.plan(t, fleet([[0.0, 0.0, -5.0]], t=t), w).diagnostics
+    sp = planner.plan(1.0, fleet([[0.0, 0.0, -5.0]], t=1.0), w)
+    assert "safety distance" in str(sp.diagnostics["unreachable"])
+    assert np.allclose(sp.vel_ned_m_s, 0.0)
+
+
+def test_astar_waits_out_a_moving_obstacle_crossing_its_goal() -> None:
+    """A moving obstacle whose way crosses the goal, but not yet inside its safety
+    distance there: no path for a moment is not an unreachable goal."""
+    passing = ObstacleEstimate(1, "sphere", np.array([20.0, -5.0, -5.0]), 0.5,
+                               np.array([0.0, 5.0, 0.0]), position_cov_m2=np.eye(3) * 1e-4,
+                               source="track")
+    w = world((20.0, 0.0, -5.0), (passing,))
+    planner = AstarPlanner(AstarParams(planar=True))
+    f = fleet([[0.0, 0.0, -5.0]])
+    planner.reset(f, w)
+    sp = planner.plan(0.0, f, w)
+    assert "unreachable" not in sp.diagnostics
 
 
 def test_astar_flies_round_an_obstacle_with_its_safety_distance() -> None:
@@ -237,8 +283,26 @@ def test_astar_with_no_way_through_says_so() -> None:
     wall = tuple(ObstacleEstimate(k, "cylinder", np.array([15.0, float(y), 0.0]), 1.0)
                  for k, y in enumerate(range(-40, 41, 2)))
     w = world((30.0, 0.0, -5.0), wall)
-    planner = AstarPlanner(AstarParams(planar=True))
+    planner = AstarPlanner(AstarParams(planar=True, unreachable_after_s=0.0))
     f = fleet([[0.0, 0.0, -5.0]])
     planner.reset(f, w)
     sp = planner.plan(0.0, f, w)
     assert "no path" in str(sp.diagnostics.get("unreachable"))
+
+
+def test_astar_keeps_out_of_no_fly_zones() -> None:
+    from offboard.common.geometry import NoFlyZone
+
+    w = world((30.0, 0.0, -5.0))
+    w = World(obstacles=(), goal=w.goal, formation_offsets_ned_m=None, v_max_m_s=10.0,
+              d_safe_obstacle_m=1.0, d_safe_vehicle_m=3.0,
+              no_fly_zones=(NoFlyZone(1, (15.0, 0.0), 4.0),))
+    planner = AstarPlanner(AstarParams(planar=True))
+    f = fleet([[0.0, 0.0, -5.0]])
+    planner.reset(f, w)
+    planner.plan(0.0, f, w)
+    path = planner._plans[0].path
+    assert path is not None
+    for a, b in zip(path[:-1], path[1:]):
+        pts = a + (b - a) * np.linspace(0, 1, 50)[:, None]
+        assert np.hypot(pts[:, 0] - 15.0, pts[:, 1]).min() >= 4.0 + 1.0 - 0.75

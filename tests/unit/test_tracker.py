@@ -239,3 +239,46 @@ def test_the_mission_table_sets_the_tracker(tmp_path) -> None:  # type: ignore[n
         load_mission(f)
     assert info.value.key == "tracking.confirm_hits"
     assert load_mission(demo).tracking == TrackerConfig()  # on by default
+
+
+def _one_scan(tracker: Tracker, t: float, rel: tuple[float, float, float],
+              fleet: FleetState, declared: tuple[ObstacleEstimate, ...] = ()) -> None:
+    d = SensedObstacle(0, t, 65535, rel, 10.0, tuple(fleet.pos_ned_m[0]), (0.0, 0.0, 0.0))
+    tracker.step(t, [d], fleet, declared)
+
+
+def test_what_a_vehicle_sees_close_by_is_not_itself() -> None:
+    """A surface 0.8 m ahead of the sensing vehicle is an obstacle, not the vehicle."""
+    tracker = Tracker(TrackerConfig())
+    pos, vel, euler = np.array([[0.0, 0.0, -5.0]]), np.zeros((1, 3)), np.zeros((1, 3))
+    for k in range(5):
+        _one_scan(tracker, k * DT, (0.8, 0.0, 0.0), fleet_at(k * DT, pos, vel, euler))
+    assert tracker.excluded_fleet == 0 and len(tracker.estimates(0.4)) == 1
+
+
+def test_a_track_back_in_view_is_not_deleted_before_the_sensor_scans() -> None:
+    """Out of view for 1 s (less than max_unseen_s), then in view again: kept until it
+    has been silent in view for max_silent_s."""
+    tracker = Tracker(TrackerConfig(max_silent_s=0.6, max_unseen_s=2.0))
+    pos, vel = np.array([[0.0, 0.0, -5.0]]), np.zeros((1, 3))
+    north, south = np.zeros((1, 3)), np.array([[0.0, 0.0, math.pi]])
+    for k in range(5):  # confirmed, ahead
+        _one_scan(tracker, k * DT, (6.0, 0.0, 0.0), fleet_at(k * DT, pos, vel, north))
+    for k in range(5, 15):  # facing away for 1 s: no scans of it
+        tracker.step(k * DT, [], fleet_at(k * DT, pos, vel, south))
+    assert len(tracker.tracks) == 1
+    tracker.step(1.5, [], fleet_at(1.5, pos, vel, north))  # back in view, not scanned yet
+    assert len(tracker.tracks) == 1
+    tracker.step(1.5 + 0.7, [], fleet_at(2.2, pos, vel, north))  # silent in view: gone
+    assert tracker.tracks == []
+
+
+def test_a_declared_obstacle_is_recognised_before_the_surface_shift() -> None:
+    """Surface detections of a declared 0.5 m sphere, with tracks taken as 3 m spheres:
+    the detection is compared where it was seen, so it is the declared one."""
+    tracker = Tracker(TrackerConfig(obstacle_radius_m=3.0))
+    declared = (ObstacleEstimate(1, "sphere", np.array([6.5, 0.0, -5.0]), 0.5),)
+    pos, vel, euler = np.array([[0.0, 0.0, -5.0]]), np.zeros((1, 3)), np.zeros((1, 3))
+    for k in range(6):
+        _one_scan(tracker, k * DT, (6.0, 0.0, 0.0), fleet_at(k * DT, pos, vel, euler), declared)
+    assert tracker.tracks == [] and tracker.excluded_declared == 6

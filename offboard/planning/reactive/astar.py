@@ -20,9 +20,12 @@ sight through free cells), and followed like the other methods' references. It i
 planned again when the world changes: an obstacle appears or goes, or one moves by
 ``replan_move_m``, or the path ahead becomes blocked; at most every ``replan_period_s``.
 
-No path: the vehicle holds (zero velocity), and the planner says the goal is unreachable
-(``unreachable`` in its diagnostics), which ends the mission: seed 004's "cancelation of
-the navigation". So does a goal inside an obstacle's safety distance.
+No path: the vehicle holds (zero velocity) and re-plans every ``replan_period_s``; when
+every re-plan for ``unreachable_after_s`` found none, the planner says the goal is
+unreachable (``unreachable`` in its diagnostics), which ends the mission: seed 004's
+"cancelation of the navigation". So does a goal inside an obstacle's safety distance (as
+things are, not swept along a moving obstacle's way). No-fly zones are kept out of as
+static columns.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from offboard.planning.reactive.common import (
     limit_speed,
     obstacle_arrays,
     slot_routes,
+    world_obstacles,
 )
 from offboard.planning.reactive.reference import SplineReference
 
@@ -241,6 +245,9 @@ class AstarParams(ReferenceParams):
     replan_move_m: float = param(0.5, gt=0.0, doc="an obstacle moving this far asks a re-plan")
     escape_cost: float = param(100.0, ge=1.0,
                                doc="length factor of blocked cells the vehicle must leave")
+    unreachable_after_s: float = param(
+        1.0, ge=0.0, doc="no path for this long (every re-plan) before the goal is "
+                         "reported unreachable; the vehicle holds meanwhile")
     track_margin_sigma: float = param(2.0, ge=0.0,
                                       doc="a track's radius grows by this many sigmas")
 
@@ -253,7 +260,8 @@ class _VehiclePlan:
         self.path: Array | None = None
         self.planned_at = -math.inf
         self.seen: dict[int, Array] = {}  # obstacle id -> centre when planned
-        self.unreachable = ""
+        self.unreachable = ""  # why the last re-plan found no way ("": it found one)
+        self.no_path_since = math.inf  # when re-plans began to find no way
 
 
 class AstarPlanner:
@@ -269,6 +277,8 @@ class AstarPlanner:
 
     def reset(self, fleet: FleetState, world: World) -> None:
         self._plans = [_VehiclePlan(r) for r in slot_routes(fleet, world)]
+        for plan in self._plans:  # a grid too large fails here, before the flight goes on
+            self._grid(plan, plan.route[0])
         self._ready = True
         self._t_prev = None
 
@@ -292,19 +302,24 @@ class AstarPlanner:
     def _replan(self, t_s: float, i: int, pos: Array, world: World) -> None:
         prm = self.params
         plan = self._plans[i]
+        grid = self._grid(plan, pos)
         plan.planned_at = t_s
         plan.seen = {o.obstacle_id: np.asarray(o.center_ned_m, dtype=float).copy()
                      for o in world.obstacles}
         self.replans += 1
-        grid = self._grid(plan, pos)
-        blocked = blocked_cells(grid, world.obstacles, world.d_safe_obstacle_m, prm.sweep_s,
+        obstacles = world_obstacles(world)
+        blocked = blocked_cells(grid, obstacles, world.d_safe_obstacle_m, prm.sweep_s,
                                 prm.track_margin_sigma,
                                 None if prm.planar else -prm.ground_clearance_m)
         goal_cell = grid.flat(grid.index(plan.goal))
-        if blocked[goal_cell]:
+        if blocked[goal_cell] and blocked_cells(
+                Grid(grid.centre(np.array([goal_cell]))[0], grid.res, (1, 1, 1)), obstacles,
+                world.d_safe_obstacle_m, 0.0, prm.track_margin_sigma, None)[0]:
+            # inside a safety distance now, not only on a moving obstacle's way
             plan.path, plan.ref = None, None
             plan.unreachable = (f"vehicle {i + 1}: its goal lies within the safety distance "
                                 "of an obstacle")
+            plan.no_path_since = min(plan.no_path_since, t_s)
             return
         cost = np.where(blocked, prm.escape_cost, 1.0)
         path = astar_search(grid, cost, pos, plan.goal, prm.planar)
@@ -318,8 +333,10 @@ class AstarPlanner:
         if path is None:
             plan.path, plan.ref = None, None
             plan.unreachable = f"vehicle {i + 1}: A* found no path to the goal"
+            plan.no_path_since = min(plan.no_path_since, t_s)
             return
         plan.unreachable = ""
+        plan.no_path_since = math.inf
         pts = _shortcut(np.vstack([pos, path[1:], plan.goal]), grid, blocked)
         plan.path = pts
         v_max = min(prm.max_speed_m_s, world.v_max_m_s)
@@ -353,10 +370,13 @@ class AstarPlanner:
             if not fleet.active[i] or not np.all(np.isfinite(pos[i])):
                 continue
             due = t_s - plan.planned_at >= prm.replan_period_s
-            if plan.planned_at == -math.inf or (due and self._changed(plan, world, pos[i])):
+            if plan.planned_at == -math.inf or (due and (plan.ref is None or self._changed(
+                    plan, world, pos[i]))):
                 self._replan(t_s, i, pos[i], world)
             if plan.ref is None:
-                if plan.unreachable:
+                # no way: hold, and after unreachable_after_s of it say the goal is
+                # unreachable (which ends the mission)
+                if plan.unreachable and t_s - plan.no_path_since >= prm.unreachable_after_s:
                     unreachable.append(plan.unreachable)
                 continue  # hold
             plan.ref.advance(dt, pos[i], prm.leash_m)

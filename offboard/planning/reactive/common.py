@@ -20,7 +20,7 @@ from offboard.planning.params import param
 from offboard.planning.reactive.reference import SplineReference
 
 __all__ = ["ReferenceParams", "References", "ObstacleArrays", "obstacle_arrays",
-           "limit_speed", "slot_routes", "heading_yaw"]
+           "world_obstacles", "limit_speed", "slot_routes", "heading_yaw"]
 
 Array = NDArray[np.float64]
 
@@ -117,6 +117,16 @@ class ObstacleArrays:
             rel[cyl, 2] = z[cyl] - p[2]
         dist = np.linalg.norm(rel, axis=1) - self.radius
         return rel, dist
+
+
+def world_obstacles(world: World) -> tuple[ObstacleEstimate, ...]:
+    """The world's obstacles (declared and tracks) and its no-fly zones, as obstacles
+    (a zone is a static column: these planners keep out of it as out of an obstacle)."""
+    zones = tuple(ObstacleEstimate(z.zone_id, "cylinder",
+                                   np.array([z.center_ne_m[0], z.center_ne_m[1], 0.0]),
+                                   z.radius_m, np.zeros(3), z.height_m)
+                  for z in world.no_fly_zones)
+    return tuple(world.obstacles) + zones
 
 
 def obstacle_arrays(obstacles: tuple[ObstacleEstimate, ...], inflate_sigma: float = 0.0

@@ -44,6 +44,7 @@ from offboard.planning.reactive.common import (
     heading_yaw,
     limit_speed,
     obstacle_arrays,
+    world_obstacles,
 )
 
 __all__ = ["GeometricParams", "GeometricPlanner", "pca"]
@@ -92,7 +93,7 @@ class GeometricPlanner:
         v_des = limit_speed(self.refs.command(t_s, fleet), v_lim)
         pos = np.asarray(fleet.pos_ned_m, dtype=float)
         vel = np.nan_to_num(np.asarray(fleet.vel_ned_m_s, dtype=float))
-        obs = obstacle_arrays(world.obstacles, prm.track_margin_sigma)
+        obs = obstacle_arrays(world_obstacles(world), prm.track_margin_sigma)
         mask = np.array([1.0, 1.0, 0.0]) if prm.planar else np.ones(3)
         out = v_des.copy()
         conflicts = 0
@@ -112,7 +113,7 @@ class GeometricPlanner:
                     r_s = obs.radius[j] + world.d_safe_obstacle_m
                     r_f = r_s - float(np.linalg.norm(r_m))
                     if 0.0 < tau <= prm.horizon_s and r_f > 0.0 and (best is None or tau < best[0]):
-                        best = (tau, r_m, r_f, 1.0, (i, int(world.obstacles[j].obstacle_id)))
+                        best = (tau, r_m, r_f, 1.0, (i, j))
             if prm.cooperative:
                 for j in range(fleet.n):
                     if j == i or not np.all(np.isfinite(pos[j])):

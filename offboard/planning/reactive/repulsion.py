@@ -45,6 +45,7 @@ from offboard.planning.reactive.common import (
     heading_yaw,
     limit_speed,
     obstacle_arrays,
+    world_obstacles,
 )
 
 __all__ = ["RepulsionParams", "RepulsionPlanner", "repulsion_magnitude"]
@@ -98,7 +99,7 @@ class RepulsionPlanner:
         v_des = limit_speed(self.refs.command(t_s, fleet), v_lim)
         pos = np.asarray(fleet.pos_ned_m, dtype=float)
         vel = np.nan_to_num(np.asarray(fleet.vel_ned_m_s, dtype=float))
-        obs = obstacle_arrays(world.obstacles, prm.track_margin_sigma)
+        obs = obstacle_arrays(world_obstacles(world), prm.track_margin_sigma)
         out = v_des.copy()
         pushed = 0
         for i in range(fleet.n):
