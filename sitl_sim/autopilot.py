@@ -380,6 +380,13 @@ class Autopilot:
                                      np.array([np.nan, np.nan, vz]), _NAN3,
                                      self._hold_yaw_rad, math.nan)
         if self.mode == LAND or self.failsafe:
+            if on_ground:
+                # touched down: hold where it is, as PX4's land detector drops the
+                # horizontal control at ground contact (a vehicle that slid a little
+                # would otherwise tilt back towards the hold point, lift a few cm on the
+                # extra thrust, and never rest long enough to be detected as landed)
+                self._hold_ned_m[0:2] = pos_ned_m[0:2]
+                hold = self._hold_ned_m
             return AutopilotSetpoint(True, np.array([hold[0], hold[1], np.nan]),
                                      np.array([np.nan, np.nan, p["MPC_LAND_SPEED"]]), _NAN3,
                                      self._hold_yaw_rad, math.nan)

@@ -99,6 +99,21 @@ def test_the_readme_command_runs_as_written(cmd: str, tmp_path: Path) -> None:
     r = subprocess.run(exe + argv[1:], cwd=REPO, capture_output=True, text=True, timeout=280)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert RUN_HERE[cmd] in r.stdout
+    if argv[:2] == ["offboard", "evaluate"]:  # every row of the fast form, every field
+        import json
+        import tomllib
+
+        from offboard.harness.evaluate import ROW_FIELDS
+
+        data = json.loads((tmp_path / "eval" / "results.json").read_text())
+        suite = tomllib.loads((REPO / argv[2] / "suite.toml").read_text())
+        missions = suite["fast"]["missions"]
+        assert len(data["rows"]) == len(missions) * len(suite["suite"]["planners"])
+        for row in data["rows"]:
+            assert set(ROW_FIELDS) <= set(row) and row["mission"] in missions
+        for planner in suite["suite"]["planners"]:
+            assert planner in r.stdout
+        assert (tmp_path / "eval" / "results.png").stat().st_size > 1000
     if argv[:2] == ["offboard", "fly"]:  # the flight, judged on the simulator's truth
         import numpy as np
 

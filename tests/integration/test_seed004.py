@@ -4,15 +4,12 @@ simulator's truth (the vehicle's true track against the obstacles' true centres)
 Mission (a), the goal at a static obstacle's centre: the geometric method circles the
 obstacle; A* finds no path, says the goal is unreachable and ends the mission; the
 repulsion method holds off outside r_s, librating in and out. Mission (c), three moving obstacles
-crossing: no method collides.
+crossing: no method collides. (The command's fast form runs as the README gives it
+in tests/integration/test_readme.py, which also checks its results.json.)
 """
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +17,7 @@ import numpy as np
 import pytest
 
 from offboard.fleet import Fleet
-from offboard.harness.evaluate import ROW_FIELDS, Job, load_suite, run_job
+from offboard.harness.evaluate import Job, load_suite, run_job
 from offboard.harness.lockstep import Lockstep
 from offboard.service import build_planner
 
@@ -98,27 +95,6 @@ def test_c_no_method_collides_with_three_crossing_obstacles(planner: str) -> Non
     assert row["moving_collisions"] == 0, row["encounters"]
     assert row["truth_collisions"] == []
     assert all(e["closest_m"] is not None and e["closest_m"] > 1.0 for e in row["encounters"])
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(300)
-def test_evaluate_fast_form_prints_the_table_and_writes_every_row(tmp_path: Path) -> None:
-    out = tmp_path / "eval"
-    r = subprocess.run([sys.executable, "-m", "offboard", "evaluate", str(SUITE), "--fast",
-                        "--out", str(out), "--workers", "2"],
-                       capture_output=True, text=True, timeout=280, cwd=REPO)
-    assert r.returncode == 0, r.stdout + r.stderr
-    for line in ("r_s violations (static obstacles)", "Collisions (moving obstacles)",
-                 "nsb", "geometric", "repulsion", "astar"):
-        assert line in r.stdout, r.stdout
-    data = json.loads((out / "results.json").read_text())
-    suite = tomllib.loads((SUITE / "suite.toml").read_text())
-    missions = suite["fast"]["missions"]
-    assert len(data["rows"]) == len(missions) * 4
-    for row in data["rows"]:
-        assert set(ROW_FIELDS) <= set(row)
-        assert row["mission"] in missions
-    assert (out / "results.png").stat().st_size > 1000
 
 
 @pytest.mark.slow

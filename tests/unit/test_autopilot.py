@@ -179,6 +179,30 @@ def test_com_obl_rc_act_values_not_simulated_are_refused() -> None:
     assert any("COM_OBL_RC_ACT" in t for _s, t in ap.messages)
 
 
+@pytest.mark.parametrize("height_m, speed_m_s, heading_rad",
+                         [(1.27, 3.5, 1.0), (1.5, 3.5, 0.0), (1.0, 2.5, 2.5)])
+def test_a_landing_that_touches_down_sliding_is_detected_and_disarms(
+        height_m: float, speed_m_s: float, heading_rad: float) -> None:
+    """LAND from low while flying sideways (as after an avoidance): the vehicle touches
+    down away from where LAND began, rests there, is detected as landed and disarms.
+    (Before the hold point followed the touchdown, 26 of 48 such landings never rested:
+    the vehicle tilted back towards the hold point, lifted on the extra thrust, and sat
+    armed on the ground.)"""
+    sim = flying()
+    ap = sim.autopilots[0]
+    stream(sim, 0.5, VEL_ONLY)
+    assert ap.set_mode(OFFBOARD) == CommandResult.ACCEPTED
+    stream(sim, (-float(sim.x[0, 2]) - height_m) / 0.7, VEL_ONLY, vel=(0.0, 0.0, 0.7))
+    stream(sim, 1.5, VEL_ONLY, vel=(speed_m_s * math.cos(heading_rad),
+                                    speed_m_s * math.sin(heading_rad), 0.0))
+    assert ap.land() == CommandResult.ACCEPTED
+    t0 = sim.t_s
+    while ap.armed and sim.t_s - t0 < 25.0:
+        sim.step(10)
+    assert not ap.armed and ap.landed, (sim.t_s - t0, sim.x[0, 0:3])
+    assert sim.collisions == []
+
+
 def test_preflight_auto_disarm_after_com_disarm_prflt() -> None:
     sim = Simulation(default_scenario(1))
     ap = sim.autopilots[0]
