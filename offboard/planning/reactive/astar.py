@@ -248,8 +248,6 @@ class AstarParams(ReferenceParams):
     unreachable_after_s: float = param(
         1.0, ge=0.0, doc="no path for this long (every re-plan) before the goal is "
                          "reported unreachable; the vehicle holds meanwhile")
-    track_margin_sigma: float = param(2.0, ge=0.0,
-                                      doc="a track's radius grows by this many sigmas")
 
 
 class _VehiclePlan:

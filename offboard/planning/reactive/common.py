@@ -19,8 +19,8 @@ from offboard.planning.base import FleetState, ObstacleEstimate, World
 from offboard.planning.params import param
 from offboard.planning.reactive.reference import SplineReference
 
-__all__ = ["ReferenceParams", "References", "ObstacleArrays", "obstacle_arrays",
-           "world_obstacles", "limit_speed", "slot_routes", "heading_yaw"]
+__all__ = ["ReferenceParams", "References", "ReferenceFollower", "ObstacleArrays",
+           "obstacle_arrays", "world_obstacles", "limit_speed", "slot_routes", "heading_yaw"]
 
 Array = NDArray[np.float64]
 
@@ -42,6 +42,8 @@ class ReferenceParams:
     face_velocity: bool = param(
         True, doc="yaw to the direction of flight, where a forward sensor looks (seed 004's "
                   "180 deg front field of view); false: keep the heading")
+    track_margin_sigma: float = param(2.0, ge=0.0,
+                                      doc="a track's radius grows by this many sigmas")
 
 
 def slot_routes(fleet: FleetState, world: World) -> list[Array]:
@@ -91,6 +93,27 @@ class References:
             ref.advance(dt, pos[i], self.params.leash_m)
             out[i] = ref.command(pos[i], self.params.position_gain)
         return out
+
+
+class ReferenceFollower:
+    """What the reflexive planners share: their parameters, one reference per vehicle,
+    and the desired (reference) velocity of a tick, which each then bends."""
+
+    def __init__(self, params: ReferenceParams) -> None:
+        self.params = params
+        self.refs = References(params)
+        self._ready = False
+
+    def reset(self, fleet: FleetState, world: World) -> None:
+        self.refs.reset(fleet, world)
+        self._ready = True
+
+    def desired(self, t_s: float, fleet: FleetState, world: World) -> tuple[Array, float]:
+        """(N, 3) reference velocities at ``t_s`` within the speed limit, and the limit."""
+        if not self._ready:
+            self.reset(fleet, world)
+        v_lim = min(self.params.max_speed_m_s, world.v_max_m_s)
+        return limit_speed(self.refs.command(t_s, fleet), v_lim), v_lim
 
 
 @dataclass(frozen=True)

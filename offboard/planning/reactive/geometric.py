@@ -39,8 +39,8 @@ from numpy.typing import NDArray
 from offboard.planning.base import FleetState, Setpoints, World
 from offboard.planning.params import param
 from offboard.planning.reactive.common import (
+    ReferenceFollower,
     ReferenceParams,
-    References,
     heading_yaw,
     limit_speed,
     obstacle_arrays,
@@ -57,8 +57,6 @@ class GeometricParams(ReferenceParams):
     planar: bool = param(True, doc="avoid in the horizontal plane only (seed 004)")
     cooperative: bool = param(True, doc="vector sharing between the fleet's own vehicles")
     horizon_s: float = param(10.0, gt=0.0, doc="conflicts further ahead than this are left")
-    track_margin_sigma: float = param(2.0, ge=0.0,
-                                      doc="a track's radius grows by this many sigmas")
 
 
 def pca(r: Array, c: Array) -> tuple[float, Array]:
@@ -71,26 +69,21 @@ def pca(r: Array, c: Array) -> tuple[float, Array]:
     return tau, r + c * tau
 
 
-class GeometricPlanner:
+class GeometricPlanner(ReferenceFollower):
     name = "geometric"
+    params: GeometricParams
 
     def __init__(self, params: GeometricParams | None = None) -> None:
-        self.params = params if params is not None else GeometricParams()
-        self.refs = References(self.params)
-        self._ready = False
+        super().__init__(params if params is not None else GeometricParams())
         self._side: dict[tuple[int, int], Array] = {}  # (vehicle, other) -> dodge direction
 
     def reset(self, fleet: FleetState, world: World) -> None:
-        self.refs.reset(fleet, world)
+        super().reset(fleet, world)
         self._side = {}
-        self._ready = True
 
     def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
-        if not self._ready:
-            self.reset(fleet, world)
+        v_des, v_lim = self.desired(t_s, fleet, world)
         prm = self.params
-        v_lim = min(prm.max_speed_m_s, world.v_max_m_s)
-        v_des = limit_speed(self.refs.command(t_s, fleet), v_lim)
         pos = np.asarray(fleet.pos_ned_m, dtype=float)
         vel = np.nan_to_num(np.asarray(fleet.vel_ned_m_s, dtype=float))
         obs = obstacle_arrays(world_obstacles(world), prm.track_margin_sigma)

@@ -40,8 +40,8 @@ from numpy.typing import NDArray
 from offboard.planning.base import FleetState, Setpoints, World
 from offboard.planning.params import param
 from offboard.planning.reactive.common import (
+    ReferenceFollower,
     ReferenceParams,
-    References,
     heading_yaw,
     limit_speed,
     obstacle_arrays,
@@ -60,8 +60,6 @@ class RepulsionParams(ReferenceParams):
     max_force_m_s: float = param(10.0, gt=0.0, doc="the saturation of one obstacle's force")
     sensing_range_m: float = param(10.0, gt=0.0,
                                    doc="obstacles further than this (surface) do not repel")
-    track_margin_sigma: float = param(2.0, ge=0.0,
-                                      doc="a track's radius grows by this many sigmas")
     side_weight: float = param(1.0, ge=0.0, le=10.0,
                                doc="how far each force turns to the side being passed on")
     planar: bool = param(True, doc="forces in the horizontal plane only: a push and a pull "
@@ -79,24 +77,16 @@ def repulsion_magnitude(cos_alpha: Array, rel_speed: Array, v_max: float, r: Arr
     return np.where(cos_alpha > 0.0, f, 0.0)
 
 
-class RepulsionPlanner:
+class RepulsionPlanner(ReferenceFollower):
     name = "repulsion"
+    params: RepulsionParams
 
     def __init__(self, params: RepulsionParams | None = None) -> None:
-        self.params = params if params is not None else RepulsionParams()
-        self.refs = References(self.params)
-        self._ready = False
-
-    def reset(self, fleet: FleetState, world: World) -> None:
-        self.refs.reset(fleet, world)
-        self._ready = True
+        super().__init__(params if params is not None else RepulsionParams())
 
     def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
-        if not self._ready:
-            self.reset(fleet, world)
+        v_des, v_lim = self.desired(t_s, fleet, world)
         prm = self.params
-        v_lim = min(prm.max_speed_m_s, world.v_max_m_s)
-        v_des = limit_speed(self.refs.command(t_s, fleet), v_lim)
         pos = np.asarray(fleet.pos_ned_m, dtype=float)
         vel = np.nan_to_num(np.asarray(fleet.vel_ned_m_s, dtype=float))
         obs = obstacle_arrays(world_obstacles(world), prm.track_margin_sigma)
