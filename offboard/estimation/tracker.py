@@ -439,7 +439,7 @@ class Tracker:
             if not used[j]:
                 filt, models = self._new_filter(z)
                 tr = Track(self._next_id, t_s, t_s, filt, models, last_hit_s=t_s,
-                           last_in_view_s=t_s)
+                           last_in_view_s=t_s, confirmed=self.config.confirm_hits <= 1)
                 tr.recent.append(True)
                 self._next_id += 1
                 self.tracks.append(tr)

@@ -282,3 +282,23 @@ def test_a_declared_obstacle_is_recognised_before_the_surface_shift() -> None:
     for k in range(6):
         _one_scan(tracker, k * DT, (6.0, 0.0, 0.0), fleet_at(k * DT, pos, vel, euler), declared)
     assert tracker.tracks == [] and tracker.excluded_declared == 6
+
+
+def test_one_hit_of_m_confirms_at_the_first_detection() -> None:
+    """confirm_hits = 1: the first detection is a confirmed track at once (with the
+    initial velocity's uncertainty); 2 of 3 waits for the second."""
+    pos, vel, euler = np.array([[0.0, 0.0, -5.0]]), np.zeros((1, 3)), np.zeros((1, 3))
+    for hits, seen_after in ((1, 0), (2, 1)):
+        tracker = Tracker(TrackerConfig(confirm_hits=hits, confirm_window=3,
+                                        detection_point="centre"))
+        for k in range(3):
+            _one_scan(tracker, k * DT, (9.0 - k, 0.0, 0.0), fleet_at(k * DT, pos, vel, euler))
+            est = tracker.estimates(k * DT)
+            assert len(est) == (1 if k >= seen_after else 0), (hits, k)
+        if hits == 1:
+            first = Tracker(TrackerConfig(confirm_hits=1, confirm_window=3,
+                                          detection_point="centre"))
+            _one_scan(first, 0.0, (9.0, 0.0, 0.0), fleet_at(0.0, pos, vel, euler))
+            (e,) = first.estimates(0.0)
+            sigma_v = float(np.sqrt(np.linalg.eigvalsh(e.velocity_cov_m2_s2)[-1]))
+            assert abs(sigma_v - TrackerConfig().initial_speed_m_s) < 1e-6
