@@ -71,9 +71,11 @@ from numpy.typing import NDArray
 from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.optimize import nnls
 
-from offboard.common.geometry import NoFlyZone
+from offboard.common.geometry import NoFlyZone, ground_down_m
 from offboard.planning.base import FleetState, ObstacleEstimate, Route, Setpoints, World
+from offboard.planning.evasion import Evasion, EvasionParams
 from offboard.planning.params import param
+from offboard.planning.reactive.common import heading_yaw
 
 __all__ = [
     "NsbParams",
@@ -1724,7 +1726,7 @@ def saturate_priority(v1: Array, v_rest: Array, v_max_m_s: float) -> Array:
 
 
 @dataclass(frozen=True)
-class NsbParams:
+class NsbParams(EvasionParams):
     """Gains of seed 002 (defaults are its simulation values); ``v_max`` comes from World.
 
     ``integrate_reference`` (default): as seed 002 says, the NSB velocity "is then
@@ -1806,6 +1808,18 @@ class NsbParams:
         2.0, ge=0.0, le=10.0,
         doc="a sensor track's radius grows by this many standard deviations of its "
             "position (the largest), so an uncertain track is given more room")
+    floor: bool = param(True, doc="hold each vehicle's descent above floor_m (below)")
+    floor_m: float = param(
+        1.0, ge=0.0, le=100.0,
+        doc="height above the ground (the terrain where the mission has one) that no "
+            "task may push a vehicle below: its descent is held to floor_gain times its "
+            "height above this floor (m); the tasks know no ground of their own, and a "
+            "pair row between two vehicles one above the other pushes the lower one down")
+    floor_gain: float = param(1.0, gt=0.0, le=10.0,
+                              doc="descent rate per metre above the floor (1/s)")
+    face_velocity: bool = param(
+        False, doc="yaw to the direction of flight, where a forward sensor looks (seed "
+                   "004's 180 deg field of view); false: keep the heading (seed 002)")
     sidestep_gain: float = param(
         1.0, ge=0.0, le=2.0,
         doc="share of a pair's blocked closing rate turned to the right (roundabout; "
@@ -1864,6 +1878,7 @@ class NsbPlanner:
         self.reference_ned_m: Array = np.zeros((0, 3))
         self._reference_vel: Array = np.zeros((0, 3))
         self._binding_keys: NDArray[np.int64] = _EMPTY_KEYS
+        self._evasion = Evasion(self.params)
 
     # -- Planner protocol ----------------------------------------------------------------
 
@@ -1872,6 +1887,7 @@ class NsbPlanner:
         sel = act if act.any() else np.ones_like(act)
         pos = np.asarray(fleet.pos_ned_m, dtype=float)
         self._t_prev_s = None
+        self._evasion.reset()
         self._t0_s = float(fleet.t_s)
         self.leader_vel_ned_m_s = np.zeros(3)
         self.waypoint_index = 0
@@ -2034,7 +2050,25 @@ class NsbPlanner:
                                           prm.sidestep_gain)
                 vel = np.where(act[:, None], vel, 0.0)
                 diagnostics = {**diagnostics, "closing_limited": held}
-        return Setpoints(vel_ned_m_s=vel, yaw_rad=np.full(n, np.nan), diagnostics=diagnostics)
+        if prm.evade:
+            # spheres as they are (a climb clears them), not the columns of the rows above
+            spheres = tuple(_inflated(o, prm.track_margin_sigma, False) for o in world.obstacles
+                            ) + tuple(_zone_obstacle(z) for z in world.no_fly_zones)
+            vel, evading = self._evasion.apply(vel, measured,
+                                               np.asarray(fleet.vel_ned_m_s, dtype=float),
+                                               act, spheres, world.d_safe_obstacle_m, v_max)
+            diagnostics = {**diagnostics, "evading": evading}
+        # the floor: descend no faster than floor_gain (height - floor_m), never below it
+        fin = np.all(np.isfinite(measured), axis=1)
+        if prm.floor and fin.any():
+            ground = np.zeros(n)
+            ground[fin] = ground_down_m(world.terrain, measured[fin, 0], measured[fin, 1])
+            height = np.where(fin, ground - measured[:, 2], np.inf)  # NED: up is -
+            down_max = np.maximum(prm.floor_gain * (height - prm.floor_m), 0.0)
+            vel = vel.copy()
+            vel[:, 2] = np.where(fin, np.minimum(vel[:, 2], down_max), vel[:, 2])
+        yaw = heading_yaw(vel, True) if prm.face_velocity else np.full(n, np.nan)
+        return Setpoints(vel_ned_m_s=vel, yaw_rad=yaw, diagnostics=diagnostics)
 
     # -- goals ---------------------------------------------------------------------------
 

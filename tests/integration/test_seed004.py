@@ -3,7 +3,8 @@ simulator's truth (the vehicle's true track against the obstacles' true centres)
 
 Mission (a), the goal at a static obstacle's centre: the geometric method circles the
 obstacle; A* finds no path, says the goal is unreachable and ends the mission; the
-repulsion method holds off outside r_s, librating in and out. Mission (c), three moving obstacles
+repulsion method holds off outside r_s, librating in and out. Mission (b), an obstacle
+met head-on at 5 m/s: every method avoids it. Mission (c), three moving obstacles
 crossing: no method collides. (The command's fast form runs as the README gives it
 in tests/integration/test_readme.py, which also checks its results.json.)
 """
@@ -85,6 +86,17 @@ def test_a_repulsion_holds_off_outside_the_safety_distance() -> None:
     held = dist[first + 500: first + 500 + 4000]  # from 5 s after, for 40 s
     assert len(held) == 4000
     assert held.min() > 3.0  # outside r_s all along, librating in and out
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("planner", ["geometric", "repulsion", "astar", "nsb"])
+def test_b_every_method_avoids_the_head_on_obstacle(planner: str) -> None:
+    row = run_job(_job("b_head_on", planner))
+    assert row["truth_collisions"] == [] and row["moving_collisions"] == 0
+    (enc,) = row["encounters"]
+    assert enc["closest_m"] > 2.0, enc  # a collision is 1 m; evade = false: 0.1-1.4 m
+    assert row["success"], row["reason"]  # and it goes on to the goal
 
 
 @pytest.mark.slow

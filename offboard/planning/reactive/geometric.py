@@ -42,7 +42,6 @@ from offboard.planning.reactive.common import (
     ReferenceFollower,
     ReferenceParams,
     heading_yaw,
-    limit_speed,
     obstacle_arrays,
     world_obstacles,
 )
@@ -147,6 +146,6 @@ class GeometricPlanner(ReferenceFollower):
             if n_aim > 1e-9:
                 turned = aim / n_aim * speed
                 out[i] = turned + (v_des[i] * (1.0 - mask))  # the vertical part as it was
-        out = limit_speed(out, v_lim)
-        out[~np.asarray(fleet.active, dtype=bool)] = 0.0
-        return Setpoints(out, heading_yaw(out, prm.face_velocity), {"conflicts": conflicts})
+        out, evading = self.finish(out, fleet, world, v_lim)
+        return Setpoints(out, heading_yaw(out, prm.face_velocity),
+                         {"conflicts": conflicts, "evading": evading})

@@ -43,7 +43,6 @@ from offboard.planning.reactive.common import (
     ReferenceFollower,
     ReferenceParams,
     heading_yaw,
-    limit_speed,
     obstacle_arrays,
     world_obstacles,
 )
@@ -116,9 +115,9 @@ class RepulsionPlanner(ReferenceFollower):
             if np.any(force):
                 pushed += 1
             out[i] = v_des[i] + force
-        out = limit_speed(out, v_lim)
-        out[~np.asarray(fleet.active, dtype=bool)] = 0.0
-        return Setpoints(out, heading_yaw(out, prm.face_velocity), {"pushed": pushed})
+        out, evading = self.finish(out, fleet, world, v_lim)
+        return Setpoints(out, heading_yaw(out, prm.face_velocity),
+                         {"pushed": pushed, "evading": evading})
 
     def _push(self, rel: Array, dist: Array, v_rel: Array, r_s: float, v_max: float) -> Array:
         prm = self.params

@@ -1,0 +1,236 @@
+"""A last-resort evasive manoeuvre against moving obstacles, shared by the planners.
+
+A planner's command is judged by rolling the vehicle and the obstacles forward: the
+vehicle follows a velocity command the way a PX4-like velocity loop does (after a
+latency, a first-order response of time constant ``evade_response_s`` whose
+acceleration saturates at ``evade_accel_m_s2``, the tilt limit), and each obstacle keeps
+its estimated velocity. If, over ``evade_horizon_s``, the command would take the vehicle
+within ``d_safe`` of the surface of an obstacle that moves, the command is replaced by
+the candidate that keeps the vehicle furthest from every obstacle (moving or not) over
+that horizon. The candidates are a full-speed run in each of ``evade_headings``
+horizontal directions, and a stop, each with the command's climb (a descent is not
+kept: the ground is not in the roll-out) or climbing at ``evade_climb_m_s``.
+
+This is what an obstacle met head-on needs when it is sensed late: at 5 m/s against
+5 m/s and 10 m of sensing, about 0.8 s remains once a track is confirmed, and the
+escape that keeps the vehicle furthest away is a sidestep that also brakes (about 60
+degrees from straight back), at the full tilt, from the first tick. A method that bends
+its reference gently (a repulsion that grows as the gap closes, a re-planned path)
+reaches the tilt limit too late.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.planning.base import ObstacleEstimate
+from offboard.planning.params import param
+
+__all__ = ["EvasionParams", "Evasion", "rollout_clearance"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class EvasionParams:
+    """The evasive manoeuvre's parameters (see :mod:`offboard.planning.evasion`)."""
+
+    evade: bool = param(True, doc="replace a command that would pass within d_safe of a "
+                                  "moving obstacle by the escape that keeps furthest away")
+    evade_moving_m_s: float = param(
+        1.5, ge=0.0, le=20.0,
+        doc="an obstacle slower than this (horizontally) is left to the planner: a static "
+            "one's track drifts by up to about 1 m/s as it is seen from other sides (m/s)")
+    evade_horizon_s: float = param(3.0, gt=0.0, le=10.0,
+                                   doc="how far ahead the command and escapes are rolled (s)")
+    evade_response_s: float = param(
+        0.55, gt=0.0, le=5.0,
+        doc="time constant of the vehicle's horizontal velocity response (s; PX4: "
+            "1 / MPC_XY_VEL_P_ACC)")
+    evade_response_z_s: float = param(
+        0.25, gt=0.0, le=5.0,
+        doc="time constant of its vertical velocity response (s; 1 / MPC_Z_VEL_P_ACC)")
+    evade_accel_m_s2: float = param(6.0, gt=0.0, le=30.0,
+                                    doc="horizontal acceleration the vehicle reaches (m/s^2)")
+    evade_latency_s: float = param(0.1, ge=0.0, le=2.0,
+                                   doc="time before the vehicle starts to follow (s)")
+    evade_velocity_sigma: float = param(
+        1.0, ge=0.0, le=5.0,
+        doc="a track is rolled at its estimated velocity and at this many standard "
+            "deviations either way along its two most uncertain axes; the escape must "
+            "clear them all (a track's first velocity is uncertain by metres a second)")
+    evade_unknown_sigma_m_s: float = param(
+        4.0, gt=0.0,
+        doc="a track whose velocity is more uncertain than this (a track of one "
+            "detection) is taken as coming straight at the vehicle (m/s)")
+    evade_unknown_speed_m_s: float = param(
+        5.0, ge=0.0, le=50.0,
+        doc="... at this speed, the fastest obstacle to be expected (m/s)")
+    evade_release_m: float = param(
+        0.5, ge=0.0, le=10.0,
+        doc="an evading vehicle gets its planner's command back once that clears d_safe "
+            "by this much (m)")
+    evade_keep_side_m: float = param(
+        1.0, ge=0.0, le=10.0,
+        doc="an escape within 60 deg of the one chosen before is preferred unless another "
+            "keeps this much further away: swapping sides halfway loses the most (m)")
+    evade_headings: int = param(16, ge=4, le=72,
+                                doc="full-speed horizontal escape directions tried")
+    evade_climb_m_s: float = param(
+        3.0, ge=0.0, le=10.0,
+        doc="each escape is also tried climbing at this rate (within v_lim; PX4's "
+            "MPC_Z_VEL_MAX_UP), which a sphere met at its own height leaves more room for "
+            "(m/s; 0: level only)")
+
+
+def _clear(pos: Array, centre: Array, radius: Array, column: NDArray[np.bool_]) -> Array:
+    """Surface distances (..., M) from positions (..., 1, 3) to obstacles (..., M, 3):
+    a sphere's, or a column's from the ground up (horizontal, as planners treat tracks)."""
+    d = pos - centre
+    d3 = np.sqrt(np.einsum("...i,...i->...", d, d))
+    dh = np.hypot(d[..., 0], d[..., 1])
+    return np.where(column, dh, d3) - radius
+
+
+def rollout_clearance(cmd: Array, p0: Array, v0: Array, centre: Array, vel: Array,
+                      radius: Array, column: NDArray[np.bool_], horizon_s: float,
+                      response_s: float, response_z_s: float, accel_m_s2: float,
+                      latency_s: float, dt_s: float = 0.05) -> Array:
+    """(C, M) smallest surface distance over the horizon from a vehicle at ``p0`` moving
+    at ``v0``, commanded ``cmd`` (C, 3), to each obstacle (centres (M, 3) moving at
+    ``vel``), with the response model of the module doc."""
+    c = np.asarray(cmd, dtype=float)
+    p = np.broadcast_to(p0, c.shape).copy()
+    v = np.broadcast_to(v0, c.shape).copy()
+    best = _clear(p[:, None, :], centre[None], radius, column)
+    k = np.array([1.0 / response_s, 1.0 / response_s, 1.0 / response_z_s])
+    for step in range(1, int(math.ceil(horizon_s / dt_s)) + 1):
+        t = step * dt_s
+        if t > latency_s:
+            a = k * (c - v)
+            ah = np.hypot(a[:, 0], a[:, 1])
+            scale = np.where(ah > accel_m_s2, accel_m_s2 / np.maximum(ah, 1e-12), 1.0)
+            a[:, :2] *= scale[:, None]
+            v = v + a * dt_s
+        p = p + v * dt_s
+        best = np.minimum(best, _clear(p[:, None, :], (centre + vel * t)[None], radius, column))
+    return best
+
+
+class Evasion:
+    """The manoeuvre for a fleet, with each vehicle's escape heading remembered while
+    it lasts (so that noise does not swap sides)."""
+
+    def __init__(self, params: EvasionParams) -> None:
+        self.params = params
+        self._heading: dict[int, float] = {}
+
+    def reset(self) -> None:
+        self._heading = {}
+
+    def apply(self, cmd: Array, pos: Array, vel: Array, active: Sequence[bool] | NDArray[np.bool_],
+              obstacles: Sequence[ObstacleEstimate], d_safe_m: float, v_lim: float,
+              inflate_sigma: float = 0.0) -> tuple[Array, int]:
+        """``cmd`` (N, 3) with the commands that would pass within ``d_safe_m`` of a moving
+        obstacle replaced by an escape; returns (commands, number of vehicles evading).
+        An obstacle's radius grows by ``inflate_sigma`` of its position's sigma."""
+        prm = self.params
+        out = np.array(cmd, dtype=float, copy=True)
+        if not prm.evade or not obstacles:
+            self._heading = {}
+            return out, 0
+        rows: list[tuple[Array, Array, float, bool, bool]] = []
+        unknown: list[tuple[Array, Array, float, bool]] = []
+        for o in obstacles:
+            c = np.asarray(o.center_ned_m, dtype=float)
+            v = np.asarray(o.velocity_ned_m_s, dtype=float)
+            r = o.radius_m + inflate_sigma * o.position_sigma_m
+            mov = bool(math.hypot(v[0], v[1]) > prm.evade_moving_m_s)
+            col = o.kind == "cylinder"
+            rows.append((c, v, r, col, mov))
+            if o.velocity_cov_m2_s2 is None:
+                continue
+            lam, vec = np.linalg.eigh(np.asarray(o.velocity_cov_m2_s2, dtype=float))
+            if math.sqrt(max(float(lam[2]), 0.0)) > prm.evade_unknown_sigma_m_s:
+                unknown.append((c, v, r, col))  # velocity not known yet: see below
+            elif mov and prm.evade_velocity_sigma > 0.0:
+                for k in (2, 1):
+                    dv = prm.evade_velocity_sigma * math.sqrt(max(float(lam[k]), 0.0)) * vec[:, k]
+                    rows.append((c, v + dv, r, col, mov))
+                    rows.append((c, v - dv, r, col, mov))
+        centre = np.array([x[0] for x in rows])
+        ovel = np.array([x[1] for x in rows])
+        radius = np.array([x[2] for x in rows])
+        column = np.array([x[3] for x in rows])
+        moving = np.array([x[4] for x in rows])
+        if not moving.any() and not unknown:
+            self._heading = {}
+            return out, 0
+        heads = np.linspace(0.0, 2.0 * math.pi, prm.evade_headings, endpoint=False)
+        evading = 0
+        for i in range(out.shape[0]):
+            p0 = np.asarray(pos[i], dtype=float)
+            v0 = np.asarray(vel[i], dtype=float)
+            if not active[i] or not (np.all(np.isfinite(p0)) and np.all(np.isfinite(v0))):
+                self._heading.pop(i, None)
+                continue
+            c_all, v_all, r_all, k_all, m_all = centre, ovel, radius, column, moving
+            if unknown:  # a track just born may be coming straight at this vehicle
+                los = []
+                for c, v, r, col in unknown:
+                    u = p0 - c
+                    u = u / max(float(np.linalg.norm(u)), 1e-9)
+                    los.append((c, v + prm.evade_unknown_speed_m_s * u, r, col))
+                c_all = np.vstack([centre, [x[0] for x in los]])
+                v_all = np.vstack([ovel, [x[1] for x in los]])
+                r_all = np.concatenate([radius, [x[2] for x in los]])
+                k_all = np.concatenate([column, [x[3] for x in los]])
+                m_all = np.concatenate([moving, np.ones(len(los), dtype=bool)])
+            # what can come within d_safe over the horizon
+            reach = (np.linalg.norm(v_all, axis=1) + max(v_lim, float(np.linalg.norm(v0)))
+                     ) * prm.evade_horizon_s + d_safe_m
+            near = _clear(p0[None, :], c_all, r_all, k_all) < reach
+            if not (near & m_all).any():
+                self._heading.pop(i, None)
+                continue
+            c_, v_, r_, k_, m_ = c_all[near], v_all[near], r_all[near], k_all[near], m_all[near]
+            own = rollout_clearance(out[i:i + 1], p0, v0, c_, v_, r_, k_, prm.evade_horizon_s,
+                                    prm.evade_response_s, prm.evade_response_z_s,
+                                    prm.evade_accel_m_s2,
+                                    prm.evade_latency_s)[0]
+            # once evading, the command is given back only with room to spare
+            release = d_safe_m + (prm.evade_release_m if i in self._heading else 0.0)
+            if float(own[m_].min()) >= release:
+                self._heading.pop(i, None)
+                continue
+            cand_rows: list[Array] = []
+            # never down while evading (NED: + is down): nothing here knows the ground
+            vz_cmd = float(np.clip(out[i, 2], -v_lim, 0.0))
+            for vz in sorted({vz_cmd, -min(prm.evade_climb_m_s, v_lim)}):
+                v_h = math.sqrt(max(v_lim * v_lim - vz * vz, 0.0))  # within v_lim, 3-D
+                cand_rows.append(np.column_stack([v_h * np.cos(heads), v_h * np.sin(heads),
+                                                  np.full(len(heads), vz)]))
+            cand_rows.append(np.array([[0.0, 0.0, vz_cmd]]))
+            cands = np.vstack(cand_rows)
+            cand_heads = np.concatenate([heads] * (len(cand_rows) - 1))
+            score = rollout_clearance(cands, p0, v0, c_, v_, r_, k_, prm.evade_horizon_s,
+                                      prm.evade_response_s, prm.evade_response_z_s,
+                                      prm.evade_accel_m_s2,
+                                      prm.evade_latency_s).min(axis=1)
+            kept = self._heading.get(i)
+            if kept is not None:  # the side chosen first, unless another is clearly better
+                near_kept = np.abs(np.angle(np.exp(1j * (cand_heads - kept)))) <= math.pi / 3
+                score[:-1] = score[:-1] + np.where(near_kept, prm.evade_keep_side_m, 0.0)
+            j = int(np.argmax(score))
+            if float(score[j]) <= float(own.min()):
+                continue  # no escape does better than the command
+            out[i] = cands[j]
+            if j < len(cand_heads):
+                self._heading[i] = float(cand_heads[j])
+            evading += 1
+        return out, evading
