@@ -1,0 +1,1 @@
+"""Seed 000: distributed receding-horizon MPC on OSQP."""

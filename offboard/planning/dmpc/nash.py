@@ -1,0 +1,265 @@
+"""Seed 000's distributed receding-horizon optimisation: one QP per vehicle, iterated to a
+Nash equilibrium (equation 20), a decision every ``decision_s``.
+
+At a decision each vehicle first solves its QP with no separation rows (seed 000: "the
+optimal control sequence of not considering collision avoidance constraints" starts the
+iteration). Then, each iteration, every vehicle solves again with half-planes against
+the others' latest plans (its communication neighbours: within ``comm_range_m``),
+linearised about its own latest plan. ``scheme = "jacobi"`` solves every vehicle
+against the plans of the iteration before (as vehicles that solve at once and then
+exchange); ``"gauss_seidel"`` lets each use the plans already updated in this iteration.
+The iteration stops at a Nash point: when the separation holds on the plans and no
+plan moves by more than ``tol_m`` or no vehicle's cost by more than ``tol_cost_rel``
+(equation 20: none can do better given the others); or after ``max_iterations``.
+
+A vehicle whose QP fails (infeasible, or the solver's iteration cap) falls back: to its
+last valid plan, shifted to the present, if there is one, else to braking at the limit
+of its inputs. The fallback is counted and named in the statistics.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Generator
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.planning.dmpc.model import NU, NX, POS, LinearModel
+from offboard.planning.dmpc.qp import QpLimits, QpResult, VehicleQP
+
+__all__ = ["NashSettings", "Decision", "DistributedMPC"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class NashSettings:
+    separation_m: float  # R
+    max_iterations: int = 20
+    tol_m: float = 0.05
+    tol_cost_rel: float = 1e-4
+    scheme: str = "gauss_seidel"  # or "jacobi"
+    comm_range_m: float = math.inf
+    max_neighbours: int = 8
+    max_obstacles: int = 0
+    input_weights: tuple[float, float, float, float] = (1.0, 0.1, 0.1, 0.1)
+    regularisation: float = 1e-6
+    eps: float = 1e-3
+    polish: bool = False
+    reuse_last_plan: bool = False
+
+
+@dataclass
+class Decision:
+    """One decision of the fleet."""
+
+    plans: Array  # (V, N, 12) states s(1..N)
+    inputs: Array  # (V, N, 4)
+    costs: Array  # (V,) each vehicle's J_i
+    iterations: int
+    converged: bool
+    fallbacks: list[str] = field(default_factory=list)
+    solves: int = 0
+    osqp_solve_s: float = 0.0  # OSQP's own solve times, summed
+    qp_wall_s: float = 0.0  # the QP calls, Python included
+    wall_s: float = 0.0
+    cost_history: list[float] = field(default_factory=list)  # sum J_i per iteration
+    status: list[str] = field(default_factory=list)
+
+    @property
+    def cost(self) -> float:
+        return float(np.sum(self.costs))
+
+
+class DistributedMPC:
+    """The QPs of ``n_vehicles`` vehicles over ``n`` steps, built once."""
+
+    def __init__(self, model: LinearModel, n: int, n_vehicles: int, limits: QpLimits,
+                 settings: NashSettings) -> None:
+        self.model, self.n, self.settings = model, n, settings
+        nb = min(settings.max_neighbours, max(n_vehicles - 1, 0))
+        self.qps = [VehicleQP(model, n, limits, settings.input_weights,
+                              settings.regularisation, max_neighbours=nb,
+                              max_obstacles=settings.max_obstacles,
+                              eps=settings.eps, polish=settings.polish)
+                    for _ in range(n_vehicles)]
+        self.last: Decision | None = None
+        self.fallback_count = 0
+        # predicted obstacle centres (N, 3), the distance to keep, column or not
+        self.obstacles: list[tuple[Array, float, bool]] = []
+
+    def _others(self, i: int, plans: Array, active: NDArray[np.bool_]) -> list[tuple[Array, float]]:
+        """The neighbours' plans (positions) for vehicle i, the nearest first."""
+        st = self.settings
+        mine = plans[i][:, POS]
+        cand = []
+        for j in range(len(plans)):
+            if j == i or not active[j]:
+                continue
+            q = plans[j][:, POS]
+            d = float(np.linalg.norm(mine - q, axis=1).min())
+            if d <= st.comm_range_m:
+                cand.append((d, j))
+        cand.sort()
+        out = [(plans[j][:, POS], st.separation_m) for _, j in cand[:self.qps[i].max_neighbours]]
+        if self.obstacles and st.max_obstacles:
+            near = []
+            for q, dist, column in self.obstacles:
+                if column:  # a column: kept from its axis, at the vehicle's own height
+                    q = q.copy()
+                    q[:, 2] = mine[:, 2]
+                near.append((float((np.linalg.norm(mine - q, axis=1) - dist).min()), q, dist))
+            near.sort(key=lambda x: x[0])
+            out += [(q, dist) for _, q, dist in near[:st.max_obstacles]]
+        return out
+
+    def _fallback(self, i: int, s0: Array, t_shift_steps: int) -> tuple[Array, Array, str]:
+        prev = self.last
+        n = self.n
+        if prev is not None and np.all(np.isfinite(prev.plans[i])) and t_shift_steps < n:
+            plan = np.vstack([prev.plans[i][t_shift_steps:],
+                              np.repeat(prev.plans[i][-1:], t_shift_steps, axis=0)])
+            inp = np.vstack([prev.inputs[i][t_shift_steps:],
+                             np.repeat(prev.inputs[i][-1:], t_shift_steps, axis=0)])
+            return plan, inp, "last plan"
+        # brake: the velocity decays to zero at the plan's step; level, hovering thrust
+        plan = np.repeat(np.asarray(s0, dtype=float)[None], n, axis=0)
+        v = plan[0, [1, 3, 5]].copy()
+        p = plan[0, POS].copy()
+        for k in range(n):
+            v *= 0.5
+            p = p + v * self.model.dt_s
+            plan[k, POS] = p
+            plan[k, [1, 3, 5]] = v
+            plan[k, 6:] = 0.0
+        inp = np.zeros((n, NU))
+        inp[:, 0] = self.model.g
+        return plan, inp, "brake"
+
+    def decide(self, states: Array, k_term: int | Array, target_pos: Array, target_vel: Array,
+               active: NDArray[np.bool_] | None = None, t_shift_steps: int = 2) -> Decision:
+        """A Nash decision from ``states`` (V, 12): vehicle i reaches ``target_pos[i]``,
+        ``target_vel[i]`` at step ``k_term`` (per vehicle or one for all)."""
+        gen = self.decide_steps(states, k_term, target_pos, target_vel, active, t_shift_steps)
+        while True:
+            try:
+                next(gen)
+            except StopIteration as done:
+                return done.value
+
+    def decide_steps(self, states: Array, k_term: int | Array, target_pos: Array,
+                     target_vel: Array, active: NDArray[np.bool_] | None = None,
+                     t_shift_steps: int = 2) -> Generator[None, None, Decision]:
+        """:meth:`decide` one QP solve at a time: the generator yields after each solve
+        and returns the :class:`Decision` (so that a decision can be spread over ticks)."""
+        st = self.settings
+        w0 = time.perf_counter()
+        busy = 0.0
+        V = len(self.qps)
+        act = np.ones(V, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        kt = np.broadcast_to(np.asarray(k_term, dtype=int), (V,))
+        plans = np.full((V, self.n, NX), np.nan)
+        inputs = np.full((V, self.n, NU), np.nan)
+        costs = np.zeros(V)
+        dec = Decision(plans, inputs, costs, 0, False)
+        ok = np.zeros(V, dtype=bool)
+        status = [""] * V
+
+        def run(i: int, others: list[tuple[Array, float]], own: Array | None) -> QpResult:
+            qp = self.qps[i]
+            qp.set_separation(own if own is not None else np.zeros((self.n, 3)),
+                              others if own is not None else [])
+            res = qp.solve(int(kt[i]))
+            dec.solves += 1
+            dec.osqp_solve_s += res.solve_time_s
+            dec.qp_wall_s += res.wall_s
+            return res
+
+        for i in range(V):
+            qp = self.qps[i]
+            qp.set_state(states[i])
+            qp.set_terminal(int(kt[i]), target_pos[i], target_vel[i])
+        prev = self.last
+        reuse = (st.reuse_last_plan and prev is not None and not prev.fallbacks
+                 and prev.plans.shape == plans.shape and 0 < t_shift_steps < self.n)
+        for i in range(V):
+            if not act[i]:
+                plans[i] = np.repeat(states[i][None], self.n, axis=0)
+                continue
+            if reuse:
+                # the last decision's plan, moved on by the time since: the iteration
+                # starts from it (and each QP from its solution), separated already
+                assert prev is not None
+                plans[i], inputs[i], _how = self._fallback(i, states[i], t_shift_steps)
+                self.qps[i].warm(plans[i], inputs[i])
+                costs[i] = float(np.einsum("kj,j,kj->", inputs[i][:int(kt[i])],
+                                           self.qps[i].weights, inputs[i][:int(kt[i])]))
+                ok[i] = True
+                continue
+            # iteration 0: no separation rows (seed 000's start)
+            res = run(i, [], None)
+            busy += time.perf_counter() - w0
+            yield
+            w0 = time.perf_counter()
+            status[i] = res.status
+            if res.ok:
+                plans[i], inputs[i], costs[i], ok[i] = res.states, res.inputs, res.cost, True
+        dec.cost_history.append(float(costs[act].sum()))
+        for it in range(1, st.max_iterations + 1):
+            base = plans.copy()
+            base_costs = costs.copy()
+            moved = 0.0
+            slack = 0.0
+            for i in range(V):
+                if not act[i]:
+                    continue
+                src = plans if st.scheme == "gauss_seidel" else base
+                own = src[i][:, POS] if np.all(np.isfinite(src[i])) else None
+                others = self._others(i, np.where(np.isfinite(src), src, 0.0), act)
+                res = run(i, others, own if own is not None else np.zeros((self.n, 3)))
+                busy += time.perf_counter() - w0
+                yield
+                w0 = time.perf_counter()
+                status[i] = res.status
+                if res.ok:
+                    slack = max(slack, res.slack_m)
+                    if np.all(np.isfinite(base[i])):
+                        moved = max(moved, float(np.abs(res.states[:, POS]
+                                                        - base[i][:, POS]).max()))
+                    else:
+                        moved = math.inf
+                    plans[i], inputs[i], costs[i], ok[i] = res.states, res.inputs, res.cost, True
+                else:
+                    ok[i] = False
+            dec.iterations = it
+            dec.cost_history.append(float(costs[act].sum()))
+            # Nash (equation 20): no vehicle's cost moves, given the others' plans
+            d_cost = float(np.max(np.abs(costs[act] - base_costs[act])
+                                  / np.maximum(np.abs(base_costs[act]), 1e-9))) if act.any() else 0.0
+            if ((moved <= st.tol_m or d_cost <= st.tol_cost_rel) and ok[act].all()
+                    and slack <= 1e-2 and self._separated(plans, act)):
+                dec.converged = True
+                break
+        for i in range(V):
+            if act[i] and not ok[i]:
+                plans[i], inputs[i], how = self._fallback(i, states[i], t_shift_steps)
+                costs[i] = math.nan
+                dec.fallbacks.append(f"vehicle {i + 1}: {status[i]}; {how}")
+                self.fallback_count += 1
+        dec.status = status
+        dec.wall_s = busy + time.perf_counter() - w0  # the decision's own compute time
+        self.last = dec
+        return dec
+
+    def _separated(self, plans: Array, act: NDArray[np.bool_]) -> bool:
+        R = self.settings.separation_m
+        idx = np.flatnonzero(act)
+        p = plans[idx][:, :, POS]  # (V, N, 3)
+        for a in range(len(idx)):
+            d = np.linalg.norm(p[a + 1:] - p[a][None], axis=2)
+            if d.size and float(d.min()) < R - 1e-3:
+                return False
+        return True

@@ -1,0 +1,278 @@
+"""One vehicle's receding-horizon QP (seed 000, equations 10-16 and 18-19), on OSQP.
+
+The decision vector is ``z = [s(1); ...; s(N); u(0); ...; u(N-1)]``: the states are kept
+as variables and tied by the dynamics as equality rows, ``s(k+1) - A s(k) - B u(k) = C``
+with ``s(0)`` the vehicle's state. This is the prediction model of equation 8 (the
+states it gives are ``E s(0) + F U + G``) in its sparse form: the same solution, with
+O(N) non-zeros where the condensed ``F`` has O(N^2).
+
+* **Cost** (equations 10, 16, 18): ``sum_k u(k)' Q u(k)``, ``Q = diag(input_weights)``
+  (seed 000: ``diag(1, 0, 0, 0)``), plus ``regularisation`` on every variable so that
+  the inputs the seed leaves free (they cost nothing) have one solution.
+* **Terminal formation** (equation 11): from step ``K`` on, the position and velocity
+  are the target's: its point at step ``K``, then straight on at its velocity. The
+  dynamics then hold the attitude level from ``K`` on. Steps before ``K`` are free. A
+  live vehicle's state can make the rows unreachable (it lags its plan, or too few
+  steps are left); so each row may miss, at ``terminal_weight`` times the miss squared
+  (a smooth price, which ADMM converges on where an L1 price stalls it). Where the rows
+  can be met the miss is of the order of the solver's tolerance.
+* **Speed polygon** (equation 12): ``vx cos(2 pi m / M) + vy sin(2 pi m / M) <= v_max``.
+* **Attitude and input bounds** (equations 13-14).
+* **Separation** (equation 15, in 3-D): against another vehicle's communicated plan
+  ``q(k)``, linearised about this vehicle's last plan ``p(k)``, the half-plane
+  ``n(k)' (pos(k) - q(k)) >= R`` with ``n(k) = (p(k) - q(k)) / |p(k) - q(k)|``. It
+  implies ``|pos(k) - q(k)| >= R`` (Cauchy-Schwarz). The same rows keep the vehicle
+  from an obstacle's predicted centre, at its radius plus a margin. Linearised about
+  plans that still cross (the first iteration's), the half-planes of successive steps
+  can face opposite ways and admit no trajectory; so each row has a slack ``>= 0``
+  priced at ``slack_weight`` per metre (an exact penalty: with a large enough price the
+  slack is zero whenever the rows can be met). The iteration goes on until no plan
+  needs any.
+
+The matrices' sparsity is fixed at construction: ``max_neighbours`` and
+``max_obstacles`` slots of N rows each, switched off by their bounds when unused. Each
+solve only updates vectors and matrix values (``update(q=, l=, u=, Ax=)``) and starts
+from the last solution (OSQP's warm start).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from offboard.planning.dmpc.model import ATT, NU, NX, POS, VEL, LinearModel
+
+__all__ = ["QpLimits", "QpResult", "VehicleQP"]
+
+Array = NDArray[np.float64]
+INF = np.inf
+
+
+@dataclass(frozen=True)
+class QpLimits:
+    """The bounds of equations 12-14 (seed 000's frame and units)."""
+
+    v_max_m_s: float
+    polygon_sides: int  # M
+    attitude_max_rad: tuple[float, float, float]  # phi, theta, psi
+    uz_range_m_s2: tuple[float, float]
+    rate_accel_max_rad_s2: tuple[float, float, float]  # u_phi, u_theta, u_psi
+
+
+@dataclass
+class QpResult:
+    status: str
+    ok: bool
+    states: Array  # (N, 12)
+    inputs: Array  # (N, 4)
+    cost: float  # sum u' Q u over the steps before the terminal one
+    iterations: int
+    solve_time_s: float  # OSQP's own (setup excluded)
+    wall_s: float  # the call, Python included
+    slack_m: float = 0.0  # the largest separation the plan still misses
+    terminal_miss: float = 0.0  # the largest miss of a terminal row (m or m/s)
+
+
+class VehicleQP:
+    """The QP of one vehicle over ``n`` steps of ``model``."""
+
+    def __init__(self, model: LinearModel, n: int, limits: QpLimits,
+                 input_weights: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0),
+                 regularisation: float = 1e-6, max_neighbours: int = 8,
+                 max_obstacles: int = 0, eps: float = 1e-6, max_iter: int = 10000,
+                 polish: bool = True, slack_weight: float = 1e4,
+                 terminal_weight: float = 1e4) -> None:
+        self.model, self.n, self.limits = model, n, limits
+        self.weights = np.asarray(input_weights, dtype=float)
+        self.slots = max_neighbours + max_obstacles
+        self.max_neighbours, self.max_obstacles = max_neighbours, max_obstacles
+        self.n_slack = (max_neighbours + max_obstacles) * n
+        self.n_tslack = 6 * n  # a terminal row's miss (either sign)
+        nz = (NX + NU) * n + self.n_slack + self.n_tslack
+        self.nz = nz
+        ss = (NX + NU) * n  # where the separation slacks start
+        ts = ss + self.n_slack  # where the terminal slacks start
+        self._ts = ts
+        su = NX * n  # where the inputs start
+        self._su = su
+        rows: list[int] = []
+        cols: list[int] = []
+        vals: list[float] = []
+        r = 0
+
+        def put(row: int, col: int, val: float) -> None:
+            rows.append(row)
+            cols.append(col)
+            vals.append(float(val))
+
+        # dynamics: s(k+1) - A s(k) - B u(k) = C
+        A, B = model.A, model.B
+        for k in range(n):
+            for i in range(NX):
+                put(r + i, NX * k + i, 1.0)
+                if k > 0:
+                    for j in np.flatnonzero(A[i]).tolist():
+                        put(r + i, NX * (k - 1) + j, -A[i, j])
+                for j in np.flatnonzero(B[i]).tolist():
+                    put(r + i, su + NU * k + j, -B[i, j])
+            r += NX
+        self.r_dyn = (0, r)
+        # terminal/track rows: position and velocity of every step
+        self.r_term = r
+        for k in range(n):
+            for i in np.concatenate([POS, VEL]).tolist():
+                put(r, NX * k + i, 1.0)
+                put(r, ts + r - self.r_term, 1.0)
+                r += 1
+        # speed polygon
+        self.r_poly = r
+        m = limits.polygon_sides
+        ang = 2.0 * math.pi * np.arange(1, m + 1) / m
+        for k in range(n):
+            for a in ang:
+                put(r, NX * k + int(VEL[0]), math.cos(a))
+                put(r, NX * k + int(VEL[1]), math.sin(a))
+                r += 1
+        # attitude
+        self.r_att = r
+        for k in range(n):
+            for i in ATT.tolist():
+                put(r, NX * k + i, 1.0)
+                r += 1
+        # inputs
+        self.r_inp = r
+        for k in range(n):
+            for j in range(NU):
+                put(r, su + NU * k + j, 1.0)
+                r += 1
+        # separation slots: slot s, step k -> row r_sep + s n + k; 3 values each
+        self.r_sep = r
+        self._sep_nnz_start = len(vals)
+        for _s in range(self.slots):
+            for k in range(n):
+                for i in POS.tolist():
+                    put(r, NX * k + i, 1.0)
+                r += 1
+        for j in range(self.n_slack):  # each row's slack (after the 3 position values)
+            put(self.r_sep + j, ss + j, 1.0)
+        self.m_sep = r
+        # the slacks are >= 0
+        self.r_slack = r
+        for j in range(self.n_slack):
+            put(r, ss + j, 1.0)
+            r += 1
+        self.m = r
+        coo = sp.coo_matrix((np.arange(1, len(vals) + 1, dtype=float), (rows, cols)),
+                            shape=(r, nz))
+        csc = coo.tocsc()
+        self._perm = csc.data.astype(np.int64) - 1  # CSC position -> COO index
+        self._vals = np.asarray(vals, dtype=float)
+        csc.data = self._vals[self._perm].copy()
+        self.Acsc = csc
+
+        pdiag = np.full(nz, 2.0 * regularisation)
+        pdiag[su:ss] += 2.0 * np.tile(self.weights, n)
+        pdiag[ts:] = 2.0 * terminal_weight  # a quadratic price on the terminal miss
+        self.P = sp.diags(pdiag).tocsc()
+        self.q = np.zeros(nz)
+        self.q[ss:ts] = slack_weight  # an L1 price on every metre of separation missing
+        self.l = np.full(r, -INF)
+        self.u = np.full(r, INF)
+        lim = limits
+        self.l[self.r_poly:self.r_att] = -INF
+        self.u[self.r_poly:self.r_att] = lim.v_max_m_s
+        att = np.tile(np.asarray(lim.attitude_max_rad, dtype=float), n)
+        self.l[self.r_att:self.r_inp], self.u[self.r_att:self.r_inp] = -att, att
+        lo = np.tile([lim.uz_range_m_s2[0], *(-np.asarray(lim.rate_accel_max_rad_s2))], n)
+        hi = np.tile([lim.uz_range_m_s2[1], *lim.rate_accel_max_rad_s2], n)
+        self.l[self.r_inp:self.r_sep], self.u[self.r_inp:self.r_sep] = lo, hi
+        self.l[self.r_slack:] = 0.0
+        self.solver = osqp.OSQP()
+        self.solver.setup(P=self.P, q=self.q, A=csc, l=self.l, u=self.u,
+                          verbose=False, eps_abs=eps, eps_rel=eps, max_iter=max_iter,
+                          polishing=polish, warm_starting=True)
+        self._has_solution = False
+
+    # ------------------------------------------------------------------ set-up per solve
+    def set_state(self, s0: Array) -> None:
+        """The first dynamics row block: ``s(1) - B u(0) = A s(0) + C``; the rest ``= C``."""
+        rhs = np.tile(self.model.C, self.n)
+        rhs[:NX] += self.model.A @ np.asarray(s0, dtype=float)
+        self.l[:NX * self.n] = rhs
+        self.u[:NX * self.n] = rhs
+
+    def set_terminal(self, k_term: int, target_pos: Array, target_vel: Array) -> None:
+        """Steps ``k_term``.. (1-based, clamped to 1..N) at the target, flying on at its
+        velocity; earlier steps free."""
+        n, dt = self.n, self.model.dt_s
+        k0 = min(max(int(k_term), 1), n)
+        lo = self.l[self.r_term:self.r_poly].reshape(n, 6)
+        hi = self.u[self.r_term:self.r_poly].reshape(n, 6)
+        lo[:] = -INF
+        hi[:] = INF
+        p, v = np.asarray(target_pos, dtype=float), np.asarray(target_vel, dtype=float)
+        for k in range(k0, n + 1):
+            val = np.concatenate([p + v * (k - k0) * dt, v])
+            lo[k - 1] = hi[k - 1] = val
+
+    def set_separation(self, own_plan: Array, others: list[tuple[Array, float]]) -> int:
+        """Half-planes against each of ``others`` (their positions (N, 3) and the
+        distance to keep), linearised about ``own_plan`` (N, 3); at most ``slots`` of
+        them (the nearest first). Returns the number of rows switched on."""
+        n = self.n
+        vals = self._vals
+        base = self._sep_nnz_start
+        lo = self.l[self.r_sep:self.m_sep].reshape(self.slots, n)
+        lo[:] = -INF
+        self.u[self.r_sep:self.m_sep] = INF
+        on = 0
+        for slot, (q, dist) in enumerate(others[:self.slots]):
+            d = own_plan - q
+            norm = np.linalg.norm(d, axis=1)
+            nrm = d / np.maximum(norm, 1e-9)[:, None]
+            nrm[norm < 1e-9] = np.array([1.0, 0.0, 0.0])
+            i0 = base + 3 * n * slot
+            vals[i0:i0 + 3 * n] = nrm.reshape(-1)
+            lo[slot] = dist + np.einsum("ij,ij->i", nrm, q)
+            on += n
+        self.Acsc.data = vals[self._perm]
+        return on
+
+    def set_limits(self, v_max_m_s: float) -> None:
+        self.u[self.r_poly:self.r_att] = v_max_m_s
+
+    def warm(self, states: Array, inputs: Array) -> None:
+        """Start the next solve from this plan ((N, 12) states, (N, 4) inputs)."""
+        z = np.zeros(self.nz)
+        z[:self._su] = np.asarray(states, dtype=float).reshape(-1)
+        z[self._su:self._su + NU * self.n] = np.asarray(inputs, dtype=float).reshape(-1)
+        self.solver.warm_start(x=z)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, k_term: int) -> QpResult:
+        w0 = time.perf_counter()
+        self.solver.update(l=self.l, u=self.u, Ax=self.Acsc.data)
+        res = self.solver.solve(raise_error=False)  # a failure is ours to handle: the fallback
+        info = res.info
+        status = str(info.status)
+        ok = info.status_val in (1, 2)  # solved, solved inaccurate
+        x = np.asarray(res.x, dtype=float) if ok else np.full(self.nz, np.nan)
+        states = x[:self._su].reshape(self.n, NX)
+        inputs = x[self._su:self._su + NU * self.n].reshape(self.n, NU)
+        slack = x[self._su + NU * self.n:self._ts]
+        miss = x[self._ts:]
+        k = min(max(int(k_term), 1), self.n)
+        cost = float(np.einsum("kj,j,kj->", inputs[:k], self.weights, inputs[:k])) if ok \
+            else math.nan
+        if ok:
+            self._has_solution = True
+        return QpResult(status, ok, states, inputs, cost, int(info.iter),
+                        float(info.solve_time), time.perf_counter() - w0,
+                        float(slack.max()) if ok and slack.size else 0.0,
+                        float(np.abs(miss).max()) if ok and miss.size else 0.0)

@@ -1,0 +1,45 @@
+"""Seed 000's formation flight in its linear model, on the distributed MPC of offboard.
+
+    python tools/reproduce_seed000.py [--json OUT] [--scheme gauss_seidel|jacobi]
+
+Prints the figures beside the seed's and, with ``--json``, writes them: ``J_nash`` (seed
+000's index, equation 16, of the first decision's Nash solution; the seed reports
+11773.5), ``iterations``, ``min_separation_m``, ``terminal_pos_error_m``,
+``terminal_vel_error_m_s``, ``time_s`` and ``pos_m`` (``[vehicle][k][3]``, the flown
+trajectory every dt over the whole flight) and ``timing``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from offboard.planning.dmpc import seed000
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--scheme", choices=("gauss_seidel", "jacobi"), default="gauss_seidel")
+    args = ap.parse_args()
+    r = seed000.fly(seed000.settings(scheme=args.scheme))
+    t = r["timing"]
+    print(f"J_nash {r['J_nash']:.1f} (seed 000: {r['J_seed']}), "
+          f"{r['iterations']} Nash iterations at the first decision"
+          f"{'' if r['converged'] else ' (not converged)'}")
+    print(f"min separation {r['min_separation_m']:.2f} m (R = {seed000.R_M:g} m); terminal "
+          f"error {r['terminal_pos_error_m']:.2e} m, {r['terminal_vel_error_m_s']:.2e} m/s; "
+          f"{r['fallbacks']} fallbacks")
+    print(f"whole flight {t['total_s']:.3f} s: {t['decisions']} decisions, {t['qp_solves']} QPs, "
+          f"OSQP's own solve time {t['osqp_solve_s']:.3f} s, the QP calls {t['qp_wall_s']:.3f} s")
+    if args.json is not None:
+        args.json.write_text(json.dumps(r, indent=1))
+        print(f"wrote {args.json}")
+    ok = (r["min_separation_m"] >= seed000.R_M and r["terminal_pos_error_m"] <= 0.5
+          and r["terminal_vel_error_m_s"] <= 0.5 and r["J_nash"] <= 1.02 * r["J_seed"])
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
