@@ -49,8 +49,7 @@ class Oracle:
         c = obstacle_centres(sim.scenario.obstacles, sim.t_s)
         if self.escaping_at is None and float(np.linalg.norm(c[0] - pos)) <= self.range_m:
             self.escaping_at = sim.t_s
-        goal = np.asarray(world.goal.vehicles[0].waypoints_ned_m[-1] if world.goal.vehicles
-                          else world.goal.centre.waypoints_ned_m[-1], dtype=float)
+        goal = world.goal.final_slots_ned_m(world.formation_offsets_ned_m)[0]
         if self.escaping_at is None:
             d = goal - np.asarray(fleet.pos_ned_m[0], dtype=float)
             cmd = d / max(float(np.linalg.norm(d)), 1e-9) * min(v, float(np.linalg.norm(d)))
