@@ -79,6 +79,11 @@ class EvasionParams:
         1.0, ge=0.0, le=10.0,
         doc="an escape within 60 deg of the one chosen before is preferred unless another "
             "keeps this much further away: swapping sides halfway loses the most (m)")
+    evade_contact_m: float = param(
+        0.6, ge=0.0, le=10.0,
+        doc="centre distance at which two of the fleet's vehicles touch (two vehicle "
+            "radii): an escape is scored on its clearance beyond that, as beyond an "
+            "obstacle's surface (m)")
     evade_headings: int = param(16, ge=4, le=72,
                                 doc="full-speed horizontal escape directions tried")
     evade_climb_m_s: float = param(
@@ -135,10 +140,14 @@ class Evasion:
 
     def apply(self, cmd: Array, pos: Array, vel: Array, active: Sequence[bool] | NDArray[np.bool_],
               obstacles: Sequence[ObstacleEstimate], d_safe_m: float, v_lim: float,
-              inflate_sigma: float = 0.0) -> tuple[Array, int]:
+              inflate_sigma: float = 0.0, d_safe_vehicle_m: float | None = None
+              ) -> tuple[Array, int]:
         """``cmd`` (N, 3) with the commands that would pass within ``d_safe_m`` of a moving
         obstacle replaced by an escape; returns (commands, number of vehicles evading).
-        An obstacle's radius grows by ``inflate_sigma`` of its position's sigma."""
+        An obstacle's radius grows by ``inflate_sigma`` of its position's sigma. With
+        ``d_safe_vehicle_m`` set, the fleet's other vehicles (on at their velocities)
+        count in an escape's score too, as spheres of ``evade_contact_m``: an escape from
+        an obstacle must not fly into a neighbour."""
         prm = self.params
         out = np.array(cmd, dtype=float, copy=True)
         if not prm.evade or not obstacles:
@@ -180,17 +189,30 @@ class Evasion:
                 self._heading.pop(i, None)
                 continue
             c_all, v_all, r_all, k_all, m_all = centre, ovel, radius, column, moving
+            if d_safe_vehicle_m is not None:
+                # every other vehicle, idle ones too: they are there all the same
+                mates = [j for j in range(out.shape[0]) if j != i
+                         and np.all(np.isfinite(pos[j])) and np.all(np.isfinite(vel[j]))]
+                if mates:
+                    # as spheres of the contact distance: the score is the clearance
+                    # beyond contact, as an obstacle's surface distance is
+                    c_all = np.vstack([c_all, np.asarray(pos, dtype=float)[mates]])
+                    v_all = np.vstack([v_all, np.asarray(vel, dtype=float)[mates]])
+                    r_all = np.concatenate([r_all, np.full(len(mates),
+                                                           prm.evade_contact_m)])
+                    k_all = np.concatenate([k_all, np.zeros(len(mates), dtype=bool)])
+                    m_all = np.concatenate([m_all, np.zeros(len(mates), dtype=bool)])
             if unknown:  # a track just born may be coming straight at this vehicle
                 los = []
                 for c, v, r, col in unknown:
                     u = p0 - c
                     u = u / max(float(np.linalg.norm(u)), 1e-9)
                     los.append((c, v + prm.evade_unknown_speed_m_s * u, r, col))
-                c_all = np.vstack([centre, [x[0] for x in los]])
-                v_all = np.vstack([ovel, [x[1] for x in los]])
-                r_all = np.concatenate([radius, [x[2] for x in los]])
-                k_all = np.concatenate([column, [x[3] for x in los]])
-                m_all = np.concatenate([moving, np.ones(len(los), dtype=bool)])
+                c_all = np.vstack([c_all, [x[0] for x in los]])
+                v_all = np.vstack([v_all, [x[1] for x in los]])
+                r_all = np.concatenate([r_all, [x[2] for x in los]])
+                k_all = np.concatenate([k_all, [x[3] for x in los]])
+                m_all = np.concatenate([m_all, np.ones(len(los), dtype=bool)])
             # what can come within d_safe over the horizon
             reach = (np.linalg.norm(v_all, axis=1) + max(v_lim, float(np.linalg.norm(v0)))
                      ) * prm.evade_horizon_s + d_safe_m

@@ -109,3 +109,24 @@ def test_closed_loop_head_on_does_as_well_as_the_best_escape_known_in_hindsight(
     got = fly(True)
     assert got >= best - 0.05, (got, best)
     assert got > 2.5
+
+
+def test_an_escape_does_not_fly_into_a_neighbour() -> None:
+    """Head-on: the escape chosen against the obstacle alone is found first; a fleet
+    mate then hovers on that escape, 3 m out. With the mate counted, the escape changes
+    and keeps clear of it over the roll-out; the first one would not."""
+    pos = np.array([[0.0, 0.0, -5.0], [0.0, 0.0, -50.0]])  # the mate far away first
+    vel = np.array([[V, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    tr = _track([9.0, 0.0, -5.0], [-V, 0.0, 0.0])
+    params = EvasionParams(evade_climb_m_s=0.0)  # level: the sides are the choice
+    alone, n = Evasion(params).apply(vel.copy(), pos, vel, [True, False], [tr], 3.0, V,
+                                     d_safe_vehicle_m=2.0)
+    assert n == 1
+    pos[1] = pos[0] + np.array([3.0, 0.0, 0.0]) + 0.5 * alone[0]  # where that escape goes
+    out, n = Evasion(params).apply(vel.copy(), pos, vel, [True, False], [tr], 3.0, V,
+                                   d_safe_vehicle_m=2.0)
+    assert n == 1 and not np.allclose(out[0], alone[0])
+    args = (pos[0], vel[0], pos[1:], vel[1:], np.array([0.6]), np.array([False]), 3.0, 0.55,
+            0.25, 6.0, 0.1)
+    assert rollout_clearance(alone[:1], *args)[0, 0] < 0.5  # the first escape: into it
+    assert rollout_clearance(out[:1], *args)[0, 0] > 1.0

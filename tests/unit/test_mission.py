@@ -204,7 +204,7 @@ def test_every_nsb_parameter_can_be_set_from_the_mission(tmp_path: Path) -> None
                "evade_climb_m_s": 2.0, "evade_velocity_sigma": 2.0,
                "evade_unknown_sigma_m_s": 3.0, "evade_unknown_speed_m_s": 4.0,
                "evade_release_m": 0.2, "evade_keep_side_m": 0.5, "evade_headings": 8,
-               "evade_moving_m_s": 1.0, "floor": False, "floor_m": 2.0, "floor_gain": 0.5}
+               "evade_moving_m_s": 1.0, "evade_contact_m": 0.5, "floor": False, "floor_m": 2.0, "floor_gain": 0.5}
     assert set(changed) == {f.name for f in dataclasses.fields(NsbParams)}
     lines = [f"{k} = {v!r}".replace("'", '"').replace("True", "true").replace("False", "false")
              for k, v in changed.items()]
