@@ -2056,7 +2056,8 @@ class NsbPlanner:
                             ) + tuple(_zone_obstacle(z) for z in world.no_fly_zones)
             vel, evading = self._evasion.apply(vel, measured,
                                                np.asarray(fleet.vel_ned_m_s, dtype=float),
-                                               act, spheres, world.d_safe_obstacle_m, v_max)
+                                               act, spheres, world.d_safe_obstacle_m, v_max,
+                                               d_safe_vehicle_m=world.d_safe_vehicle_m)
             diagnostics = {**diagnostics, "evading": evading}
         # the floor: descend no faster than floor_gain (height - floor_m), never below it
         fin = np.all(np.isfinite(measured), axis=1)

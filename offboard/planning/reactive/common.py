@@ -134,7 +134,7 @@ def finish(evasion: Evasion, out: Array, fleet: FleetState, world: World, v_lim:
         out, np.asarray(fleet.pos_ned_m, dtype=float),
         np.asarray(fleet.vel_ned_m_s, dtype=float), np.asarray(fleet.active, dtype=bool),
         world_obstacles(world),
-        world.d_safe_obstacle_m, v_lim, track_margin_sigma)
+        world.d_safe_obstacle_m, v_lim, track_margin_sigma, world.d_safe_vehicle_m)
     out[~np.asarray(fleet.active, dtype=bool)] = 0.0
     return out, evading
 
