@@ -49,7 +49,6 @@ class NashSettings:
     regularisation: float = 1e-6
     eps: float = 1e-3
     polish: bool = False
-    reuse_last_plan: bool = False
 
 
 @dataclass
@@ -182,22 +181,9 @@ class DistributedMPC:
             qp = self.qps[i]
             qp.set_state(states[i])
             qp.set_terminal(int(kt[i]), target_pos[i], target_vel[i])
-        prev = self.last
-        reuse = (st.reuse_last_plan and prev is not None and not prev.fallbacks
-                 and prev.plans.shape == plans.shape and 0 < t_shift_steps < self.n)
         for i in range(V):
             if not act[i]:
                 plans[i] = np.repeat(states[i][None], self.n, axis=0)
-                continue
-            if reuse:
-                # the last decision's plan, moved on by the time since: the iteration
-                # starts from it (and each QP from its solution), separated already
-                assert prev is not None
-                plans[i], inputs[i], _how = self._fallback(i, states[i], t_shift_steps)
-                self.qps[i].warm(plans[i], inputs[i])
-                costs[i] = float(np.einsum("kj,j,kj->", inputs[i][:int(kt[i])],
-                                           self.qps[i].weights, inputs[i][:int(kt[i])]))
-                ok[i] = True
                 continue
             # iteration 0: no separation rows (seed 000's start)
             res = run(i, [], None)

@@ -247,13 +247,6 @@ class VehicleQP:
     def set_limits(self, v_max_m_s: float) -> None:
         self.u[self.r_poly:self.r_att] = v_max_m_s
 
-    def warm(self, states: Array, inputs: Array) -> None:
-        """Start the next solve from this plan ((N, 12) states, (N, 4) inputs)."""
-        z = np.zeros(self.nz)
-        z[:self._su] = np.asarray(states, dtype=float).reshape(-1)
-        z[self._su:self._su + NU * self.n] = np.asarray(inputs, dtype=float).reshape(-1)
-        self.solver.warm_start(x=z)
-
     # ------------------------------------------------------------------ solve
     def solve(self, k_term: int) -> QpResult:
         w0 = time.perf_counter()
