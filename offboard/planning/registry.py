@@ -69,8 +69,16 @@ def _astar() -> PlannerSpec:
                        "grid path re-planning with A* search (seed 004)")
 
 
+def _dmpc() -> PlannerSpec:
+    from offboard.planning.dmpc.planner import DmpcParams, DmpcPlanner
+
+    return PlannerSpec("dmpc", DmpcParams, lambda p, ctx: DmpcPlanner(p),
+                       "distributed receding-horizon MPC on OSQP (seed 000)")
+
+
 _BUILTIN: dict[str, Callable[[], PlannerSpec]] = {
-    "nsb": _nsb, "geometric": _geometric, "repulsion": _repulsion, "astar": _astar}
+    "nsb": _nsb, "geometric": _geometric, "repulsion": _repulsion, "astar": _astar,
+    "dmpc": _dmpc}
 _registered: dict[str, PlannerSpec] = {}
 
 

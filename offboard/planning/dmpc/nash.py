@@ -49,6 +49,12 @@ class NashSettings:
     regularisation: float = 1e-6
     eps: float = 1e-3
     polish: bool = False
+    osqp_max_iter: int = 10000
+    accept_residual: float = 0.0  # a capped solve is kept if its rows are met to this
+    # receding horizon: the first iteration linearises about the last decision's plans,
+    # moved on by the time since, instead of solving without separation rows
+    start_from_last: bool = False
+    tracking_weights: tuple[float, float] = (0.0, 0.0)  # see VehicleQP
 
 
 @dataclass
@@ -83,7 +89,10 @@ class DistributedMPC:
         self.qps = [VehicleQP(model, n, limits, settings.input_weights,
                               settings.regularisation, max_neighbours=nb,
                               max_obstacles=settings.max_obstacles,
-                              eps=settings.eps, polish=settings.polish)
+                              eps=settings.eps, polish=settings.polish,
+                              max_iter=settings.osqp_max_iter,
+                              accept_residual=settings.accept_residual,
+                              tracking_weights=settings.tracking_weights)
                     for _ in range(n_vehicles)]
         self.last: Decision | None = None
         self.fallback_count = 0
@@ -139,10 +148,13 @@ class DistributedMPC:
         return plan, inp, "brake"
 
     def decide(self, states: Array, k_term: int | Array, target_pos: Array, target_vel: Array,
-               active: NDArray[np.bool_] | None = None, t_shift_steps: int = 2) -> Decision:
+               active: NDArray[np.bool_] | None = None, t_shift_steps: int = 2,
+               reference: tuple[Array, Array] | None = None) -> Decision:
         """A Nash decision from ``states`` (V, 12): vehicle i reaches ``target_pos[i]``,
-        ``target_vel[i]`` at step ``k_term`` (per vehicle or one for all)."""
-        gen = self.decide_steps(states, k_term, target_pos, target_vel, active, t_shift_steps)
+        ``target_vel[i]`` at step ``k_term`` (per vehicle or one for all); ``reference``,
+        positions and velocities (V, N, 3) each, for the tracking cost."""
+        gen = self.decide_steps(states, k_term, target_pos, target_vel, active, t_shift_steps,
+                                reference)
         while True:
             try:
                 next(gen)
@@ -151,7 +163,8 @@ class DistributedMPC:
 
     def decide_steps(self, states: Array, k_term: int | Array, target_pos: Array,
                      target_vel: Array, active: NDArray[np.bool_] | None = None,
-                     t_shift_steps: int = 2) -> Generator[None, None, Decision]:
+                     t_shift_steps: int = 2, reference: tuple[Array, Array] | None = None,
+                     ) -> Generator[None, None, Decision]:
         """:meth:`decide` one QP solve at a time: the generator yields after each solve
         and returns the :class:`Decision` (so that a decision can be spread over ticks)."""
         st = self.settings
@@ -181,7 +194,23 @@ class DistributedMPC:
             qp = self.qps[i]
             qp.set_state(states[i])
             qp.set_terminal(int(kt[i]), target_pos[i], target_vel[i])
+            if reference is not None:
+                qp.set_reference(reference[0][i], reference[1][i])
+        prev = self.last
+        if (st.start_from_last and prev is not None and prev.plans.shape == plans.shape
+                and not prev.fallbacks and 0 < t_shift_steps < self.n):
+            for i in range(V):
+                if act[i]:
+                    plans[i], inputs[i], _how = self._fallback(i, states[i], t_shift_steps)
+                    ok[i] = True
+                else:
+                    plans[i] = np.repeat(states[i][None], self.n, axis=0)
+            skip0 = True
+        else:
+            skip0 = False
         for i in range(V):
+            if skip0:
+                break
             if not act[i]:
                 plans[i] = np.repeat(states[i][None], self.n, axis=0)
                 continue

@@ -9,6 +9,11 @@ O(N) non-zeros where the condensed ``F`` has O(N^2).
 * **Cost** (equations 10, 16, 18): ``sum_k u(k)' Q u(k)``, ``Q = diag(input_weights)``
   (seed 000: ``diag(1, 0, 0, 0)``), plus ``regularisation`` on every variable so that
   the inputs the seed leaves free (they cost nothing) have one solution.
+* **Tracking** (not in seed 000; zero there): ``tracking_weights`` (wp, wv) price each
+  step's distance from a reference, ``wp |pos(k) - r(k)|^2 + wv |vel(k) - r'(k)|^2``.
+  A live planner needs it: with the control energy alone, every horizontal path back to
+  the terminal point costs next to nothing (the attitude inputs are cheap), and a plan
+  is one of many near-optimal ones, different each decision.
 * **Terminal formation** (equation 11): from step ``K`` on, the position and velocity
   are the target's: its point at step ``K``, then straight on at its velocity. The
   dynamics then hold the attitude level from ``K`` on. Steps before ``K`` are free. A
@@ -87,8 +92,11 @@ class VehicleQP:
                  regularisation: float = 1e-6, max_neighbours: int = 8,
                  max_obstacles: int = 0, eps: float = 1e-6, max_iter: int = 10000,
                  polish: bool = True, slack_weight: float = 1e4,
-                 terminal_weight: float = 1e4) -> None:
+                 terminal_weight: float = 1e4, accept_residual: float = 0.0,
+                 tracking_weights: tuple[float, float] = (0.0, 0.0)) -> None:
         self.model, self.n, self.limits = model, n, limits
+        self.tracking = (float(tracking_weights[0]), float(tracking_weights[1]))
+        self.accept_residual = accept_residual
         self.weights = np.asarray(input_weights, dtype=float)
         self.slots = max_neighbours + max_obstacles
         self.max_neighbours, self.max_obstacles = max_neighbours, max_obstacles
@@ -179,6 +187,10 @@ class VehicleQP:
         pdiag = np.full(nz, 2.0 * regularisation)
         pdiag[su:ss] += 2.0 * np.tile(self.weights, n)
         pdiag[ts:] = 2.0 * terminal_weight  # a quadratic price on the terminal miss
+        wp, wv = self.tracking
+        for k in range(n):  # the tracking stage cost (zero in seed 000's problem)
+            pdiag[NX * k + POS] += 2.0 * wp
+            pdiag[NX * k + VEL] += 2.0 * wv
         self.P = sp.diags(pdiag).tocsc()
         self.q = np.zeros(nz)
         self.q[ss:ts] = slack_weight  # an L1 price on every metre of separation missing
@@ -198,14 +210,33 @@ class VehicleQP:
                           verbose=False, eps_abs=eps, eps_rel=eps, max_iter=max_iter,
                           polishing=polish, warm_starting=True)
         self._has_solution = False
+        self.origin = np.zeros(3)  # the frame's origin, in the mission's (set_state)
+        self._x: Array | None = None  # the last solution, in the frame
 
     # ------------------------------------------------------------------ set-up per solve
     def set_state(self, s0: Array) -> None:
-        """The first dynamics row block: ``s(1) - B u(0) = A s(0) + C``; the rest ``= C``."""
+        """The first dynamics row block: ``s(1) - B u(0) = A s(0) + C``; the rest ``= C``.
+
+        The problem is posed about ``s0``'s position (the model is the same wherever it
+        starts): OSQP's relative tolerance then scales with the distances the vehicle
+        covers, not with how far it is from the mission's origin. Set the state first:
+        the terminal, reference and separation rows are given in the mission's frame."""
+        s0 = np.asarray(s0, dtype=float).copy()
+        origin = s0[POS].copy()
+        shift = origin - self.origin
+        self.origin = origin
+        s0[POS] = 0.0
         rhs = np.tile(self.model.C, self.n)
-        rhs[:NX] += self.model.A @ np.asarray(s0, dtype=float)
+        rhs[:NX] += self.model.A @ s0
         self.l[:NX * self.n] = rhs
         self.u[:NX * self.n] = rhs
+        if self._x is not None and np.any(shift != 0.0):
+            # the last solution, moved into the new frame, is the warm start
+            x = self._x.copy()
+            xs = x[:self._su].reshape(self.n, NX)
+            xs[:, POS] -= shift
+            self.solver.warm_start(x=x)
+            self._x = x
 
     def set_terminal(self, k_term: int, target_pos: Array, target_vel: Array) -> None:
         """Steps ``k_term``.. (1-based, clamped to 1..N) at the target, flying on at its
@@ -216,7 +247,8 @@ class VehicleQP:
         hi = self.u[self.r_term:self.r_poly].reshape(n, 6)
         lo[:] = -INF
         hi[:] = INF
-        p, v = np.asarray(target_pos, dtype=float), np.asarray(target_vel, dtype=float)
+        p = np.asarray(target_pos, dtype=float) - self.origin
+        v = np.asarray(target_vel, dtype=float)
         for k in range(k0, n + 1):
             val = np.concatenate([p + v * (k - k0) * dt, v])
             lo[k - 1] = hi[k - 1] = val
@@ -239,10 +271,20 @@ class VehicleQP:
             nrm[norm < 1e-9] = np.array([1.0, 0.0, 0.0])
             i0 = base + 3 * n * slot
             vals[i0:i0 + 3 * n] = nrm.reshape(-1)
-            lo[slot] = dist + np.einsum("ij,ij->i", nrm, q)
+            lo[slot] = dist + np.einsum("ij,ij->i", nrm, q - self.origin)
             on += n
         self.Acsc.data = vals[self._perm]
         return on
+
+    def set_reference(self, pos: Array, vel: Array) -> None:
+        """The tracking stage cost's reference: ``wp |pos(k) - pos_ref(k)|^2 + wv
+        |vel(k) - vel_ref(k)|^2`` over the steps, (N, 3) each (a no-op with zero weights)."""
+        wp, wv = self.tracking
+        if wp == 0.0 and wv == 0.0:
+            return
+        qs = self.q[:self._su].reshape(self.n, NX)
+        qs[:, POS] = -2.0 * wp * (np.asarray(pos, dtype=float) - self.origin)
+        qs[:, VEL] = -2.0 * wv * np.asarray(vel, dtype=float)
 
     def set_limits(self, v_max_m_s: float) -> None:
         self.u[self.r_poly:self.r_att] = v_max_m_s
@@ -250,11 +292,17 @@ class VehicleQP:
     # ------------------------------------------------------------------ solve
     def solve(self, k_term: int) -> QpResult:
         w0 = time.perf_counter()
-        self.solver.update(l=self.l, u=self.u, Ax=self.Acsc.data)
+        if self.tracking != (0.0, 0.0):
+            self.solver.update(q=self.q, l=self.l, u=self.u, Ax=self.Acsc.data)
+        else:
+            self.solver.update(l=self.l, u=self.u, Ax=self.Acsc.data)
         res = self.solver.solve(raise_error=False)  # a failure is ours to handle: the fallback
         info = res.info
         status = str(info.status)
-        ok = info.status_val in (1, 2)  # solved, solved inaccurate
+        # solved, solved inaccurate; or stopped at the iteration cap with the rows met to
+        # accept_residual (a plan that keeps its constraints, if not quite optimal)
+        ok = info.status_val in (1, 2) or (info.status_val == -2
+                                           and float(info.prim_res) <= self.accept_residual)
         x = np.asarray(res.x, dtype=float) if ok else np.full(self.nz, np.nan)
         states = x[:self._su].reshape(self.n, NX)
         inputs = x[self._su:self._su + NU * self.n].reshape(self.n, NU)
@@ -265,6 +313,9 @@ class VehicleQP:
             else math.nan
         if ok:
             self._has_solution = True
+            self._x = x.copy()
+            states = states.copy()
+            states[:, POS] += self.origin
         return QpResult(status, ok, states, inputs, cost, int(info.iter),
                         float(info.solve_time), time.perf_counter() - w0,
                         float(slack.max()) if ok and slack.size else 0.0,

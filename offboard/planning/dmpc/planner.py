@@ -1,0 +1,405 @@
+"""``[planner] kind = "dmpc"``: seed 000's distributed MPC flown live.
+
+Every ``decision_s`` the planner takes each vehicle's state (position and velocity from
+telemetry, level attitude: the autopilot's attitude loop is not the planner's), and the
+fleet's Nash decision (:mod:`offboard.planning.dmpc.nash`) over ``horizon_s`` in steps
+of ``dt_s``. Between decisions each vehicle is sent the plan's velocity at that moment
+plus ``position_gain`` times the plan's position error, within ``v_max``.
+
+**Frames.** The model works in seed 000's frame, x north, y east, z up; the planner
+converts from and to NED.
+
+**Where each vehicle goes.** A reference runs from where the vehicle is at mission
+start through its route (the formation centre's waypoints plus its slot offset, or its
+own waypoints) at ``cruise_speed_m_s``; with per-vehicle routes, each is scaled in
+time so that all arrive together. The references run on in time, but at most
+``lead_s`` ahead of the slowest vehicle (its nearest point on its reference, as a
+time). A decision's terminal rows (equation 11) put each vehicle on its reference a
+horizon ahead, moving with it; once the arrival is within the horizon, at the goal, at
+rest, and no sooner than ``min_terminal_steps``.
+
+**Separation.** Between vehicles, R = the world's ``d_safe_vehicle_m``. Against every
+obstacle (declared, and tracks), its radius (a track's grown by ``track_margin_sigma``
+standard deviations) plus the world's ``d_safe_obstacle_m``, about its centre predicted
+at constant velocity; a column (cylinder, no-fly zone) is kept from its axis.
+
+**Diagnostics** (each tick, recorded with the setpoints): ``decisions``, the last
+decision's ``nash_iterations``, ``converged``, ``solve_ms`` (the decision's wall time),
+``osqp_ms`` (OSQP's own), ``cost``, ``status`` (the worst QP status) and ``fallbacks``
+(the running count; ``fallback`` names the last).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Generator
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.planning.base import FleetState, Setpoints, World
+from offboard.planning.dmpc.model import NX, POS, VEL, linear_model
+from offboard.planning.dmpc.nash import Decision, DistributedMPC, NashSettings
+from offboard.planning.dmpc.qp import QpLimits
+from offboard.planning.params import param
+from offboard.planning.reactive.common import heading_yaw, slot_routes, world_obstacles
+
+__all__ = ["DmpcParams", "DmpcPlanner", "ned_to_model", "model_to_ned"]
+
+Array = NDArray[np.float64]
+G = 9.81
+_FLIP = np.array([1.0, 1.0, -1.0])  # NED <-> (north, east, up)
+
+
+def ned_to_model(v: Array) -> Array:
+    return np.asarray(v, dtype=float) * _FLIP
+
+
+def model_to_ned(v: Array) -> Array:
+    return np.asarray(v, dtype=float) * _FLIP
+
+
+@dataclass(frozen=True)
+class DmpcParams:
+    dt_s: float = param(0.5, gt=0.0, le=2.0, doc="the model's step (s)")
+    horizon_s: float = param(10.0, gt=0.0, le=60.0, doc="the prediction horizon (s)")
+    decision_s: float = param(1.0, gt=0.0, le=10.0,
+                              doc="time between decisions; the plan is flown in between (s)")
+    cruise_speed_m_s: float = param(3.0, gt=0.0, le=30.0,
+                                    doc="the reference's speed along the route (m/s)")
+    accel_max_m_s2: float = param(3.0, gt=0.0, le=15.0,
+                                  doc="horizontal acceleration at most: the tilt is "
+                                      "accel_max / g rad in the linear model (m/s^2)")
+    vertical_accel_max_m_s2: float = param(3.0, gt=0.0, le=15.0,
+                                           doc="u_z within g +- this (m/s^2)")
+    rate_accel_max_rad_s2: float = param(10.0, gt=0.0, le=100.0,
+                                         doc="angular acceleration inputs at most (rad/s^2)")
+    polygon_sides: int = param(8, ge=3, le=64, doc="M of the speed polygon (equation 12)")
+    input_weights: tuple[float, ...] = param(
+        (1.0, 0.1, 0.1, 0.1), shape=(4,), ge=0.0,
+        doc="Q = diag(...) on (u_z, u_phi, u_theta, u_psi); seed 000's is (1, 0, 0, 0), "
+            "which leaves the attitude inputs without a unique optimum")
+    scheme: str = param("gauss_seidel", doc="Nash iteration: 'gauss_seidel' or 'jacobi'")
+    max_iterations: int = param(10, ge=1, le=100, doc="Nash iterations per decision, at most")
+    tol_m: float = param(0.1, gt=0.0, doc="converged when no plan moves more than this (m)")
+    tol_cost_rel: float = param(1e-4, gt=0.0,
+                                doc="... or no vehicle's cost changes more than this (relative)")
+    max_neighbours: int = param(8, ge=0, le=64,
+                                doc="other vehicles each QP keeps apart from (the nearest)")
+    max_obstacles: int = param(4, ge=0, le=32, doc="obstacles each QP keeps off (the nearest)")
+    comm_range_m: float = param(math.inf, gt=0.0,
+                                doc="vehicles further apart than this do not exchange plans (m)")
+    reference_accel_m_s2: float = param(
+        1.0, gt=0.0, le=15.0,
+        doc="the reference speeds up from rest and slows to rest at the goal at this "
+            "(m/s^2): a target a horizon ahead stays reachable from hover")
+    lead_s: float = param(2.0, gt=0.0, le=60.0,
+                          doc="the reference runs at most this far (in its time) ahead of "
+                              "the slowest vehicle (s)")
+    min_terminal_steps: int = param(
+        6, ge=1, le=200, doc="the terminal rows come no sooner than this many steps, so "
+                             "that the goal stays reachable as it is neared")
+    position_weight: float = param(
+        0.1, ge=0.0, le=1e3,
+        doc="tracking cost on each step's distance from the reference (1/m^2, against the "
+            "control energy's (m/s^2)^2); seed 000 has none")
+    velocity_weight: float = param(
+        0.5, ge=0.0, le=1e3, doc="... and on each step's velocity from the reference's")
+    state_reset_m_s: float = param(
+        3.0, ge=0.0, le=100.0,
+        doc="a decision starts from the flown plan's velocity and attitude while the "
+            "vehicle's velocity is this close to it, and from telemetry's, level, beyond (m/s)")
+    position_gain: float = param(1.0, ge=0.0, le=10.0,
+                                 doc="P gain on the plan's position error (1/s)")
+    separation_margin_m: float = param(
+        2.0, ge=0.0, le=50.0,
+        doc="the plans keep R plus this apart: room for the vehicles' tracking error (m)")
+    track_margin_sigma: float = param(2.0, ge=0.0, le=10.0,
+                                      doc="a track's radius grows by this many sigmas")
+    eps: float = param(1e-3, gt=0.0, le=1.0, doc="OSQP's eps_abs and eps_rel")
+    osqp_max_iter: int = param(1500, ge=25, le=100000,
+                               doc="OSQP's iteration cap per QP (keeps a QP within a tick)")
+    accept_residual: float = param(
+        0.05, ge=0.0, le=10.0,
+        doc="a QP stopped at the cap is kept if its rows are met to this (m, m/s); "
+            "otherwise the vehicle falls back to its last plan")
+    qps_per_tick: int = param(
+        1, ge=1, le=1000,
+        doc="QP solves per tick: a decision is spread over ticks, and the plan of the "
+            "last decision is flown until the next is ready")
+
+    def __post_init__(self) -> None:
+        if self.scheme not in ("gauss_seidel", "jacobi"):
+            raise ValueError(f"DmpcParams.scheme must be 'gauss_seidel' or 'jacobi', "
+                             f"got {self.scheme!r}")
+
+
+class _Reference:
+    """A polyline flown from rest to rest: ``scale`` times a trapezoidal speed profile
+    (accelerate at ``accel``, cruise at ``speed``, brake at ``accel``) over the longest
+    route's length ``L_max``, so that every vehicle's reference arrives at once."""
+
+    def __init__(self, pts: Array, speed: float, accel: float, L_max: float) -> None:
+        self.pts = np.asarray(pts, dtype=float)
+        seg = np.linalg.norm(np.diff(self.pts, axis=0), axis=1)
+        self.cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self.length = float(self.cum[-1])
+        L = max(float(L_max), 1e-9)
+        self.scale = self.length / L
+        # the profile over L: triangular if L is too short to reach the speed
+        v = min(speed, math.sqrt(accel * L))
+        self._v, self._a, self._L = v, accel, L
+        self._t1 = v / accel  # end of the acceleration
+        self._T = self._t1 + (L - v * v / accel) / v + self._t1  # arrival
+
+    def _s(self, t: float) -> tuple[float, float]:
+        """Distance along L and speed at time t."""
+        v, a, t1, T = self._v, self._a, self._t1, self._T
+        t = min(max(t, 0.0), T)
+        if t <= t1:
+            return 0.5 * a * t * t, a * t
+        if t >= T - t1:
+            r = T - t
+            return self._L - 0.5 * a * r * r, a * r
+        return 0.5 * a * t1 * t1 + v * (t - t1), v
+
+    def at(self, t: float) -> tuple[Array, Array]:
+        """The reference's position and velocity at time ``t``."""
+        s, sd = self._s(t)
+        s, sd = s * self.scale, sd * self.scale
+        if self.length <= 1e-9:
+            return self.pts[-1].copy(), np.zeros(3)
+        s = min(s, self.length)
+        k = int(np.searchsorted(self.cum, s, side="right")) - 1
+        k = min(max(k, 0), len(self.pts) - 2)
+        d = self.pts[k + 1] - self.pts[k]
+        n = float(np.linalg.norm(d))
+        u = d / n if n > 1e-9 else np.zeros(3)
+        return self.pts[k] + u * (s - self.cum[k]), u * sd
+
+    def arrival_s(self) -> float:
+        return self._T
+
+    def time_at(self, dist: float) -> float:
+        """The time at which the reference is ``dist`` (m) along its route."""
+        if self.scale <= 1e-12:
+            return 0.0
+        target = min(max(dist / self.scale, 0.0), self._L)
+        lo, hi = 0.0, self._T
+        for _ in range(40):  # s(t) is monotone: bisection
+            mid = 0.5 * (lo + hi)
+            if self._s(mid)[0] < target:
+                lo = mid
+            else:
+                hi = mid
+        return hi
+
+    def progress(self, p: Array) -> float:
+        """How far along (m) the point of the polyline nearest to ``p`` lies."""
+        best, at = math.inf, 0.0
+        for k in range(len(self.pts) - 1):
+            a, b = self.pts[k], self.pts[k + 1]
+            d = b - a
+            L2 = float(d @ d)
+            f = 0.0 if L2 < 1e-12 else min(max(float((p - a) @ d) / L2, 0.0), 1.0)
+            dist = float(np.linalg.norm(a + d * f - p))
+            if dist < best:
+                best, at = dist, float(self.cum[k]) + f * math.sqrt(L2)
+        return at
+
+
+class DmpcPlanner:
+    name = "dmpc"
+
+    def __init__(self, params: DmpcParams | None = None) -> None:
+        self.params = params if params is not None else DmpcParams()
+        self._mpc: DistributedMPC | None = None
+        self._refs: list[_Reference] = []
+        self._t0 = 0.0
+        self._tau, self._tau_at = 0.0, 0.0
+        self._decided_at = -math.inf
+        self._dec: Decision | None = None
+        self._start: Array = np.zeros((0, NX))
+        self._n = max(2, int(round(self.params.horizon_s / self.params.dt_s)))
+        self.decisions = 0
+        self.fallbacks = 0
+        self.resets = 0  # decisions of a vehicle started from telemetry, off its plan
+        self._last_fallback = ""
+        self._pending: Generator[None, None, Decision] | None = None
+        self._pending_at = 0.0
+        self._pending_start: Array = np.zeros((0, NX))
+        self.decision_ticks = 0  # ticks the last decision took
+
+    def reset(self, fleet: FleetState, world: World) -> None:
+        prm = self.params
+        v_max = float(world.v_max_m_s)
+        tilt = min(prm.accel_max_m_s2 / G, math.radians(60.0))
+        limits = QpLimits(v_max, prm.polygon_sides, (tilt, tilt, math.pi),
+                          (G - prm.vertical_accel_max_m_s2, G + prm.vertical_accel_max_m_s2),
+                          (prm.rate_accel_max_rad_s2,) * 3)
+        settings = NashSettings(
+            separation_m=float(world.d_safe_vehicle_m) + prm.separation_margin_m,
+            max_iterations=prm.max_iterations,
+            tol_m=prm.tol_m, tol_cost_rel=prm.tol_cost_rel, scheme=prm.scheme,
+            comm_range_m=prm.comm_range_m, max_neighbours=prm.max_neighbours,
+            max_obstacles=prm.max_obstacles,
+            input_weights=tuple(prm.input_weights),  # type: ignore[arg-type]
+            eps=prm.eps, osqp_max_iter=prm.osqp_max_iter,
+            accept_residual=prm.accept_residual, start_from_last=True,
+            tracking_weights=(prm.position_weight, prm.velocity_weight))
+        self._mpc = DistributedMPC(linear_model(prm.dt_s, G), self._n, fleet.n, limits,
+                                   settings)
+        routes = slot_routes(fleet, world)
+        lengths = [float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in routes]
+        speed = min(prm.cruise_speed_m_s, v_max)
+        L_max = max(lengths) if lengths else 0.0
+        self._refs = [_Reference(r, speed, prm.reference_accel_m_s2, L_max) for r in routes]
+        self._t0 = float(fleet.t_s)
+        self._tau, self._tau_at = 0.0, float(fleet.t_s)
+        self._decided_at = -math.inf
+        self._dec = None
+        self._pending = None
+
+    # ------------------------------------------------------------------ decisions
+    def _decide(self, t_s: float, fleet: FleetState, world: World) -> None:
+        prm = self.params
+        assert self._mpc is not None
+        n, dt = self._n, prm.dt_s
+        pos = np.asarray(fleet.pos_ned_m, dtype=float)
+        vel = np.nan_to_num(np.asarray(fleet.vel_ned_m_s, dtype=float))
+        act = np.asarray(fleet.active, dtype=bool) & np.all(np.isfinite(pos), axis=1)
+        states = np.zeros((fleet.n, NX))
+        states[:, POS] = ned_to_model(np.nan_to_num(pos))
+        states[:, VEL] = ned_to_model(vel)
+        if self._dec is not None:
+            # A decision starts from where the vehicle is, with the velocity, attitude and
+            # rates of the flown plan there: the model's own picture of the input chain,
+            # which telemetry does not give the planner (its velocity is the autopilot's
+            # response, a few tenths of a second behind the model's; with the plan's
+            # attitude it would be a state the model never passes through, and the
+            # decisions would feed back on each other in an oscillation of the decision
+            # period). The model is the same wherever it starts, so the position may be
+            # telemetry's. A vehicle whose velocity is off its plan's by more than
+            # state_reset_m_s (pushed, or held back) starts from telemetry's, level.
+            ps = self._plan_state(t_s)
+            for i in range(fleet.n):
+                off_v = float(np.linalg.norm(states[i, VEL] - ps[i, VEL]))
+                if off_v <= prm.state_reset_m_s:
+                    p_i = states[i, POS].copy()
+                    states[i] = ps[i]
+                    states[i, POS] = p_i
+                else:
+                    self.resets += 1
+        k_term = np.zeros(fleet.n, dtype=int)
+        tgt_p = np.zeros((fleet.n, 3))
+        tgt_v = np.zeros((fleet.n, 3))
+        ref_p = np.zeros((fleet.n, n, 3))
+        ref_v = np.zeros((fleet.n, n, 3))
+        # where along its reference each vehicle is, as a time: the fleet goes on from
+        # the slowest (a formation waits for its last vehicle, as the NSB leader does)
+        behind = min(ref.time_at(ref.progress(pos[i]))
+                     for i, ref in enumerate(self._refs) if act[i]) if act.any() else 0.0
+        # the reference runs on in time, at most lead_s ahead of the slowest vehicle
+        self._tau = min(self._tau + max(t_s - self._tau_at, 0.0), behind + prm.lead_s)
+        self._tau_at = t_s
+        tau = self._tau
+        for i, ref in enumerate(self._refs):
+            left = ref.arrival_s() - tau
+            k = n if (left >= n * dt or left <= 0.0) else max(prm.min_terminal_steps, int(math.ceil(left / dt)))
+            k = min(k, n)
+            p, v = ref.at(tau + k * dt)
+            k_term[i], tgt_p[i], tgt_v[i] = k, ned_to_model(p), ned_to_model(v)
+            for j in range(n):
+                p, v = ref.at(tau + (j + 1) * dt)
+                ref_p[i, j], ref_v[i, j] = ned_to_model(p), ned_to_model(v)
+        # the obstacles' centres over the horizon
+        obs = []
+        times = (np.arange(1, n + 1) * dt)[:, None]
+        for o in world_obstacles(world):
+            r = o.radius_m + prm.track_margin_sigma * o.position_sigma_m
+            c = np.asarray(o.center_ned_m, dtype=float) + times * np.asarray(
+                o.velocity_ned_m_s, dtype=float)
+            obs.append((ned_to_model(c), r + float(world.d_safe_obstacle_m)
+                        + prm.separation_margin_m,
+                        o.kind == "cylinder"))
+        self._mpc.obstacles = obs
+        self._pending = self._mpc.decide_steps(
+            states, k_term, tgt_p, tgt_v, act,
+            t_shift_steps=max(1, int(round(prm.decision_s / dt))), reference=(ref_p, ref_v))
+        self._pending_at = t_s
+        self._pending_start = states
+        self.decision_ticks = 0
+
+    def _advance(self) -> None:
+        """Up to ``qps_per_tick`` QP solves of the pending decision; the plan switches to
+        it when it is done (it starts where the vehicles were when it was begun)."""
+        assert self._pending is not None
+        self.decision_ticks += 1
+        for _ in range(self.params.qps_per_tick):
+            try:
+                next(self._pending)
+            except StopIteration as done:
+                dec: Decision = done.value
+                self._pending = None
+                self._dec = dec
+                self._start = self._pending_start
+                self._decided_at = self._pending_at
+                self.decisions += 1
+                if dec.fallbacks:
+                    self.fallbacks += len(dec.fallbacks)
+                    self._last_fallback = dec.fallbacks[-1]
+                return
+
+    def _plan_state(self, t_s: float) -> Array:
+        """(V, 12) the flown plan's state at ``t_s`` (linear between its steps)."""
+        assert self._dec is not None
+        u = min(max((t_s - self._decided_at) / self.params.dt_s, 0.0), float(self._n))
+        k = min(int(math.floor(u)), self._n - 1)
+        frac = u - k
+        track = np.concatenate([self._start[:, None, :], self._dec.plans], axis=1)
+        out = track[:, k] * (1.0 - frac) + track[:, k + 1] * frac
+        return np.where(np.isfinite(out), out, 0.0)
+
+    def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:
+        prm = self.params
+        if self._mpc is None or len(self._refs) != fleet.n:
+            self.reset(fleet, world)
+        due = self._dec is None or t_s - self._decided_at >= prm.decision_s - 1e-9
+        if self._pending is None and due and (self._dec is None
+                                              or t_s - self._pending_at >= prm.decision_s - 1e-9):
+            self._decide(t_s, fleet, world)
+        if self._pending is not None:
+            self._advance()
+        dec = self._dec
+        v_max = float(world.v_max_m_s)
+        if dec is None:  # the first decision is not ready: hold
+            return Setpoints(np.zeros((fleet.n, 3)), np.full(fleet.n, np.nan),
+                             {"decisions": 0, "deciding": True})
+        pos = np.asarray(fleet.pos_ned_m, dtype=float)
+        # the plan at t: s(0) is the decision's start, s(k) its steps, linear between
+        u = min(max((t_s - self._decided_at) / prm.dt_s, 0.0), float(self._n))
+        k = min(int(math.floor(u)), self._n - 1)
+        frac = u - k
+        out = np.zeros((fleet.n, 3))
+        for i in range(fleet.n):
+            track = np.vstack([self._start[i][None], dec.plans[i]])
+            if not fleet.active[i] or not np.all(np.isfinite(pos[i])) \
+                    or not np.all(np.isfinite(track[k:k + 2])):
+                continue
+            p_plan = track[k, POS] * (1.0 - frac) + track[k + 1, POS] * frac
+            v_plan = track[k, VEL] * (1.0 - frac) + track[k + 1, VEL] * frac
+            cmd = model_to_ned(v_plan) + prm.position_gain * (model_to_ned(p_plan) - pos[i])
+            sp = float(np.linalg.norm(cmd))
+            out[i] = cmd * (v_max / sp) if sp > v_max else cmd
+        diag: dict[str, float | int | str | bool] = {
+            "decisions": self.decisions, "nash_iterations": dec.iterations,
+            "converged": dec.converged, "solve_ms": round(dec.wall_s * 1e3, 3),
+            "osqp_ms": round(dec.osqp_solve_s * 1e3, 3),
+            "cost": round(float(np.nansum(dec.costs)), 3),
+            "status": next((s for s in dec.status if s and s != "solved"), "solved"),
+            "fallbacks": self.fallbacks, "resets": self.resets, "decision_ticks": self.decision_ticks,
+            "deciding": self._pending is not None}
+        if self._last_fallback:
+            diag["fallback"] = self._last_fallback
+        return Setpoints(out, heading_yaw(out, False), diag)

@@ -1,0 +1,132 @@
+"""The live dmpc planner's parts: its reference's speed profile against the analytic one,
+the tracking QP against a dense KKT solve, and the closed loop about a lagging vehicle."""
+
+from __future__ import annotations
+
+import collections
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offboard.fleet.core import mission_world
+from offboard.mission import load_mission
+from offboard.planning.base import FleetState
+from offboard.planning.dmpc import seed000
+from offboard.planning.dmpc.model import NU, NX, POS, VEL, linear_model, prediction_matrices
+from offboard.planning.dmpc.planner import DmpcPlanner, _Reference
+from offboard.planning.dmpc.qp import VehicleQP
+
+REPO = Path(__file__).resolve().parents[2]
+SEED000 = REPO / "config" / "missions" / "seed000_formation.toml"
+
+
+def test_the_reference_speeds_up_cruises_and_stops_as_a_trapezoid() -> None:
+    pts = np.array([[0.0, 0.0, 0.0], [60.0, 0.0, 0.0], [60.0, 40.0, 0.0]])  # 100 m
+    v, a = 8.0, 1.0
+    ref = _Reference(pts, v, a, L_max=100.0)
+    t1 = v / a  # 8 s to cruise, 32 m each way, 36 m at cruise
+    assert ref.arrival_s() == pytest.approx(2 * t1 + 36.0 / v)
+    for t in (0.0, 3.0, t1, 10.0, ref.arrival_s() - 2.0, ref.arrival_s(), 99.0):
+        if t <= t1:
+            s, sd = 0.5 * a * t * t, a * t
+        elif t >= ref.arrival_s() - t1:
+            r = max(ref.arrival_s() - t, 0.0)
+            s, sd = 100.0 - 0.5 * a * r * r, a * r
+        else:
+            s, sd = 32.0 + v * (t - t1), v
+        p, vel = ref.at(t)
+        want = pts[0] + [s, 0, 0] if s <= 60.0 else pts[1] + [0, s - 60.0, 0]
+        np.testing.assert_allclose(p, want, atol=1e-9)
+        assert np.linalg.norm(vel) == pytest.approx(sd, abs=1e-9)
+        assert ref.time_at(s) == pytest.approx(min(t, ref.arrival_s()), abs=1e-6)
+    # a shorter route is the same profile scaled: it arrives at the same time
+    short = _Reference(pts * 0.5, v, a, L_max=100.0)
+    assert short.arrival_s() == ref.arrival_s()
+    np.testing.assert_allclose(short.at(10.0)[0], ref.at(10.0)[0] * 0.5, atol=1e-9)
+    # too short to reach the speed: a triangle
+    tri = _Reference(pts[:2] * 0.1, v, a, L_max=6.0)
+    assert tri.arrival_s() == pytest.approx(2.0 * math.sqrt(6.0 / a))
+
+
+def test_the_tracking_qp_is_the_dense_kkt_solution() -> None:
+    """With no inequality active, the OSQP solution of the tracking problem (energy +
+    tracking, terminal rows) is the one the condensed equality-constrained QP gives."""
+    m = linear_model(0.5)
+    n, wp, wv, reg = 20, 0.1, 0.5, 1e-6
+    weights = np.array([1.0, 0.1, 0.1, 0.1])
+    qp = VehicleQP(m, n, seed000.limits(), tuple(weights), reg, max_neighbours=1, eps=1e-7,
+                   max_iter=200000, polish=True, tracking_weights=(wp, wv))
+    s0 = np.zeros(NX)
+    s0[POS] = [301.0, 269.0, 51.0]
+    s0[VEL] = [0.4, -0.2, 0.0]
+    goal = np.array([300.0, 270.0, 50.0])
+    ref_p = np.repeat(goal[None], n, axis=0)
+    ref_v = np.zeros((n, 3))
+    qp.set_state(s0)
+    qp.set_terminal(n, goal, np.zeros(3))
+    qp.set_reference(ref_p, ref_v)
+    qp.set_separation(np.zeros((n, 3)), [])
+    res = qp.solve(n)
+    assert res.ok, res.status
+    # the dense problem, posed in the same frame (about s0's position)
+    E, F, G = prediction_matrices(m, n)
+    o = s0[POS].copy()
+    s_loc = s0.copy()
+    s_loc[POS] = 0.0
+    free = E @ s_loc + G
+    W = np.zeros(NX * n)
+    target = np.zeros(NX * n)
+    for k in range(n):
+        W[NX * k + POS], W[NX * k + VEL] = wp, wv
+        target[NX * k + POS] = ref_p[k] - o
+    H = np.diag(np.tile(weights, n) + reg) + F.T @ np.diag(W + reg) @ F
+    f = F.T @ (np.diag(W + reg) @ free - W * target)
+    C = np.zeros((6, NX * n))
+    for j, i in enumerate(list(POS) + list(VEL)):
+        C[j, NX * (n - 1) + i] = 1.0
+    b = np.concatenate([goal - o, np.zeros(3)]) - C @ free
+    A = C @ F
+    kkt = np.block([[2 * H, A.T], [A, np.zeros((6, 6))]])
+    sol = np.linalg.solve(kkt, np.concatenate([-2 * f, b]))
+    u = sol[:NU * n].reshape(n, NU)
+    states = (free + F @ u.reshape(-1)).reshape(n, NX)
+    states[:, POS] += o
+    # the terminal rows are soft in the QP (a 1e4 price on a miss): a hair off the hard ones
+    np.testing.assert_allclose(res.inputs, u, atol=2e-3)
+    np.testing.assert_allclose(res.states[:, POS], states[:, POS], atol=2e-3)
+    np.testing.assert_allclose(res.states[:, VEL], states[:, VEL], atol=2e-3)
+
+
+@pytest.mark.parametrize("lag_ticks", [0, 2, 4])
+def test_the_fleet_settles_on_its_slots_behind_a_lagging_autopilot(lag_ticks: int) -> None:
+    """Seed 000's three vehicles, 4 m off their slots at rest, flown by a first-order
+    velocity response (0.4 s) behind a link of ``lag_ticks`` ticks each way. A decision
+    that starts from telemetry's velocity with the plan's attitude fed back on itself in
+    an oscillation of the decision period that grew to metres; they must settle."""
+    mission = load_mission(SEED000)
+    world = mission_world(mission)
+    planner = DmpcPlanner(mission.planner.params)  # type: ignore[arg-type]
+    n = len(mission.vehicles)
+    slots = mission.final_slots_ned_m()
+    pos = slots + np.array([[4.0, 0, 0], [0, -4.0, 0], [0, 0, 4.0]])
+    vel = np.zeros((n, 3))
+    dt = 0.05
+    seen = collections.deque([(pos.copy(), vel.copy())] * (lag_ticks + 1), maxlen=lag_ticks + 1)
+    sent = collections.deque([np.zeros((n, 3))] * (lag_ticks + 1), maxlen=lag_ticks + 1)
+    err = []
+    names = tuple(v.name for v in mission.vehicles)
+    for k in range(int(30.0 / dt)):
+        p_seen, v_seen = seen[0]
+        fleet = FleetState(k * dt, names, p_seen.copy(), v_seen.copy(), np.zeros(n),
+                           np.ones(n, dtype=bool))
+        sp = planner.plan(k * dt, fleet, world)
+        sent.append(sp.vel_ned_m_s.copy())
+        vel = vel + (sent[0] - vel) * (dt / 0.4)
+        pos = pos + vel * dt
+        seen.append((pos.copy(), vel.copy()))
+        err.append(np.linalg.norm(pos - slots, axis=1).max())
+    late = np.array(err[int(15.0 / dt):])
+    assert late.max() <= 0.8 * mission.goal.radius_m, late.max()
+    assert planner.fallbacks == 0
