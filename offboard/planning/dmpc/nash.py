@@ -55,6 +55,13 @@ class NashSettings:
     # moved on by the time since, instead of solving without separation rows
     start_from_last: bool = False
     tracking_weights: tuple[float, float] = (0.0, 0.0)  # see VehicleQP
+    energy_about_hover: bool = False  # see VehicleQP
+    # split: each pair's half-planes are about the midpoint of its two plans, R/2 each
+    # (a buffered Voronoi cell), both from the iteration's starting plans; then every
+    # iteration keeps every pair R apart, converged or not (seed 000: against the
+    # neighbour's plan, R, which only the converged equilibrium keeps)
+    split: bool = False
+    separation_from_step: int = 1  # see VehicleQP: the first step with separation rows
 
 
 @dataclass
@@ -92,12 +99,16 @@ class DistributedMPC:
                               eps=settings.eps, polish=settings.polish,
                               max_iter=settings.osqp_max_iter,
                               accept_residual=settings.accept_residual,
-                              tracking_weights=settings.tracking_weights)
+                              tracking_weights=settings.tracking_weights,
+                              energy_about_hover=settings.energy_about_hover,
+                              separation_from_step=settings.separation_from_step)
                     for _ in range(n_vehicles)]
         self.last: Decision | None = None
         self.fallback_count = 0
         # predicted obstacle centres (N, 3), the distance to keep, column or not
         self.obstacles: list[tuple[Array, float, bool]] = []
+        # each vehicle's altitude floor (m, up), or None: none
+        self.floors: Array | None = None
 
     def _others(self, i: int, plans: Array, active: NDArray[np.bool_]) -> list[tuple[Array, float]]:
         """The neighbours' plans (positions) for vehicle i, the nearest first."""
@@ -112,7 +123,11 @@ class DistributedMPC:
             if d <= st.comm_range_m:
                 cand.append((d, j))
         cand.sort()
-        out = [(plans[j][:, POS], st.separation_m) for _, j in cand[:self.qps[i].max_neighbours]]
+        mates = [j for _, j in cand[:self.qps[i].max_neighbours]]
+        if st.split:
+            out = [(0.5 * (mine + plans[j][:, POS]), 0.5 * st.separation_m) for j in mates]
+        else:
+            out = [(plans[j][:, POS], st.separation_m) for j in mates]
         if self.obstacles and st.max_obstacles:
             near = []
             for q, dist, column in self.obstacles:
@@ -164,9 +179,13 @@ class DistributedMPC:
     def decide_steps(self, states: Array, k_term: int | Array, target_pos: Array,
                      target_vel: Array, active: NDArray[np.bool_] | None = None,
                      t_shift_steps: int = 2, reference: tuple[Array, Array] | None = None,
-                     ) -> Generator[None, None, Decision]:
+                     initial: Array | None = None) -> Generator[None, None, Decision]:
         """:meth:`decide` one QP solve at a time: the generator yields after each solve
-        and returns the :class:`Decision` (so that a decision can be spread over ticks)."""
+        and returns the :class:`Decision` (so that a decision can be spread over ticks).
+
+        ``initial`` (V, N, 12): the plans the first iteration linearises about (with
+        ``start_from_last``), in place of the last decision's shifted by
+        ``t_shift_steps``: the caller's, resampled at this decision's steps."""
         st = self.settings
         w0 = time.perf_counter()
         busy = 0.0
@@ -193,15 +212,19 @@ class DistributedMPC:
         for i in range(V):
             qp = self.qps[i]
             qp.set_state(states[i])
+            if self.floors is not None:
+                qp.set_floor(float(self.floors[i]))
             qp.set_terminal(int(kt[i]), target_pos[i], target_vel[i])
             if reference is not None:
                 qp.set_reference(reference[0][i], reference[1][i])
         prev = self.last
         if (st.start_from_last and prev is not None and prev.plans.shape == plans.shape
-                and not prev.fallbacks and 0 < t_shift_steps < self.n):
+                and bool(np.all(np.isfinite(prev.plans[act]))) and 0 < t_shift_steps < self.n):
             for i in range(V):
                 if act[i]:
                     plans[i], inputs[i], _how = self._fallback(i, states[i], t_shift_steps)
+                    if initial is not None:
+                        plans[i] = initial[i]
                     ok[i] = True
                 else:
                     plans[i] = np.repeat(states[i][None], self.n, axis=0)
@@ -231,7 +254,7 @@ class DistributedMPC:
             for i in range(V):
                 if not act[i]:
                     continue
-                src = plans if st.scheme == "gauss_seidel" else base
+                src = plans if (st.scheme == "gauss_seidel" and not st.split) else base
                 own = src[i][:, POS] if np.all(np.isfinite(src[i])) else None
                 others = self._others(i, np.where(np.isfinite(src), src, 0.0), act)
                 res = run(i, others, own if own is not None else np.zeros((self.n, 3)))
@@ -247,6 +270,12 @@ class DistributedMPC:
                     else:
                         moved = math.inf
                     plans[i], inputs[i], costs[i], ok[i] = res.states, res.inputs, res.cost, True
+                elif st.split and np.all(np.isfinite(base[i])):
+                    # the plan this iteration's rows were built from keeps to its side of
+                    # every pair's midpoint: kept, the others' rows still hold against it
+                    plans[i] = base[i]
+                    dec.fallbacks.append(f"vehicle {i + 1}: {res.status}; kept its plan")
+                    self.fallback_count += 1
                 else:
                     ok[i] = False
             dec.iterations = it

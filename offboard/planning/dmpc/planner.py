@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from offboard.common.geometry import ground_down_m
 from offboard.planning.base import FleetState, Setpoints, World
 from offboard.planning.dmpc.model import NX, POS, VEL, linear_model
 from offboard.planning.dmpc.nash import Decision, DistributedMPC, NashSettings
@@ -75,12 +76,26 @@ class DmpcParams:
                                            doc="u_z within g +- this (m/s^2)")
     rate_accel_max_rad_s2: float = param(10.0, gt=0.0, le=100.0,
                                          doc="angular acceleration inputs at most (rad/s^2)")
+    speed_fraction: float = param(
+        0.8, gt=0.0, le=1.0,
+        doc="the plans fly at most this fraction of v_max horizontally: the setpoints, "
+            "limited to v_max, keep the rest for the position feedback")
+    climb_max_m_s: float = param(2.5, gt=0.0, le=30.0,
+                                 doc="a plan climbs no faster (m/s): PX4's MPC_Z_VEL_MAX_UP "
+                                     "is 3 m/s")
+    descent_max_m_s: float = param(1.2, gt=0.0, le=30.0,
+                                   doc="... and descends no faster (m/s): PX4's "
+                                       "MPC_Z_VEL_MAX_DN is 1.5 m/s")
     polygon_sides: int = param(8, ge=3, le=64, doc="M of the speed polygon (equation 12)")
     input_weights: tuple[float, ...] = param(
         (1.0, 0.1, 0.1, 0.1), shape=(4,), ge=0.0,
         doc="Q = diag(...) on (u_z, u_phi, u_theta, u_psi); seed 000's is (1, 0, 0, 0), "
             "which leaves the attitude inputs without a unique optimum")
     scheme: str = param("gauss_seidel", doc="Nash iteration: 'gauss_seidel' or 'jacobi'")
+    separation: str = param(
+        "split", doc="'split': each pair keeps to its side of the midpoint of its plans, "
+                     "R/2 each, so that every iteration keeps R (Jacobi); 'nash': seed "
+                     "000's, R from the other's plan, kept once the iteration converges")
     max_iterations: int = param(10, ge=1, le=100, doc="Nash iterations per decision, at most")
     tol_m: float = param(0.1, gt=0.0, doc="converged when no plan moves more than this (m)")
     tol_cost_rel: float = param(1e-4, gt=0.0,
@@ -100,21 +115,40 @@ class DmpcParams:
     min_terminal_steps: int = param(
         6, ge=1, le=200, doc="the terminal rows come no sooner than this many steps, so "
                              "that the goal stays reachable as it is neared")
+    energy_about_hover: bool = param(
+        True, doc="the control energy of u_z - g (true) or of u_z, seed 000's (false), "
+                  "whose linear part rewards sinking between terminal points")
     position_weight: float = param(
         0.1, ge=0.0, le=1e3,
         doc="tracking cost on each step's distance from the reference (1/m^2, against the "
             "control energy's (m/s^2)^2); seed 000 has none")
     velocity_weight: float = param(
         0.5, ge=0.0, le=1e3, doc="... and on each step's velocity from the reference's")
+    state_reset_m: float = param(
+        2.0, ge=0.0, le=100.0,
+        doc="a decision starts from the flown plan's position while the vehicle is this "
+            "close to it, and from telemetry's beyond (m)")
     state_reset_m_s: float = param(
         3.0, ge=0.0, le=100.0,
         doc="a decision starts from the flown plan's velocity and attitude while the "
             "vehicle's velocity is this close to it, and from telemetry's, level, beyond (m/s)")
+    feedforward_s: float = param(
+        0.3, ge=0.0, le=2.0,
+        doc="the setpoint's velocity is the plan's this far ahead: the autopilot's "
+            "velocity loop lags its setpoint (s)")
     position_gain: float = param(1.0, ge=0.0, le=10.0,
                                  doc="P gain on the plan's position error (1/s)")
+    separation_from_step: int = param(
+        2, ge=1, le=200,
+        doc="the first step with separation rows: in the linear model the start alone "
+            "decides the position at step 1 (and the horizontal one to step 3)")
     separation_margin_m: float = param(
         2.0, ge=0.0, le=50.0,
         doc="the plans keep R plus this apart: room for the vehicles' tracking error (m)")
+    floor_m: float = param(
+        1.0, ge=0.0, le=100.0,
+        doc="every plan keeps this far above the ground under the vehicle (the terrain "
+            "where the mission has one): giving way, a plan may otherwise dive (m)")
     track_margin_sigma: float = param(2.0, ge=0.0, le=10.0,
                                       doc="a track's radius grows by this many sigmas")
     eps: float = param(1e-3, gt=0.0, le=1.0, doc="OSQP's eps_abs and eps_rel")
@@ -130,6 +164,9 @@ class DmpcParams:
             "last decision is flown until the next is ready")
 
     def __post_init__(self) -> None:
+        if self.separation not in ("split", "nash"):
+            raise ValueError(f"DmpcParams.separation must be 'split' or 'nash', "
+                             f"got {self.separation!r}")
         if self.scheme not in ("gauss_seidel", "jacobi"):
             raise ValueError(f"DmpcParams.scheme must be 'gauss_seidel' or 'jacobi', "
                              f"got {self.scheme!r}")
@@ -228,16 +265,25 @@ class DmpcPlanner:
         self._last_fallback = ""
         self._pending: Generator[None, None, Decision] | None = None
         self._pending_at = 0.0
+        self._pending_began = 0.0
         self._pending_start: Array = np.zeros((0, NX))
+        self._ready: tuple[Decision, Array, float] | None = None
+        self._latencies: list[float] = []  # the last decisions' spread over ticks (s)
+        self.late_s = 0.0  # how late the last decision took over
         self.decision_ticks = 0  # ticks the last decision took
 
     def reset(self, fleet: FleetState, world: World) -> None:
         prm = self.params
         v_max = float(world.v_max_m_s)
         tilt = min(prm.accel_max_m_s2 / G, math.radians(60.0))
-        limits = QpLimits(v_max, prm.polygon_sides, (tilt, tilt, math.pi),
+        # the plans' horizontal speed: the polygon inscribed in speed_fraction v_max (its
+        # corners reach v_max / cos(pi / M) otherwise), so that the setpoint, limited to
+        # v_max, keeps room for the feedback on top of the plan
+        v_plan = prm.speed_fraction * v_max * math.cos(math.pi / prm.polygon_sides)
+        limits = QpLimits(v_plan, prm.polygon_sides, (tilt, tilt, math.pi),
                           (G - prm.vertical_accel_max_m_s2, G + prm.vertical_accel_max_m_s2),
-                          (prm.rate_accel_max_rad_s2,) * 3)
+                          (prm.rate_accel_max_rad_s2,) * 3,
+                          (-prm.descent_max_m_s, prm.climb_max_m_s))
         settings = NashSettings(
             separation_m=float(world.d_safe_vehicle_m) + prm.separation_margin_m,
             max_iterations=prm.max_iterations,
@@ -247,12 +293,16 @@ class DmpcPlanner:
             input_weights=tuple(prm.input_weights),  # type: ignore[arg-type]
             eps=prm.eps, osqp_max_iter=prm.osqp_max_iter,
             accept_residual=prm.accept_residual, start_from_last=True,
-            tracking_weights=(prm.position_weight, prm.velocity_weight))
+            tracking_weights=(prm.position_weight, prm.velocity_weight),
+            energy_about_hover=prm.energy_about_hover, split=prm.separation == "split",
+            separation_from_step=prm.separation_from_step)
         self._mpc = DistributedMPC(linear_model(prm.dt_s, G), self._n, fleet.n, limits,
                                    settings)
         routes = slot_routes(fleet, world)
         lengths = [float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in routes]
-        speed = min(prm.cruise_speed_m_s, v_max)
+        # the reference no faster than the plans may fly (or its targets are out of reach,
+        # and the soft terminal rows stall OSQP)
+        speed = min(prm.cruise_speed_m_s, 0.9 * v_plan)
         L_max = max(lengths) if lengths else 0.0
         self._refs = [_Reference(r, speed, prm.reference_accel_m_s2, L_max) for r in routes]
         self._t0 = float(fleet.t_s)
@@ -260,12 +310,19 @@ class DmpcPlanner:
         self._decided_at = -math.inf
         self._dec = None
         self._pending = None
+        self._ready = None
+        self._latencies = []
 
     # ------------------------------------------------------------------ decisions
     def _decide(self, t_s: float, fleet: FleetState, world: World) -> None:
+        """Begin a decision at ``t_s``. It plans from ``t0 = t_s + latency``, the
+        time it is expected to be ready by (the last few decisions' own spread over
+        ticks), from the flown plan's state there: it takes over from that plan where
+        that plan would have been, and the switch is seamless if it is ready in time."""
         prm = self.params
         assert self._mpc is not None
         n, dt = self._n, prm.dt_s
+        t0 = t_s + (max(self._latencies) if self._dec is not None and self._latencies else 0.0)
         pos = np.asarray(fleet.pos_ned_m, dtype=float)
         vel = np.nan_to_num(np.asarray(fleet.vel_ned_m_s, dtype=float))
         act = np.asarray(fleet.active, dtype=bool) & np.all(np.isfinite(pos), axis=1)
@@ -273,23 +330,28 @@ class DmpcPlanner:
         states[:, POS] = ned_to_model(np.nan_to_num(pos))
         states[:, VEL] = ned_to_model(vel)
         if self._dec is not None:
-            # A decision starts from where the vehicle is, with the velocity, attitude and
-            # rates of the flown plan there: the model's own picture of the input chain,
+            # A decision starts from the flown plan's state (a nominal MPC): the model's
+            # own picture, with the velocity, attitude and rates of its input chain,
             # which telemetry does not give the planner (its velocity is the autopilot's
             # response, a few tenths of a second behind the model's; with the plan's
-            # attitude it would be a state the model never passes through, and the
-            # decisions would feed back on each other in an oscillation of the decision
-            # period). The model is the same wherever it starts, so the position may be
-            # telemetry's. A vehicle whose velocity is off its plan's by more than
-            # state_reset_m_s (pushed, or held back) starts from telemetry's, level.
-            ps = self._plan_state(t_s)
+            # attitude it is a state the model never passes through, and decisions from
+            # it fed back on each other in an oscillation of the decision period). The
+            # plans then stay consistent with each other, which the separation rows of
+            # successive decisions rely on; the setpoints' feedback keeps each vehicle
+            # near its plan. A vehicle further than state_reset_m from its plan starts
+            # from telemetry's position (the model is the same anywhere), and one whose
+            # velocity is off by more than state_reset_m_s from telemetry's, level.
+            ps = self._plan_state(t0)
+            now = self._plan_state(t_s)
             for i in range(fleet.n):
-                off_v = float(np.linalg.norm(states[i, VEL] - ps[i, VEL]))
-                if off_v <= prm.state_reset_m_s:
-                    p_i = states[i, POS].copy()
-                    states[i] = ps[i]
-                    states[i, POS] = p_i
-                else:
+                p_i, v_i = states[i, POS].copy(), states[i, VEL].copy()
+                states[i] = ps[i]
+                if float(np.linalg.norm(p_i - now[i, POS])) > prm.state_reset_m:
+                    states[i, POS] = p_i + (ps[i, POS] - now[i, POS])
+                    self.resets += 1
+                if float(np.linalg.norm(v_i - ps[i, VEL])) > prm.state_reset_m_s:
+                    states[i, VEL] = v_i
+                    states[i, 6:] = 0.0
                     self.resets += 1
         k_term = np.zeros(fleet.n, dtype=int)
         tgt_p = np.zeros((fleet.n, 3))
@@ -301,8 +363,8 @@ class DmpcPlanner:
         behind = min(ref.time_at(ref.progress(pos[i]))
                      for i, ref in enumerate(self._refs) if act[i]) if act.any() else 0.0
         # the reference runs on in time, at most lead_s ahead of the slowest vehicle
-        self._tau = min(self._tau + max(t_s - self._tau_at, 0.0), behind + prm.lead_s)
-        self._tau_at = t_s
+        self._tau = min(self._tau + max(t0 - self._tau_at, 0.0), behind + prm.lead_s)
+        self._tau_at = t0
         tau = self._tau
         for i, ref in enumerate(self._refs):
             left = ref.arrival_s() - tau
@@ -324,16 +386,28 @@ class DmpcPlanner:
                         + prm.separation_margin_m,
                         o.kind == "cylinder"))
         self._mpc.obstacles = obs
+        # the floor: floor_m above the ground under each vehicle
+        fin = np.all(np.isfinite(pos), axis=1)
+        ground_up = np.zeros(fleet.n)
+        if fin.any():
+            ground_up[fin] = -ground_down_m(world.terrain, pos[fin, 0], pos[fin, 1])
+        self._mpc.floors = ground_up + prm.floor_m
+        initial = None
+        if self._dec is not None:  # the flown plans at this decision's steps
+            initial = np.stack([self._plan_state(t0 + (k + 1) * dt) for k in range(n)], axis=1)
+            initial[:, :, POS] += (states[:, POS] - self._plan_state(t0)[:, POS])[:, None]
         self._pending = self._mpc.decide_steps(
             states, k_term, tgt_p, tgt_v, act,
-            t_shift_steps=max(1, int(round(prm.decision_s / dt))), reference=(ref_p, ref_v))
-        self._pending_at = t_s
+            t_shift_steps=max(1, int(round(prm.decision_s / dt))), reference=(ref_p, ref_v),
+            initial=initial)
+        self._pending_at = t0
+        self._pending_began = t_s
         self._pending_start = states
         self.decision_ticks = 0
 
-    def _advance(self) -> None:
-        """Up to ``qps_per_tick`` QP solves of the pending decision; the plan switches to
-        it when it is done (it starts where the vehicles were when it was begun)."""
+    def _advance(self, t_s: float) -> None:
+        """Up to ``qps_per_tick`` QP solves of the pending decision. Done, it is flown
+        from its start time (now, if that has passed)."""
         assert self._pending is not None
         self.decision_ticks += 1
         for _ in range(self.params.qps_per_tick):
@@ -342,14 +416,21 @@ class DmpcPlanner:
             except StopIteration as done:
                 dec: Decision = done.value
                 self._pending = None
-                self._dec = dec
-                self._start = self._pending_start
-                self._decided_at = self._pending_at
+                self._ready = (dec, self._pending_start, self._pending_at)
+                self._latencies.append(t_s - self._pending_began)
+                del self._latencies[:-3]
                 self.decisions += 1
                 if dec.fallbacks:
                     self.fallbacks += len(dec.fallbacks)
                     self._last_fallback = dec.fallbacks[-1]
                 return
+
+    def _switch(self, t_s: float) -> None:
+        """Fly the ready decision once its start time has come."""
+        if self._ready is not None and (self._dec is None or t_s >= self._ready[2] - 1e-9):
+            self._dec, self._start, self._decided_at = self._ready
+            self.late_s = max(t_s - self._decided_at, 0.0)
+            self._ready = None
 
     def _plan_state(self, t_s: float) -> Array:
         """(V, 12) the flown plan's state at ``t_s`` (linear between its steps)."""
@@ -365,31 +446,31 @@ class DmpcPlanner:
         prm = self.params
         if self._mpc is None or len(self._refs) != fleet.n:
             self.reset(fleet, world)
-        due = self._dec is None or t_s - self._decided_at >= prm.decision_s - 1e-9
-        if self._pending is None and due and (self._dec is None
-                                              or t_s - self._pending_at >= prm.decision_s - 1e-9):
+        # a decision every decision_s (of their start times), one at a time
+        lat = max(self._latencies) if self._latencies else 0.0
+        if self._pending is None and self._ready is None and (
+                self._dec is None or t_s + lat - self._decided_at >= prm.decision_s - 1e-9):
             self._decide(t_s, fleet, world)
         if self._pending is not None:
-            self._advance()
+            self._advance(t_s)
+        self._switch(t_s)
         dec = self._dec
         v_max = float(world.v_max_m_s)
         if dec is None:  # the first decision is not ready: hold
             return Setpoints(np.zeros((fleet.n, 3)), np.full(fleet.n, np.nan),
                              {"decisions": 0, "deciding": True})
         pos = np.asarray(fleet.pos_ned_m, dtype=float)
-        # the plan at t: s(0) is the decision's start, s(k) its steps, linear between
-        u = min(max((t_s - self._decided_at) / prm.dt_s, 0.0), float(self._n))
-        k = min(int(math.floor(u)), self._n - 1)
-        frac = u - k
+        # the plan at t (position) and at t + feedforward_s (velocity: the autopilot's
+        # velocity loop lags its setpoint by about that much), linear between steps
+        now = self._plan_state(t_s)
+        ahead = self._plan_state(t_s + prm.feedforward_s)
         out = np.zeros((fleet.n, 3))
         for i in range(fleet.n):
-            track = np.vstack([self._start[i][None], dec.plans[i]])
             if not fleet.active[i] or not np.all(np.isfinite(pos[i])) \
-                    or not np.all(np.isfinite(track[k:k + 2])):
+                    or not np.all(np.isfinite(dec.plans[i])):
                 continue
-            p_plan = track[k, POS] * (1.0 - frac) + track[k + 1, POS] * frac
-            v_plan = track[k, VEL] * (1.0 - frac) + track[k + 1, VEL] * frac
-            cmd = model_to_ned(v_plan) + prm.position_gain * (model_to_ned(p_plan) - pos[i])
+            cmd = model_to_ned(ahead[i, VEL]) + prm.position_gain * (
+                model_to_ned(now[i, POS]) - pos[i])
             sp = float(np.linalg.norm(cmd))
             out[i] = cmd * (v_max / sp) if sp > v_max else cmd
         diag: dict[str, float | int | str | bool] = {
@@ -398,7 +479,8 @@ class DmpcPlanner:
             "osqp_ms": round(dec.osqp_solve_s * 1e3, 3),
             "cost": round(float(np.nansum(dec.costs)), 3),
             "status": next((s for s in dec.status if s and s != "solved"), "solved"),
-            "fallbacks": self.fallbacks, "resets": self.resets, "decision_ticks": self.decision_ticks,
+            "fallbacks": self.fallbacks, "resets": self.resets,
+            "late_ms": round(self.late_s * 1e3, 1), "decision_ticks": self.decision_ticks,
             "deciding": self._pending is not None}
         if self._last_fallback:
             diag["fallback"] = self._last_fallback

@@ -9,6 +9,10 @@ O(N) non-zeros where the condensed ``F`` has O(N^2).
 * **Cost** (equations 10, 16, 18): ``sum_k u(k)' Q u(k)``, ``Q = diag(input_weights)``
   (seed 000: ``diag(1, 0, 0, 0)``), plus ``regularisation`` on every variable so that
   the inputs the seed leaves free (they cost nothing) have one solution.
+* **Energy about hover** (``energy_about_hover``; not seed 000's): ``u_z - g`` in
+  place of ``u_z`` in the cost. Seed 000's ``sum u_z^2`` pays for holding the vehicle
+  up, and its linear part ``2 g sum (u_z - g)`` rewards sinking: a live plan sags and
+  climbs back to every terminal point.
 * **Tracking** (not in seed 000; zero there): ``tracking_weights`` (wp, wv) price each
   step's distance from a reference, ``wp |pos(k) - r(k)|^2 + wv |vel(k) - r'(k)|^2``.
   A live planner needs it: with the control energy alone, every horizontal path back to
@@ -21,6 +25,10 @@ O(N) non-zeros where the condensed ``F`` has O(N^2).
   steps are left); so each row may miss, at ``terminal_weight`` times the miss squared
   (a smooth price, which ADMM converges on where an L1 price stalls it). Where the rows
   can be met the miss is of the order of the solver's tolerance.
+* **Altitude floor** (not in seed 000): ``z(k) >= floor`` once :meth:`set_floor` is
+  called, so that a plan that gives way does not dive into the ground.
+* **Vertical speed** (not in seed 000): within ``QpLimits.vz_range_m_s``, an
+  autopilot's climb and descent limits (PX4's MPC_Z_VEL_MAX_UP / _DN).
 * **Speed polygon** (equation 12): ``vx cos(2 pi m / M) + vy sin(2 pi m / M) <= v_max``.
 * **Attitude and input bounds** (equations 13-14).
 * **Separation** (equation 15, in 3-D): against another vehicle's communicated plan
@@ -68,6 +76,8 @@ class QpLimits:
     attitude_max_rad: tuple[float, float, float]  # phi, theta, psi
     uz_range_m_s2: tuple[float, float]
     rate_accel_max_rad_s2: tuple[float, float, float]  # u_phi, u_theta, u_psi
+    # vertical speed (m/s, up): not in seed 000; an autopilot's climb and descent limits
+    vz_range_m_s: tuple[float, float] = (-math.inf, math.inf)
 
 
 @dataclass
@@ -93,8 +103,10 @@ class VehicleQP:
                  max_obstacles: int = 0, eps: float = 1e-6, max_iter: int = 10000,
                  polish: bool = True, slack_weight: float = 1e4,
                  terminal_weight: float = 1e4, accept_residual: float = 0.0,
-                 tracking_weights: tuple[float, float] = (0.0, 0.0)) -> None:
+                 tracking_weights: tuple[float, float] = (0.0, 0.0),
+                 energy_about_hover: bool = False, separation_from_step: int = 1) -> None:
         self.model, self.n, self.limits = model, n, limits
+        self.separation_from_step = max(1, int(separation_from_step))
         self.tracking = (float(tracking_weights[0]), float(tracking_weights[1]))
         self.accept_residual = accept_residual
         self.weights = np.asarray(input_weights, dtype=float)
@@ -153,6 +165,16 @@ class VehicleQP:
             for i in ATT.tolist():
                 put(r, NX * k + i, 1.0)
                 r += 1
+        # altitude floor (off unless set_floor): z(k) >= floor
+        self.r_alt = r
+        for k in range(n):
+            put(r, NX * k + int(POS[2]), 1.0)
+            r += 1
+        # vertical speed
+        self.r_vz = r
+        for k in range(n):
+            put(r, NX * k + int(VEL[2]), 1.0)
+            r += 1
         # inputs
         self.r_inp = r
         for k in range(n):
@@ -194,13 +216,19 @@ class VehicleQP:
         self.P = sp.diags(pdiag).tocsc()
         self.q = np.zeros(nz)
         self.q[ss:ts] = slack_weight  # an L1 price on every metre of separation missing
+        # the energy about hover: u' Q u with u_z - g in place of u_z (a linear term)
+        self.u_ref = np.array([model.g if energy_about_hover else 0.0, 0.0, 0.0, 0.0])
+        self.q[su:ss] = np.tile(-2.0 * self.weights * self.u_ref, n)
         self.l = np.full(r, -INF)
         self.u = np.full(r, INF)
         lim = limits
         self.l[self.r_poly:self.r_att] = -INF
         self.u[self.r_poly:self.r_att] = lim.v_max_m_s
         att = np.tile(np.asarray(lim.attitude_max_rad, dtype=float), n)
-        self.l[self.r_att:self.r_inp], self.u[self.r_att:self.r_inp] = -att, att
+        self.l[self.r_att:self.r_alt], self.u[self.r_att:self.r_alt] = -att, att
+        self.floor = -INF  # the altitude floor, in the mission's frame (z up)
+        self.l[self.r_vz:self.r_inp] = lim.vz_range_m_s[0]
+        self.u[self.r_vz:self.r_inp] = lim.vz_range_m_s[1]
         lo = np.tile([lim.uz_range_m_s2[0], *(-np.asarray(lim.rate_accel_max_rad_s2))], n)
         hi = np.tile([lim.uz_range_m_s2[1], *lim.rate_accel_max_rad_s2], n)
         self.l[self.r_inp:self.r_sep], self.u[self.r_inp:self.r_sep] = lo, hi
@@ -230,6 +258,8 @@ class VehicleQP:
         rhs[:NX] += self.model.A @ s0
         self.l[:NX * self.n] = rhs
         self.u[:NX * self.n] = rhs
+        if self.floor > -INF:
+            self._apply_floor()
         if self._x is not None and np.any(shift != 0.0):
             # the last solution, moved into the new frame, is the warm start
             x = self._x.copy()
@@ -272,6 +302,9 @@ class VehicleQP:
             i0 = base + 3 * n * slot
             vals[i0:i0 + 3 * n] = nrm.reshape(-1)
             lo[slot] = dist + np.einsum("ij,ij->i", nrm, q - self.origin)
+            # steps whose position the start alone decides carry no row (a miss there
+            # would only be slack the plan cannot remove)
+            lo[slot, :self.separation_from_step - 1] = -INF
             on += n
         self.Acsc.data = vals[self._perm]
         return on
@@ -285,6 +318,16 @@ class VehicleQP:
         qs = self.q[:self._su].reshape(self.n, NX)
         qs[:, POS] = -2.0 * wp * (np.asarray(pos, dtype=float) - self.origin)
         qs[:, VEL] = -2.0 * wv * np.asarray(vel, dtype=float)
+
+    def set_floor(self, floor_z: float) -> None:
+        """Every step at ``floor_z`` (m, up) or above; a start below it may stay as low
+        as it is (a vehicle still climbing to it). Set after :meth:`set_state`."""
+        self.floor = float(floor_z)
+        self._apply_floor()
+
+    def _apply_floor(self) -> None:
+        lo = min(self.floor, float(self.origin[2]))  # the origin is the start position
+        self.l[self.r_alt:self.r_vz] = lo - self.origin[2]
 
     def set_limits(self, v_max_m_s: float) -> None:
         self.u[self.r_poly:self.r_att] = v_max_m_s
@@ -309,7 +352,8 @@ class VehicleQP:
         slack = x[self._su + NU * self.n:self._ts]
         miss = x[self._ts:]
         k = min(max(int(k_term), 1), self.n)
-        cost = float(np.einsum("kj,j,kj->", inputs[:k], self.weights, inputs[:k])) if ok \
+        du = inputs[:k] - self.u_ref
+        cost = float(np.einsum("kj,j,kj->", du, self.weights, du)) if ok \
             else math.nan
         if ok:
             self._has_solution = True
