@@ -130,3 +130,38 @@ def test_the_fleet_settles_on_its_slots_behind_a_lagging_autopilot(lag_ticks: in
     late = np.array(err[int(15.0 / dt):])
     assert late.max() <= 0.8 * mission.goal.radius_m, late.max()
     assert planner.fallbacks == 0
+
+
+def test_a_pair_that_keeps_to_its_turned_split_planes_is_R_apart() -> None:
+    """Split separation: each vehicle of a pair keeps R/2 to its side of the plane
+    through the midpoint of the pair's plans, turned by give_way_rad about the vertical
+    for both (the pair's normals stay opposite), so that any two positions that keep
+    to their sides are R apart (the guarantee of every Jacobi iteration)."""
+    from offboard.planning.dmpc.model import linear_model
+    from offboard.planning.dmpc.nash import DistributedMPC, NashSettings
+
+    R = 4.0
+    mpc = DistributedMPC(linear_model(0.5), 4, 2, seed000.limits(),
+                         NashSettings(separation_m=R, split=True,
+                                      give_way_rad=math.radians(15.0)))
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        p = rng.normal(scale=10.0, size=(2, 4, 3))
+        plans = np.zeros((2, 4, NX))
+        plans[:, :, POS] = p
+        rows_a = mpc._others(0, plans, np.ones(2, dtype=bool))
+        rows_b = mpc._others(1, plans, np.ones(2, dtype=bool))
+        (ma, da, na), (mb, db, nb) = rows_a[0], rows_b[0]
+        assert da == db == R / 2
+        np.testing.assert_allclose(ma, mb)
+        np.testing.assert_allclose(na, -nb)
+        # the turn is about the vertical: horizontal normals turn by 15 deg to the right
+        d = p[0] - p[1]
+        h = np.linalg.norm(d[:, :2], axis=1) > 1e-6
+        ang = np.arctan2(na[h, 1], na[h, 0]) - np.arctan2(d[h, 1], d[h, 0])
+        np.testing.assert_allclose(np.cos(ang + math.radians(15.0)), 1.0, atol=1e-9)
+        # positions keeping to their sides are R apart
+        xa = ma + na * (R / 2 + rng.uniform(0, 3, size=(4, 1)))
+        xb = mb + nb * (R / 2 + rng.uniform(0, 3, size=(4, 1)))
+        assert np.all(np.einsum("ij,ij->i", na, xa - xb) >= R - 1e-9)
+        assert np.all(np.linalg.norm(xa - xb, axis=1) >= R - 1e-9)

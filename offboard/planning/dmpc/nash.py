@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.planning.dmpc.model import NU, NX, POS, LinearModel
-from offboard.planning.dmpc.qp import QpLimits, QpResult, VehicleQP
+from offboard.planning.dmpc.qp import QpLimits, QpResult, SepRow, VehicleQP
 
 __all__ = ["NashSettings", "Decision", "DistributedMPC"]
 
@@ -61,6 +61,7 @@ class NashSettings:
     # iteration keeps every pair R apart, converged or not (seed 000: against the
     # neighbour's plan, R, which only the converged equilibrium keeps)
     split: bool = False
+    give_way_rad: float = 0.0  # split: each pair's plane turned about the vertical by this
     separation_from_step: int = 1  # see VehicleQP: the first step with separation rows
 
 
@@ -110,7 +111,7 @@ class DistributedMPC:
         # each vehicle's altitude floor (m, up), or None: none
         self.floors: Array | None = None
 
-    def _others(self, i: int, plans: Array, active: NDArray[np.bool_]) -> list[tuple[Array, float]]:
+    def _others(self, i: int, plans: Array, active: NDArray[np.bool_]) -> list[SepRow]:
         """The neighbours' plans (positions) for vehicle i, the nearest first."""
         st = self.settings
         mine = plans[i][:, POS]
@@ -124,8 +125,10 @@ class DistributedMPC:
                 cand.append((d, j))
         cand.sort()
         mates = [j for _, j in cand[:self.qps[i].max_neighbours]]
+        out: list[SepRow]
         if st.split:
-            out = [(0.5 * (mine + plans[j][:, POS]), 0.5 * st.separation_m) for j in mates]
+            out = [(0.5 * (mine + plans[j][:, POS]), 0.5 * st.separation_m,
+                    self._turned(mine, plans[j][:, POS])) for j in mates]
         else:
             out = [(plans[j][:, POS], st.separation_m) for j in mates]
         if self.obstacles and st.max_obstacles:
@@ -137,6 +140,22 @@ class DistributedMPC:
                 near.append((float((np.linalg.norm(mine - q, axis=1) - dist).min()), q, dist))
             near.sort(key=lambda x: x[0])
             out += [(q, dist) for _, q, dist in near[:st.max_obstacles]]
+        return out
+
+    def _turned(self, mine: Array, other: Array) -> Array | None:
+        """The split plane's normals (N, 3) for the pair, turned by give_way_rad about
+        the vertical (None: not turned). The pair's two vehicles turn their opposite
+        normals the same way, so that both planes stay one: n (x_i - x_j) >= R still."""
+        a = self.settings.give_way_rad
+        if a == 0.0:
+            return None
+        d = mine - other
+        nrm = d / np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
+        c, s = math.cos(a), math.sin(a)
+        out = nrm.copy()
+        # model frame x north, y east, z up: a turn to the right (clockwise from above)
+        out[:, 0] = c * nrm[:, 0] + s * nrm[:, 1]
+        out[:, 1] = -s * nrm[:, 0] + c * nrm[:, 1]
         return out
 
     def _fallback(self, i: int, s0: Array, t_shift_steps: int) -> tuple[Array, Array, str]:
@@ -199,7 +218,7 @@ class DistributedMPC:
         ok = np.zeros(V, dtype=bool)
         status = [""] * V
 
-        def run(i: int, others: list[tuple[Array, float]], own: Array | None) -> QpResult:
+        def run(i: int, others: list[SepRow], own: Array | None) -> QpResult:
             qp = self.qps[i]
             qp.set_separation(own if own is not None else np.zeros((self.n, 3)),
                               others if own is not None else [])

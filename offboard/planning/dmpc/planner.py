@@ -138,6 +138,11 @@ class DmpcParams:
             "velocity loop lags its setpoint (s)")
     position_gain: float = param(1.0, ge=0.0, le=10.0,
                                  doc="P gain on the plan's position error (1/s)")
+    give_way_deg: float = param(
+        15.0, ge=0.0, le=45.0,
+        doc="each pair's split plane turns by this about the vertical, the same way for "
+            "both: a pair meeting head on both give way to the right, and a symmetric "
+            "crossing turns into a roundabout instead of a deadlock (deg)")
     separation_from_step: int = param(
         2, ge=1, le=200,
         doc="the first step with separation rows: in the linear model the start alone "
@@ -295,6 +300,7 @@ class DmpcPlanner:
             accept_residual=prm.accept_residual, start_from_last=True,
             tracking_weights=(prm.position_weight, prm.velocity_weight),
             energy_about_hover=prm.energy_about_hover, split=prm.separation == "split",
+            give_way_rad=math.radians(prm.give_way_deg),
             separation_from_step=prm.separation_from_step)
         self._mpc = DistributedMPC(linear_model(prm.dt_s, G), self._n, fleet.n, limits,
                                    settings)
@@ -433,13 +439,19 @@ class DmpcPlanner:
             self._ready = None
 
     def _plan_state(self, t_s: float) -> Array:
-        """(V, 12) the flown plan's state at ``t_s`` (linear between its steps)."""
+        """(V, 12) the flown plan's state at ``t_s`` (linear between its steps); past
+        its end, a hover at its last position (not on at its last velocity: a vehicle
+        whose decisions fail must not fly away on the last one's tail)."""
         assert self._dec is not None
-        u = min(max((t_s - self._decided_at) / self.params.dt_s, 0.0), float(self._n))
-        k = min(int(math.floor(u)), self._n - 1)
-        frac = u - k
+        u = max((t_s - self._decided_at) / self.params.dt_s, 0.0)
         track = np.concatenate([self._start[:, None, :], self._dec.plans], axis=1)
-        out = track[:, k] * (1.0 - frac) + track[:, k + 1] * frac
+        if u >= self._n:
+            out = np.zeros_like(track[:, -1])
+            out[:, POS] = track[:, -1][:, POS]
+        else:
+            k = min(int(math.floor(u)), self._n - 1)
+            frac = u - k
+            out = track[:, k] * (1.0 - frac) + track[:, k + 1] * frac
         return np.where(np.isfinite(out), out, 0.0)
 
     def plan(self, t_s: float, fleet: FleetState, world: World) -> Setpoints:

@@ -61,10 +61,12 @@ from numpy.typing import NDArray
 
 from offboard.planning.dmpc.model import ATT, NU, NX, POS, VEL, LinearModel
 
-__all__ = ["QpLimits", "QpResult", "VehicleQP"]
+__all__ = ["QpLimits", "QpResult", "SepRow", "VehicleQP"]
 
 Array = NDArray[np.float64]
 INF = np.inf
+# a separation row: the other's positions (N, 3), the distance, [the normals (N, 3)]
+SepRow = tuple[Array, float] | tuple[Array, float, Array | None]
 
 
 @dataclass(frozen=True)
@@ -283,9 +285,10 @@ class VehicleQP:
             val = np.concatenate([p + v * (k - k0) * dt, v])
             lo[k - 1] = hi[k - 1] = val
 
-    def set_separation(self, own_plan: Array, others: list[tuple[Array, float]]) -> int:
-        """Half-planes against each of ``others`` (their positions (N, 3) and the
-        distance to keep), linearised about ``own_plan`` (N, 3); at most ``slots`` of
+    def set_separation(self, own_plan: Array, others: list[SepRow]) -> int:
+        """Half-planes against each of ``others``: their positions (N, 3), the distance to
+        keep and, optionally, the planes' normals (N, 3; by default the direction from
+        the other to ``own_plan``, the linearisation point, N x 3). At most ``slots`` of
         them (the nearest first). Returns the number of rows switched on."""
         n = self.n
         vals = self._vals
@@ -294,11 +297,16 @@ class VehicleQP:
         lo[:] = -INF
         self.u[self.r_sep:self.m_sep] = INF
         on = 0
-        for slot, (q, dist) in enumerate(others[:self.slots]):
-            d = own_plan - q
-            norm = np.linalg.norm(d, axis=1)
-            nrm = d / np.maximum(norm, 1e-9)[:, None]
-            nrm[norm < 1e-9] = np.array([1.0, 0.0, 0.0])
+        for slot, row in enumerate(others[:self.slots]):
+            q, dist = row[0], row[1]
+            given = row[2] if len(row) > 2 else None
+            if given is not None:
+                nrm = np.asarray(given, dtype=float)
+            else:
+                d = own_plan - q
+                norm = np.linalg.norm(d, axis=1)
+                nrm = d / np.maximum(norm, 1e-9)[:, None]
+                nrm[norm < 1e-9] = np.array([1.0, 0.0, 0.0])
             i0 = base + 3 * n * slot
             vals[i0:i0 + 3 * n] = nrm.reshape(-1)
             lo[slot] = dist + np.einsum("ij,ij->i", nrm, q - self.origin)

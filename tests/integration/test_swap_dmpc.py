@@ -1,0 +1,61 @@
+"""The scaling missions (``swap_N.toml``, written by ``tools/swap_mission.py``): N
+vehicles exchange places through a common centre with the distributed MPC, judged on
+the simulator's truth log. Ten vehicles fly in CI; 25 and 50 are in the benchmark
+(``tools/bench_dmpc.py``)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offboard.harness.lockstep import fly_lockstep
+from offboard.mission import load_mission
+from tests.integration.truthlog import read_truth
+
+REPO = Path(__file__).resolve().parents[2]
+MISSIONS = REPO / "config" / "missions"
+
+
+@pytest.mark.parametrize("n", [10, 25, 50])
+def test_the_swap_missions_are_the_exchange_the_generator_writes(n: int) -> None:
+    path = MISSIONS / f"swap_{n}.toml"
+    out = subprocess.run([sys.executable, str(REPO / "tools" / "swap_mission.py"), str(n)],
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    assert out == path.read_text()  # the committed mission is the generator's
+    m = load_mission(path)
+    assert m.planner.kind == "dmpc" and len(m.vehicles) == n and not m.has_formation
+    spawn = np.array([v.spawn_ned_m for v in m.vehicles])
+    goals = m.final_slots_ned_m()
+    # every goal is the opposite point of the circle: every straight path crosses the centre
+    np.testing.assert_allclose(goals[:, :2], -spawn[:, :2], atol=1e-3)
+    r = np.linalg.norm(spawn[:, :2], axis=1)
+    assert np.ptp(r) < 3e-3  # the file's three decimals
+    # neighbours start (and end) 6 m apart, clear of d_safe_vehicle_m
+    gap = 2.0 * r[0] * math.sin(math.pi / n)
+    assert gap >= 2.0 * m.safety.d_safe_vehicle_m
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_dmpc_swaps_10_vehicles_keeping_d_safe(tmp_path: Path) -> None:
+    m = load_mission(MISSIONS / "swap_10.toml")
+    flight = fly_lockstep(m, log_path=None, truth_path=tmp_path / "truth.mcap")
+    assert flight.result.success, flight.result.reason
+    truth = read_truth(tmp_path / "truth.mcap")
+    assert truth.collisions == []
+    sep = truth.min_separation_m()
+    assert sep >= m.safety.d_safe_vehicle_m, sep  # measured 4.04 m (R = 2.5 m)
+    goals = m.final_slots_ned_m()
+    closest = np.linalg.norm(truth.pos_ned_m - goals[None], axis=2).min(axis=0)
+    assert np.all(closest <= m.goal.radius_m), closest
+    assert truth.landed_and_disarmed()
+    # the vehicles met in the middle: each passed within 0.7 radii of the centre
+    # (measured 0.7-6.1 m of 10 m), none went round the outside
+    radius = float(np.linalg.norm(np.array(m.vehicles[0].spawn_ned_m)[:2]))
+    inner = np.linalg.norm(truth.pos_ned_m[:, :, :2], axis=2).min(axis=0)
+    assert np.all(inner < 0.7 * radius), inner

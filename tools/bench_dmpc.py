@@ -1,0 +1,153 @@
+"""Benchmark of the distributed MPC (seed 000) beside its baselines, from one run.
+
+    python tools/bench_dmpc.py [--repeat 3] [--sizes 10,25,50]
+
+1. Seed 000's flight in its linear model (``tools/reproduce_seed000.py``): the total solve
+   time of the whole flight, the seed's figure for it (Table 1: about 2.6 s per UAV
+   distributed, 6.532 s centralised), the QP calls against OSQP's own solve time (the
+   Python overhead of each QP), medians over ``--repeat`` runs.
+2. The scaling missions (``config/missions/swap_N.toml``: N vehicles exchange places
+   through a common centre) flown in lockstep with dmpc and, as the baseline, with NSB
+   (the same mission, ``[planner] kind = "nsb"``): the outcome from the simulator's
+   truth (collisions, least separation against d_safe_vehicle_m, the goal), the mission
+   time, and the planner's tick (plan() alone: median and p99), with the share of it
+   that is OSQP's own solve time, and the compute of a whole decision (median), which
+   dmpc spreads over ticks (``qps_per_tick``).
+
+Not measured here, because they are not built: the centralised variant (one QP over
+the fleet, seed 000's Table 1) and the circular-constraint NLP on CasADi/IPOPT (Table 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from offboard.harness.lockstep import fly_lockstep  # noqa: E402
+from offboard.mission import load_mission  # noqa: E402
+from offboard.planning.dmpc import qp as qp_module  # noqa: E402
+from offboard.planning.dmpc import seed000  # noqa: E402
+from offboard.service import build_planner  # noqa: E402
+from tests.integration.truthlog import read_truth  # noqa: E402
+from tools.benchlib import machine_line  # noqa: E402
+
+SEED_TABLE1_DISTRIBUTED_PER_UAV_S = 2.6
+SEED_TABLE1_CENTRALISED_S = 6.532
+SEED_TABLE2_QP_S, SEED_TABLE2_NLP_S = 2.608, 4.174
+
+
+def seed_flight(repeat: int) -> None:
+    totals, osqp, calls, per_qp, per_osqp = [], [], [], [], []
+    for _ in range(repeat):
+        r = seed000.fly(seed000.settings())
+        t = r["timing"]
+        totals.append(t["total_s"])
+        osqp.append(t["osqp_solve_s"])
+        calls.append(t["qp_wall_s"])
+        per_qp.append(t["qp_wall_s"] / t["qp_solves"])
+        per_osqp.append(t["osqp_solve_s"] / t["qp_solves"])
+    med = statistics.median
+    print("seed 000, linear model, 3 UAVs, the whole 20 s flight (median of "
+          f"{repeat}):")
+    print(f"  distributed (this): {med(totals):.3f} s total, OSQP's own {med(osqp):.3f} s, "
+          f"the QP calls {med(calls):.3f} s")
+    print(f"  seed 000 Table 1:   ~{3 * SEED_TABLE1_DISTRIBUTED_PER_UAV_S:.1f} s distributed "
+          f"(~{SEED_TABLE1_DISTRIBUTED_PER_UAV_S} s per UAV), {SEED_TABLE1_CENTRALISED_S} s "
+          f"centralised -> {3 * SEED_TABLE1_DISTRIBUTED_PER_UAV_S / med(totals):.1f}x faster; "
+          f"target < 0.3 s: {'PASS' if med(totals) < 0.3 else 'FAIL'}")
+    print(f"  per QP: {med(per_qp) * 1e3:.2f} ms a call against OSQP's own "
+          f"{med(per_osqp) * 1e3:.2f} ms ({med(per_qp) / med(per_osqp):.2f}x: the Python "
+          f"around each solve)")
+    print(f"  centralised variant and the CasADi/IPOPT NLP (Table 2: QP {SEED_TABLE2_QP_S} s, "
+          f"NLP {SEED_TABLE2_NLP_S} s): not built")
+
+
+def swap_flight(n: int, kind: str) -> dict[str, float | str | bool]:
+    path = REPO / "config" / "missions" / f"swap_{n}.toml"
+    mission = load_mission(path)
+    if kind != mission.planner.kind:
+        text = path.read_text()
+        head, _sep, _rest = text.partition("[planner]")
+        tail = "[safety]" + text.split("[safety]", 1)[1]
+        text = head + f'[planner]\nkind = "{kind}"\nrate_hz = 20\n\n' + tail
+        tmp = Path(tempfile.mkdtemp()) / f"swap_{n}_{kind}.toml"
+        tmp.write_text(text)
+        mission = load_mission(tmp)
+    planner = build_planner(mission)
+    decision_s: list[float] = []
+    if kind == "dmpc":
+        advance = planner._advance  # type: ignore[attr-defined]
+
+        def advance_and_note(t_s: float) -> None:
+            advance(t_s)
+            ready = planner._ready  # type: ignore[attr-defined]
+            if ready is not None and (not decision_s or decision_s[-1] != ready[0].wall_s):
+                decision_s.append(ready[0].wall_s)
+
+        planner._advance = advance_and_note  # type: ignore[attr-defined]
+    osqp_s: list[float] = []
+    original = qp_module.VehicleQP.solve
+
+    def counted(self: qp_module.VehicleQP, k_term: int) -> qp_module.QpResult:
+        res = original(self, k_term)
+        osqp_s.append(res.solve_time_s)
+        return res
+
+    qp_module.VehicleQP.solve = counted  # type: ignore[method-assign]
+    truth = Path(tempfile.mkdtemp()) / "truth.mcap"
+    try:
+        w0 = time.perf_counter()
+        flight = fly_lockstep(mission, log_path=None, truth_path=truth, planner=planner)
+        wall = time.perf_counter() - w0
+    finally:
+        qp_module.VehicleQP.solve = original  # type: ignore[method-assign]
+    tr = read_truth(truth)
+    slots = mission.final_slots_ned_m()
+    reached = bool(np.all(np.linalg.norm(tr.pos_ned_m - slots[None], axis=2).min(axis=0)
+                          <= mission.goal.radius_m))
+    plan = np.asarray(flight.result.plan_compute_s) * 1e3
+    return {"ok": flight.result.success and not tr.collisions and reached,
+            "sep": tr.min_separation_m(), "R": mission.safety.d_safe_vehicle_m,
+            "collisions": len(tr.collisions), "reached": reached,
+            "time": flight.result.mission_time_s, "p50": float(np.median(plan)),
+            "p99": float(np.percentile(plan, 99)),
+            "osqp_share": (sum(osqp_s) * 1e3 / plan.sum()) if plan.sum() > 0 else 0.0,
+            "decision": float(np.median(decision_s)) * 1e3 if decision_s else math.nan,
+            "wall": wall, "reason": flight.result.reason}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sizes", default="10,25,50")
+    args = ap.parse_args()
+    print(machine_line(("numpy", "osqp", "scipy")))
+    seed_flight(args.repeat)
+    print("\nswap missions, lockstep (truth: collisions, least separation / R, goal; "
+          "plan() per tick):")
+    print(f"  {'N':>3} {'planner':8} {'outcome':8} {'sep / R (m)':>13} {'mission s':>9} "
+          f"{'tick p50':>9} {'tick p99':>9} {'OSQP share':>10} {'decision':>10}")
+    for n in [int(x) for x in args.sizes.split(",")]:
+        for kind in ("dmpc", "nsb"):
+            r = swap_flight(n, kind)
+            share = f"{100 * float(r['osqp_share']):.0f} %" if kind == "dmpc" else "-"
+            whole = f"{float(r['decision']):.0f} ms" if kind == "dmpc" else "-"
+            print(f"  {n:>3} {kind:8} {'ok' if r['ok'] else 'FAILED':8} "
+                  f"{float(r['sep']):6.2f} / {float(r['R']):.1f} {float(r['time']):9.1f} "
+                  f"{float(r['p50']):7.1f} ms {float(r['p99']):7.1f} ms {share:>10} {whole:>10}"
+                  + ("" if r["ok"] else f"   ({r['reason']})"), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
