@@ -38,7 +38,7 @@ def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
     mission.write_text(text[:start] + text[end:] + f"\n[sim.params]\nCOM_OBL_RC_ACT = {action}\n")
     log = tmp_path / "flight.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mission), "--sitl",
-                             "--speed", "2", "--log", str(log), "--no-live"],
+                             "--speed", "4", "--log", str(log), "--no-live"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             cwd=REPO)
     assert proc.stderr is not None
@@ -70,7 +70,7 @@ def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
     if action == 0:  # the failsafe landed them, not the simulator's last resort
         assert "landing it" not in err
         assert exited_after_s < 60.0
-    else:  # Hold lasts until the simulator lands them, 60 s of vehicle time (30 s at 2x)
+    else:  # Hold lasts until the simulator lands them, 60 s of vehicle time (15 s at 4x)
         assert err.count("landing it") == 3, err
         assert exited_after_s < 60.0
     for port in [BASE + i for i in range(3)] + [BASE + 40 + i for i in range(3)] + [BASE + 10]:

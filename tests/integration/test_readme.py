@@ -39,6 +39,9 @@ ELSEWHERE = {
     "python tools/bench_sitl.py": "benchmark",
     "python tools/bench_tracker.py": "benchmark",
     "python tools/bench_evaluate.py": "benchmark",
+    "python tools/bench_dmpc.py": "benchmark",
+    # the scaling missions' generator: the test writes each and compares it with the file
+    "python tools/swap_mission.py N": "tests/integration/test_swap_dmpc.py",
     # the suite's table: the whole suite, 3 repeats (about 1.5 minutes on 2 cores)
     "offboard evaluate config/suites/seed004 --workers 2 --repeat 3": "by hand",
     "python tools/reproduce_seed000.py --json OUT": "tests/integration/test_seed000.py",
