@@ -44,6 +44,7 @@ ELSEWHERE = {
     "python tools/swap_mission.py N": "tests/integration/test_swap_dmpc.py",
     # the suite's table: the whole suite, 3 repeats (about 1.5 minutes on 2 cores)
     "offboard evaluate config/suites/seed004 --workers 2 --repeat 3": "by hand",
+    "offboard evaluate config/suites/seed004 --planners dmpc --workers 2 --repeat 3": "by hand",
     "python tools/reproduce_seed000.py --json OUT": "tests/integration/test_seed000.py",
     # the head-on bound's sweep (26 flights, about 10 s), run by hand for its table
     "python tools/headon_bound.py": "by hand",

@@ -61,6 +61,8 @@ class NashSettings:
     # iteration keeps every pair R apart, converged or not (seed 000: against the
     # neighbour's plan, R, which only the converged equilibrium keeps)
     split: bool = False
+    terminal_weight: float = 1e4  # see VehicleQP: the price of a terminal row's miss (m^2)
+    slack_weight: float = 1e4  # ... and of each metre of separation missing
     give_way_rad: float = 0.0  # split: each pair's plane turned about the vertical by this
     separation_from_step: int = 1  # see VehicleQP: the first step with separation rows
 
@@ -102,7 +104,9 @@ class DistributedMPC:
                               accept_residual=settings.accept_residual,
                               tracking_weights=settings.tracking_weights,
                               energy_about_hover=settings.energy_about_hover,
-                              separation_from_step=settings.separation_from_step)
+                              separation_from_step=settings.separation_from_step,
+                              terminal_weight=settings.terminal_weight,
+                              slack_weight=settings.slack_weight)
                     for _ in range(n_vehicles)]
         self.last: Decision | None = None
         self.fallback_count = 0

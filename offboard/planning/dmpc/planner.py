@@ -43,8 +43,9 @@ from offboard.planning.base import FleetState, Setpoints, World
 from offboard.planning.dmpc.model import NX, POS, VEL, linear_model
 from offboard.planning.dmpc.nash import Decision, DistributedMPC, NashSettings
 from offboard.planning.dmpc.qp import QpLimits
+from offboard.planning.evasion import Evasion, EvasionParams
 from offboard.planning.params import param
-from offboard.planning.reactive.common import heading_yaw, slot_routes, world_obstacles
+from offboard.planning.reactive.common import finish, heading_yaw, slot_routes, world_obstacles
 
 __all__ = ["DmpcParams", "DmpcPlanner", "ned_to_model", "model_to_ned"]
 
@@ -62,7 +63,7 @@ def model_to_ned(v: Array) -> Array:
 
 
 @dataclass(frozen=True)
-class DmpcParams:
+class DmpcParams(EvasionParams):
     dt_s: float = param(0.5, gt=0.0, le=2.0, doc="the model's step (s)")
     horizon_s: float = param(10.0, gt=0.0, le=60.0, doc="the prediction horizon (s)")
     decision_s: float = param(1.0, gt=0.0, le=10.0,
@@ -143,6 +144,13 @@ class DmpcParams:
         doc="each pair's split plane turns by this about the vertical, the same way for "
             "both: a pair meeting head on both give way to the right, and a symmetric "
             "crossing turns into a roundabout instead of a deadlock (deg)")
+    terminal_weight: float = param(
+        1e4, gt=0.0, le=1e8,
+        doc="the price of missing a terminal row, per m^2 (or (m/s)^2)")
+    slack_weight: float = param(
+        1e4, gt=0.0, le=1e8,
+        doc="the price of each metre of separation a plan misses: it must outweigh the "
+            "terminal rows' pull, or a goal inside an obstacle draws the plan in")
     separation_from_step: int = param(
         2, ge=1, le=200,
         doc="the first step with separation rows: in the linear model the start alone "
@@ -256,6 +264,7 @@ class DmpcPlanner:
 
     def __init__(self, params: DmpcParams | None = None) -> None:
         self.params = params if params is not None else DmpcParams()
+        self._evasion = Evasion(self.params)
         self._mpc: DistributedMPC | None = None
         self._refs: list[_Reference] = []
         self._t0 = 0.0
@@ -300,7 +309,8 @@ class DmpcPlanner:
             accept_residual=prm.accept_residual, start_from_last=True,
             tracking_weights=(prm.position_weight, prm.velocity_weight),
             energy_about_hover=prm.energy_about_hover, split=prm.separation == "split",
-            give_way_rad=math.radians(prm.give_way_deg),
+            give_way_rad=math.radians(prm.give_way_deg), terminal_weight=prm.terminal_weight,
+            slack_weight=prm.slack_weight,
             separation_from_step=prm.separation_from_step)
         self._mpc = DistributedMPC(linear_model(prm.dt_s, G), self._n, fleet.n, limits,
                                    settings)
@@ -318,6 +328,7 @@ class DmpcPlanner:
         self._pending = None
         self._ready = None
         self._latencies = []
+        self._evasion.reset()
 
     # ------------------------------------------------------------------ decisions
     def _decide(self, t_s: float, fleet: FleetState, world: World) -> None:
@@ -485,8 +496,12 @@ class DmpcPlanner:
                 model_to_ned(now[i, POS]) - pos[i])
             sp = float(np.linalg.norm(cmd))
             out[i] = cmd * (v_max / sp) if sp > v_max else cmd
+        evading = 0
+        if prm.evade:  # the last-resort escape behind every planner (evasion.py)
+            out, evading = finish(self._evasion, out, fleet, world, v_max,
+                                  prm.track_margin_sigma)
         diag: dict[str, float | int | str | bool] = {
-            "decisions": self.decisions, "nash_iterations": dec.iterations,
+            "evading": evading, "decisions": self.decisions, "nash_iterations": dec.iterations,
             "converged": dec.converged, "solve_ms": round(dec.wall_s * 1e3, 3),
             "osqp_ms": round(dec.osqp_solve_s * 1e3, 3),
             "cost": round(float(np.nansum(dec.costs)), 3),
