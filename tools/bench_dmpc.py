@@ -2,10 +2,10 @@
 
     python tools/bench_dmpc.py [--repeat 3] [--sizes 10,25,50]
 
-1. Seed 000's flight in its linear model (``tools/reproduce_seed000.py``): the total solve
-   time of the whole flight, the seed's figure for it (Table 1: about 2.6 s per UAV
-   distributed, 6.532 s centralised), the QP calls against OSQP's own solve time (the
-   Python overhead of each QP), medians over ``--repeat`` runs.
+1. Seed 000's flight in its linear model (``tools/reproduce_seed000.py``), distributed
+   and centralised: the total solve time of the whole flight, the seed's figure for it
+   (Table 1: about 2.6 s per UAV distributed, 6.532 s centralised), the QP calls against
+   OSQP's own solve time (the Python overhead of each QP), medians over ``--repeat``.
 2. The scaling missions (``config/missions/swap_N.toml``: N vehicles exchange places
    through a common centre) flown in lockstep with dmpc and, as the baseline, with NSB
    (the same mission, ``[planner] kind = "nsb"``): the outcome from the simulator's
@@ -14,8 +14,9 @@
    that is OSQP's own solve time, and the compute of a whole decision (median), which
    dmpc spreads over ticks (``qps_per_tick``).
 
-Not measured here, because they are not built: the centralised variant (one QP over
-the fleet, seed 000's Table 1) and the circular-constraint NLP on CasADi/IPOPT (Table 2).
+Distributed and centralised (one QP over the fleet, ``offboard/planning/dmpc/central.py``)
+side by side. Not measured, because it is not built: the circular-constraint NLP on
+CasADi/IPOPT (Table 2).
 """
 
 from __future__ import annotations
@@ -47,29 +48,38 @@ SEED_TABLE2_QP_S, SEED_TABLE2_NLP_S = 2.608, 4.174
 
 
 def seed_flight(repeat: int) -> None:
-    totals, osqp, calls, per_qp, per_osqp = [], [], [], [], []
-    for _ in range(repeat):
-        r = seed000.fly(seed000.settings())
-        t = r["timing"]
-        totals.append(t["total_s"])
-        osqp.append(t["osqp_solve_s"])
-        calls.append(t["qp_wall_s"])
-        per_qp.append(t["qp_wall_s"] / t["qp_solves"])
-        per_osqp.append(t["osqp_solve_s"] / t["qp_solves"])
     med = statistics.median
+    figures = {}
+    for central in (False, True):
+        totals, osqp, calls, per_qp, per_osqp, solves = [], [], [], [], [], []
+        for _ in range(repeat):
+            r = seed000.fly(seed000.settings(), centralised=central)
+            t = r["timing"]
+            totals.append(t["total_s"])
+            osqp.append(t["osqp_solve_s"])
+            calls.append(t["qp_wall_s"])
+            per_qp.append(t["qp_wall_s"] / t["qp_solves"])
+            per_osqp.append(t["osqp_solve_s"] / t["qp_solves"])
+            solves.append(t["qp_solves"])
+        figures[central] = (med(totals), med(osqp), med(calls), med(per_qp), med(per_osqp),
+                            med(solves), r["min_separation_m"], r["J_nash"])
     print("seed 000, linear model, 3 UAVs, the whole 20 s flight (median of "
           f"{repeat}):")
-    print(f"  distributed (this): {med(totals):.3f} s total, OSQP's own {med(osqp):.3f} s, "
-          f"the QP calls {med(calls):.3f} s")
+    for central, name in ((False, "distributed"), (True, "centralised")):
+        tot, osq, cal, pq, po, nq, sep, j = figures[central]
+        print(f"  {name} (this): {tot:.3f} s total, OSQP's own {osq:.3f} s, the QP calls "
+              f"{cal:.3f} s, {nq:.0f} QPs of {pq * 1e3:.2f} ms a call against OSQP's own "
+              f"{po * 1e3:.2f} ms ({pq / po:.2f}x: the Python around each solve); "
+              f"least separation {sep:.2f} m, J {j:.1f}")
+    dist = figures[False][0]
     print(f"  seed 000 Table 1:   ~{3 * SEED_TABLE1_DISTRIBUTED_PER_UAV_S:.1f} s distributed "
           f"(~{SEED_TABLE1_DISTRIBUTED_PER_UAV_S} s per UAV), {SEED_TABLE1_CENTRALISED_S} s "
-          f"centralised -> {3 * SEED_TABLE1_DISTRIBUTED_PER_UAV_S / med(totals):.1f}x faster; "
-          f"target < 0.3 s: {'PASS' if med(totals) < 0.3 else 'FAIL'}")
-    print(f"  per QP: {med(per_qp) * 1e3:.2f} ms a call against OSQP's own "
-          f"{med(per_osqp) * 1e3:.2f} ms ({med(per_qp) / med(per_osqp):.2f}x: the Python "
-          f"around each solve)")
-    print(f"  centralised variant and the CasADi/IPOPT NLP (Table 2: QP {SEED_TABLE2_QP_S} s, "
-          f"NLP {SEED_TABLE2_NLP_S} s): not built")
+          f"centralised; here distributed {3 * SEED_TABLE1_DISTRIBUTED_PER_UAV_S / dist:.1f}x "
+          f"faster than the seed's, centralised / distributed "
+          f"{figures[True][0] / dist:.2f}; target < 0.3 s: "
+          f"{'PASS' if dist < 0.3 else 'FAIL'}")
+    print(f"  the CasADi/IPOPT NLP (Table 2: QP {SEED_TABLE2_QP_S} s, NLP {SEED_TABLE2_NLP_S} s): "
+          "not built")
 
 
 def swap_flight(n: int, kind: str) -> dict[str, float | str | bool]:

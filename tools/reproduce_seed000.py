@@ -1,12 +1,13 @@
 """Seed 000's formation flight in its linear model, on the distributed MPC of offboard.
 
-    python tools/reproduce_seed000.py [--json OUT] [--scheme gauss_seidel|jacobi]
+    python tools/reproduce_seed000.py [--json OUT] [--scheme gauss_seidel|jacobi] [--centralised]
 
 Prints the figures beside the seed's and, with ``--json``, writes them: ``J_nash`` (seed
 000's index, equation 16, of the first decision's Nash solution; the seed reports
 11773.5), ``iterations``, ``min_separation_m``, ``terminal_pos_error_m``,
 ``terminal_vel_error_m_s``, ``time_s`` and ``pos_m`` (``[vehicle][k][3]``, the flown
-trajectory every dt over the whole flight) and ``timing``.
+trajectory every dt over the whole flight) and ``timing``. ``--centralised`` solves one
+QP over the fleet per iteration (seed 000's Table 1) instead of the per-vehicle QPs.
 """
 
 from __future__ import annotations
@@ -22,11 +23,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--scheme", choices=("gauss_seidel", "jacobi"), default="gauss_seidel")
+    ap.add_argument("--centralised", action="store_true",
+                    help="one QP over the fleet (seed 000's Table 1)")
     args = ap.parse_args()
-    r = seed000.fly(seed000.settings(scheme=args.scheme))
+    r = seed000.fly(seed000.settings(scheme=args.scheme), centralised=args.centralised)
     t = r["timing"]
-    print(f"J_nash {r['J_nash']:.1f} (seed 000: {r['J_seed']}), "
-          f"{r['iterations']} Nash iterations at the first decision"
+    print(f"{'centralised' if args.centralised else 'distributed'}: "
+          f"J_nash {r['J_nash']:.1f} (seed 000: {r['J_seed']}), "
+          f"{r['iterations']} iterations at the first decision"
           f"{'' if r['converged'] else ' (not converged)'}")
     print(f"min separation {r['min_separation_m']:.2f} m (R = {seed000.R_M:g} m); terminal "
           f"error {r['terminal_pos_error_m']:.2e} m, {r['terminal_vel_error_m_s']:.2e} m/s; "

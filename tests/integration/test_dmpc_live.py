@@ -79,7 +79,7 @@ def test_dmpc_flies_seed000_in_lockstep_keeping_R(tmp_path: Path) -> None:
     log = tmp_path / "flight.mcap"
     flight = fly_lockstep(m, log_path=log, truth_path=tmp_path / "truth.mcap")
     assert flight.result.success, flight.result.reason
-    judge(tmp_path / "truth.mcap", m)  # measured 25.44 m
+    judge(tmp_path / "truth.mcap", m)  # measured 27.67 m
     last = check_diagnostics(log)
     assert last["fallbacks"] == 0, last
 
@@ -97,5 +97,5 @@ def test_dmpc_flies_seed000_over_udp_at_speed_10_keeping_R(tmp_path: Path) -> No
                        capture_output=True, text=True, timeout=280, cwd=REPO)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "SUCCESS" in r.stdout
-    judge(tmp_path / "flight.truth.mcap", m)  # measured 25.56 m
+    judge(tmp_path / "flight.truth.mcap", m)  # measured 27.70-27.74 m
     check_diagnostics(log)

@@ -46,6 +46,8 @@ ELSEWHERE = {
     "offboard evaluate config/suites/seed004 --workers 2 --repeat 3": "by hand",
     "offboard evaluate config/suites/seed004 --planners dmpc --workers 2 --repeat 3": "by hand",
     "python tools/reproduce_seed000.py --json OUT": "tests/integration/test_seed000.py",
+    "python tools/reproduce_seed000.py --json OUT --centralised":
+        "tests/integration/test_seed000.py",
     # the head-on bound's sweep (26 flights, about 10 s), run by hand for its table
     "python tools/headon_bound.py": "by hand",
 }

@@ -18,9 +18,12 @@ J_SEED = 11773.5  # seed 000, figure 5
 
 
 @pytest.mark.timeout(120)
-def test_the_reproduction_keeps_r_reaches_the_formation_and_costs_no_more(tmp_path: Path) -> None:
+@pytest.mark.parametrize("variant", [[], ["--centralised"]], ids=["distributed", "centralised"])
+def test_the_reproduction_keeps_r_reaches_the_formation_and_costs_no_more(
+        tmp_path: Path, variant: list[str]) -> None:
     out = tmp_path / "seed000.json"
-    r = subprocess.run([sys.executable, "tools/reproduce_seed000.py", "--json", str(out)],
+    r = subprocess.run([sys.executable, "tools/reproduce_seed000.py", "--json", str(out),
+                        *variant],
                        capture_output=True, text=True, timeout=110, cwd=REPO)
     assert r.returncode == 0, r.stdout + r.stderr
     d = json.loads(out.read_text())

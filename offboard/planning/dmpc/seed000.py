@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from offboard.planning.dmpc.central import CentralisedMPC
 from offboard.planning.dmpc.model import NX, POS, VEL, linear_model, simulate
 from offboard.planning.dmpc.nash import Decision, DistributedMPC, NashSettings
 from offboard.planning.dmpc.qp import QpLimits
@@ -52,14 +53,18 @@ def settings(**kw: Any) -> NashSettings:
     return replace(NashSettings(separation_m=R_M), **kw)
 
 
-def fly(nash: NashSettings | None = None) -> dict[str, Any]:
-    """The whole receding-horizon flight; the figures of ``tools/reproduce_seed000.py``."""
+def fly(nash: NashSettings | None = None, centralised: bool = False) -> dict[str, Any]:
+    """The whole receding-horizon flight; the figures of ``tools/reproduce_seed000.py``.
+    ``centralised``: one QP over the fleet (:mod:`offboard.planning.dmpc.central`, seed
+    000's Table 1) in place of the per-vehicle QPs and their Nash iteration."""
     nash = nash if nash is not None else settings()
     model = linear_model(DT_S, G)
     n = int(round(HORIZON_S / DT_S))
     per = int(round(DECISION_S / DT_S))
     w0 = time.perf_counter()
-    mpc = DistributedMPC(model, n, 3, limits(), nash)
+    mpc: DistributedMPC | CentralisedMPC = (
+        CentralisedMPC(model, n, 3, limits(), nash) if centralised
+        else DistributedMPC(model, n, 3, limits(), nash))
     build_s = time.perf_counter() - w0
     states = INITIAL.copy()
     traj = [states[:, POS].copy()]
