@@ -2,8 +2,8 @@
 
     python tools/bench_dmpc.py [--repeat 3] [--sizes 10,25,50]
 
-1. Seed 000's flight in its linear model (``tools/reproduce_seed000.py``), distributed
-   and centralised: the total solve time of the whole flight, the seed's figure for it
+1. Seed 000's flight in its linear model (``tools/reproduce_seed000.py``), distributed,
+   centralised and as NLPs: the total solve time of the whole flight, the seed's figure for it
    (Table 1: about 2.6 s per UAV distributed, 6.532 s centralised), the QP calls against
    OSQP's own solve time (the Python overhead of each QP), medians over ``--repeat``.
 2. The scaling missions (``config/missions/swap_N.toml``: N vehicles exchange places
@@ -14,9 +14,9 @@
    that is OSQP's own solve time, and the compute of a whole decision (median), which
    dmpc spreads over ticks (``qps_per_tick``).
 
-Distributed and centralised (one QP over the fleet, ``offboard/planning/dmpc/central.py``)
-side by side. Not measured, because it is not built: the circular-constraint NLP on
-CasADi/IPOPT (Table 2).
+Distributed, centralised (one QP over the fleet, ``offboard/planning/dmpc/central.py``)
+and the circular-constraint NLP on IPOPT through CasADi (``nlp.py``, Table 2) side by
+side, on the same flight.
 """
 
 from __future__ import annotations
@@ -50,36 +50,40 @@ SEED_TABLE2_QP_S, SEED_TABLE2_NLP_S = 2.608, 4.174
 def seed_flight(repeat: int) -> None:
     med = statistics.median
     figures = {}
-    for central in (False, True):
-        totals, osqp, calls, per_qp, per_osqp, solves = [], [], [], [], [], []
+    variants = (("distributed", {}, False), ("centralised", {}, True),
+                ("distributed NLP", {"solver": "nlp"}, False))
+    for name, kw, central in variants:
+        totals, solver, calls, per_qp, per_solver, solves = [], [], [], [], [], []
         for _ in range(repeat):
-            r = seed000.fly(seed000.settings(), centralised=central)
+            r = seed000.fly(seed000.settings(**kw), centralised=central)
             t = r["timing"]
             totals.append(t["total_s"])
-            osqp.append(t["osqp_solve_s"])
+            solver.append(t["osqp_solve_s"])
             calls.append(t["qp_wall_s"])
             per_qp.append(t["qp_wall_s"] / t["qp_solves"])
-            per_osqp.append(t["osqp_solve_s"] / t["qp_solves"])
+            per_solver.append(t["osqp_solve_s"] / t["qp_solves"])
             solves.append(t["qp_solves"])
-        figures[central] = (med(totals), med(osqp), med(calls), med(per_qp), med(per_osqp),
-                            med(solves), r["min_separation_m"], r["J_nash"])
+        figures[name] = (med(totals), med(solver), med(calls), med(per_qp), med(per_solver),
+                         med(solves), r["min_separation_m"], r["J_nash"])
     print("seed 000, linear model, 3 UAVs, the whole 20 s flight (median of "
           f"{repeat}):")
-    for central, name in ((False, "distributed"), (True, "centralised")):
-        tot, osq, cal, pq, po, nq, sep, j = figures[central]
-        print(f"  {name} (this): {tot:.3f} s total, OSQP's own {osq:.3f} s, the QP calls "
-              f"{cal:.3f} s, {nq:.0f} QPs of {pq * 1e3:.2f} ms a call against OSQP's own "
-              f"{po * 1e3:.2f} ms ({pq / po:.2f}x: the Python around each solve); "
+    for name, _kw, _c in variants:
+        tot, own, cal, pq, po, nq, sep, j = figures[name]
+        print(f"  {name} (this): {tot:.3f} s total, the solver's own {own:.3f} s, the calls "
+              f"{cal:.3f} s, {nq:.0f} solves of {pq * 1e3:.2f} ms a call against the "
+              f"solver's own {po * 1e3:.2f} ms ({pq / po:.2f}x: the Python around each); "
               f"least separation {sep:.2f} m, J {j:.1f}")
-    dist = figures[False][0]
+    dist = figures["distributed"][0]
     print(f"  seed 000 Table 1:   ~{3 * SEED_TABLE1_DISTRIBUTED_PER_UAV_S:.1f} s distributed "
           f"(~{SEED_TABLE1_DISTRIBUTED_PER_UAV_S} s per UAV), {SEED_TABLE1_CENTRALISED_S} s "
           f"centralised; here distributed {3 * SEED_TABLE1_DISTRIBUTED_PER_UAV_S / dist:.1f}x "
           f"faster than the seed's, centralised / distributed "
-          f"{figures[True][0] / dist:.2f}; target < 0.3 s: "
+          f"{figures['centralised'][0] / dist:.2f}; target < 0.3 s: "
           f"{'PASS' if dist < 0.3 else 'FAIL'}")
-    print(f"  the CasADi/IPOPT NLP (Table 2: QP {SEED_TABLE2_QP_S} s, NLP {SEED_TABLE2_NLP_S} s): "
-          "not built")
+    ratio = figures["distributed NLP"][0] / dist
+    print(f"  seed 000 Table 2:   QP {SEED_TABLE2_QP_S} s, NLP {SEED_TABLE2_NLP_S} s "
+          f"({SEED_TABLE2_NLP_S / SEED_TABLE2_QP_S:.1f}x); here NLP / QP {ratio:.1f}x; "
+          f"target >= 10x: {'PASS' if ratio >= 10.0 else 'FAIL'}")
 
 
 def swap_flight(n: int, kind: str) -> dict[str, float | str | bool]:

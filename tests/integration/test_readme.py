@@ -48,6 +48,7 @@ ELSEWHERE = {
     "python tools/reproduce_seed000.py --json OUT": "tests/integration/test_seed000.py",
     "python tools/reproduce_seed000.py --json OUT --centralised":
         "tests/integration/test_seed000.py",
+    "python tools/reproduce_seed000.py --json OUT --nlp": "tests/integration/test_seed000.py",
     # the head-on bound's sweep (26 flights, about 10 s), run by hand for its table
     "python tools/headon_bound.py": "by hand",
 }

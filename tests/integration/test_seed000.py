@@ -18,7 +18,8 @@ J_SEED = 11773.5  # seed 000, figure 5
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("variant", [[], ["--centralised"]], ids=["distributed", "centralised"])
+@pytest.mark.parametrize("variant", [[], ["--centralised"], ["--nlp"]],
+                         ids=["distributed", "centralised", "nlp"])
 def test_the_reproduction_keeps_r_reaches_the_formation_and_costs_no_more(
         tmp_path: Path, variant: list[str]) -> None:
     out = tmp_path / "seed000.json"

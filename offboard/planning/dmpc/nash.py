@@ -23,6 +23,7 @@ import math
 import time
 from collections.abc import Generator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,6 +64,9 @@ class NashSettings:
     split: bool = False
     terminal_weight: float = 1e4  # see VehicleQP: the price of a terminal row's miss (m^2)
     slack_weight: float = 1e4  # ... and of each metre of separation missing
+    # "qp": the half-planes on OSQP (seed 000's QP); "nlp": the circles themselves, an
+    # NLP on IPOPT through CasADi (its Table 2; offboard.planning.dmpc.nlp)
+    solver: str = "qp"
     give_way_rad: float = 0.0  # split: each pair's plane turned about the vertical by this
     separation_from_step: int = 1  # see VehicleQP: the first step with separation rows
 
@@ -96,24 +100,41 @@ class DistributedMPC:
                  settings: NashSettings) -> None:
         self.model, self.n, self.settings = model, n, settings
         nb = min(settings.max_neighbours, max(n_vehicles - 1, 0))
-        self.qps = [VehicleQP(model, n, limits, settings.input_weights,
-                              settings.regularisation, max_neighbours=nb,
-                              max_obstacles=settings.max_obstacles,
-                              eps=settings.eps, polish=settings.polish,
-                              max_iter=settings.osqp_max_iter,
-                              accept_residual=settings.accept_residual,
-                              tracking_weights=settings.tracking_weights,
-                              energy_about_hover=settings.energy_about_hover,
-                              separation_from_step=settings.separation_from_step,
-                              terminal_weight=settings.terminal_weight,
-                              slack_weight=settings.slack_weight)
-                    for _ in range(n_vehicles)]
+        self.qps: list[Any]
+        if settings.solver == "nlp":
+            from offboard.planning.dmpc.nlp import VehicleNLP
+
+            self.qps = [VehicleNLP(model, n, limits, settings.input_weights,
+                                   settings.regularisation, max_neighbours=nb,
+                                   slack_weight=settings.slack_weight,
+                                   terminal_weight=settings.terminal_weight)
+                        for _ in range(n_vehicles)]
+        elif settings.solver != "qp":
+            raise ValueError(f"NashSettings.solver must be 'qp' or 'nlp', got {settings.solver!r}")
+        else:
+            self.qps = self._qps(model, n, n_vehicles, limits, nb)
         self.last: Decision | None = None
         self.fallback_count = 0
         # predicted obstacle centres (N, 3), the distance to keep, column or not
         self.obstacles: list[tuple[Array, float, bool]] = []
         # each vehicle's altitude floor (m, up), or None: none
         self.floors: Array | None = None
+
+    def _qps(self, model: LinearModel, n: int, n_vehicles: int, limits: QpLimits,
+             nb: int) -> list[Any]:
+        settings = self.settings
+        return [VehicleQP(model, n, limits, settings.input_weights,
+                          settings.regularisation, max_neighbours=nb,
+                          max_obstacles=settings.max_obstacles,
+                          eps=settings.eps, polish=settings.polish,
+                          max_iter=settings.osqp_max_iter,
+                          accept_residual=settings.accept_residual,
+                          tracking_weights=settings.tracking_weights,
+                          energy_about_hover=settings.energy_about_hover,
+                          separation_from_step=settings.separation_from_step,
+                          terminal_weight=settings.terminal_weight,
+                          slack_weight=settings.slack_weight)
+                for _ in range(n_vehicles)]
 
     def _others(self, i: int, plans: Array, active: NDArray[np.bool_]) -> list[SepRow]:
         """The neighbours' plans (positions) for vehicle i, the nearest first."""
