@@ -65,7 +65,8 @@ class NashSettings:
     terminal_weight: float = 1e4  # see VehicleQP: the price of a terminal row's miss (m^2)
     slack_weight: float = 1e4  # ... and of each metre of separation missing
     # "qp": the half-planes on OSQP (seed 000's QP); "nlp": the circles themselves, an
-    # NLP on IPOPT through CasADi (its Table 2; offboard.planning.dmpc.nlp)
+    # NLP on IPOPT through CasADi (its Table 2; offboard.planning.dmpc.nlp), with eps as
+    # IPOPT's tol
     solver: str = "qp"
     give_way_rad: float = 0.0  # split: each pair's plane turned about the vertical by this
     separation_from_step: int = 1  # see VehicleQP: the first step with separation rows
@@ -107,7 +108,8 @@ class DistributedMPC:
             self.qps = [VehicleNLP(model, n, limits, settings.input_weights,
                                    settings.regularisation, max_neighbours=nb,
                                    slack_weight=settings.slack_weight,
-                                   terminal_weight=settings.terminal_weight)
+                                   terminal_weight=settings.terminal_weight,
+                                   tol=settings.eps)
                         for _ in range(n_vehicles)]
         elif settings.solver != "qp":
             raise ValueError(f"NashSettings.solver must be 'qp' or 'nlp', got {settings.solver!r}")
