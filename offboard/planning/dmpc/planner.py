@@ -1,32 +1,42 @@
 """``[planner] kind = "dmpc"``: seed 000's distributed MPC flown live.
 
-Every ``decision_s`` the planner takes each vehicle's state (position and velocity from
-telemetry, level attitude: the autopilot's attitude loop is not the planner's), and the
-fleet's Nash decision (:mod:`offboard.planning.dmpc.nash`) over ``horizon_s`` in steps
-of ``dt_s``. Between decisions each vehicle is sent the plan's velocity at that moment
-plus ``position_gain`` times the plan's position error, within ``v_max``.
+Every ``decision_s`` the fleet's Nash decision (:mod:`offboard.planning.dmpc.nash`) runs
+over ``horizon_s`` in steps of ``dt_s``, ``qps_per_tick`` QP solves a tick. Between
+decisions each vehicle is sent the plan's velocity ``feedforward_s`` ahead plus
+``position_gain`` times its distance from the plan, within ``v_max``; the plans fly at
+most ``speed_fraction`` of it, so that the feedback has room.
 
 **Frames.** The model works in seed 000's frame, x north, y east, z up; the planner
 converts from and to NED.
 
+**Where each decision starts.** From the flown plan's state (a nominal MPC: the model's
+picture of its own input chain, which telemetry does not give), at the time the decision
+is expected to be ready (the last decisions' spread over ticks); it takes over there. A
+vehicle further than ``state_reset_m`` from its plan starts from its telemetry position,
+one whose velocity is off by more than ``state_reset_m_s`` from telemetry's, level.
+
 **Where each vehicle goes.** A reference runs from where the vehicle is at mission
 start through its route (the formation centre's waypoints plus its slot offset, or its
-own waypoints) at ``cruise_speed_m_s``; with per-vehicle routes, each is scaled in
-time so that all arrive together. The references run on in time, but at most
-``lead_s`` ahead of the slowest vehicle (its nearest point on its reference, as a
-time). A decision's terminal rows (equation 11) put each vehicle on its reference a
-horizon ahead, moving with it; once the arrival is within the horizon, at the goal, at
-rest, and no sooner than ``min_terminal_steps``.
+own goal or waypoints) with a trapezoidal speed profile (``reference_accel_m_s2`` up to
+``cruise_speed_m_s``), scaled so that every vehicle arrives at once. It runs on in time,
+at most ``lead_s`` ahead of the slowest vehicle (its nearest point on its reference, as
+a time). Each step is priced on its distance from the reference (``position_weight``,
+``velocity_weight``), and the terminal rows (equation 11) put each vehicle on it at the
+horizon's end.
 
-**Separation.** Between vehicles, R = the world's ``d_safe_vehicle_m``. Against every
-obstacle (declared, and tracks), its radius (a track's grown by ``track_margin_sigma``
-standard deviations) plus the world's ``d_safe_obstacle_m``, about its centre predicted
-at constant velocity; a column (cylinder, no-fly zone) is kept from its axis.
+**Separation.** Between vehicles, R = the world's ``d_safe_vehicle_m`` plus
+``separation_margin_m``, split about each pair's midpoint (``separation = "split"``) or
+seed 000's (``"nash"``). Against every obstacle (declared, and tracks), its radius (a
+track's grown by ``track_margin_sigma`` standard deviations) plus the world's
+``d_safe_obstacle_m`` and the margin, about its centre predicted at constant velocity;
+a column (cylinder, no-fly zone) is kept from its axis. The plans keep ``floor_m`` above
+the ground, and the last-resort evasion (:mod:`offboard.planning.evasion`) runs behind.
 
 **Diagnostics** (each tick, recorded with the setpoints): ``decisions``, the last
-decision's ``nash_iterations``, ``converged``, ``solve_ms`` (the decision's wall time),
-``osqp_ms`` (OSQP's own), ``cost``, ``status`` (the worst QP status) and ``fallbacks``
-(the running count; ``fallback`` names the last).
+decision's ``nash_iterations``, ``converged``, ``solve_ms`` (its compute), ``osqp_ms``
+(OSQP's own), ``cost``, ``status`` (the worst QP status), ``fallbacks`` (the running
+count; ``fallback`` names the last), ``resets``, ``late_ms`` (how late the last decision
+took over), ``decision_ticks``, ``deciding`` and ``evading``.
 """
 
 from __future__ import annotations
