@@ -277,11 +277,11 @@ class DmpcPlanner:
         self._evasion = Evasion(self.params)
         self._mpc: DistributedMPC | None = None
         self._refs: list[_Reference] = []
-        self._t0 = 0.0
         self._tau, self._tau_at = 0.0, 0.0
         self._decided_at = -math.inf
         self._dec: Decision | None = None
         self._start: Array = np.zeros((0, NX))
+        self._track: Array = np.zeros((0, 1, NX))  # the flown plan with its start, (V, N+1, 12)
         self._n = max(2, int(round(self.params.horizon_s / self.params.dt_s)))
         self.decisions = 0
         self.fallbacks = 0
@@ -331,7 +331,6 @@ class DmpcPlanner:
         speed = min(prm.cruise_speed_m_s, 0.9 * v_plan)
         L_max = max(lengths) if lengths else 0.0
         self._refs = [_Reference(r, speed, prm.reference_accel_m_s2, L_max) for r in routes]
-        self._t0 = float(fleet.t_s)
         self._tau, self._tau_at = 0.0, float(fleet.t_s)
         self._decided_at = -math.inf
         self._dec = None
@@ -456,6 +455,7 @@ class DmpcPlanner:
         """Fly the ready decision once its start time has come."""
         if self._ready is not None and (self._dec is None or t_s >= self._ready[2] - 1e-9):
             self._dec, self._start, self._decided_at = self._ready
+            self._track = np.concatenate([self._start[:, None, :], self._dec.plans], axis=1)
             self.late_s = max(t_s - self._decided_at, 0.0)
             self._ready = None
 
@@ -465,7 +465,7 @@ class DmpcPlanner:
         whose decisions fail must not fly away on the last one's tail)."""
         assert self._dec is not None
         u = max((t_s - self._decided_at) / self.params.dt_s, 0.0)
-        track = np.concatenate([self._start[:, None, :], self._dec.plans], axis=1)
+        track = self._track
         if u >= self._n:
             out = np.zeros_like(track[:, -1])
             out[:, POS] = track[:, -1][:, POS]

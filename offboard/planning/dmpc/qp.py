@@ -239,7 +239,6 @@ class VehicleQP:
         self.solver.setup(P=self.P, q=self.q, A=csc, l=self.l, u=self.u,
                           verbose=False, eps_abs=eps, eps_rel=eps, max_iter=max_iter,
                           polishing=polish, warm_starting=True)
-        self._has_solution = False
         self.origin = np.zeros(3)  # the frame's origin, in the mission's (set_state)
         self._x: Array | None = None  # the last solution, in the frame
 
@@ -337,10 +336,6 @@ class VehicleQP:
         lo = min(self.floor, float(self.origin[2]))  # the origin is the start position
         self.l[self.r_alt:self.r_vz] = lo - self.origin[2]
 
-    def set_limits(self, v_max_m_s: float) -> None:
-        self.u[self.r_poly:self.r_att] = v_max_m_s
-
-    # ------------------------------------------------------------------ solve
     def solve(self, k_term: int) -> QpResult:
         w0 = time.perf_counter()
         if self.tracking != (0.0, 0.0):
@@ -364,7 +359,6 @@ class VehicleQP:
         cost = float(np.einsum("kj,j,kj->", du, self.weights, du)) if ok \
             else math.nan
         if ok:
-            self._has_solution = True
             self._x = x.copy()
             states = states.copy()
             states[:, POS] += self.origin
