@@ -165,3 +165,29 @@ def test_a_pair_that_keeps_to_its_turned_split_planes_is_R_apart() -> None:
         xb = mb + nb * (R / 2 + rng.uniform(0, 3, size=(4, 1)))
         assert np.all(np.einsum("ij,ij->i", na, xa - xb) >= R - 1e-9)
         assert np.all(np.linalg.norm(xa - xb, axis=1) >= R - 1e-9)
+
+
+
+def test_a_vehicle_that_cannot_move_holds_back_no_reference_but_its_own() -> None:
+    """swap_10's fleet flown by a perfect velocity response for 20 s, but uav1 never
+    moves from its spawn point. Each reference keeps its own time, so the others reach
+    their goals (all but uav6, whose goal is uav1's spawn point). One clock for the
+    fleet, held back by its slowest vehicle, kept them all near their starts."""
+    mission = load_mission(REPO / "config" / "missions" / "swap_10.toml")
+    world = mission_world(mission)
+    planner = DmpcPlanner(mission.planner.params)  # type: ignore[arg-type]
+    n = len(mission.vehicles)
+    pos = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
+    pos[:, 2] = -mission.takeoff_alt_m
+    vel = np.zeros((n, 3))
+    names = tuple(v.name for v in mission.vehicles)
+    dt = 1.0 / mission.planner.rate_hz
+    for k in range(int(20.0 / dt)):
+        fleet = FleetState(k * dt, names, pos.copy(), vel.copy(), np.zeros(n),
+                           np.ones(n, dtype=bool))
+        vel = planner.plan(k * dt, fleet, world).vel_ned_m_s.copy()
+        vel[0] = 0.0
+        pos = pos + vel * dt
+    to_goal = np.linalg.norm(pos - mission.final_slots_ned_m(), axis=1)
+    free = [i for i in range(1, n) if i != n // 2]
+    assert to_goal[free].max() <= mission.goal.radius_m, to_goal

@@ -18,9 +18,9 @@ one whose velocity is off by more than ``state_reset_m_s`` from telemetry's, lev
 **Where each vehicle goes.** A reference runs from where the vehicle is at mission
 start through its route (the formation centre's waypoints plus its slot offset, or its
 own goal or waypoints) with a trapezoidal speed profile (``reference_accel_m_s2`` up to
-``cruise_speed_m_s``), scaled so that every vehicle arrives at once. It runs on in time,
-at most ``lead_s`` ahead of the slowest vehicle (its nearest point on its reference, as
-a time). Each step is priced on its distance from the reference (``position_weight``,
+``cruise_speed_m_s``), scaled so that every vehicle arrives at once. Each reference runs
+on in time, at most ``lead_s`` ahead of its own vehicle (its nearest point on its
+reference, as a time); it waits, but never runs back. Each step is priced on its distance from the reference (``position_weight``,
 ``velocity_weight``), and the terminal rows (equation 11) put each vehicle on it at the
 horizon's end.
 
@@ -121,8 +121,8 @@ class DmpcParams(EvasionParams):
         doc="the reference speeds up from rest and slows to rest at the goal at this "
             "(m/s^2): a target a horizon ahead stays reachable from hover")
     lead_s: float = param(2.0, gt=0.0, le=60.0,
-                          doc="the reference runs at most this far (in its time) ahead of "
-                              "the slowest vehicle (s)")
+                          doc="a vehicle's reference runs at most this far (in its time) "
+                              "ahead of the vehicle (s)")
     min_terminal_steps: int = param(
         6, ge=1, le=200, doc="the terminal rows come no sooner than this many steps, so "
                              "that the goal stays reachable as it is neared")
@@ -277,7 +277,8 @@ class DmpcPlanner:
         self._evasion = Evasion(self.params)
         self._mpc: DistributedMPC | None = None
         self._refs: list[_Reference] = []
-        self._tau, self._tau_at = 0.0, 0.0
+        self._tau: Array = np.zeros(0)  # each vehicle's time along its reference (s)
+        self._tau_at = 0.0
         self._decided_at = -math.inf
         self._dec: Decision | None = None
         self._start: Array = np.zeros((0, NX))
@@ -331,7 +332,7 @@ class DmpcPlanner:
         speed = min(prm.cruise_speed_m_s, 0.9 * v_plan)
         L_max = max(lengths) if lengths else 0.0
         self._refs = [_Reference(r, speed, prm.reference_accel_m_s2, L_max) for r in routes]
-        self._tau, self._tau_at = 0.0, float(fleet.t_s)
+        self._tau, self._tau_at = np.zeros(fleet.n), float(fleet.t_s)
         self._decided_at = -math.inf
         self._dec = None
         self._pending = None
@@ -384,15 +385,17 @@ class DmpcPlanner:
         tgt_v = np.zeros((fleet.n, 3))
         ref_p = np.zeros((fleet.n, n, 3))
         ref_v = np.zeros((fleet.n, n, 3))
-        # where along its reference each vehicle is, as a time: the fleet goes on from
-        # the slowest (a formation waits for its last vehicle, as the NSB leader does)
-        behind = min(ref.time_at(ref.progress(pos[i]))
-                     for i, ref in enumerate(self._refs) if act[i]) if act.any() else 0.0
-        # the reference runs on in time, at most lead_s ahead of the slowest vehicle
-        self._tau = min(self._tau + max(t0 - self._tau_at, 0.0), behind + prm.lead_s)
+        # where along its reference each vehicle is, as a time
+        behind = np.array([ref.time_at(ref.progress(pos[i])) if act[i] else np.inf
+                           for i, ref in enumerate(self._refs)])
+        # each reference runs on in time, at most lead_s ahead of its own vehicle; it
+        # waits, but never runs back. (One clock for the fleet, held back by its slowest
+        # vehicle, drew the vehicles that had crossed a swap's centre back through it.)
+        self._tau = np.maximum(self._tau, np.minimum(
+            self._tau + max(t0 - self._tau_at, 0.0), behind + prm.lead_s))
         self._tau_at = t0
-        tau = self._tau
         for i, ref in enumerate(self._refs):
+            tau = float(self._tau[i])
             left = ref.arrival_s() - tau
             k = n if (left >= n * dt or left <= 0.0) else max(prm.min_terminal_steps, int(math.ceil(left / dt)))
             k = min(k, n)
