@@ -2,6 +2,8 @@
 
     offboard fly MISSION.toml [--sitl | --lockstep] [--speed S] [--log PATH] [--no-live]
                  [--seed K] [--loss P] [--latency-ms L]
+    offboard evaluate SUITE [--planners a,b] [--repeat K] [--out DIR] [--workers N]
+    offboard replay LOG.mcap [--json]
 
 Exit codes: 0 the mission succeeded; 1 it failed or was stopped (the reason is
 printed, every vehicle was landed and disarmed); 2 the mission file is malformed
@@ -101,7 +103,35 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run the jobs on this Dask distributed scheduler instead")
     ev.add_argument("--fast", action="store_true",
                     help="the suite's fast form (suite.toml [fast]), as CI runs it")
+    rp = sub.add_parser("replay", help="what a recorded flight log holds (per vehicle: "
+                                       "frames, rates, gaps, bad frames; the phases, the "
+                                       "mission)")
+    rp.add_argument("log", type=Path, help="flight log (MCAP), closed, cut or damaged")
+    rp.add_argument("--json", action="store_true", help="the summary as one JSON object")
     return p
+
+
+def replay_command(args: argparse.Namespace) -> int:
+    from offboard.recording.reader import read_log
+    from offboard.replay.summary import render, summarise
+
+    if not args.log.is_file():
+        raise CliError("", f"{args.log}: no such file")
+    try:
+        log = read_log(args.log)
+    except (ValueError, OSError) as exc:
+        raise CliError("", str(exc)) from None
+    summary = summarise(log)
+    if args.json:
+        import json
+
+        from offboard.recording.writer import json_safe
+        print(json.dumps(json_safe(summary.to_json())))
+    else:
+        print(render(summary))
+    for d in log.damage:  # on stderr too, so that a script sees it
+        print(f"offboard replay: {args.log}: damaged: {d}", file=sys.stderr)
+    return EXIT_FAILURE if log.damage else 0
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
@@ -449,6 +479,8 @@ def main(argv: list[str] | None = None) -> int:
             return fly(args)
         if args.command == "evaluate":
             return evaluate_command(args)
+        if args.command == "replay":
+            return replay_command(args)
     except CliError as exc:
         return fail("offboard", exc, exc.code)
     return EXIT_BAD_INPUT

@@ -1,0 +1,1 @@
+"""Replay of recorded flights: the summary of a log (summary.py)."""
