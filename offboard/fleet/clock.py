@@ -17,6 +17,7 @@ on which the mission's moving obstacles are declared.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,6 +67,23 @@ class FleetClock:
     def to_fleet_s(self, time_boot_ms: NDArray[np.float64]) -> NDArray[np.float64]:
         """Each vehicle's own stamps (N,) on the fleet's clock (NaN before it was heard)."""
         return self._epoch_s + (np.asarray(time_boot_ms, dtype=float) - self._boot0_ms) / 1000.0
+
+    def calibration(self) -> dict[str, Any]:
+        """What the clock learnt from the first stamps (recorded, so that a replay of the
+        frames keeps the same clock): the epoch (s) and each vehicle's first stamp (ms,
+        None if not heard yet)."""
+        return {"epoch_s": self._epoch_s if self.started else None,
+                "boot0_ms": [None if b != b else float(b) for b in self._boot0_ms]}
+
+    def calibrate(self, calibration: dict[str, Any]) -> None:
+        """Take a recorded :meth:`calibration` (replay)."""
+        b0 = calibration["boot0_ms"]
+        if len(b0) != len(self._links):
+            raise ValueError(f"the clock's calibration has {len(b0)} vehicles, the fleet "
+                             f"{len(self._links)}")
+        e = calibration["epoch_s"]
+        self._epoch_s = float("nan") if e is None else float(e)
+        self._boot0_ms = np.array([np.nan if b is None else float(b) for b in b0])
 
     def one_to_fleet_s(self, vehicle: int, time_boot_ms: int) -> float:
         return self._epoch_s + (time_boot_ms - float(self._boot0_ms[vehicle])) / 1000.0

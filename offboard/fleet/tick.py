@@ -31,7 +31,11 @@ from offboard.fleet.metrics import FlightMetrics
 from offboard.link.base import Detection, VehicleLink
 from offboard.planning.base import FleetState, SensedObstacle, World
 
-__all__ = ["TickInputs", "TickStats", "Recorder", "TickPipeline"]
+__all__ = ["TickInputs", "TickStats", "Recorder", "TickPipeline", "CLOCK_TOPIC"]
+
+#: the fleet clock's calibration, recorded once before the first tick (the log contract's
+#: ``/planner/clock``; the recording package is not imported here)
+CLOCK_TOPIC = "/planner/clock"
 
 Array = NDArray[np.float64]
 
@@ -89,6 +93,7 @@ class Recorder(Protocol):
              extra: dict[str, Any] | None = None) -> None: ...
     def inputs(self, t_ns: int, payload: dict[str, Any]) -> None: ...
     def tracks(self, t_ns: int, payload: dict[str, Any]) -> None: ...
+    def json(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None: ...
     def scene(self, t_ns: int, positions: dict[str, tuple[float, float, float]],
               obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = ...
               ) -> None: ...
@@ -124,6 +129,7 @@ class TickPipeline:
         # ("unreachable"); the fleet then ends the mission: hold, land, a failed result
         self.unreachable: str | None = None
         self._last_scene_t = -math.inf
+        self._clock_recorded = False
 
     # ------------------------------------------------------------------ observe, estimate
     def observe(self, t_s: float, take_detections: bool = True) -> Observation:
@@ -248,6 +254,9 @@ class TickPipeline:
         rec = self.recorder
         assert rec is not None
         now_ns = self.wall.time_ns()
+        if not self._clock_recorded:  # before the first tick: what a replay needs of it
+            self._clock_recorded = True
+            rec.json(CLOCK_TOPIC, now_ns, self.clock.calibration())
         rec.setpoints(now_ns, t_s, self.names, vel, yaw)
         if verdict is not None:
             rec.tick(now_ns, latency, self.planner_name, {

@@ -93,6 +93,8 @@ _COMMON = (
     Stream(33, "GLOBAL_POSITION_INT", 10.0, data_stream=6),
     # the landed state; without it, it is derived (armed, height, vertical speed)
     Stream(245, "EXTENDED_SYS_STATE", 5.0, required=False, data_stream=2),
+    # for the log: its throttle is the thrust the report plots (PX4 streams it at 4 Hz)
+    Stream(74, "VFR_HUD", 4.0, required=False, data_stream=11),
 )
 
 # PX4: custom_mode = main << 16 | sub << 24; OFFBOARD needs a setpoint stream first.

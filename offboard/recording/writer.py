@@ -54,6 +54,7 @@ __all__ = [
     "TOPIC_TICK",
     "TOPIC_INPUTS",
     "TOPIC_TRACKS",
+    "TOPIC_CLOCK",
     "mavlink_topic",
     "force_chunk_boundary",
 ]
@@ -65,6 +66,7 @@ TOPIC_PHASE = "/planner/phase"
 TOPIC_TICK = "/planner/tick"
 TOPIC_INPUTS = "/planner/inputs"
 TOPIC_TRACKS = "/tracks"
+TOPIC_CLOCK = "/planner/clock"
 TOPIC_SCENE = "/scene"
 TOPIC_TF = "/tf"
 

@@ -114,7 +114,8 @@ def summarise(log: RecordedLog, gap_s: float = GAP_S) -> LogSummary:
         elif e.topic == TOPIC_TICK:
             d = json.loads(e.data)
             tick_t.append(e.log_time)
-            compute.append(float(d.get("compute_s", np.nan)))
+            c = d.get("compute_s")
+            compute.append(float(c) if isinstance(c, (int, float)) else float("nan"))
             fallbacks += bool(d.get("fallback"))
     for name, v in vehicles.items():
         rx, tx = times.get((name, "rx"), []), times.get((name, "tx"), [])

@@ -82,6 +82,7 @@ def test_dmpc_flies_seed000_in_lockstep_keeping_R(tmp_path: Path) -> None:
     judge(tmp_path / "truth.mcap", m)  # measured 27.67 m
     last = check_diagnostics(log)
     assert last["fallbacks"] == 0, last
+    replay_check(log)
 
 
 @pytest.mark.slow
@@ -99,3 +100,13 @@ def test_dmpc_flies_seed000_over_udp_at_speed_10_keeping_R(tmp_path: Path) -> No
     assert "SUCCESS" in r.stdout
     judge(tmp_path / "flight.truth.mcap", m)  # measured 27.70-27.74 m
     check_diagnostics(log)
+    replay_check(log)
+
+
+def replay_check(log: Path) -> None:
+    """``offboard replay --check``: the recorded frames through the pipeline again give
+    every recorded setpoint, bit for bit."""
+    r = subprocess.run([sys.executable, "-m", "offboard", "replay", str(log), "--check"],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "identical to the recording" in r.stdout

@@ -118,6 +118,10 @@ def test_seed002_flies_over_udp_and_reaches_the_lockstep_outcome(
     assert "SUCCESS" in r.stdout
     udp = judge_seed002(tmp_path / "flight.truth.mcap", mission)
     check_flight_log(log, mission)
+    # the recorded frames through the pipeline again give every recorded setpoint
+    rp = subprocess.run([sys.executable, "-m", "offboard", "replay", str(log), "--check"],
+                        capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert rp.returncode == 0, rp.stdout + rp.stderr
     # the same outcome within these tolerances: the network's timing (jitter, a loaded
     # machine) moves the fleet by centimetres and the mission by a few ticks
     ls = lockstep_figures

@@ -1,18 +1,24 @@
 """``offboard replay LOG``: the summary of a recorded lockstep flight against figures
 computed here with the mcap library's own reader and plain pymavlink, and the same for
-logs cut at random bytes and with a corrupt chunk: reported, and read around the damage."""
+logs cut at random bytes and with a corrupt chunk: reported, and read around the damage.
+``--check`` on lockstep flights (NSB; seed 004's geometric method with its tracks; the
+DMPC and UDP flights are checked where they fly, in test_dmpc_live.py and
+test_fly_seed002.py), its divergence on a changed parameter, and ``--planner``."""
 
 from __future__ import annotations
 
 import io
 import json
+import math
 import random
+import re
 import struct
 import subprocess
 import sys
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Message
@@ -65,7 +71,7 @@ def flight_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("replay")
     (d / "m.toml").write_text(MISSION)
     log = d / "flight.mcap"
-    flight = fly_lockstep(load_mission(d / "m.toml"), log)
+    flight = fly_lockstep(load_mission(d / "m.toml"), log, truth_path=d / "truth.mcap")
     assert flight.result.success, flight.result.reason
     return log
 
@@ -189,3 +195,224 @@ def test_a_file_that_is_not_a_log_is_refused_in_one_line(tmp_path: Path) -> None
                        capture_output=True, text=True, timeout=60, cwd=REPO)
     assert r.returncode == 2 and "not an MCAP file" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def _replay(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "offboard", "replay", *args],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
+
+
+def test_check_passes_on_a_lockstep_nsb_flight(flight_log: Path) -> None:
+    r = _replay(str(flight_log), "--check")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "identical to the recording" in r.stdout
+
+
+def test_check_names_the_first_divergence_when_a_parameter_changes(flight_log: Path) -> None:
+    r = _replay(str(flight_log), "--check", "--set", "lambda_f=3.0")
+    assert r.returncode == 1, r.stdout + r.stderr
+    m = re.search(r"first divergence at t = ([\d.]+) s \(tick (\d+), (uav\d)\): "
+                  r"(vel_ned_m_s\[\d\]|yaw_rad) was (\S+), the replay gives (\S+)", r.stdout)
+    assert m is not None, r.stdout
+    # the recorded value is the one in the log at that tick, read here with mcap alone
+    t_s, vehicle, field = float(m.group(1)), m.group(3), m.group(4)
+    sent = [json.loads(d) for topic, _t, d in _reference(flight_log.read_bytes())
+            if topic == "/planner/setpoints"]
+    tick = next(s for s in sent if abs(s["vehicle_time_s"] - t_s) < 5e-4)
+    v = next(v for v in tick["vehicles"] if v["name"] == vehicle)
+    c = int(field[-2]) if field.startswith("vel") else None
+    recorded = v["vel_ned_m_s"][c] if c is not None else v["yaw_rad"]
+    assert float(m.group(5)) == pytest.approx(recorded, rel=1e-12, abs=1e-15)
+    assert float(m.group(6)) != pytest.approx(recorded, rel=1e-9, abs=1e-12)
+    # the mission phase began before, and the formation gain acts from the first tick
+    assert t_s > 0.0
+
+
+def test_a_bad_set_is_bad_input(flight_log: Path) -> None:
+    r = _replay(str(flight_log), "--check", "--set", "no_such_gain=1")
+    assert r.returncode == 2 and "no_such_gain: unknown parameter" in r.stderr
+
+
+def test_check_passes_on_a_seed004_flight_with_tracks(tmp_path: Path) -> None:
+    """seed 004's head-on mission with the geometric method: the obstacle is known only
+    by its Kalman track, so the replay runs the tracker as the flight did."""
+    text = (REPO / "config" / "suites" / "seed004" / "b_head_on.toml").read_text()
+    assert 'kind = "nsb"' in text
+    (tmp_path / "m.toml").write_text(text.replace('kind = "nsb"', 'kind = "geometric"'))
+    mission = load_mission(tmp_path / "m.toml")
+    assert mission.planner.kind == "geometric" and mission.tracking is not None
+    log = tmp_path / "f.mcap"
+    flight = fly_lockstep(mission, log)
+    assert flight.result.success, flight.result.reason
+    assert any(e.topic == "/tracks" for e in read_log(log).entries)
+    r = _replay(str(log), "--check")
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_another_planner_runs_open_loop_beside_the_recorded_one(
+        flight_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "dmpc.mcap"
+    r = _replay(str(flight_log), "--planner", "dmpc", "--set", "horizon_s=6.0", "-o", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    ref = _reference(out.read_bytes())
+    mine = [json.loads(d) for topic, _t, d in ref if topic == "/planner/setpoints"]
+    theirs = [json.loads(d) for topic, _t, d in ref if topic == "/recorded/planner/setpoints"]
+    recorded = [json.loads(d) for topic, _t, d in _reference(flight_log.read_bytes())
+                if topic == "/planner/setpoints"]
+    assert theirs == recorded and len(mine) == len(recorded)
+    assert [s["vehicle_time_s"] for s in mine] == [s["vehicle_time_s"] for s in recorded]
+    moving = [s for s in mine if any(any(abs(x) > 0.1 for x in v["vel_ned_m_s"])
+                                     for v in s["vehicles"])]
+    assert moving and mine != recorded  # dmpc flew it, and not as NSB did
+    text = read_log(out).mission_text
+    assert text is not None and 'kind = "dmpc"' in text and "horizon_s = 6.0" in text
+
+
+def test_to_restreams_the_vehicle_frames_in_order_at_the_rate(flight_log: Path) -> None:
+    """A pymavlink listener on loopback gets every frame the vehicles sent, in the
+    recorded order, over the recorded span divided by --rate."""
+    import socket
+    import time
+
+    rx = [(t, d) for topic, t, d in _reference(flight_log.read_bytes())
+          if topic.startswith("/mavlink/") and topic.endswith("/rx")]
+    want = []
+    for _t, d in rx:
+        msgs = mavlink.MAVLink(None).parse_buffer(bytearray(d)) or []
+        want += [(m.get_srcSystem(), m.get_msgId(), m.get_seq()) for m in msgs]
+    span = (rx[-1][0] - rx[0][0]) / 1e9
+    rate = 4.0
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    port = sock.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "offboard", "replay", str(flight_log),
+                             "--to", f"udpout:127.0.0.1:{port}", "--rate", str(rate)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    got, times = [], []
+    parser = mavlink.MAVLink(None)
+    deadline = time.monotonic() + 60.0
+    try:
+        while time.monotonic() < deadline and (proc.poll() is None or len(got) < len(want)):
+            try:
+                data = sock.recv(65536)
+            except TimeoutError:
+                if proc.poll() is not None:
+                    break
+                continue
+            times.append(time.monotonic())
+            for m in parser.parse_buffer(bytearray(data)) or []:
+                got.append((m.get_srcSystem(), m.get_msgId(), m.get_seq()))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sock.close()
+    assert proc.returncode == 0, out + err
+    assert got == want
+    assert times[-1] - times[0] == pytest.approx(span / rate, rel=0.1, abs=0.2)
+
+
+# -------------------------------------------------------------------- offboard report
+_A, _F = 6378137.0, 1.0 / 298.257223563  # WGS-84
+
+
+def _ned(lat0: float, lon0: float, alt0: float, lat: float, lon: float, alt: float
+         ) -> tuple[float, float, float]:
+    """The tangent-plane NED of a fix (WGS-84 radii of curvature at the origin)."""
+    e2 = _F * (2.0 - _F)
+    s = math.sin(math.radians(lat0))
+    w = 1.0 - e2 * s * s
+    r_n, r_e = _A * (1.0 - e2) / w ** 1.5, _A / math.sqrt(w)
+    return (math.radians(lat - lat0) * r_n,
+            math.radians(lon - lon0) * r_e * math.cos(math.radians(lat0)), alt0 - alt)
+
+
+def _png(path: Path) -> tuple[int, int]:
+    """(width, height) of a valid PNG with something drawn in it."""
+    import matplotlib.image
+
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR", path
+    w, h = struct.unpack(">II", data[16:24])
+    img = matplotlib.image.imread(path)
+    assert img.shape[:2] == (h, w) and float(img[..., :3].std()) > 0.01, path
+    return w, h
+
+
+def test_report_writes_every_figure_and_a_summary_the_frames_agree_with(
+        flight_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "report"
+    truth = flight_log.parent / "truth.mcap"
+    r = subprocess.run([sys.executable, "-m", "offboard", "report", str(flight_log),
+                        "--truth", str(truth), "-o", str(out)],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    want = {"trajectory_3d", "top_view", "separation", "formation_error", "velocity",
+            "attitude_thrust", "tick_latency"}
+    assert {f.removesuffix(".png") for f in s["figures"]} == want
+    index = (out / "index.html").read_text()
+    for f in s["figures"]:
+        w, h = _png(out / f)
+        assert w >= 300 and h >= 200 and f'src="{f}"' in index
+
+    # the same figures from the raw frames, decoded with plain pymavlink
+    ref = _reference(flight_log.read_bytes())
+    o = (47.397742, 8.545594, 488.0)
+    latest: dict[int, tuple[float, float, float]] = {}
+    in_mission, phases = False, []
+    at_ticks = []
+    rx = Counter()
+    for topic, _t, d in ref:
+        if topic.startswith("/mavlink/") and topic.endswith("/rx"):
+            rx[topic.split("/")[2]] += 1
+            for m in mavlink.MAVLink(None).parse_buffer(bytearray(d)) or []:
+                if m.get_type() == "GLOBAL_POSITION_INT":
+                    latest[m.get_srcSystem()] = _ned(*o, m.lat * 1e-7, m.lon * 1e-7,
+                                                     m.alt * 1e-3)
+        elif topic == "/planner/phase":
+            ph = json.loads(d)["phase"]
+            phases.append(ph)
+            in_mission = ph == "mission" or (in_mission and ph not in ("hold", "abort"))
+        elif topic == "/planner/setpoints" and in_mission and len(latest) == 2:
+            at_ticks.append((latest[1], latest[2]))
+    p = np.array(at_ticks)
+    sep = np.linalg.norm(p[:, 0] - p[:, 1], axis=1)
+    assert s["min_separation_m"]["value"] == pytest.approx(sep.min(), abs=1e-6)
+    assert s["min_separation_m"]["pair"] == ["uav1", "uav2"]
+    # a line of two, 4 m apart along east: each vehicle's slot about the centroid
+    want_rel = np.array([[0.0, -2.0, 0.0], [0.0, 2.0, 0.0]])
+    rel = p - p.mean(axis=1, keepdims=True)
+    fe = np.linalg.norm(rel - want_rel[None], axis=2).max(axis=1)
+    assert s["formation_error_m"]["max"] == pytest.approx(fe.max(), abs=1e-6)
+    assert s["formation_error_m"]["final"] == pytest.approx(fe[-1], abs=1e-6)
+    assert s["mission"]["result"] == "completed" and s["mission"]["phases"] == phases
+    assert {k: v["rx_frames"] for k, v in s["link"].items()} == dict(rx)
+    # and the truth's own: no collision, its least separation
+    tr = [json.loads(d) for topic, _t, d in _reference(truth.read_bytes())
+          if topic == "/truth/vehicles"]
+    tp = np.array([[v["pos_ned_m"] for v in d["vehicles"]] for d in tr])
+    assert s["truth"]["collisions"] == []
+    assert s["truth"]["min_separation_m"]["value"] == pytest.approx(
+        np.linalg.norm(tp[:, 0] - tp[:, 1], axis=1).min(), abs=1e-9)
+
+
+def test_report_overlays_a_planner_replay_on_the_recorded_one(
+        flight_log: Path, tmp_path: Path) -> None:
+    """``replay --planner dmpc`` on the NSB flight, then ``report`` on its output: the
+    overlay and the DMPC's solver figure are there (and the output checks itself)."""
+    replayed = tmp_path / "dmpc.mcap"
+    r = _replay(str(flight_log), "--planner", "dmpc", "-o", str(replayed))
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = _replay(str(replayed), "--check")
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = tmp_path / "report"
+    r = subprocess.run([sys.executable, "-m", "offboard", "report", str(replayed), "-o",
+                        str(out)], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert "setpoint_compare.png" in s["figures"] and "dmpc.png" in s["figures"]
+    for f in s["figures"]:
+        _png(out / f)

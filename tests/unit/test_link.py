@@ -360,7 +360,8 @@ def test_streams_are_asked_for_and_refused_ones_asked_again_by_data_stream(ardup
     assert link.fall_back_streams([int(pc.params[0]) for pc in pcs]) == []
     reqs = [m for m in peer.recv_all(0.1) if m.get_type() == "REQUEST_DATA_STREAM"]
     assert {(m.req_stream_id, m.req_message_rate) for m in reqs} == {
-        (2, 5), (6, 30), (10, 50), (12, 2)}  # EXTENDED_STATUS, POSITION, EXTRA1, EXTRA3
+        (2, 5), (6, 30), (10, 50), (11, 4), (12, 2)}  # EXTENDED_STATUS, POSITION,
+    # EXTRA1, EXTRA2 (VFR_HUD), EXTRA3
     assert all(m.start_stop == 1 and m.target_system == 1 for m in reqs)
     # what has not come yet is named; once it comes, nothing is missing
     assert "LOCAL_POSITION_NED (asked at 30 Hz)" in link.missing_streams()
