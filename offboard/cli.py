@@ -3,8 +3,8 @@
     offboard fly MISSION.toml [--sitl | --lockstep] [--speed S] [--log PATH] [--no-live]
                  [--seed K] [--loss P] [--latency-ms L]
     offboard evaluate SUITE [--planners a,b] [--repeat K] [--out DIR] [--workers N]
-    offboard replay LOG.mcap [--json | --check | --planner KIND [-o OUT] | --to URL
-                    [--rate R]] [--set K=V ...]
+    offboard replay LOG.mcap [--json | --check | --planner KIND [-o OUT] | --to URL [--rate R]
+                    | --live [--port P] [--rate R]] [--set K=V ...]
     offboard report LOG.mcap [--truth TRUTH.mcap] -o DIR
 
 Exit codes: 0 the mission succeeded; 1 it failed or was stopped (the reason is
@@ -81,6 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="flight log path (default: the mission's log_path, relative to the "
                           "working directory)")
     fly.add_argument("--no-live", action="store_true", help="no live terminal view")
+    fly.add_argument("--live", action="store_true",
+                     help="serve the flight's Foxglove views (scene, transforms, map) live "
+                          "over Foxglove's WebSocket protocol on 127.0.0.1:--live-port")
+    fly.add_argument("--live-port", type=natural, default=8765,
+                     help="--live's TCP port (default 8765, Foxglove's)")
     fly.add_argument("--json", action="store_true",
                      help="JSON lines on stdout instead of the live view and the summary: the "
                           "fleet's state 4 times a second, then the result")
@@ -121,8 +126,15 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--to", default=None, metavar="URL",
                       help="send the recorded vehicle traffic again to a ground station or "
                            "MAVProxy: udpout:HOST:PORT or tcp:HOST:PORT")
+    mode.add_argument("--live", action="store_true",
+                      help="serve the recorded flight to Foxglove over its WebSocket "
+                           "protocol on 127.0.0.1:--port, as offboard fly --live does")
+    rp.add_argument("--port", type=natural, default=8765,
+                    help="--live's TCP port (default 8765, Foxglove's; 0: any free one)")
+    rp.add_argument("--wait", type=finite(0.0, 3600.0), default=0.0,
+                    help="--live: seconds to wait for a viewer before the first message")
     rp.add_argument("--rate", type=finite(0.0, lo_open=True), default=1.0,
-                    help="--to's speed, times real time (default 1)")
+                    help="--to's and --live's speed, times real time (default 1)")
     rp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="change a planner parameter for --check or --planner (a TOML "
                          "value; a bare key is in [planner.<kind>], a dotted one a path "
@@ -186,6 +198,8 @@ def replay_command(args: argparse.Namespace) -> int:
         return _replay_planner(args, log)
     if args.to is not None:
         return _replay_to(args, log)
+    if args.live:
+        return _replay_live(args, log)
     if args.set:
         raise CliError("--set", "goes with --check or --planner")
     summary = summarise(log)
@@ -221,6 +235,26 @@ def _replay_check(args: argparse.Namespace, log: Any) -> int:
     print(f"replay --check: {result.ticks} ticks ({result.planning_ticks} planning) "
           f"identical to the recording; {result.flight_s:.1f} s of flight in "
           f"{result.wall_s:.2f} s ({speed:.0f}x real time)")
+    return EXIT_FAILURE if log.damage else 0
+
+
+def _replay_live(args: argparse.Namespace, log: Any) -> int:
+    from offboard.replay.live import serve
+
+    if args.set:
+        raise CliError("--set", "goes with --check or --planner")
+    if args.port:
+        check_tcp_port_free(args.port, "--port")
+
+    def ready(port: int) -> None:
+        print(f"replay --live: serving {args.log} on ws://127.0.0.1:{port} (Foxglove: Open "
+              f"connection) at {args.rate:g}x", flush=True)
+
+    result = serve(log, args.port, args.rate, args.wait, on_ready=ready)
+    print(f"replay --live: {result.messages} messages on {result.topics} topics in "
+          f"{result.wall_s:.1f} s")
+    for d in log.damage:
+        print(f"offboard replay: {args.log}: damaged: {d}; served up to it", file=sys.stderr)
     return EXIT_FAILURE if log.damage else 0
 
 
@@ -440,6 +474,20 @@ def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | Non
         print(f"  truth log               {truth_path}")
 
 
+def check_tcp_port_free(port: int, what: str, host: str = "127.0.0.1") -> None:
+    """A TCP server can listen on ``host:port`` now (exit 1 naming it otherwise)."""
+    import socket
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        raise CliError(f"TCP {host}:{port} ({what})", exc.strerror or str(exc),
+                       EXIT_FAILURE) from None
+    finally:
+        sock.close()
+
+
 def fly(args: argparse.Namespace) -> int:
     """Check every input, then fly; a fault before the flight raises :class:`CliError`."""
     try:
@@ -471,6 +519,8 @@ def fly(args: argparse.Namespace) -> int:
     ensure_fd_budget(2 * n + 1 if args.sitl else n, f"{n} vehicles")
     if not args.lockstep:
         check_ports_free(_bound_ports(mission, args.sitl))
+    if args.live:
+        check_tcp_port_free(args.live_port, "--live-port")
     make_parent(log_path, what)
 
     from offboard.service import tune_for_latency
@@ -567,6 +617,7 @@ def _fly_lockstep(args: argparse.Namespace, mission: Mission, scenario: Any,
     from offboard.harness.lockstep import fly_lockstep
 
     flight = fly_lockstep(mission, log_path, seed=args.seed, scenario=scenario,
+                          live_port=args.live_port if args.live else None,
                           truth_path=truth_path,
                           on_update=live.update if live is not None else None,
                           fleet_hook=stopper.attach)
@@ -588,7 +639,8 @@ def _fly_links(args: argparse.Namespace, mission: Mission, log_path: Path,
         sim = _start_sitl(mission, args, truth_path)
     recorder = None
     try:
-        recorder = open_recorder(mission, log_path)
+        recorder = open_recorder(mission, log_path,
+                                 live_port=args.live_port if args.live else None)
         links = build_links(mission, recorder)
         fleet = Fleet(mission, links, build_planner(mission), recorder=recorder,
                       speed=args.speed, on_update=live.update if live is not None else None)

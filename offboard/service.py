@@ -30,10 +30,13 @@ def build_planner(mission: Mission) -> Planner:
     return spec.build(mission.planner.params, ctx)
 
 
-def open_recorder(mission: Mission, log_path: Path) -> BackgroundRecorder:
-    """An open flight recorder (a separate process) with every vehicle registered."""
+def open_recorder(mission: Mission, log_path: Path,
+                  live_port: int | None = None) -> BackgroundRecorder:
+    """An open flight recorder (a separate process) with every vehicle registered; with
+    ``live_port`` it also serves the Foxglove views live on that port."""
     rec = BackgroundRecorder(log_path, mission_text=mission.text,
-                             software_version=__version__, mission_name=mission.name)
+                             software_version=__version__, mission_name=mission.name,
+                             live_port=live_port)
     rec.open()
     for v in mission.vehicles:
         rec.add_vehicle(v.name, v.sysid, 1, v.connection, signing=v.signing_key is not None)

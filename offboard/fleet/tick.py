@@ -95,8 +95,11 @@ class Recorder(Protocol):
     def tracks(self, t_ns: int, payload: dict[str, Any]) -> None: ...
     def json(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None: ...
     def scene(self, t_ns: int, positions: dict[str, tuple[float, float, float]],
-              obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = ...
-              ) -> None: ...
+              obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = ...,
+              vehicle_radius_m: float = ..., *,
+              no_fly: Sequence[tuple[int, Sequence[float], float, float]] = ...,
+              tracks: Sequence[Any] = ..., paths: dict[str, Any] | None = ...,
+              locations: dict[str, Any] | None = ...) -> None: ...
 
 
 class TickPipeline:
@@ -130,6 +133,7 @@ class TickPipeline:
         self.unreachable: str | None = None
         self._last_scene_t = -math.inf
         self._clock_recorded = False
+        self._paths: Any = None  # the planner's planned paths, (N, K, 3), if it gives them
 
     # ------------------------------------------------------------------ observe, estimate
     def observe(self, t_s: float, take_detections: bool = True) -> Observation:
@@ -243,6 +247,8 @@ class TickPipeline:
             self.stats.stages_s.append((t_in - poll_started_s, t_est - t_in, t_plan - t_est,
                                         t_guard - t_plan, t_out - t_guard))
         if self.recorder is not None:  # after the latency was taken: not in it
+            if planning and outcome.setpoints is not None:
+                self._paths = outcome.setpoints.paths_ned_m
             self._record(t_s, inputs, vel, yaw, latency, plan_s, verdict, diagnostics)
         if planning:
             airborne = np.array([lk.telemetry.in_air for lk in self.links], dtype=bool)
@@ -270,7 +276,20 @@ class TickPipeline:
             self._last_scene_t = t_s
             w = inputs.world
             obstacles = [(o.obstacle_id, o.kind, tuple(float(c) for c in o.center_ned_m),
-                          o.radius_m, o.height_m) for o in w.obstacles]
+                          o.radius_m, o.height_m) for o in w.obstacles if o.source != "track"]
             positions = {n: (float(p[0]), float(p[1]), float(p[2]))
                          for n, p in zip(self.names, inputs.fleet.pos_ned_m)}
-            rec.scene(now_ns, positions, obstacles)
+            tracks = [(int(t["id"]), t["status"] == "confirmed", t["position_ned_m"],
+                       t["position_cov_m2"], float(t["radius_m"]))
+                      for t in (estimate or {}).get("tracks", [])]
+            no_fly = [(z.zone_id, z.center_ne_m, z.radius_m, z.height_m)
+                      for z in w.no_fly_zones]
+            locations = {n: lk.telemetry.global_lat_lon_alt for n, lk in zip(self.names,
+                                                                               self.links)
+                         if lk.telemetry.global_lat_lon_alt is not None}
+            paths = None
+            if self._paths is not None:
+                paths = {n: np.asarray(self._paths[i]).tolist()
+                         for i, n in enumerate(self.names) if i < len(self._paths)}
+            rec.scene(now_ns, positions, obstacles, no_fly=no_fly, tracks=tracks,
+                      paths=paths, locations=locations)

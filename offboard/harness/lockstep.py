@@ -164,16 +164,19 @@ def fly_lockstep(mission: Mission, log_path: Path | None, *, seed: int = 0,
                  planner: Planner | None = None, scenario: Scenario | None = None,
                  truth_path: Path | None = None,
                  on_update: Callable[[FleetSnapshot], None] | None = None,
-                 fleet_hook: Callable[[Fleet], None] | None = None) -> LockstepFlight:
+                 fleet_hook: Callable[[Fleet], None] | None = None,
+                 live_port: int | None = None) -> LockstepFlight:
     """Fly ``mission`` in lockstep with the bundled simulator, judged on its truth.
 
-    ``log_path`` None records nothing. ``planner`` defaults to the mission's;
+    ``log_path`` None records nothing (``live_port``: the recorder serves the Foxglove
+    views live on it too). ``planner`` defaults to the mission's;
     ``scenario`` to the simulator's reading of the mission file. ``fleet_hook`` sees the
     fleet before it flies (tests use it to ask for a stop).
     """
     scenario = scenario if scenario is not None else load_sim_scenario(mission)
     harness = Lockstep(mission, scenario, seed=seed, truth_path=truth_path)
-    recorder = open_recorder(mission, log_path) if log_path is not None else None
+    recorder = (open_recorder(mission, log_path, live_port=live_port)
+                if log_path is not None else None)
     w0 = time.perf_counter()
     try:
         harness.open()

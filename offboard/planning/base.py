@@ -169,6 +169,9 @@ class Setpoints:
     vel_ned_m_s: Array  # (N, 3)
     yaw_rad: Array  # (N,)
     diagnostics: Diagnostics = field(default_factory=dict)
+    # each vehicle's planned path (N, K, 3) NED m, for the 3-D view (a planner that plans
+    # ahead, e.g. dmpc); None for a reactive one
+    paths_ned_m: Array | None = None
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,8 @@ def _yield_cpu() -> None:
         os.nice(10)
 
 
-def _serve(conn: Connection, path: str, mission_text: str, version: str, name: str) -> None:
+def _serve(conn: Connection, path: str, mission_text: str, version: str, name: str,
+           live_port: int | None = None) -> None:
     # Ctrl-C in a terminal signals the whole process group; the service decides when
     # recording ends (it lands the fleet first), so this process ignores it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -60,7 +61,7 @@ def _serve(conn: Connection, path: str, mission_text: str, version: str, name: s
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
     _yield_cpu()
     rec = FlightRecorder(path, mission_text=mission_text, software_version=version,
-                         mission_name=name)
+                         mission_name=name, live_port=live_port)
     rec.open()
     try:
         while True:
@@ -68,10 +69,10 @@ def _serve(conn: Connection, path: str, mission_text: str, version: str, name: s
                 batch = conn.recv()
             except (EOFError, OSError):
                 return  # the service is gone: finish the file with what arrived
-            for method, args in batch:
-                if method == "close":
+            for item in batch:  # (method, args), or (method, args, kwargs)
+                if item[0] == "close":
                     return
-                getattr(rec, method)(*args)
+                getattr(rec, item[0])(*item[1], **(item[2] if len(item) > 2 else {}))
     finally:
         rec.close()
         conn.close()
@@ -81,14 +82,15 @@ class BackgroundRecorder:
     """The :class:`FlightRecorder` API, served by a recorder process."""
 
     def __init__(self, path: str | Path, mission_text: str, software_version: str,
-                 mission_name: str = "") -> None:
+                 mission_name: str = "", live_port: int | None = None) -> None:
         self.path = Path(path)
-        self._args = (str(self.path), mission_text, software_version, mission_name)
+        self._args = (str(self.path), mission_text, software_version, mission_name,
+                      live_port)
         self._conn: Connection | None = None
         self._proc: mp.process.BaseProcess | None = None
-        self._batch: list[tuple[str, tuple[Any, ...]]] = []
+        self._batch: list[tuple[Any, ...]] = []
         self._last_send = 0.0
-        self._queue: queue.SimpleQueue[list[tuple[str, tuple[Any, ...]]] | None] = (
+        self._queue: queue.SimpleQueue[list[tuple[Any, ...]] | None] = (
             queue.SimpleQueue())
         self._sender: threading.Thread | None = None
         self._sender_error: BaseException | None = None
@@ -139,10 +141,11 @@ class BackgroundRecorder:
             self._queue.put(batch)
         self._last_send = time.monotonic()
 
-    def _put(self, method: str, *args: Any) -> None:
+    def _put(self, method: str, *args: Any, **kwargs: Any) -> None:
         if self._conn is None:
             raise RuntimeError("recorder is not open")
-        self._batch.append((method, args))
+        # a frame is (method, args): no kwargs dict to pickle on the hot path
+        self._batch.append((method, args, kwargs) if kwargs else (method, args))
         if len(self._batch) >= _BATCH_FRAMES or time.monotonic() - self._last_send > _BATCH_PERIOD_S:
             self._send()
 
@@ -197,5 +200,5 @@ class BackgroundRecorder:
     def json(self, topic: str, t_ns: int, payload: Any) -> None:
         self._put("json", topic, t_ns, payload)
 
-    def scene(self, *args: Any) -> None:
-        self._put("scene", *args)
+    def scene(self, *args: Any, **kwargs: Any) -> None:
+        self._put("scene", *args, **kwargs)

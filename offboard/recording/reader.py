@@ -19,11 +19,13 @@ from __future__ import annotations
 import io
 import json
 import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, NamedTuple
 
 import numpy as np
+import zstandard
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
@@ -110,8 +112,7 @@ class Flight:
     damage: tuple[str, ...] = ()  # what could not be read, and where (see read_log)
 
 
-@dataclass(frozen=True)
-class LogEntry:
+class LogEntry(NamedTuple):
     """One message of a log: its topic, its channel's encoding and its bytes."""
 
     topic: str
@@ -132,6 +133,7 @@ class RecordedLog:
     path: str
     entries: list[LogEntry]
     channels: dict[int, Channel]
+    schemas: dict[int, Schema]
     attachments: dict[str, bytes]
     metadata: dict[str, dict[str, str]]
     complete: bool
@@ -146,6 +148,9 @@ class RecordedLog:
 
 
 _OPCODES = {int(op) for op in Opcode}
+_INDEX_OPCODES = {int(Opcode.MESSAGE_INDEX), int(Opcode.CHUNK_INDEX),
+                  int(Opcode.ATTACHMENT_INDEX), int(Opcode.METADATA_INDEX),
+                  int(Opcode.STATISTICS), int(Opcode.SUMMARY_OFFSET), int(Opcode.DATA_END)}
 # a record longer than the rest of the file, or than this, means the framing itself is
 # damaged: the walk cannot find the next record and stops
 _MAX_RECORD = 1 << 31
@@ -188,9 +193,12 @@ def read_log(path: str | Path) -> RecordedLog:
     # A closed file repeats its channels in the summary section: read them first, so
     # that a corrupt chunk which defined a channel does not cost the channel's later
     # messages too
+    schemas: dict[int, Schema] = {}
     for record in _summary_records(data):
         if isinstance(record, Channel):
             channels.setdefault(record.id, record)
+        elif isinstance(record, Schema):
+            schemas.setdefault(record.id, record)
     while off < n:
         if off + _RECORD_HEADER.size > n:
             damage.append(f"cut at byte {n} of {n}: {n - off} bytes of a record header")
@@ -214,11 +222,33 @@ def read_log(path: str | Path) -> RecordedLog:
                               f"closing magic")
             break
         got: list[Any] = []
+        if opcode in _INDEX_OPCODES:  # indexes of what the walk reads anyway
+            off = read = end
+            continue
         try:
-            reader = StreamReader(io.BytesIO(data[off:end]), skip_magic=True,
-                                  validate_crcs=True)
-            for record in reader.records:
-                got.append(record)
+            if opcode == Opcode.CHUNK:  # most of the file: read here, 5x faster
+                body, spans = _chunk_records(data, off + _RECORD_HEADER.size, end)
+                unpack = _MESSAGE_HEAD.unpack_from
+                skip = _RECORD_HEADER.size + _MESSAGE_HEAD.size
+                for kind, i, k in spans:
+                    if kind == Opcode.MESSAGE:
+                        cid, _seq, log_time, _pub = unpack(body, i + _RECORD_HEADER.size)
+                        ch = channels.get(cid)
+                        if ch is not None:
+                            entries.append(LogEntry(ch.topic, ch.message_encoding,
+                                                    log_time, body[i + skip:k]))
+                        else:
+                            orphans += 1
+                    else:
+                        for rec in _records_of(body[i:k]):
+                            if isinstance(rec, Channel):
+                                channels[rec.id] = rec
+                            got.append(rec)
+            else:
+                reader = StreamReader(io.BytesIO(data[off:end]), skip_magic=True,
+                                      validate_crcs=True)
+                for record in reader.records:
+                    got.append(record)
         except EndOfFile:
             pass  # the end of this one record's bytes (its framing was checked above)
         except Exception as exc:  # a corrupt record: CRC, compression, a bad field
@@ -227,15 +257,76 @@ def read_log(path: str | Path) -> RecordedLog:
                           f"({type(exc).__name__}: {exc}); its messages are lost")
             got = []
         for record in got:
-            if not isinstance(record, Schema):
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            else:
                 take(record)
         off = end
         read = end
     if orphans:
         damage.append(f"{orphans} messages on channels defined only in the damaged part "
                       f"are lost")
-    return RecordedLog(str(path), entries, channels, attachments, metadata, complete,
-                       tuple(damage), n, read)
+    return RecordedLog(str(path), entries, channels, schemas, attachments, metadata,
+                       complete, tuple(damage), n, read)
+
+
+_CHUNK_HEAD = struct.Struct("<QQQI")  # start time, end time, uncompressed size, crc
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(data: bytes, start: int, end: int) -> tuple[bytes, list[tuple[int, int, int]]]:
+    """The chunk record body ``data[start:end]`` decompressed (its CRC checked), and its
+    records as ``(opcode, start, end)`` spans of it."""
+    _t0, _t1, size, crc = _CHUNK_HEAD.unpack_from(data, start)
+    off = start + _CHUNK_HEAD.size
+    (n,) = _U32.unpack_from(data, off)
+    compression = bytes(data[off + 4:off + 4 + n]).decode()
+    off += 4 + n
+    (n,) = _U64.unpack_from(data, off)
+    off += 8
+    if off + n > end:
+        raise ValueError("chunk records run past the chunk")
+    raw = data[off:off + n]
+    if compression == "zstd":
+        body = zstandard.ZstdDecompressor().decompress(raw, max_output_size=size)
+    elif compression == "lz4":
+        import lz4.frame  # type: ignore[import-untyped]
+
+        body = lz4.frame.decompress(raw)
+    elif compression == "":
+        body = bytes(raw)
+    else:
+        raise ValueError(f"unknown chunk compression {compression!r}")
+    if len(body) != size:
+        raise ValueError(f"chunk holds {len(body)} bytes, its header says {size}")
+    if crc and zlib.crc32(body) != crc:
+        raise ValueError("chunk CRC mismatch")
+    spans = []
+    i, m = 0, len(body)
+    unpack = _RECORD_HEADER.unpack_from
+    h = _RECORD_HEADER.size
+    while i < m:
+        if i + h > m:
+            raise ValueError("a record is cut inside the chunk")
+        opcode, length = unpack(body, i)
+        k = i + h + length
+        if k > m:
+            raise ValueError("a record runs past the chunk's end")
+        spans.append((opcode, i, k))
+        i = k
+    return body, spans
+
+
+def _records_of(one: bytes) -> list[Any]:
+    out: list[Any] = []
+    try:
+        for rec in StreamReader(io.BytesIO(one), skip_magic=True).records:
+            out.append(rec)
+    except EndOfFile:
+        pass
+    return out
 
 
 _FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offset start, crc

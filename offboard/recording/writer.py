@@ -15,9 +15,12 @@ against it). Topics, all ``log_time`` = ``publish_time`` = wall time in ns
   strings; a frame pymavlink rejects gets ``type`` ``BAD_DATA`` and ``fields.reason``.
 * ``/planner/setpoints``, ``/planner/phase``, ``/planner/tick``: JSON with schemas;
   any other planner topic through :meth:`FlightRecorder.json` (permissive schema).
-* ``/scene`` (``foxglove.SceneUpdate``) and ``/tf`` (``foxglove.FrameTransforms``,
-  ``world`` -> ``ned``), JSON, so Foxglove shows the flight in 3D. ``/tf`` is written
-  with the first message and then at least once per second of log time.
+* ``/scene`` (``foxglove.SceneUpdate``), ``/tf`` (``foxglove.FrameTransforms``,
+  ``world`` -> ``ned``) and ``/location/<vehicle>`` (``foxglove.LocationFix``):
+  protobuf, with the Foxglove SDK's own schemas (``foxglove_views.py``), so Foxglove
+  shows the flight in 3D and on its map. ``/tf`` is written with the first message and
+  then at least once per second of log time. With ``live_port`` the same messages are
+  served live over Foxglove's WebSocket protocol (``live.py``).
 
 Metadata record ``offboard``: ``software_version``, ``mission_name``, ``started_utc``,
 ``log_contract``. Attachment ``mission.toml`` (``application/toml``): the mission file.
@@ -40,9 +43,21 @@ from types import TracebackType
 from typing import IO, Any, Callable, Mapping, Sequence
 
 import numpy as np
+from foxglove import messages as fm
 from mcap.writer import CompressionType, Writer
 from numpy.typing import ArrayLike
 from pymavlink.dialects.v20 import ardupilotmega as _mavlink
+
+from offboard.recording.foxglove_views import (
+    DRAWN_INFINITE_HEIGHT_M,
+    NED_IN_WORLD_XYZW,
+    Track,
+    frame_transforms,
+    location_fix,
+    scene_update,
+    schema_of,
+)
+from offboard.recording.live import FoxgloveLive
 
 __all__ = [
     "FlightRecorder",
@@ -51,6 +66,9 @@ __all__ = [
     "TOPIC_SCENE",
     "TOPIC_SETPOINTS",
     "TOPIC_TF",
+    "TOPIC_LOCATION",
+    "NED_IN_WORLD_XYZW",
+    "DRAWN_INFINITE_HEIGHT_M",
     "TOPIC_TICK",
     "TOPIC_INPUTS",
     "TOPIC_TRACKS",
@@ -69,15 +87,11 @@ TOPIC_TRACKS = "/tracks"
 TOPIC_CLOCK = "/planner/clock"
 TOPIC_SCENE = "/scene"
 TOPIC_TF = "/tf"
+TOPIC_LOCATION = "/location"  # /location/<vehicle>
 
 DIRECTIONS = ("rx", "tx")
 
-# NED -> Foxglove's z-up world: p_world = R p_ned with R = [[0,1,0],[1,0,0],[0,0,-1]],
-# a 180 deg rotation about u = (1,1,0)/sqrt(2): q = (u sin 90, cos 90) = (√½, √½, 0, 0).
-NED_IN_WORLD_XYZW = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
 TF_PERIOD_NS = 1_000_000_000
-# A cylinder obstacle of infinite height is drawn this tall.
-DRAWN_INFINITE_HEIGHT_M = 100.0
 
 
 def mavlink_topic(vehicle: str, kind: str) -> str:
@@ -117,50 +131,6 @@ def _obj(props: dict[str, Any], required: Sequence[str] | None = None,
 
 _NUM = {"type": "number"}
 _STR = {"type": "string"}
-_TIME = _obj({"sec": {"type": "integer", "minimum": 0},
-              "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}, title="time")
-_DURATION = _obj({"sec": {"type": "integer"},
-                  "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
-                 title="duration")
-_VEC3 = _obj({"x": _NUM, "y": _NUM, "z": _NUM}, title="foxglove.Vector3")
-_QUAT = _obj({"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM}, title="foxglove.Quaternion")
-_POSE = _obj({"position": _VEC3, "orientation": _QUAT}, title="foxglove.Pose")
-_COLOR = _obj({"r": _NUM, "g": _NUM, "b": _NUM, "a": _NUM}, title="foxglove.Color")
-_ARRAY = {"type": "array"}
-
-# foxglove.SceneUpdate, reduced to the primitives written here (spheres, cylinders,
-# texts); the other primitive arrays are required by Foxglove's schema and always empty.
-SCHEMA_SCENE_UPDATE: dict[str, Any] = _obj({
-    "deletions": {"type": "array", "items": _obj(
-        {"timestamp": _TIME, "type": {"type": "integer", "enum": [0, 1]}, "id": _STR},
-        title="foxglove.SceneEntityDeletion")},
-    "entities": {"type": "array", "items": _obj({
-        "timestamp": _TIME, "frame_id": _STR, "id": _STR, "lifetime": _DURATION,
-        "frame_locked": {"type": "boolean"},
-        "metadata": {"type": "array", "items": _obj({"key": _STR, "value": _STR},
-                                                    title="foxglove.KeyValuePair")},
-        "arrows": _ARRAY, "cubes": _ARRAY,
-        "spheres": {"type": "array", "items": _obj(
-            {"pose": _POSE, "size": _VEC3, "color": _COLOR},
-            title="foxglove.SpherePrimitive")},
-        "cylinders": {"type": "array", "items": _obj(
-            {"pose": _POSE, "size": _VEC3, "bottom_scale": _NUM, "top_scale": _NUM,
-             "color": _COLOR}, title="foxglove.CylinderPrimitive")},
-        "lines": _ARRAY, "triangles": _ARRAY,
-        "texts": {"type": "array", "items": _obj(
-            {"pose": _POSE, "billboard": {"type": "boolean"}, "font_size": _NUM,
-             "scale_invariant": {"type": "boolean"}, "color": _COLOR, "text": _STR},
-            title="foxglove.TextPrimitive")},
-        "models": _ARRAY,
-    }, title="foxglove.SceneEntity")},
-}, title="foxglove.SceneUpdate")
-
-SCHEMA_FRAME_TRANSFORMS: dict[str, Any] = _obj({
-    "transforms": {"type": "array", "items": _obj({
-        "timestamp": _TIME, "parent_frame_id": _STR, "child_frame_id": _STR,
-        "translation": _VEC3, "rotation": _QUAT}, title="foxglove.FrameTransform")},
-}, title="foxglove.FrameTransforms")
-
 SCHEMA_DECODED: dict[str, Any] = _obj({
     "direction": {"type": "string", "enum": list(DIRECTIONS)},
     "type": _STR, "msgid": {"type": ["integer", "null"]},
@@ -253,31 +223,6 @@ def _dumps(payload: Any) -> bytes:
         return json.dumps(json_safe(payload), separators=(",", ":"), allow_nan=False).encode()
 
 
-def _stamp(t_ns: int) -> dict[str, int]:
-    sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
-
-
-def _vec3(v: Sequence[float]) -> dict[str, float]:
-    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
-
-
-_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-_VEHICLE_COLOR = {"r": 0.1, "g": 0.45, "b": 0.95, "a": 1.0}
-_OBSTACLE_COLOR = {"r": 0.9, "g": 0.2, "b": 0.15, "a": 0.5}
-_TEXT_COLOR = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
-
-
-def _entity(t_ns: int, entity_id: str, *, spheres: list[Any] | None = None,
-            cylinders: list[Any] | None = None, texts: list[Any] | None = None,
-            metadata: list[dict[str, str]] | None = None) -> dict[str, Any]:
-    return {"timestamp": _stamp(t_ns), "frame_id": "ned", "id": entity_id,
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-            "metadata": metadata or [], "arrows": [], "cubes": [],
-            "spheres": spheres or [], "cylinders": cylinders or [], "lines": [],
-            "triangles": [], "texts": texts or [], "models": []}
-
-
 # --- the recorder ------------------------------------------------------------------------
 
 
@@ -292,10 +237,12 @@ class FlightRecorder:
     def __init__(self, path: str | Path, mission_text: str, software_version: str,
                  flush_interval_s: float = 1.0, *, mission_name: str = "",
                  clock: Callable[[], float] = time.monotonic,
-                 chunk_size: int = 1024 * 1024) -> None:
+                 chunk_size: int = 1024 * 1024, live_port: int | None = None) -> None:
         if not flush_interval_s > 0.0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
         self.path = Path(path)
+        self.live_port = live_port  # serve the Foxglove views live on it (0: any free port)
+        self._live: FoxgloveLive | None = None
         self.mission_text = mission_text
         self.software_version = software_version
         self.mission_name = mission_name
@@ -323,6 +270,8 @@ class FlightRecorder:
         if self._writer is not None:
             raise RuntimeError("recorder is already open")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.live_port is not None and self._live is None:
+            self._live = FoxgloveLive(self.live_port)
         f = open(self.path, "wb")
         try:
             w = Writer(f, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
@@ -351,10 +300,10 @@ class FlightRecorder:
                     (TOPIC_PHASE, "offboard.Phase", SCHEMA_PHASE),
                     (TOPIC_TICK, "offboard.Tick", SCHEMA_TICK),
                     (TOPIC_INPUTS, "offboard.TickInputs", SCHEMA_INPUTS),
-                    (TOPIC_TRACKS, "offboard.Tracks", SCHEMA_TRACKS),
-                    (TOPIC_SCENE, "foxglove.SceneUpdate", SCHEMA_SCENE_UPDATE),
-                    (TOPIC_TF, "foxglove.FrameTransforms", SCHEMA_FRAME_TRANSFORMS)):
+                    (TOPIC_TRACKS, "offboard.Tracks", SCHEMA_TRACKS)):
                 self._register_json_locked(topic, name, schema)
+            for topic, cls in ((TOPIC_SCENE, fm.SceneUpdate), (TOPIC_TF, fm.FrameTransforms)):
+                self._register_proto_locked(topic, cls)
             self._flush_locked(self._clock())
         self._stop.clear()
         self._flusher_error = None
@@ -377,6 +326,9 @@ class FlightRecorder:
         finally:
             if f is not None:
                 f.close()
+            if self._live is not None:
+                self._live.close()
+                self._live = None
 
     def __enter__(self) -> FlightRecorder:
         self.open()
@@ -527,50 +479,24 @@ class FlightRecorder:
 
     def scene(self, t_ns: int, positions: Mapping[str, Sequence[float]],
               obstacles: Sequence[tuple[int, str, Sequence[float], float, float]] = (),
-              vehicle_radius_m: float = 0.25) -> None:
-        """A ``foxglove.SceneUpdate`` in frame ``ned``: the whole scene, replacing the last.
-
-        ``positions``: vehicle name -> (n, e, d) m; a vehicle with a non-finite
-        coordinate is left out. ``obstacles``: (id, kind, center_ned_m, radius_m,
-        height_m) with kind ``sphere`` or ``cylinder``; a cylinder stands on the ground
-        (d = 0) and is ``height_m`` tall (inf is drawn ``DRAWN_INFINITE_HEIGHT_M``).
-        """
-        entities = []
-        d = 2.0 * float(vehicle_radius_m)
-        for name, p in positions.items():
-            pos = [float(x) for x in p]
-            if not all(math.isfinite(x) for x in pos):
-                continue
-            pose = {"position": _vec3(pos), "orientation": _IDENTITY}
-            label = {"position": _vec3((pos[0], pos[1], pos[2] - d)), "orientation": _IDENTITY}
-            entities.append(_entity(
-                t_ns, f"vehicle/{name}",
-                spheres=[{"pose": pose, "size": {"x": d, "y": d, "z": d},
-                          "color": _VEHICLE_COLOR}],
-                texts=[{"pose": label, "billboard": True, "font_size": 14.0,
-                        "scale_invariant": True, "color": _TEXT_COLOR, "text": str(name)}]))
-        for ob_id, kind, center, radius_m, height_m in obstacles:
-            c = [float(x) for x in center]
-            r2 = 2.0 * float(radius_m)
-            meta = [{"key": "kind", "value": str(kind)}]
-            if kind == "sphere":
-                entities.append(_entity(t_ns, f"obstacle/{ob_id}", metadata=meta, spheres=[{
-                    "pose": {"position": _vec3(c), "orientation": _IDENTITY},
-                    "size": {"x": r2, "y": r2, "z": r2}, "color": _OBSTACLE_COLOR}]))
-            elif kind == "cylinder":
-                h = float(height_m) if math.isfinite(height_m) else DRAWN_INFINITE_HEIGHT_M
-                entities.append(_entity(t_ns, f"obstacle/{ob_id}", metadata=meta, cylinders=[{
-                    "pose": {"position": _vec3((c[0], c[1], -0.5 * h)),
-                             "orientation": _IDENTITY},
-                    "size": {"x": r2, "y": r2, "z": h}, "bottom_scale": 1.0, "top_scale": 1.0,
-                    "color": _OBSTACLE_COLOR}]))
-            else:
-                raise ValueError(f"obstacle {ob_id}: kind must be 'sphere' or 'cylinder', "
-                                 f"got {kind!r}")
-        # Delete everything older than this update first, so dropped tracks disappear.
-        self._write_json(TOPIC_SCENE, t_ns, {
-            "deletions": [{"timestamp": _stamp(t_ns), "type": 1, "id": ""}],
-            "entities": entities})
+              vehicle_radius_m: float = 0.25, *,
+              no_fly: Sequence[tuple[int, Sequence[float], float, float]] = (),
+              tracks: Sequence[Track] = (),
+              paths: Mapping[str, Sequence[Sequence[float]]] | None = None,
+              locations: Mapping[str, Sequence[float]] | None = None) -> None:
+        """The Foxglove views at ``t_ns``: a ``foxglove.SceneUpdate`` on ``/scene`` (the
+        whole scene, replacing the last; see
+        :func:`~offboard.recording.foxglove_views.scene_update` for the arguments) and a
+        ``foxglove.LocationFix`` on ``/location/<vehicle>`` for each of ``locations``
+        (name -> (lat_deg, lon_deg, alt_m AMSL), the finite ones)."""
+        msg = scene_update(t_ns, positions, obstacles, no_fly, tracks, paths,
+                           vehicle_radius_m)
+        self._write_proto(TOPIC_SCENE, fm.SceneUpdate, msg.encode(), t_ns)
+        for name, lla in (locations or {}).items():
+            if len(lla) == 3 and all(math.isfinite(float(x)) for x in lla):
+                fix = location_fix(t_ns, name, float(lla[0]), float(lla[1]), float(lla[2]))
+                self._write_proto(f"{TOPIC_LOCATION}/{name}", fm.LocationFix, fix.encode(),
+                                  t_ns)
 
     # -- internals -------------------------------------------------------------------------
 
@@ -594,6 +520,30 @@ class FlightRecorder:
         self._channels[topic] = cid
         return cid
 
+    def _register_proto_locked(self, topic: str, cls: Any) -> int:
+        w = self._require_open()
+        name, encoding, data = schema_of(cls)
+        sid = self._schemas.get(name)
+        if sid is None:
+            sid = w.register_schema(name=name, encoding=encoding, data=data)
+            self._schemas[name] = sid
+        cid = w.register_channel(topic=topic, message_encoding=encoding, schema_id=sid,
+                                 metadata={})
+        self._channels[topic] = cid
+        return cid
+
+    def _write_proto(self, topic: str, cls: Any, data: bytes, t_ns: int) -> None:
+        t_ns = int(t_ns)
+        with self._lock:
+            w = self._require_open()
+            if topic not in self._channels:
+                self._register_proto_locked(topic, cls)
+            self._before_write_locked(w, t_ns)
+            w.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+            self._after_write_locked()
+        if self._live is not None:
+            self._live.log(topic, cls, data, t_ns)
+
     def _write_json(self, topic: str, t_ns: int, payload: Any) -> None:
         data = _dumps(payload)
         t_ns = int(t_ns)
@@ -608,13 +558,10 @@ class FlightRecorder:
         if self._next_tf_ns is not None and t_ns < self._next_tf_ns:
             return
         self._next_tf_ns = t_ns + TF_PERIOD_NS
-        x, y, z, qw = NED_IN_WORLD_XYZW
-        tf = {"transforms": [{"timestamp": _stamp(t_ns), "parent_frame_id": "world",
-                              "child_frame_id": "ned",
-                              "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
-                              "rotation": {"x": x, "y": y, "z": z, "w": qw}}]}
-        w.add_message(self._channels[TOPIC_TF], log_time=t_ns, data=_dumps(tf),
-                      publish_time=t_ns)
+        data = frame_transforms(t_ns).encode()
+        w.add_message(self._channels[TOPIC_TF], log_time=t_ns, data=data, publish_time=t_ns)
+        if self._live is not None:
+            self._live.log(TOPIC_TF, fm.FrameTransforms, data, t_ns)
 
     def _after_write_locked(self) -> None:
         now = self._clock()

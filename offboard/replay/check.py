@@ -164,7 +164,7 @@ class _Capture:
     def json(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
         pass
 
-    def scene(self, *args: Any) -> None:
+    def scene(self, *args: Any, **kwargs: Any) -> None:
         pass
 
 

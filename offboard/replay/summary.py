@@ -4,8 +4,9 @@ The summary is made from the log alone (:func:`~offboard.recording.reader.read_l
 which reads a damaged file up to and around its damage): the mission stored in it, the
 sequence's phases, and per vehicle the frames in and out, their rates, the message
 types, the frames plain pymavlink rejects, and the gaps in what the vehicle sent.
-Every figure is computed from the recorded frames, each decoded afresh with
-``pymavlink.dialects.v20.ardupilotmega`` (the log's ``decoded`` view is not used).
+Every figure is computed from the recorded frames themselves (the log's ``decoded``
+view is not used): a clean MAVLink 2 frame is named by its checked header, anything
+else by ``pymavlink.dialects.v20.ardupilotmega``'s parser.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as _mavlink
 
+from offboard.common.mavwire import split_frames
 from offboard.recording.reader import RecordedLog
 from offboard.recording.writer import TOPIC_PHASE, TOPIC_TICK
 
@@ -67,9 +69,17 @@ class LogSummary:
         return asdict(self)
 
 
+_NAMES = {msgid: cls.msgname for msgid, cls in _mavlink.mavlink_map.items()}
+
+
 def _decode(data: bytes) -> str:
-    """The type of one recorded frame as plain pymavlink reads it: BAD_DATA for a frame
-    it rejects, "" for bytes that hold no whole frame."""
+    """The type of one recorded frame: BAD_DATA for a frame plain pymavlink rejects, ""
+    for bytes that hold no whole frame. A clean MAVLink 2 frame (known id, good
+    checksum) is named from its header (:func:`~offboard.common.mavwire.split_frames`,
+    5x faster); anything else goes through pymavlink's own parser."""
+    frames = split_frames(data)
+    if frames is not None and len(frames) == 1:
+        return _NAMES[frames[0][0]]
     parser = _mavlink.MAVLink(None)
     parser.robust_parsing = True
     try:

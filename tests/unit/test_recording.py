@@ -217,14 +217,18 @@ def test_channels_topics_encodings_and_metadata_follow_the_log_contract(tmp_path
         assert summary.schemas[dec.schema_id].encoding == "jsonschema"
     for topic, schema_name in (("/planner/setpoints", "offboard.Setpoints"),
                                ("/planner/phase", "offboard.Phase"),
-                               ("/planner/tick", "offboard.Tick"),
-                               ("/scene", "foxglove.SceneUpdate"),
-                               ("/tf", "foxglove.FrameTransforms")):
+                               ("/planner/tick", "offboard.Tick")):
         ch = by_topic[topic]
         assert ch.message_encoding == "json"
         schema = summary.schemas[ch.schema_id]
         assert (schema.name, schema.encoding) == (schema_name, "jsonschema")
         json.loads(schema.data)
+    for topic, schema_name in (("/scene", "foxglove.SceneUpdate"),
+                               ("/tf", "foxglove.FrameTransforms")):
+        ch = by_topic[topic]  # the Foxglove SDK's own schemas: protobuf
+        assert ch.message_encoding == "protobuf"
+        schema = summary.schemas[ch.schema_id]
+        assert (schema.name, schema.encoding) == (schema_name, "protobuf")
 
 
 def test_decoded_view_matches_the_frames_field_by_field(tmp_path: Path) -> None:
@@ -275,8 +279,7 @@ def test_every_json_message_is_strict_json_valid_against_its_channel_schema(
         rec.scene(T0_NS, {"uav0": (1.0, 2.0, -3.0)}, [(7, "cylinder", (5.0, 5.0, 0.0), 1.0, 4.0)])
     messages = _json_messages(path)
     assert {t for t, *_ in messages} >= {"/mavlink/uav0/decoded", "/planner/setpoints",
-                                         "/planner/phase", "/planner/tick", "/planner/tracks",
-                                         "/scene", "/tf"}
+                                         "/planner/phase", "/planner/tick", "/planner/tracks"}
     for topic, schema, _ch, m in messages:
         assert schema is not None and schema.encoding == "jsonschema", topic
         jsonschema.validate(_strict_json(m.data), json.loads(schema.data))
@@ -402,49 +405,93 @@ def _rotate(q_xyzw: tuple[float, float, float, float], v: np.ndarray) -> np.ndar
     return 2 * u.dot(v) * u + (w * w - u.dot(u)) * v + 2 * w * np.cross(u, v)
 
 
-def test_scene_updates_are_foxglove_scene_json_in_the_ned_frame(tmp_path: Path) -> None:
+def _proto_messages(path: Path, topic: str) -> list[tuple[Any, Any]]:
+    """(schema, message) of every message on ``topic``."""
+    with open(path, "rb") as f:
+        return [(sc, m) for sc, ch, m in make_reader(f).iter_messages(topics=[topic])]
+
+
+def test_scene_updates_are_foxglove_scenes_in_the_ned_frame(tmp_path: Path) -> None:
+    """Decoded with Foxglove's published schema package (protobuf)."""
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
     path = tmp_path / "flight.mcap"
+    cov = [[4.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.25]]
     with FlightRecorder(path, MISSION, "0.1.0") as rec:
         rec.scene(T0_NS, {"uav0": (1.0, 2.0, -3.0), "uav1": (NAN, 0.0, 0.0)},
                   [(3, "sphere", (10.0, 0.0, -2.0), 1.5, math.inf),
                    (4, "cylinder", (0.0, 10.0, -7.0), 2.0, math.inf),
-                   (5, "cylinder", (0.0, 20.0, 0.0), 1.0, 6.0)])
+                   (5, "cylinder", (0.0, 20.0, 0.0), 1.0, 6.0)],
+                  no_fly=[(8, (30.0, 40.0), 5.0, 20.0)],
+                  tracks=[(9, True, (7.0, 8.0, -2.0), cov, 0.5)],
+                  paths={"uav0": [(1.0, 2.0, -3.0), (2.0, 2.0, -3.0), (3.0, 2.5, -3.0)]},
+                  locations={"uav0": (47.4, 8.5, 500.0)})
         with pytest.raises(ValueError, match="kind"):
             rec.scene(T0_NS, {}, [(6, "cube", (0.0, 0.0, 0.0), 1.0, 1.0)])
-    scenes = [(s, m) for t, s, _c, m in _json_messages(path) if t == "/scene"]
+    scenes = _proto_messages(path, "/scene")
     assert len(scenes) == 1
     schema, m = scenes[0]
-    assert schema.name == "foxglove.SceneUpdate"
-    scene = _strict_json(m.data)
-    assert scene["deletions"] == [{"timestamp": {"sec": T0_NS // 10**9, "nsec": 0},
-                                   "type": 1, "id": ""}]
-    ents = {e["id"]: e for e in scene["entities"]}
-    assert set(ents) == {"vehicle/uav0", "obstacle/3", "obstacle/4", "obstacle/5"}
+    assert (schema.name, schema.encoding) == ("foxglove.SceneUpdate", "protobuf")
+    scene = SceneUpdate.FromString(m.data)
+    assert [(d.type, d.id, d.timestamp.seconds) for d in scene.deletions] == [
+        (1, "", T0_NS // 10**9)]  # ALL: everything older goes
+    ents = {e.id: e for e in scene.entities}
+    assert set(ents) == {"vehicle/uav0", "obstacle/3", "obstacle/4", "obstacle/5",
+                         "no_fly/8", "track/9", "path/uav0"}
     for e in ents.values():
-        assert e["frame_id"] == "ned"
-        assert e["timestamp"] == {"sec": T0_NS // 10**9, "nsec": 0}
+        assert e.frame_id == "ned" and e.timestamp.seconds == T0_NS // 10**9
     v = ents["vehicle/uav0"]
-    assert v["spheres"][0]["pose"]["position"] == {"x": 1.0, "y": 2.0, "z": -3.0}
-    assert v["texts"][0]["text"] == "uav0"
-    assert ents["obstacle/3"]["spheres"][0]["size"] == {"x": 3.0, "y": 3.0, "z": 3.0}
-    assert ents["obstacle/3"]["cylinders"] == []
-    cyl = ents["obstacle/5"]["cylinders"][0]  # stands on the ground, 6 m tall
-    assert cyl["pose"]["position"] == {"x": 0.0, "y": 20.0, "z": -3.0}
-    assert cyl["size"] == {"x": 2.0, "y": 2.0, "z": 6.0}
-    assert ents["obstacle/4"]["cylinders"][0]["size"]["z"] > 0
+    p = v.spheres[0].pose.position
+    assert (p.x, p.y, p.z) == (1.0, 2.0, -3.0) and v.texts[0].text == "uav0"
+    s3 = ents["obstacle/3"].spheres[0].size
+    assert (s3.x, s3.y, s3.z) == (3.0, 3.0, 3.0) and not ents["obstacle/3"].cylinders
+    cyl = ents["obstacle/5"].cylinders[0]  # stands on the ground, 6 m tall
+    c = cyl.pose.position
+    assert (c.x, c.y, c.z) == (0.0, 20.0, -3.0)
+    assert (cyl.size.x, cyl.size.y, cyl.size.z) == (2.0, 2.0, 6.0)
+    zone = ents["no_fly/8"].cylinders[0]
+    assert (zone.pose.position.x, zone.pose.position.y, zone.size.z) == (30.0, 40.0, 20.0)
+    radius, ellipsoid = ents["track/9"].spheres
+    assert radius.size.x == 1.0
+    # the 2-sigma ellipsoid of diag(4, 1, 0.25): axes 8, 4 and 2 m, in some order of
+    # its principal axes, turned so that the 8 m one lies along north
+    sizes = sorted((ellipsoid.size.x, ellipsoid.size.y, ellipsoid.size.z))
+    assert sizes == pytest.approx([2.0, 4.0, 8.0])
+    q = ellipsoid.pose.orientation
+    axes = [_rotate((q.x, q.y, q.z, q.w), np.eye(3)[k]) for k in range(3)]
+    long_axis = axes[int(np.argmax([ellipsoid.size.x, ellipsoid.size.y, ellipsoid.size.z]))]
+    assert abs(long_axis[0]) == pytest.approx(1.0)
+    line = ents["path/uav0"].lines[0]
+    assert [(pt.x, pt.y) for pt in line.points] == [(1.0, 2.0), (2.0, 2.0), (3.0, 2.5)]
+
+
+def test_location_fixes_are_foxglove_location_fixes(tmp_path: Path) -> None:
+    from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+
+    path = tmp_path / "flight.mcap"
+    with FlightRecorder(path, MISSION, "0.1.0") as rec:
+        rec.scene(T0_NS, {"uav0": (1.0, 2.0, -3.0)},
+                  locations={"uav0": (47.4, 8.5, 500.0), "uav1": (NAN, NAN, NAN)})
+    got = _proto_messages(path, "/location/uav0")
+    assert [sc.name for sc, _m in got] == ["foxglove.LocationFix"]
+    fix = LocationFix.FromString(got[0][1].data)
+    assert (fix.latitude, fix.longitude, fix.altitude) == (47.4, 8.5, 500.0)
+    assert not _proto_messages(path, "/location/uav1")  # no fix yet: nothing
 
 
 def test_tf_puts_ned_upright_in_the_world_at_start_and_once_a_second(tmp_path: Path) -> None:
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
     path = tmp_path / "flight.mcap"
     with FlightRecorder(path, MISSION, "0.1.0") as rec:
         for i in range(36):  # 3.5 s of log time at 10 Hz
             rec.phase(T0_NS + i * 100_000_000, "mission")
-    tfs = [(m.log_time, _strict_json(m.data)) for t, _s, _c, m in _json_messages(path)
-           if t == "/tf"]
+    tfs = [(m.log_time, FrameTransforms.FromString(m.data))
+           for _s, m in _proto_messages(path, "/tf")]
     assert [t for t, _ in tfs] == [T0_NS + k * 1_000_000_000 for k in range(4)]
-    tf = tfs[0][1]["transforms"][0]
-    assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("world", "ned")
-    q = (tf["rotation"]["x"], tf["rotation"]["y"], tf["rotation"]["z"], tf["rotation"]["w"])
+    tf = tfs[0][1].transforms[0]
+    assert (tf.parent_frame_id, tf.child_frame_id) == ("world", "ned")
+    q = (tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w)
     assert q == pytest.approx(NED_IN_WORLD_XYZW)
     # North -> world y, east -> world x, down -> world -z: ENU, z up.
     np.testing.assert_allclose(_rotate(q, np.array([1.0, 0, 0])), [0, 1, 0], atol=1e-12)

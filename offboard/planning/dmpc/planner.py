@@ -283,6 +283,7 @@ class DmpcPlanner:
         self._dec: Decision | None = None
         self._start: Array = np.zeros((0, NX))
         self._track: Array = np.zeros((0, 1, NX))  # the flown plan with its start, (V, N+1, 12)
+        self._track_ned: Array | None = None  # its positions in NED, (V, N+1, 3)
         self._n = max(2, int(round(self.params.horizon_s / self.params.dt_s)))
         self.decisions = 0
         self.fallbacks = 0
@@ -459,6 +460,7 @@ class DmpcPlanner:
         if self._ready is not None and (self._dec is None or t_s >= self._ready[2] - 1e-9):
             self._dec, self._start, self._decided_at = self._ready
             self._track = np.concatenate([self._start[:, None, :], self._dec.plans], axis=1)
+            self._track_ned = model_to_ned(self._track[:, :, POS])  # the 3-D view's paths
             self.late_s = max(t_s - self._decided_at, 0.0)
             self._ready = None
 
@@ -524,4 +526,4 @@ class DmpcPlanner:
             "deciding": self._pending is not None}
         if self._last_fallback:
             diag["fallback"] = self._last_fallback
-        return Setpoints(out, heading_yaw(out, False), diag)
+        return Setpoints(out, heading_yaw(out, False), diag, paths_ned_m=self._track_ned)
