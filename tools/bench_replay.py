@@ -170,6 +170,37 @@ def scene_cost(repeat: int, d: Path) -> None:
           f"{on[2] / off[2]:.2f}x")
 
 
+def encode_cost(repeat: int) -> None:
+    """A 20-vehicle scene (with 10 obstacles and 5 tracks) encoded as the SDK's protobuf
+    against the same message as JSON (protobuf's canonical JSON mapping), per update."""
+    from offboard.recording.foxglove_views import scene_update
+
+    pos = {f"uav{i}": (float(i), 2.0 * i, -5.0) for i in range(20)}
+    obs = [(i, "sphere", (10.0 * i, 5.0, -5.0), 1.5, float("inf")) for i in range(10)]
+    cov = [[1.0, 0.1, 0.0], [0.1, 2.0, 0.0], [0.0, 0.0, 0.5]]
+    tracks = [(i, True, (3.0 * i, 1.0, -4.0), cov, 0.5) for i in range(5)]
+    n = 2000
+    w0 = time.perf_counter()
+    for _ in range(n):
+        data = scene_update(0, pos, obs, tracks=tracks).encode()
+    proto_us = (time.perf_counter() - w0) / n * 1e6
+    try:
+        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+        from google.protobuf import json_format
+    except ImportError:
+        print(f"scene update (20 vehicles): protobuf {proto_us:.0f} us, {len(data)} bytes "
+              f"(JSON not measured: foxglove-schemas-protobuf is a test dependency)")
+        return
+    msg = SceneUpdate.FromString(data)
+    w0 = time.perf_counter()
+    for _ in range(n // 10):
+        text = json_format.MessageToJson(msg, indent=None).encode()
+    json_us = (time.perf_counter() - w0) / (n // 10) * 1e6
+    print(f"scene update (20 vehicles, 10 obstacles, 5 tracks), built and encoded: SDK "
+          f"protobuf {proto_us:.0f} us, {len(data)} bytes; the same as JSON {len(text)} "
+          f"bytes ({len(text) / len(data):.1f}x), its JSON mapping alone {json_us:.0f} us")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -179,6 +210,7 @@ def main() -> int:
         d = Path(tmp)
         replay_figures(a.repeat, d)
         scene_cost(a.repeat, d)
+    encode_cost(a.repeat)
     return 0
 
 

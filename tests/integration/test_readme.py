@@ -40,6 +40,9 @@ ELSEWHERE = {
     "python tools/bench_tracker.py": "benchmark",
     "python tools/bench_evaluate.py": "benchmark",
     "python tools/bench_dmpc.py": "benchmark",
+    "python tools/bench_replay.py": "benchmark",
+    # the Foxglove layout's generator: the test compares its output with the shipped file
+    "python tools/foxglove_layout.py": "tests/integration/test_foxglove.py",
     # the scaling missions' generator: the test writes each and compares it with the file
     "python tools/swap_mission.py N": "tests/integration/test_swap_dmpc.py",
     # the suite's table: the whole suite, 3 repeats (about 1.5 minutes on 2 cores)
