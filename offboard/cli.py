@@ -233,8 +233,9 @@ def _replay_check(args: argparse.Namespace, log: Any) -> int:
         print(f"replay --check: {result.divergence.describe()}")
         return EXIT_FAILURE
     print(f"replay --check: {result.ticks} ticks ({result.planning_ticks} planning) "
-          f"identical to the recording; {result.flight_s:.1f} s of flight in "
-          f"{result.wall_s:.2f} s ({speed:.0f}x real time)")
+          f"identical to the recording" + (" up to its damage" if log.damage else "")
+          + f"; {result.flight_s:.1f} s of flight in {result.wall_s:.2f} s ({speed:.0f}x "
+          f"real time)")
     return EXIT_FAILURE if log.damage else 0
 
 

@@ -547,7 +547,7 @@ class Fleet:
         self._set_phase("mission")
         self._mission_t0 = self.vehicle_time_s()
         self.metrics.start(self._mission_t0)
-        start = self.tick.inputs(self._mission_t0)
+        start = self.tick.start_inputs(self._mission_t0)
         assert self.tick.runner is not None
         error = self.tick.runner.reset(start.fleet, start.world)
         if error is not None:

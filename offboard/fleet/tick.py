@@ -31,11 +31,14 @@ from offboard.fleet.metrics import FlightMetrics
 from offboard.link.base import Detection, VehicleLink
 from offboard.planning.base import FleetState, SensedObstacle, World
 
-__all__ = ["TickInputs", "TickStats", "Recorder", "TickPipeline", "CLOCK_TOPIC"]
+__all__ = ["TickInputs", "TickStats", "Recorder", "TickPipeline", "CLOCK_TOPIC",
+           "RESET_TOPIC"]
 
 #: the fleet clock's calibration, recorded once before the first tick (the log contract's
 #: ``/planner/clock``; the recording package is not imported here)
 CLOCK_TOPIC = "/planner/clock"
+#: the inputs the planner's reset got at the mission's start (``/planner/reset``)
+RESET_TOPIC = "/planner/reset"
 
 Array = NDArray[np.float64]
 
@@ -194,6 +197,14 @@ class TickPipeline:
         obs = self.observe(t_s)
         fleet = self.fleet_estimator.estimate(obs)
         return TickInputs(t_s, fleet, self.world_estimator.world(t_s, fleet, obs.detections))
+
+    def start_inputs(self, t_s: float) -> TickInputs:
+        """The inputs of the planner's reset at the mission's start, recorded
+        (``/planner/reset``) so that a replay can check its own."""
+        start = self.inputs(t_s)
+        if self.recorder is not None:
+            self.recorder.json(RESET_TOPIC, self.wall.time_ns(), start.to_json())
+        return start
 
     def positions(self, t_s: float) -> Array:
         """(N, 3) estimated positions now (NaN before the frame is known), for the view."""

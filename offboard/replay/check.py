@@ -38,7 +38,7 @@ from offboard.fleet.clock import FleetClock
 from offboard.fleet.core import world_estimator_for
 from offboard.fleet.guard import PlannerFault, PlanOutcome, SetpointGuard
 from offboard.fleet.metrics import FlightMetrics
-from offboard.fleet.tick import CLOCK_TOPIC, TickPipeline
+from offboard.fleet.tick import CLOCK_TOPIC, RESET_TOPIC, TickPipeline
 from offboard.link.transport import Address
 from offboard.mission import Mission, MissionError, parse_mission
 from offboard.planning.base import FleetState, Planner, Setpoints, World
@@ -362,6 +362,14 @@ def check(log: RecordedLog, planner: Planner | None = None,
                 t0 = fclock.vehicle_s(~lost)
                 metrics.start(t0)
                 start = pipe.inputs(t0)
+                rec_start = next((json.loads(x.data) for x in entries[k + 1:k + 64]
+                                  if x.topic == RESET_TOPIC), None)
+                if rec_start is not None:
+                    d = _first_json_difference(rec_start, json.loads(json.dumps(
+                        json_safe(start.to_json()))))
+                    if d is not None:
+                        return diverged(rec_start["vehicle_time_s"], "",
+                                        f"reset.{d[0]} (the planner's start)", d[1], d[2])
                 error = runner.reset(start.fleet, start.world)
                 if error is not None:
                     raise ReplayError(f"planner reset failed: {error}")
@@ -374,7 +382,9 @@ def check(log: RecordedLog, planner: Planner | None = None,
             continue
         # a tick: its setpoints, then (a mission tick) its verdict and its inputs
         recorded = json.loads(e.data)
-        tick_rec, inputs_rec = _following(entries, k)
+        tick_rec, inputs_rec, whole = _following(entries, k)
+        if not whole and log.damage and (tick_rec is None or inputs_rec is None):
+            break  # the damaged log's last tick, its own records cut off: checked up to it
         t_s = float(recorded["vehicle_time_s"])
         ticks += 1
         t_first = t_s if ticks == 1 else t_first
@@ -440,19 +450,20 @@ def check(log: RecordedLog, planner: Planner | None = None,
 
 
 def _following(entries: list[Any], k: int) -> tuple[dict[str, Any] | None,
-                                                    dict[str, Any] | None]:
+                                                    dict[str, Any] | None, bool]:
     """The ``/planner/tick`` and ``/planner/inputs`` records of the tick whose setpoints
-    are ``entries[k]``: they follow it, before the next tick's setpoints."""
+    are ``entries[k]``: they follow it, before the next tick's setpoints. The flag is
+    False when the log ends first (the tick's own records may have been cut off)."""
     tick_rec = inputs_rec = None
     for e in entries[k + 1:]:
         if e.topic == TOPIC_SETPOINTS:
-            break
+            return tick_rec, inputs_rec, True
         if e.topic == TOPIC_TICK and tick_rec is None:
             tick_rec = json.loads(e.data)
         elif e.topic == TOPIC_INPUTS and inputs_rec is None:
             inputs_rec = json.loads(e.data)
-            break
-    return tick_rec, inputs_rec
+            return tick_rec, inputs_rec, True
+    return tick_rec, inputs_rec, False
 
 
 def _set_origins(pipe: TickPipeline, mission: Mission, links: list[Any]) -> None:

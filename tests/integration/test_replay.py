@@ -416,3 +416,71 @@ def test_report_overlays_a_planner_replay_on_the_recorded_one(
     assert "setpoint_compare.png" in s["figures"] and "dmpc.png" in s["figures"]
     for f in s["figures"]:
         _png(out / f)
+
+
+def test_every_mode_reads_a_cut_log_up_to_the_cut(flight_log: Path, tmp_path: Path) -> None:
+    """A log cut at a random byte of its second half: each mode names the cut (stderr,
+    exit 1) and does its work on what was written before it."""
+    data = flight_log.read_bytes()
+    cut = random.Random(7).randrange(len(data) // 2, len(data) - 64)
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(data[:cut])
+    said = f"cut at byte {cut}"
+    kept = read_log(path)
+    assert kept.entries and any(e.topic == "/planner/setpoints" for e in kept.entries)
+
+    r = _replay(str(path), "--check")
+    assert r.returncode == 1 and said in r.stderr, r.stdout + r.stderr
+    assert "identical to the recording up to its damage" in r.stdout
+
+    out = tmp_path / "cut.dmpc.mcap"
+    r = _replay(str(path), "--planner", "dmpc", "-o", str(out))
+    assert r.returncode == 1 and said in r.stderr, r.stdout + r.stderr
+    replayed = read_log(out)
+    assert replayed.complete and not replayed.damage
+    assert (sum(e.topic == "/planner/setpoints" for e in replayed.entries)
+            == sum(e.topic == "/planner/setpoints" for e in kept.entries))
+
+    r = subprocess.run([sys.executable, "-m", "offboard", "report", str(path), "-o",
+                        str(tmp_path / "report")], capture_output=True, text=True,
+                       timeout=300, cwd=REPO)
+    assert r.returncode == 1 and said in r.stderr, r.stdout + r.stderr
+    s = json.loads((tmp_path / "report" / "summary.json").read_text())
+    assert any(said in d for d in s["damage"]) and s["mission"]["result"] == "incomplete"
+    for f in s["figures"]:
+        _png(tmp_path / "report" / f)
+
+    r = _replay(str(path), "--live", "--port", "0", "--rate", "50")
+    assert r.returncode == 1 and said in r.stderr, r.stdout + r.stderr
+
+    import socket
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    try:
+        r = _replay(str(path), "--to", f"udpout:127.0.0.1:{sink.getsockname()[1]}",
+                    "--rate", "50")
+    finally:
+        sink.close()
+    assert r.returncode == 1 and said in r.stderr, r.stdout + r.stderr
+    sent = int(re.search(r"(\d+) frames", r.stdout).group(1))  # type: ignore[union-attr]
+    assert sent == sum(e.topic.endswith("/rx") for e in kept.entries)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_check_passes_on_a_udp_flight_of_a_seed004_planner_with_tracks(tmp_path: Path) -> None:
+    """seed 004's head-on mission with the geometric method, over UDP against the
+    bundled simulator at --speed 5: the tracker's inputs come off the network, with its
+    timing, and the replay still gives every setpoint."""
+    text = (REPO / "config" / "suites" / "seed004" / "b_head_on.toml").read_text()
+    text = text.replace('kind = "nsb"', 'kind = "geometric"').replace(
+        "[mission]\n", "[mission]\nclient_base_port = 30940\n", 1)
+    (tmp_path / "m.toml").write_text(text)
+    log = tmp_path / "f.mcap"
+    r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(tmp_path / "m.toml"),
+                        "--sitl", "--speed", "5", "--log", str(log), "--no-live"],
+                       capture_output=True, text=True, timeout=240, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert sum(e.topic == "/tracks" for e in read_log(log).entries) > 100
+    r = _replay(str(log), "--check")
+    assert r.returncode == 0, r.stdout + r.stderr

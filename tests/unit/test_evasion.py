@@ -130,3 +130,40 @@ def test_an_escape_does_not_fly_into_a_neighbour() -> None:
             0.25, 6.0, 0.1)
     assert rollout_clearance(alone[:1], *args)[0, 0] < 0.5  # the first escape: into it
     assert rollout_clearance(out[:1], *args)[0, 0] > 1.0
+
+
+def _rollout_numpy(cmd, p0, v0, centre, vel, radius, column, horizon_s, response_s,  # type: ignore[no-untyped-def]
+                   response_z_s, accel_m_s2, latency_s, dt_s=0.05):
+    """The response model of evasion.py's module doc, stepped with numpy arrays: the
+    reference the compiled roll-out must match."""
+    def clear(pos, c):  # type: ignore[no-untyped-def]
+        d = pos - c
+        return np.where(column, np.hypot(d[..., 0], d[..., 1]),
+                        np.sqrt(np.einsum("...i,...i->...", d, d))) - radius
+    c = np.asarray(cmd, dtype=float)
+    p = np.broadcast_to(p0, c.shape).copy()
+    v = np.broadcast_to(v0, c.shape).copy()
+    best = clear(p[:, None, :], centre[None])
+    k = np.array([1.0 / response_s, 1.0 / response_s, 1.0 / response_z_s])
+    for step in range(1, int(np.ceil(horizon_s / dt_s)) + 1):
+        t = step * dt_s
+        if t > latency_s:
+            a = k * (c - v)
+            ah = np.hypot(a[:, 0], a[:, 1])
+            a[:, :2] *= np.where(ah > accel_m_s2, accel_m_s2 / np.maximum(ah, 1e-12), 1.0)[:, None]
+            v = v + a * dt_s
+        p = p + v * dt_s
+        best = np.minimum(best, clear(p[:, None, :], (centre + vel * t)[None]))
+    return best
+
+
+def test_the_compiled_rollout_is_the_response_model_stepped_in_numpy() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        n_c, n_m = int(rng.integers(1, 40)), int(rng.integers(1, 5))
+        args = (rng.normal(0, 3, (n_c, 3)), rng.normal(0, 5, 3), rng.normal(0, 2, 3),
+                rng.normal(0, 8, (n_m, 3)), rng.normal(0, 2, (n_m, 3)),
+                rng.uniform(0.2, 2, n_m), rng.random(n_m) < 0.3, 3.0, 0.55, 0.25, 6.0,
+                float(rng.choice([0.0, 0.1, 0.3])))
+        np.testing.assert_allclose(rollout_clearance(*args), _rollout_numpy(*args),
+                                   rtol=0, atol=1e-12)
