@@ -403,8 +403,11 @@ def check(log: RecordedLog, planner: Planner | None = None,
         t_now = fclock.vehicle_s(~lost)
         if not _same(t_now, t_s):
             return diverged(t_s, "", "vehicle_time_s (the fleet clock)", t_s, t_now)
-        runner.recorded_reason = (str(tick_rec.get("reason", "")) if tick_rec is not None
-                                  and tick_rec.get("fallback") else "")
+        # the recorded planner's timing verdicts are the flight's; open loop, another
+        # planner is called at every tick
+        runner.recorded_reason = (str(tick_rec.get("reason", "")) if sink is None
+                                  and tick_rec is not None and tick_rec.get("fallback")
+                                  else "")
         capture.last_setpoints = capture.last_tick = capture.last_inputs = None
         try:
             pipe.run(t_s, planning, wall.perf_s())
