@@ -192,6 +192,8 @@ def replay_command(args: argparse.Namespace) -> int:
         log = read_log(args.log)
     except (ValueError, OSError) as exc:
         raise CliError("", str(exc)) from None
+    if args.json and (args.check or args.planner or args.to or args.live):
+        raise CliError("--json", "goes with the summary only")
     if args.check:
         return _replay_check(args, log)
     if args.planner is not None:

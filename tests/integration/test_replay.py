@@ -231,6 +231,8 @@ def test_check_names_the_first_divergence_when_a_parameter_changes(flight_log: P
 def test_a_bad_set_is_bad_input(flight_log: Path) -> None:
     r = _replay(str(flight_log), "--check", "--set", "no_such_gain=1")
     assert r.returncode == 2 and "no_such_gain: unknown parameter" in r.stderr
+    r = _replay(str(flight_log), "--check", "--json")
+    assert r.returncode == 2 and "--json: goes with the summary only" in r.stderr
 
 
 def test_check_passes_on_a_seed004_flight_with_tracks(tmp_path: Path) -> None:
