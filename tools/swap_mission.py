@@ -23,8 +23,8 @@ budget_s = 0.05
 horizon_s = 8.0
 cruise_speed_m_s = 4.0
 max_iterations = 5
-qps_per_tick = 6           # QP solves a tick: a decision spreads over ticks
-osqp_max_iter = 800
+qps_per_tick = 5           # QP solves a tick: a decision spreads over ticks
+osqp_max_iter = 400        # a crowded crossing's QPs stop here (~4 ms), within the budget
 eps = 0.01                 # OSQP's tolerance: 5x fewer iterations than 1e-3, ~5 cm off
 max_neighbours = 6
 """,

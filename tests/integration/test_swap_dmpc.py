@@ -1,6 +1,6 @@
 """The scaling missions (``swap_N.toml``, written by ``tools/swap_mission.py``): N
 vehicles exchange places through a common centre with the distributed MPC, judged on
-the simulator's truth log. Ten vehicles fly in CI; 25 and 50 are in the benchmark
+the simulator's truth log. Ten and 25 vehicles fly in CI; 50 are in the benchmark
 (``tools/bench_dmpc.py``)."""
 
 from __future__ import annotations
@@ -42,20 +42,22 @@ def test_the_swap_missions_are_the_exchange_the_generator_writes(n: int) -> None
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_dmpc_swaps_10_vehicles_keeping_d_safe(tmp_path: Path) -> None:
-    m = load_mission(MISSIONS / "swap_10.toml")
+@pytest.mark.parametrize("n", [10, 25])
+def test_dmpc_swaps_keeping_d_safe(n: int, tmp_path: Path) -> None:
+    m = load_mission(MISSIONS / f"swap_{n}.toml")
     flight = fly_lockstep(m, log_path=None, truth_path=tmp_path / "truth.mcap")
     assert flight.result.success, flight.result.reason
     truth = read_truth(tmp_path / "truth.mcap")
     assert truth.collisions == []
     sep = truth.min_separation_m()
-    assert sep >= m.safety.d_safe_vehicle_m, sep  # measured 4.04 m (R = 2.5 m)
+    # measured 3.87-4.06 m at 10 vehicles, 2.64-2.70 m at 25 (R = 2.5 m)
+    assert sep >= m.safety.d_safe_vehicle_m, sep
     goals = m.final_slots_ned_m()
     closest = np.linalg.norm(truth.pos_ned_m - goals[None], axis=2).min(axis=0)
     assert np.all(closest <= m.goal.radius_m), closest
     assert truth.landed_and_disarmed()
     # the vehicles met in the middle: each passed within 0.7 radii of the centre
-    # (measured 0.7-6.1 m of 10 m), none went round the outside
+    # (measured 0.7-6.1 m of 10 m at 10 vehicles), none went round the outside
     radius = float(np.linalg.norm(np.array(m.vehicles[0].spawn_ned_m)[:2]))
     inner = np.linalg.norm(truth.pos_ned_m[:, :, :2], axis=2).min(axis=0)
     assert np.all(inner < 0.7 * radius), inner

@@ -191,3 +191,35 @@ def test_a_vehicle_that_cannot_move_holds_back_no_reference_but_its_own() -> Non
     to_goal = np.linalg.norm(pos - mission.final_slots_ned_m(), axis=1)
     free = [i for i in range(1, n) if i != n // 2]
     assert to_goal[free].max() <= mission.goal.radius_m, to_goal
+
+
+def test_decisions_behind_a_lagging_velocity_response_do_not_alternate() -> None:
+    """swap_25's fleet behind a first-order velocity response (0.5 s, about the bundled
+    autopilot's), 12 s. A decision is planned ahead, from the flown plan at the time it
+    will be ready (about 1 s later at 25 vehicles). Its start was reset to telemetry when
+    telemetry *now* differed from the plan *then* by more than state_reset_m_s: behind an
+    accelerating plan that was every other decision, the plans alternated between cruise
+    and brake, and vehicles stopped in the open (least speed 0.02 m/s, 34 resets). Now
+    telemetry is compared with the plan at the same time."""
+    mission = load_mission(REPO / "config" / "missions" / "swap_25.toml")
+    world = mission_world(mission)
+    params = mission.planner.params
+    planner = DmpcPlanner(params)  # type: ignore[arg-type]
+    n = len(mission.vehicles)
+    pos = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
+    pos[:, 2] = -mission.takeoff_alt_m
+    vel = np.zeros((n, 3))
+    names = tuple(v.name for v in mission.vehicles)
+    dt = 1.0 / mission.planner.rate_hz
+    lag_s = 0.5
+    speeds = []
+    for k in range(int(12.0 / dt)):
+        fleet = FleetState(k * dt, names, pos.copy(), vel.copy(), np.zeros(n),
+                           np.ones(n, dtype=bool))
+        cmd = planner.plan(k * dt, fleet, world).vel_ned_m_s
+        vel = vel + (cmd - vel) * (dt / lag_s)
+        pos = pos + vel * dt
+        speeds.append(np.linalg.norm(vel[:, :2], axis=1))
+    cruise = np.array(speeds)[int(3.0 / dt):int(5.0 / dt)]  # on the way in, apart
+    assert cruise.min() >= 1.0, cruise.min()  # measured 1.58 m/s (before: 0.02)
+    assert planner.resets == 0  # before: 34

@@ -377,8 +377,12 @@ class DmpcPlanner:
                 if float(np.linalg.norm(p_i - now[i, POS])) > prm.state_reset_m:
                     states[i, POS] = p_i + (ps[i, POS] - now[i, POS])
                     self.resets += 1
-                if float(np.linalg.norm(v_i - ps[i, VEL])) > prm.state_reset_m_s:
-                    states[i, VEL] = v_i
+                # telemetry against the plan at the same time (now), carried to t0 by the
+                # plan's own change: the plan at t0 against telemetry now reset every
+                # decision that followed an accelerating plan, to the speed of a second
+                # before, and the decisions alternated between cruise and brake
+                if float(np.linalg.norm(v_i - now[i, VEL])) > prm.state_reset_m_s:
+                    states[i, VEL] = v_i + (ps[i, VEL] - now[i, VEL])
                     states[i, 6:] = 0.0
                     self.resets += 1
         k_term = np.zeros(fleet.n, dtype=int)
