@@ -223,3 +223,34 @@ def test_decisions_behind_a_lagging_velocity_response_do_not_alternate() -> None
     cruise = np.array(speeds)[int(3.0 / dt):int(5.0 / dt)]  # on the way in, apart
     assert cruise.min() >= 1.0, cruise.min()  # measured 1.58 m/s (before: 0.02)
     assert planner.resets == 0  # before: 34
+
+
+def test_a_start_faster_than_the_plans_may_fly_is_brought_within_their_limits() -> None:
+    """The setpoints, with the position feedback, fly up to v_max; the plans at most
+    speed_fraction of it. A decision started from such a telemetry velocity, level, was
+    infeasible (the model cannot slow within a step from level: OSQP ran to its cap, or
+    found it primal infeasible), and in swap_50 most of the fleet's QPs were, each
+    decision: they kept their old plans. The start is
+    now brought within the plans' speed polygon and climb limits."""
+    mission = load_mission(REPO / "config" / "missions" / "swap_10.toml")
+    world = mission_world(mission)
+    planner = DmpcPlanner(mission.planner.params)  # type: ignore[arg-type]
+    n = len(mission.vehicles)
+    pos = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
+    pos[:, 2] = -mission.takeoff_alt_m
+    vel = np.zeros((n, 3))
+    vel[0] = [0.0, -world.v_max_m_s, -3.0]  # v_max across, climbing faster than the plans
+    names = tuple(v.name for v in mission.vehicles)
+    fleet = FleetState(0.0, names, pos, vel, np.zeros(n), np.ones(n, dtype=bool))
+    for k in range(100):
+        planner.plan(k * 0.05, fleet, world)
+        if planner.decisions:
+            break
+    dec = planner._dec
+    assert dec is not None
+    assert all(s == "solved" for s in dec.status), dec.status
+    assert not dec.fallbacks, dec.fallbacks
+    start = planner._start[0]
+    v_plan = planner._limits_v[0]
+    assert math.hypot(start[1], start[3]) <= v_plan + 1e-9
+    assert start[5] <= mission.planner.params.climb_max_m_s + 1e-9  # type: ignore[attr-defined]

@@ -278,6 +278,7 @@ class DmpcPlanner:
         self._mpc: DistributedMPC | None = None
         self._refs: list[_Reference] = []
         self._tau: Array = np.zeros(0)  # each vehicle's time along its reference (s)
+        self._limits_v = (math.inf, -math.inf, math.inf)  # the plans' (speed, vz down, up)
         self._tau_at = 0.0
         self._decided_at = -math.inf
         self._dec: Decision | None = None
@@ -306,6 +307,7 @@ class DmpcPlanner:
         # corners reach v_max / cos(pi / M) otherwise), so that the setpoint, limited to
         # v_max, keeps room for the feedback on top of the plan
         v_plan = prm.speed_fraction * v_max * math.cos(math.pi / prm.polygon_sides)
+        self._limits_v = (v_plan, -prm.descent_max_m_s, prm.climb_max_m_s)
         limits = QpLimits(v_plan, prm.polygon_sides, (tilt, tilt, math.pi),
                           (G - prm.vertical_accel_max_m_s2, G + prm.vertical_accel_max_m_s2),
                           (prm.rate_accel_max_rad_s2,) * 3,
@@ -382,9 +384,12 @@ class DmpcPlanner:
                 # decision that followed an accelerating plan, to the speed of a second
                 # before, and the decisions alternated between cruise and brake
                 if float(np.linalg.norm(v_i - now[i, VEL])) > prm.state_reset_m_s:
-                    states[i, VEL] = v_i + (ps[i, VEL] - now[i, VEL])
+                    states[i, VEL] = self._within_limits(v_i + (ps[i, VEL] - now[i, VEL]))
                     states[i, 6:] = 0.0
                     self.resets += 1
+        else:  # the first decision starts from telemetry, within the plans' limits
+            for i in range(fleet.n):
+                states[i, VEL] = self._within_limits(states[i, VEL])
         k_term = np.zeros(fleet.n, dtype=int)
         tgt_p = np.zeros((fleet.n, 3))
         tgt_v = np.zeros((fleet.n, 3))
@@ -438,6 +443,19 @@ class DmpcPlanner:
         self._pending_began = t_s
         self._pending_start = states
         self.decision_ticks = 0
+
+    def _within_limits(self, v: Array) -> Array:
+        """A start velocity (model frame) within the plans' speed polygon and climb and
+        descent limits. A start outside them is infeasible: the tilt the model starts
+        level from cannot slow it within a step. (A telemetry velocity is often outside:
+        the setpoints, with the position feedback, fly up to v_max, the plans less.)"""
+        v_plan, down, up = self._limits_v
+        out = np.asarray(v, dtype=float).copy()
+        h = math.hypot(out[0], out[1])
+        if h > v_plan:
+            out[:2] *= v_plan / h
+        out[2] = min(max(out[2], down), up)
+        return out
 
     def _advance(self, t_s: float) -> None:
         """Up to ``qps_per_tick`` QP solves of the pending decision. Done, it is flown
