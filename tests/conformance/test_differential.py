@@ -9,6 +9,7 @@ checks that list too, so the README cannot claim less or more than is true.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import pytest
@@ -44,10 +45,18 @@ KNOWN_DIFFERENCES = ["vx_at_1s", "vx_at_2s", "vx_at_4s", "nav_land_to_ground_s"]
 @pytest.fixture(scope="module")
 def reports(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], dict[str, Any]]:
     tmp = tmp_path_factory.mktemp("differential")
-    with px4_fleet(CACHE, tmp, [(0.0, 0.0, 0.0)], 8):
-        px4 = probe("udpin:127.0.0.1:14548", 9, HOME_AMSL_M)
-    with sitl(base_port=24680, speed=1.0, vehicles=1, tmp_path=tmp) as sim:
-        ours = probe(f"udpin:127.0.0.1:{sim.client_base_port}", 1, HOME_AMSL_M)
+
+    def against_px4() -> dict[str, Any]:
+        with px4_fleet(CACHE, tmp, [(0.0, 0.0, 0.0)], 8):
+            return probe("udpin:127.0.0.1:14548", 9, HOME_AMSL_M)
+
+    # both at once (each probe times in its vehicle's own time, and waits mostly on its
+    # socket): the script takes about 75 s a vehicle at real time
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        px4_report = pool.submit(against_px4)
+        with sitl(base_port=24680, speed=1.0, vehicles=1, tmp_path=tmp) as sim:
+            ours = probe(f"udpin:127.0.0.1:{sim.client_base_port}", 1, HOME_AMSL_M)
+        px4 = px4_report.result()
     return px4, ours
 
 
