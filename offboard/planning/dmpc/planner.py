@@ -13,7 +13,9 @@ converts from and to NED.
 picture of its own input chain, which telemetry does not give), at the time the decision
 is expected to be ready (the last decisions' spread over ticks); it takes over there. A
 vehicle further than ``state_reset_m`` from its plan starts from its telemetry position,
-one whose velocity is off by more than ``state_reset_m_s`` from telemetry's, level.
+one whose velocity is off by more than ``state_reset_m_s`` from telemetry's, level (each
+judged against the plan now, and carried to the start by the plan's own change); a
+start velocity is brought within the plans' speed polygon and climb limits.
 
 **Where each vehicle goes.** A reference runs from where the vehicle is at mission
 start through its route (the formation centre's waypoints plus its slot offset, or its
