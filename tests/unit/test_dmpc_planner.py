@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from offboard.fleet.core import mission_world
-from offboard.mission import load_mission
-from offboard.planning.base import FleetState
+from offboard.mission import Mission, load_mission
+from offboard.planning.base import FleetState, World
 from offboard.planning.dmpc import seed000
 from offboard.planning.dmpc.model import NU, NX, POS, VEL, linear_model, prediction_matrices
 from offboard.planning.dmpc.planner import DmpcPlanner, _Reference
@@ -168,19 +169,26 @@ def test_a_pair_that_keeps_to_its_turned_split_planes_is_R_apart() -> None:
 
 
 
+def _hovering(mission_name: str) -> tuple[Mission, World, DmpcPlanner, NDArray[np.float64],
+                                        tuple[str, ...]]:
+    """A mission's fleet hovering over its spawn points at take-off height, and a dmpc
+    planner with the mission's parameters: (mission, world, planner, pos, names)."""
+    mission = load_mission(REPO / "config" / "missions" / f"{mission_name}.toml")
+    planner = DmpcPlanner(mission.planner.params)  # type: ignore[arg-type]
+    pos = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
+    pos[:, 2] = -mission.takeoff_alt_m
+    return (mission, mission_world(mission), planner, pos,
+            tuple(v.name for v in mission.vehicles))
+
+
 def test_a_vehicle_that_cannot_move_holds_back_no_reference_but_its_own() -> None:
     """swap_10's fleet flown by a perfect velocity response for 20 s, but uav1 never
     moves from its spawn point. Each reference keeps its own time, so the others reach
     their goals (all but uav6, whose goal is uav1's spawn point). One clock for the
     fleet, held back by its slowest vehicle, kept them all near their starts."""
-    mission = load_mission(REPO / "config" / "missions" / "swap_10.toml")
-    world = mission_world(mission)
-    planner = DmpcPlanner(mission.planner.params)  # type: ignore[arg-type]
-    n = len(mission.vehicles)
-    pos = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
-    pos[:, 2] = -mission.takeoff_alt_m
+    mission, world, planner, pos, names = _hovering("swap_10")
+    n = len(names)
     vel = np.zeros((n, 3))
-    names = tuple(v.name for v in mission.vehicles)
     dt = 1.0 / mission.planner.rate_hz
     for k in range(int(20.0 / dt)):
         fleet = FleetState(k * dt, names, pos.copy(), vel.copy(), np.zeros(n),
@@ -201,15 +209,9 @@ def test_decisions_behind_a_lagging_velocity_response_do_not_alternate() -> None
     accelerating plan that was every other decision, the plans alternated between cruise
     and brake, and vehicles stopped in the open (least speed 0.02 m/s, 34 resets). Now
     telemetry is compared with the plan at the same time."""
-    mission = load_mission(REPO / "config" / "missions" / "swap_25.toml")
-    world = mission_world(mission)
-    params = mission.planner.params
-    planner = DmpcPlanner(params)  # type: ignore[arg-type]
-    n = len(mission.vehicles)
-    pos = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
-    pos[:, 2] = -mission.takeoff_alt_m
+    mission, world, planner, pos, names = _hovering("swap_25")
+    n = len(names)
     vel = np.zeros((n, 3))
-    names = tuple(v.name for v in mission.vehicles)
     dt = 1.0 / mission.planner.rate_hz
     lag_s = 0.5
     speeds = []
@@ -230,17 +232,12 @@ def test_a_start_faster_than_the_plans_may_fly_is_brought_within_their_limits() 
     speed_fraction of it. A decision started from such a telemetry velocity, level, was
     infeasible (the model cannot slow within a step from level: OSQP ran to its cap, or
     found it primal infeasible), and in swap_50 most of the fleet's QPs were, each
-    decision: they kept their old plans. The start is
-    now brought within the plans' speed polygon and climb limits."""
-    mission = load_mission(REPO / "config" / "missions" / "swap_10.toml")
-    world = mission_world(mission)
-    planner = DmpcPlanner(mission.planner.params)  # type: ignore[arg-type]
-    n = len(mission.vehicles)
-    pos = np.array([v.spawn_ned_m for v in mission.vehicles], dtype=float)
-    pos[:, 2] = -mission.takeoff_alt_m
+    decision: they kept their old plans. The start is now brought within the plans'
+    speed polygon and climb limits."""
+    mission, world, planner, pos, names = _hovering("swap_10")
+    n = len(names)
     vel = np.zeros((n, 3))
     vel[0] = [0.0, -world.v_max_m_s, -3.0]  # v_max across, climbing faster than the plans
-    names = tuple(v.name for v in mission.vehicles)
     fleet = FleetState(0.0, names, pos, vel, np.zeros(n), np.ones(n, dtype=bool))
     for k in range(100):
         planner.plan(k * 0.05, fleet, world)
