@@ -19,7 +19,7 @@ from offboard.planning.dmpc.model import (
     simulate,
 )
 from offboard.planning.dmpc.nash import DistributedMPC
-from offboard.planning.dmpc.qp import VehicleQP
+from offboard.planning.dmpc.qp import VehicleQP, shifted
 
 
 def test_the_model_is_seed_000s_equation_3() -> None:
@@ -109,3 +109,65 @@ def test_an_infeasible_problem_falls_back_and_says_so() -> None:
     assert first.fallbacks[0].endswith("brake")  # nothing before: it brakes
     v = first.plans[0][:, [1, 3, 5]]
     assert np.linalg.norm(v[-1]) < 1e-6 < np.linalg.norm(v[0])
+
+
+def test_shifted_moves_each_block_on_in_time_and_repeats_its_last_step() -> None:
+    v = np.arange(14.0)  # a block of 4 steps of 2 values, then one of 6 steps of 1
+    out = shifted(v, [(0, 8, 2), (8, 14, 1)], 2)
+    assert out.tolist() == [4, 5, 6, 7, 6, 7, 6, 7, 10, 11, 12, 13, 13, 13]
+
+
+def test_the_warm_start_moved_on_is_the_last_plan_from_where_it_has_flown() -> None:
+    """The receding horizon's next problem starts where the last plan's first second
+    ended: the last solution moved on two steps satisfies the new problem's dynamics
+    rows but for the repeated last steps (unmoved, it is a second off), and OSQP
+    reaches a cold start's optimum from it."""
+    m = linear_model(0.5)
+    target = (seed000.TARGET + seed000.OFFSETS)[0]
+    line = np.linspace(seed000.INITIAL[0][POS], target, 40)
+    other = np.repeat(line[20][None] + [0.0, 30.0, 0.0], 40, axis=0)  # parked by the way
+    qp, cold = _qp(eps=1e-4), _qp(eps=1e-4)
+    qp.set_state(seed000.INITIAL[0])
+    qp.set_terminal(40, target, seed000.TERMINAL_VEL)
+    qp.set_separation(line, [(other, 25.0)])
+    first = qp.solve(40)
+    assert first.ok
+    s1 = simulate(m, seed000.INITIAL[0], first.inputs[:2])[-1]  # the first second, flown
+    moved = qp.shifted_solution(2)
+    assert moved is not None and qp.shifted_solution(0) is None
+    x, y = moved
+    assert x.shape == (qp.nz,) and y.shape == (qp.m,)
+
+    def dynamics_miss(z: np.ndarray) -> np.ndarray:
+        """Each step's miss of s(k+1) = A s(k) + B u(k) + C from s1, the frame at s1."""
+        z = z.copy()
+        z[:NX * 40].reshape(40, NX)[:, POS] -= s1[POS] - seed000.INITIAL[0][POS]
+        s0 = s1.copy()
+        s0[POS] = 0.0
+        states = z[:NX * 40].reshape(40, NX)
+        inputs = z[NX * 40:(NX + NU) * 40].reshape(40, NU)
+        prev = np.vstack([s0[None], states[:-1]])
+        return np.abs(states - prev @ m.A.T - inputs @ m.B.T - m.C).max(axis=1)
+
+    assert dynamics_miss(x)[:38].max() < 1e-3  # the old plan from its step 2 on
+    assert dynamics_miss(qp._x)[:38].max() > 1.0  # unmoved: a second off its plan
+    # the multipliers move with their rows: the dynamics rows' (12 a step) and the
+    # separation rows' (one a step)
+    old_y = qp._y
+    assert old_y is not None
+    assert np.array_equal(y[:NX * 38], old_y[NX * 2:NX * 40])
+    assert np.array_equal(y[qp.r_sep:qp.r_sep + 38], old_y[qp.r_sep + 2:qp.r_sep + 40])
+    assert np.array_equal(y[qp.r_sep + 38:qp.r_sep + 40],
+                          np.repeat(old_y[qp.r_sep + 39], 2))
+    for z, steps in ((qp, 2), (cold, 0)):
+        if steps == 0:  # the cold start: a fresh QP's first solve
+            z.set_state(s1)
+        else:
+            z.set_state(s1, shift_steps=steps)
+        z.set_terminal(38, target, seed000.TERMINAL_VEL)
+        z.set_separation(first.states[:, POS], [(other, 25.0)])
+    warm, ref = qp.solve(38), cold.solve(38)
+    assert warm.ok and ref.ok
+    assert abs(warm.cost - ref.cost) <= 1e-4 * ref.cost, (warm.cost, ref.cost)
+    assert np.linalg.norm(warm.states[37, POS] - target) < 1e-2  # at step 38
+    assert np.linalg.norm(warm.states[:, POS] - other, axis=1).min() >= 25.0 - 0.05

@@ -12,7 +12,8 @@ plan moves more than ``tol_m`` or the cost by no more than ``tol_cost_rel``, wit
 slack, or ``max_iterations`` solves.
 
 The structure is built once; each solve updates vectors and the coupling rows' values,
-and OSQP warm-starts from the last solution.
+and OSQP warm-starts from the last solution (a new decision's first solve from the last
+solution and multipliers moved on by the decision interval, as the distributed QPs').
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from numpy.typing import NDArray
 
 from offboard.planning.dmpc.model import NU, NX, POS, LinearModel
 from offboard.planning.dmpc.nash import Decision, NashSettings
-from offboard.planning.dmpc.qp import QpLimits, VehicleQP
+from offboard.planning.dmpc.qp import QpLimits, VehicleQP, shifted
 
 __all__ = ["CentralisedMPC"]
 
@@ -100,6 +101,27 @@ class CentralisedMPC:
                           max_iter=settings.osqp_max_iter, polishing=settings.polish,
                           warm_starting=True)
         self.last: Decision | None = None
+        self._x: Array | None = None  # the last solution, and its multipliers
+        self._y: Array | None = None
+
+    def _warm_start(self, steps: int, moved: Array) -> None:
+        """As the distributed QPs': the last solution and its multipliers ``steps`` on
+        in time, each block's positions in its new frame (``moved``, its origin's move)."""
+        if self._x is None or self._y is None or not 0 < steps < self.n:
+            return
+        V, n, b0 = len(self.blocks), self.n, self.blocks[0]
+        xb = [(i * self.nz_i + a, i * self.nz_i + b, w) for i in range(V)
+              for a, b, w in b0.x_blocks()]
+        xb += [(V * self.nz_i + p * n, V * self.nz_i + (p + 1) * n, 1)
+               for p in range(len(self.pairs))]
+        yb = [(i * self.m_i + a, i * self.m_i + b, w) for i in range(V)
+              for a, b, w in b0.y_blocks()]
+        yb += [(V * self.m_i + p * n, V * self.m_i + (p + 1) * n, 1)
+               for p in range(2 * len(self.pairs))]  # the coupling rows, their slacks'
+        x = shifted(self._x, xb, steps)
+        for i in range(V):
+            x[i * self.nz_i:i * self.nz_i + NX * n].reshape(n, NX)[:, POS] -= moved[i]
+        self.solver.warm_start(x=x, y=shifted(self._y, yb, steps))
 
     def _gather(self, coupling_on: bool, lo_c: Array) -> None:
         V, mi = len(self.blocks), self.m_i
@@ -138,11 +160,13 @@ class CentralisedMPC:
         w0 = time.perf_counter()
         V, n = len(self.blocks), self.n
         kt = np.broadcast_to(np.asarray(k_term, dtype=int), (V,))
+        before = np.array([b.origin for b in self.blocks])
         for i, b in enumerate(self.blocks):
             b.set_state(states[i])
             b.set_terminal(int(kt[i]), target_pos[i], target_vel[i])
             b.set_separation(np.zeros((n, 3)), [])
         origins = np.array([b.origin for b in self.blocks])
+        self._warm_start(t_shift_steps, origins - before)
         dec = Decision(np.full((V, n, NX), np.nan), np.full((V, n, NU), np.nan),
                        np.zeros(V), 0, False)
         plans = None
@@ -164,6 +188,7 @@ class CentralisedMPC:
                 dec.fallbacks.append(f"fleet: {status}")
                 break
             x = np.asarray(res.x, dtype=float)
+            self._x, self._y = x.copy(), np.asarray(res.y, dtype=float).copy()
             new = np.empty((V, n, NX))
             inputs = np.empty((V, n, NU))
             for i in range(V):

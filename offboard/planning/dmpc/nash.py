@@ -257,7 +257,7 @@ class DistributedMPC:
 
         for i in range(V):
             qp = self.qps[i]
-            qp.set_state(states[i])
+            qp.set_state(states[i], shift_steps=t_shift_steps)
             if self.floors is not None:
                 qp.set_floor(float(self.floors[i]))
             qp.set_terminal(int(kt[i]), target_pos[i], target_vel[i])

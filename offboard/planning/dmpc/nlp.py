@@ -11,7 +11,8 @@ The same interface as VehicleQP (``set_state``, ``set_terminal``, ``set_separati
 ``solve``), so :class:`~offboard.planning.dmpc.nash.DistributedMPC` iterates it as it does
 the QPs (``NashSettings.solver = "nlp"``). The NLP is built once, with the state, the
 targets and the neighbours' plans as parameters, and each solve starts from the last
-solution (IPOPT's warm start of the primal point).
+solution (IPOPT's warm start of the primal point; a new decision's, moved on by the
+decision interval).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.planning.dmpc.model import ATT, NU, NX, POS, VEL, LinearModel
-from offboard.planning.dmpc.qp import QpLimits, QpResult, SepRow
+from offboard.planning.dmpc.qp import QpLimits, QpResult, SepRow, shifted
 
 __all__ = ["VehicleNLP"]
 
@@ -115,8 +116,17 @@ class VehicleNLP:
         self._q = np.full((S * n, 3), FAR)
         self._d2 = np.zeros(max(S, 1))
 
-    def set_state(self, s0: Array) -> None:
+    def set_state(self, s0: Array, shift_steps: int = 0) -> None:
+        """As VehicleQP's: the warm start is the last solution ``shift_steps`` on in
+        time, in the new frame. The multipliers stay as they were: IPOPT's interior
+        point took longer from shifted ones (seed 000's flight: 11.5 s against 8.3 s)."""
         s0 = np.asarray(s0, dtype=float).copy()
+        if 0 < shift_steps < self.n:
+            n = self.n
+            xb = [(0, NX * n, NX), (NX * n, (NX + NU) * n, NU)]
+            xb += [((NX + NU) * n + s * n, (NX + NU) * n + (s + 1) * n, 1)
+                   for s in range(self.max_neighbours)]
+            self._x0 = shifted(self._x0, xb, shift_steps)
         shift = s0[POS] - self.origin
         self.origin = s0[POS].copy()
         s0[POS] = 0.0

@@ -45,7 +45,10 @@ O(N) non-zeros where the condensed ``F`` has O(N^2).
 The matrices' sparsity is fixed at construction: ``max_neighbours`` and
 ``max_obstacles`` slots of N rows each, switched off by their bounds when unused. Each
 solve only updates vectors and matrix values (``update(q=, l=, u=, Ax=)``) and starts
-from the last solution (OSQP's warm start).
+from the last solution (OSQP's warm start). A new decision's first solve starts from
+the last solution and its multipliers moved on in time by the decision interval
+(:meth:`VehicleQP.set_state`'s ``shift_steps``), the usual warm start of a receding
+horizon: seed 000's flight takes 24,150 ADMM iterations so, 37,475 from them unmoved.
 """
 
 from __future__ import annotations
@@ -61,12 +64,23 @@ from numpy.typing import NDArray
 
 from offboard.planning.dmpc.model import ATT, NU, NX, POS, VEL, LinearModel
 
-__all__ = ["QpLimits", "QpResult", "SepRow", "VehicleQP"]
+__all__ = ["QpLimits", "QpResult", "SepRow", "VehicleQP", "shifted"]
 
 Array = NDArray[np.float64]
 INF = np.inf
 # a separation row: the other's positions (N, 3), the distance, [the normals (N, 3)]
 SepRow = tuple[Array, float] | tuple[Array, float, Array | None]
+
+
+def shifted(v: Array, blocks: list[tuple[int, int, int]], steps: int) -> Array:
+    """``v`` a number of steps on in time. ``blocks`` are its per-step parts, (start,
+    end, values per step): each part's step k takes its step k + steps, and the last
+    steps repeat its last one (a receding horizon's guess for its next problem)."""
+    out = v.copy()
+    for a, b, w in blocks:
+        blk = v[a:b].reshape(-1, w)
+        out[a:b] = np.vstack([blk[steps:], np.repeat(blk[-1:], steps, axis=0)]).reshape(-1)
+    return out
 
 
 @dataclass(frozen=True)
@@ -241,10 +255,44 @@ class VehicleQP:
                           polishing=polish, warm_starting=True)
         self.origin = np.zeros(3)  # the frame's origin, in the mission's (set_state)
         self._x: Array | None = None  # the last solution, in the frame
+        self._y: Array | None = None  # ... and its multipliers
 
     # ------------------------------------------------------------------ set-up per solve
-    def set_state(self, s0: Array) -> None:
+    # ------------------------------------------------------------------ the warm start
+    def x_blocks(self) -> list[tuple[int, int, int]]:
+        """The decision vector's per-step blocks: (start, end, values per step)."""
+        n, sl = self.n, self._su + NU * self.n
+        return ([(0, self._su, NX), (self._su, sl, NU)]
+                + [(sl + s * n, sl + (s + 1) * n, 1) for s in range(self.slots)]
+                + [(self._ts, self.nz, 6)])
+
+    def y_blocks(self) -> list[tuple[int, int, int]]:
+        """The rows' per-step blocks, as :meth:`x_blocks`."""
+        n = self.n
+        return ([(0, self.r_term, NX), (self.r_term, self.r_poly, 6),
+                 (self.r_poly, self.r_att, self.limits.polygon_sides),
+                 (self.r_att, self.r_alt, 3), (self.r_alt, self.r_vz, 1),
+                 (self.r_vz, self.r_inp, 1), (self.r_inp, self.r_sep, NU)]
+                + [(self.r_sep + s * n, self.r_sep + (s + 1) * n, 1)
+                   for s in range(self.slots)]
+                + [(self.r_slack + s * n, self.r_slack + (s + 1) * n, 1)
+                   for s in range(self.slots)])
+
+    def shifted_solution(self, steps: int) -> tuple[Array, Array] | None:
+        """The last solution and its multipliers, ``steps`` on in time (the frame not
+        moved), or None before the first."""
+        if self._x is None or self._y is None or not 0 < steps < self.n:
+            return None
+        return (shifted(self._x, self.x_blocks(), steps),
+                shifted(self._y, self.y_blocks(), steps))
+
+    def set_state(self, s0: Array, shift_steps: int = 0) -> None:
         """The first dynamics row block: ``s(1) - B u(0) = A s(0) + C``; the rest ``= C``.
+
+        ``shift_steps``: the time since the last solve, in steps. The warm start is then
+        the last solution and its multipliers moved on by that much, as a receding
+        horizon's next problem is the last one moved on (the horizon's end repeats the
+        last step): from the unshifted solution, OSQP starts a second off its plan.
 
         The problem is posed about ``s0``'s position (the model is the same wherever it
         starts): OSQP's relative tolerance then scales with the distances the vehicle
@@ -261,12 +309,18 @@ class VehicleQP:
         self.u[:NX * self.n] = rhs
         if self.floor > -INF:
             self._apply_floor()
-        if self._x is not None and np.any(shift != 0.0):
+        moved = self.shifted_solution(shift_steps)
+        if moved is not None:
+            self._x, self._y = moved
+        if self._x is not None and (moved is not None or np.any(shift != 0.0)):
             # the last solution, moved into the new frame, is the warm start
             x = self._x.copy()
             xs = x[:self._su].reshape(self.n, NX)
             xs[:, POS] -= shift
-            self.solver.warm_start(x=x)
+            if moved is not None:
+                self.solver.warm_start(x=x, y=self._y)
+            else:
+                self.solver.warm_start(x=x)
             self._x = x
 
     def set_terminal(self, k_term: int, target_pos: Array, target_vel: Array) -> None:
@@ -360,6 +414,7 @@ class VehicleQP:
             else math.nan
         if ok:
             self._x = x.copy()
+            self._y = np.asarray(res.y, dtype=float).copy()
             states = states.copy()
             states[:, POS] += self.origin
         return QpResult(status, ok, states, inputs, cost, int(info.iter),
