@@ -133,7 +133,11 @@ class MavlinkLink:
         self.verifier: Verifier | None = None
         if signing_key is not None:
             attach(self._enc, signing_key, signing_link_id)
-            self.verifier = Verifier(signing_key)
+            # judged on the link's clock: a replay's is the recorded receive time, so a
+            # log replays as it flew, however long after (on the machine's clock every
+            # stream of a log a minute old would be stale)
+            clock_ = self._clock
+            self.verifier = Verifier(signing_key, now=lambda: clock_.time_ns() / 1e9)
         self._parser = new_parser()
         kind, addr = parse_connection(connection)
         self._listening = kind == "udpin"

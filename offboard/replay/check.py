@@ -74,11 +74,13 @@ class Divergence:
     field: str
     recorded: Any
     replayed: Any
+    note: str = ""  # what the replay saw that may explain it
 
     def describe(self) -> str:
         who = f", {self.vehicle}" if self.vehicle else ""
         return (f"first divergence at t = {self.t_s:.3f} s (tick {self.tick}{who}): "
-                f"{self.field} was {self.recorded!r}, the replay gives {self.replayed!r}")
+                f"{self.field} was {self.recorded!r}, the replay gives {self.replayed!r}"
+                + (f" ({self.note})" if self.note else ""))
 
 
 @dataclass(frozen=True)
@@ -335,7 +337,7 @@ def check(log: RecordedLog, planner: Planner | None = None,
 
     def diverged(t_s: float, vehicle: str, field: str, rec: Any, rep: Any) -> CheckResult:
         return CheckResult(ticks, planning_ticks, Divergence(t_s, ticks - 1, vehicle, field,
-                                                             rec, rep),
+                                                             rec, rep, _refusals(links)),
                            time.perf_counter() - w0, t_last - t_first)
 
     for k, e in enumerate(entries):
@@ -467,6 +469,19 @@ def _following(entries: list[Any], k: int) -> tuple[dict[str, Any] | None,
             inputs_rec = json.loads(e.data)
             return tick_rec, inputs_rec, True
     return tick_rec, inputs_rec, False
+
+
+def _refusals(links: list[Any]) -> str:
+    """The signed frames the replay's links refused: a log replayed with another key
+    than its flight's refuses every frame, and the divergence is then at the first tick."""
+    bad = [(lk.name, lk.verifier.rejected.bad_signature) for lk in links
+           if getattr(lk, "verifier", None) is not None and lk.verifier.rejected.bad_signature]
+    if not bad:
+        return ""
+    total = sum(n for _, n in bad)
+    return (f"the replay refused {total} recorded frame(s) for a bad signature, "
+            f"{', '.join(f'{name} {n}' for name, n in bad)}: is the mission's signing key "
+            f"the flight's?")
 
 
 def _set_origins(pipe: TickPipeline, mission: Mission, links: list[Any]) -> None:

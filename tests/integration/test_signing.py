@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 import os
 import re
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -63,6 +65,19 @@ def test_a_signed_fleet_flies_the_demo_and_every_frame_is_signed(tmp_path: Path)
             assert rx.check_signature(frame, frame[5], frame[6]), ch.topic  # type: ignore[attr-defined]
             counts[ch.metadata["direction"]] += 1
     assert counts["rx"] > 1000 and counts["tx"] > 500, counts
+    # the signed log replays without the key: every tick the same as flown
+    r = subprocess.run([sys.executable, "-m", "offboard", "replay", str(log), "--check"],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "identical to the recording" in r.stdout
+    # with another key in the mission's key file, every recorded frame is refused: the
+    # replay diverges at its first tick and says why
+    (tmp_path / "fleet.key").write_text(os.urandom(32).hex() + "\n")
+    r = subprocess.run([sys.executable, "-m", "offboard", "replay", str(log), "--check"],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "(tick 0)" in r.stdout and "for a bad signature" in r.stdout, r.stdout
+    assert "is the mission's signing key the flight's?" in r.stdout
 
 
 def _arm_frame(mav, target: int) -> bytes:  # type: ignore[no-untyped-def]

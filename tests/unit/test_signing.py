@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from offboard.common.config import ConfigError
 from offboard.common.mavwire import FrameSink, MessageEncoder, split_frames
+from offboard.common.signing import EPOCH_2015_S as EPOCH
 from offboard.common.signing import (
     NEW_STREAM_MAX_AGE,
     Verifier,
@@ -168,3 +169,27 @@ def test_the_simulator_checks_each_frame_against_its_target_vehicles_key() -> No
     refused = endpoint.stats().refused
     assert (refused.bad_signature, refused.replayed) == (1, 1)
     endpoint.close()
+
+
+def test_a_link_judges_signed_frames_on_its_own_clock() -> None:
+    """A replay's clock is the recorded receive time: frames signed a day ago, read at
+    the time they arrived, are as fresh as they were then (a replay of yesterday's log
+    sees every vehicle), and the stale rule still holds on that clock."""
+    from offboard.link.fake import FakeClock
+    from offboard.link.flavours import PX4
+    from offboard.link.mavlink_link import MavlinkLink
+
+    day_ago = signing_timestamp() - 86_400 * 100_000
+    recorded_at = FakeClock(t0=EPOCH + day_ago / 100_000 + 0.01)  # 10 ms after sending
+    link = MavlinkLink("v", 7, "udpout:127.0.0.1:9", PX4, (47.4, 8.5, 488.0),
+                       clock=recorded_at, signing_key=KEY)
+    sender = _pymavlink(KEY, sysid=7)
+    sender.signing.timestamp = day_ago
+    link._handle(_signed_by_pymavlink(sender), recorded_at.monotonic_s())
+    assert link.verifier is not None
+    assert link.verifier.accepted == 1 and link.verifier.rejected.stale == 0
+    assert link.telemetry.last_rx_wall_s == recorded_at.monotonic_s()
+    late = _pymavlink(KEY, sysid=7, link_id=5)  # a new stream, 61 s older than that clock
+    late.signing.timestamp = day_ago - NEW_STREAM_MAX_AGE - 100_000
+    link._handle(_signed_by_pymavlink(late), recorded_at.monotonic_s())
+    assert link.verifier.rejected.stale == 1
