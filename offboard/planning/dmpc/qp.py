@@ -257,7 +257,6 @@ class VehicleQP:
         self._x: Array | None = None  # the last solution, in the frame
         self._y: Array | None = None  # ... and its multipliers
 
-    # ------------------------------------------------------------------ set-up per solve
     # ------------------------------------------------------------------ the warm start
     def x_blocks(self) -> list[tuple[int, int, int]]:
         """The decision vector's per-step blocks: (start, end, values per step)."""
@@ -286,13 +285,14 @@ class VehicleQP:
         return (shifted(self._x, self.x_blocks(), steps),
                 shifted(self._y, self.y_blocks(), steps))
 
+    # ------------------------------------------------------------------ set-up per solve
     def set_state(self, s0: Array, shift_steps: int = 0) -> None:
         """The first dynamics row block: ``s(1) - B u(0) = A s(0) + C``; the rest ``= C``.
 
         ``shift_steps``: the time since the last solve, in steps. The warm start is then
         the last solution and its multipliers moved on by that much, as a receding
         horizon's next problem is the last one moved on (the horizon's end repeats the
-        last step): from the unshifted solution, OSQP starts a second off its plan.
+        last step): from the unshifted solution, OSQP would start that far off its plan.
 
         The problem is posed about ``s0``'s position (the model is the same wherever it
         starts): OSQP's relative tolerance then scales with the distances the vehicle
