@@ -529,6 +529,7 @@ def fly(args: argparse.Namespace) -> int:
     from offboard.service import tune_for_latency
 
     tune_for_latency()
+    _note_first_compile(mission)
     live: LiveView | JsonLines | None = None
     if args.json:
         from offboard.report.jsonlines import JsonLines
@@ -612,6 +613,19 @@ def _stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
+
+
+def _note_first_compile(mission: Mission) -> None:
+    """Before the first flight after an install, numba compiles the NSB planner's kernels
+    (20-30 s on 2 cores) and nothing else shows: say so, rather than seem to hang."""
+    params = mission.planner.params
+    if mission.planner.kind != "nsb" or getattr(params, "neighbour_rule", "") != "reciprocal":
+        return
+    from offboard.planning.nsb import kernels_cached
+
+    if kernels_cached() is False:
+        print("offboard: compiling the NSB planner's kernels first (once after an install: "
+              "numba keeps them in its cache); this takes 20-30 s", file=sys.stderr, flush=True)
 
 
 def _fly_lockstep(args: argparse.Namespace, mission: Mission, scenario: Any,

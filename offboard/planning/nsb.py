@@ -1343,6 +1343,22 @@ def _binding_steps(ends: Any, rows: Any, work: Any, coef: Any, n: int) -> Any:
 _KERNELS_LOADED = False
 
 
+def kernels_cached() -> bool | None:
+    """Whether numba's cache holds every compiled kernel of this module for this source
+    and numba (None: it cannot tell). Without them, the planner's construction compiles
+    them first: the first run after an install spends seconds there before it flies."""
+    try:
+        from numba.core.registry import CPUDispatcher
+
+        kernels = [v for v in globals().values() if isinstance(v, CPUDispatcher)]
+        # numba's own index of a kernel's cached versions; empty when the source or the
+        # numba version changed since (numba's private API: any surprise is "cannot tell")
+        return bool(kernels) and all(k._cache._cache_file._load_index()  # type: ignore[attr-defined]
+                                     for k in kernels)
+    except Exception:
+        return None
+
+
 def _load_kernels() -> None:
     """Load the compiled kernels (compiling them, the first time on a machine: seconds;
     numba keeps them in its cache) once per process, through the calls a tick makes: a
