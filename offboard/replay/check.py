@@ -475,7 +475,7 @@ def _refusals(links: list[Any]) -> str:
     """The signed frames the replay's links refused: a log replayed with another key
     than its flight's refuses every frame, and the divergence is then at the first tick."""
     bad = [(lk.name, lk.verifier.rejected.bad_signature) for lk in links
-           if getattr(lk, "verifier", None) is not None and lk.verifier.rejected.bad_signature]
+           if lk.verifier is not None and lk.verifier.rejected.bad_signature]
     if not bad:
         return ""
     total = sum(n for _, n in bad)
