@@ -42,8 +42,14 @@ __all__ = ["Fleet", "FlightResult", "ArmedReport", "TickInputs", "StopRequested"
 
 Array = NDArray[np.float64]
 
-_LANDED_NAMES = {0: "?", 1: "on ground", 2: "in air", 3: "takeoff", 4: "landing"}
+_LANDED_NAMES = {0: "?", 1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}
 _RETRY_ARM_RESULTS = (1, 4)  # TEMPORARILY_REJECTED, FAILED: not ready yet
+# A takeoff is over when the vehicle is in the air this close below the takeoff altitude
+# (above home, in its own estimate): where the autopilot does not say so itself ...
+TAKEOFF_HEIGHT_TOLERANCE_M = 0.3
+# ... and where it does (it left its TAKEOFF mode for HOLD): PX4's NAV_MC_ALT_RAD
+# default (0.8 m) and a margin for the estimate's drift in hover
+TAKEOFF_HOLD_TOLERANCE_M = 1.0
 
 
 class StopRequested(RuntimeError):
@@ -246,10 +252,15 @@ class Fleet:
 
     def _describe(self, i: int) -> str:
         tel = self.links[i].telemetry
+        if tel.last_rx_wall_s == -math.inf:
+            return "(nothing received from it)"
         last = self.tick.last_fleet
         pos = last.pos_ned_m[i] if last is not None else None
         where = ("" if pos is None or not np.all(np.isfinite(pos))
                  else f", at {pos[0]:.1f} {pos[1]:.1f} {pos[2]:.1f} m NED")
+        height = tel.home_local_ned_m[2] - tel.pos_local_ned_m[2]
+        if math.isfinite(height):
+            where += f", {height:.2f} m above home"
         return (f"{'armed' if tel.armed else 'disarmed'}, "
                 f"{_LANDED_NAMES.get(tel.landed_state, '?')}, mode {tel.mode_name}{where}")
 
@@ -272,18 +283,25 @@ class Fleet:
                                f"last known: {self._last_state[i]})")
 
     def _wait(self, what: str, done: Callable[[], bool], timeout_vehicle_s: float,
-              wall_floor_s: float = 5.0) -> None:
-        """Spin until ``done()``; the timeout is in vehicle time, with a wall-time floor."""
+              wall_floor_s: float = 5.0, behind: Callable[[], list[int]] | None = None) -> None:
+        """Spin until ``done()``; the timeout is in vehicle time, with a wall-time floor.
+        ``behind`` gives the vehicles not there yet, which a timeout names with their state."""
         t0 = self.vehicle_time_s()
         w0 = self.wall.monotonic_s()
         wall_limit = self._wall_timeout(timeout_vehicle_s) + wall_floor_s
         while not done():
             self.spin()
+            late = None
             if (self.vehicle_time_s() - t0 > timeout_vehicle_s
                     and self.wall.monotonic_s() - w0 > self._wall_timeout(timeout_vehicle_s)):
-                raise FleetError(f"timed out after {timeout_vehicle_s:.0f} s waiting for {what}")
-            if self.wall.monotonic_s() - w0 > wall_limit:
-                raise FleetError(f"timed out waiting for {what} ({wall_limit:.0f} s wall)")
+                late = f"timed out after {timeout_vehicle_s:.0f} s waiting for {what}"
+            elif self.wall.monotonic_s() - w0 > wall_limit:
+                late = f"timed out waiting for {what} ({wall_limit:.0f} s wall)"
+            if late is not None:
+                if behind is not None:
+                    late += ": " + "; ".join(
+                        f"{self.links[i].name} {self._describe(i)}" for i in behind())
+                raise FleetError(late)
 
     def _command_all(self, what: str, send: Callable[[VehicleLink], PendingCommand]) -> None:
         """Send to every reachable vehicle and wait for every ACK; raise on any refusal."""
@@ -505,7 +523,9 @@ class Fleet:
         self._set_phase("connect")
         self._wait("a HEARTBEAT from every vehicle",
                    lambda: all(lk.telemetry.heartbeat_wall_s > -math.inf for lk in self.links),
-                   15.0, wall_floor_s=15.0)
+                   15.0, wall_floor_s=15.0,
+                   behind=lambda: [i for i, lk in enumerate(self.links)
+                                   if lk.telemetry.heartbeat_wall_s == -math.inf])
         self._check_identity()
         self._set_phase("streams")
         self._negotiate_streams()
@@ -526,15 +546,29 @@ class Fleet:
         alt = m.takeoff_alt_m
         self._command_all("takeoff", lambda lk: lk.takeoff(alt))
 
-        def up() -> bool:
-            for lk in self.links:
-                tel = lk.telemetry
-                height = tel.home_local_ned_m[2] - tel.pos_local_ned_m[2]  # above home
-                if not (tel.in_air and height >= alt - 0.3 and tel.mode != Mode.TAKEOFF):
-                    return False
-            return True
+        took_off = [False] * self.n
 
-        self._wait(f"takeoff to {alt:.1f} m", up, 30.0 + 3.0 * alt)
+        def is_up(i: int) -> bool:
+            lk = self.links[i]
+            tel = lk.telemetry
+            height = tel.home_local_ned_m[2] - tel.pos_local_ned_m[2]  # above home
+            if not lk.takeoff_ends_in_hold:  # (ArduPilot) the height alone tells
+                return tel.in_air and height >= alt - TAKEOFF_HEIGHT_TOLERANCE_M
+            if tel.mode == Mode.TAKEOFF:
+                took_off[i] = True
+                return False
+            if took_off[i] and tel.mode != Mode.HOLD:
+                raise FleetError(f"{lk.name}: left its takeoff for mode {tel.mode_name} "
+                                 f"({self._describe(i)})")
+            # the autopilot's own judgement that the altitude is reached, which an
+            # estimate wandering a few decimetres keeps (PX4 SIH hovers 2.5-2.9 m
+            # above home after a takeoff to 3 m); a stale HOLD from before the takeoff
+            # is on the ground
+            return (tel.mode == Mode.HOLD and tel.in_air
+                    and height >= alt - min(TAKEOFF_HOLD_TOLERANCE_M, 0.5 * alt))
+
+        self._wait(f"takeoff to {alt:.1f} m", lambda: all([is_up(i) for i in range(self.n)]),
+                   30.0 + 3.0 * alt, behind=lambda: [i for i in range(self.n) if not is_up(i)])
         self._set_phase("prestream")
         self._streaming = True
         self._stream_mode = "zero"
@@ -543,7 +577,9 @@ class Fleet:
         self._set_phase("offboard")
         self._command_all("offboard", lambda lk: lk.set_mode(Mode.OFFBOARD))
         self._wait("every vehicle in offboard",
-                   lambda: all(lk.telemetry.mode == Mode.OFFBOARD for lk in self.links), 5.0)
+                   lambda: all(lk.telemetry.mode == Mode.OFFBOARD for lk in self.links), 5.0,
+                   behind=lambda: [i for i, lk in enumerate(self.links)
+                                   if lk.telemetry.mode != Mode.OFFBOARD])
         self._set_phase("mission")
         self._mission_t0 = self.vehicle_time_s()
         self.metrics.start(self._mission_t0)
@@ -568,7 +604,8 @@ class Fleet:
         self._set_phase("land")
         self._command_all("landing", lambda lk: lk.land())
         self._wait("every vehicle landed and disarmed",
-                   lambda: all(not lk.telemetry.armed for lk in self.links), 60.0 + 3.0 * alt)
+                   lambda: all(not lk.telemetry.armed for lk in self.links), 60.0 + 3.0 * alt,
+                   behind=lambda: [i for i, lk in enumerate(self.links) if lk.telemetry.armed])
         self._set_phase("done")
 
     def _safe_stop(self) -> None:

@@ -16,7 +16,7 @@ class VehicleView:
     pos_ned_m: tuple[float, float, float]  # NaN until the common frame is known
     dist_to_goal_m: float
     lost: bool
-    # "on ground", "takeoff", "in air", "landing"; "(derived)" when the vehicle sends no
+    # "on ground", "taking off", "in air", "landing"; "(derived)" when the vehicle sends no
     # EXTENDED_SYS_STATE and it comes from the armed state, height and vertical speed
     landed_state: str = "?"
     status_text: str = ""  # the vehicle's last STATUSTEXT

@@ -164,6 +164,8 @@ class VehicleLink(Protocol):
     telemetry: Telemetry
     autopilot: str  # the flavour the mission names: "px4" | "ardupilot"
     autopilot_id: int  # the MAV_AUTOPILOT its HEARTBEAT must carry
+    # the autopilot ends a NAV_TAKEOFF itself, by leaving Mode.TAKEOFF for Mode.HOLD
+    takeoff_ends_in_hold: bool
 
     @property
     def busy(self) -> bool:

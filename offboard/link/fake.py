@@ -62,6 +62,10 @@ class FakeFaults:
     ready_at_s: float = 0.0  # vehicle time from which it reports it can arm
     not_ready_reason: str = "PreArm: fake check failing"  # its STATUSTEXT until then
     autopilot_id: int = 12  # what its HEARTBEAT says (12 PX4, 3 ArduPilot)
+    # its takeoff ends this far below the altitude asked (as PX4's does within
+    # NAV_MC_ALT_RAD), and in this mode (LAND: a failsafe during the takeoff)
+    takeoff_short_m: float = 0.0
+    takeoff_ends_in: Mode = Mode.HOLD
 
 
 @dataclass
@@ -92,6 +96,7 @@ class FakeLink:
         self.sysid = sysid
         self.autopilot = "px4"
         self.autopilot_id = 12
+        self.takeoff_ends_in_hold = True
         self.telemetry = Telemetry()
         self.faults = faults or FakeFaults()
         self.commands: list[tuple[str, float]] = []  # (description, vehicle time) log
@@ -190,7 +195,7 @@ class FakeLink:
             return self._reply("takeoff", 2)
         if not self._silent():
             s.mode = Mode.TAKEOFF
-            s.target_d = self._home[2] - alt_rel_m
+            s.target_d = self._home[2] - alt_rel_m + self.faults.takeoff_short_m
         return self._reply(f"takeoff to {alt_rel_m:.1f} m", 0)
 
     def land(self) -> PendingCommand:
@@ -288,7 +293,7 @@ class FakeLink:
             err = s.target_d - s.pos[2]
             target = np.array([0.0, 0.0, float(np.clip(err, -2.0, 2.0))])
             if abs(err) < 0.05:
-                s.mode = Mode.HOLD
+                s.mode = self.faults.takeoff_ends_in
                 s.hold_pos = np.array([s.pos[0], s.pos[1], s.target_d])
         elif s.mode == Mode.LAND:
             target = np.array([0.0, 0.0, 1.0])

@@ -56,6 +56,9 @@ class Flavour:
     mode_before_arm: Mode | None = None  # set (and confirmed) before the arm command
     needs_ekf_position: bool = False  # ready also needs EKF_STATUS_REPORT's position
     land_by_mode: bool = False  # LAND is a mode (ArduPilot), not NAV_LAND
+    # NAV_TAKEOFF flies in a TAKEOFF mode that the autopilot leaves for HOLD when it
+    # judges the altitude reached (PX4: within NAV_MC_ALT_RAD, 0.8 m by default)
+    takeoff_ends_in_hold: bool = False
 
     def set_mode_params(self, mode: Mode) -> tuple[float, ...]:
         main, sub = self.modes[mode]
@@ -105,6 +108,7 @@ PX4 = Flavour(
     velocity_type_mask=0x9C7,
     modes={Mode.OFFBOARD: (6, 0), Mode.HOLD: (4, 3), Mode.LAND: (4, 6), Mode.TAKEOFF: (4, 2)},
     takeoff_param7_is_relative=False,
+    takeoff_ends_in_hold=True,
     streams=tuple(Stream(s.msg_id, s.name, s.rate_hz, s.required) for s in _COMMON),
 )
 

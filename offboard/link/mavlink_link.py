@@ -120,6 +120,7 @@ class MavlinkLink:
         self.compid = compid  # the autopilot's component id
         self.autopilot = flavour.name
         self.autopilot_id = flavour.autopilot_id
+        self.takeoff_ends_in_hold = flavour.takeoff_ends_in_hold
         self.connection = connection
         self.flavour = flavour
         self.origin = origin

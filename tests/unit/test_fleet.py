@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from offboard.fleet import Fleet
+from offboard.link.base import Mode
 from offboard.link.fake import FakeClock, FakeFaults, FakeLink
 from offboard.mission import Mission, parse_mission
 from offboard.planning.base import FleetState, Setpoints, World
@@ -146,6 +147,39 @@ def test_command_timeout_is_an_error_naming_the_vehicle() -> None:
     fleet, links, _ = make_fleet({0: FakeFaults(ignore_commands=True)})
     result = fleet.run()
     assert not result.success and "a: arm: no COMMAND_ACK" in result.reason
+    assert_all_safe(links)
+
+
+def test_a_takeoff_the_autopilot_ends_short_of_the_altitude_is_over() -> None:
+    # PX4 leaves Takeoff for Hold within NAV_MC_ALT_RAD (0.8 m) of the altitude, and its
+    # estimate then hovers a few decimetres low: its own judgement ends the takeoff
+    fleet, links, _ = make_fleet({1: FakeFaults(takeoff_short_m=0.7)})
+    result = fleet.run()
+    assert result.success, result.reason
+    assert_all_safe(links)
+
+
+def test_a_vehicle_that_leaves_its_takeoff_for_another_mode_ends_the_run_at_once() -> None:
+    fleet, links, clock = make_fleet({1: FakeFaults(takeoff_ends_in=Mode.LAND)})
+    result = fleet.run()
+    assert not result.success
+    assert result.reason.startswith("b: left its takeoff for mode fake:land (armed"), result.reason
+    assert_all_safe(links)
+    took_off = next(t for d, t in links[1].commands if d.startswith("takeoff"))
+    hold = next(t for d, t in links[0].commands if d == "set mode hold")
+    assert hold - took_off < 6.0  # not the takeoff's 39 s timeout
+
+
+def test_a_takeoff_timeout_names_each_vehicle_still_climbing_with_its_state() -> None:
+    # b's takeoff never ends: it hovers in TAKEOFF at 0.5 m
+    fleet, links, _ = make_fleet({1: FakeFaults(takeoff_short_m=2.5,
+                                                takeoff_ends_in=Mode.TAKEOFF)})
+    result = fleet.run()
+    assert not result.success
+    assert result.reason.startswith(
+        "timed out after 39 s waiting for takeoff to 3.0 m: b armed, taking off, mode fake:takeoff"
+    ), result.reason
+    assert "0.50 m above home" in result.reason and "a " not in result.reason
     assert_all_safe(links)
 
 
