@@ -45,7 +45,7 @@ def test_one_mission_file_flies_the_bundled_simulator_and_three_px4_instances(
     ls_log = tmp_path / "lockstep.mcap"
     flight = fly_lockstep(mission, ls_log)
     assert flight.result.success, flight.result.reason
-    assert_landed_at_goal(ls_log, mission, autopilot_id=12)
+    assert_landed_at_goal(ls_log, mission, autopilot_id=12, landing_drift_m=0.2)
     # PX4 SIH x3, the same file
     log = tmp_path / "px4.mcap"
     with px4_fleet(CACHE, tmp_path, SPAWNS, FIRST):
@@ -54,7 +54,10 @@ def test_one_mission_file_flies_the_bundled_simulator_and_three_px4_instances(
                            cwd=REPO_ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "SUCCESS" in r.stdout
-    assert_landed_at_goal(log, mission, autopilot_id=12)
+    # PX4 SIH's estimate moved 0.2-0.95 m between the land command and the last frame on
+    # the ground (8 flights, 24 landings in place): it brakes from its last velocity and
+    # its GPS-grade estimate wanders in the descent
+    assert_landed_at_goal(log, mission, autopilot_id=12, landing_drift_m=1.5)
     frames = raw_frames(log)
     for v in mission.vehicles:
         tx = frames[f"/mavlink/{v.name}/tx"]
