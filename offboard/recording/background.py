@@ -1,8 +1,9 @@
 """A flight recorder that writes in a separate process.
 
-The fleet's loop only appends raw frames to a list and, once per planner tick (or a
-few times a second between ticks), queues the batch. A sender thread pickles it into
-a pipe to the recorder process, so the loop never waits on the pipe, even when the
+The fleet's loop only appends raw frames to a byte buffer (a header and the frame's
+bytes each; other records to a list, in order between the runs of frames) and, once per
+planner tick (or a few times a second between ticks), queues the batch. A sender
+thread pickles it into a pipe to the recorder process, so the loop never waits on the pipe, even when the
 recorder falls behind and the pipe is full: the batches then wait in memory, in
 order. Decoding the JSON views, building chunks, zstd compression and the disk all
 happen in the recorder process, outside this process's GIL, so none of it sits on
@@ -18,6 +19,7 @@ import multiprocessing as mp
 import os
 import queue
 import signal
+import struct
 import threading
 import time
 from multiprocessing.connection import Connection
@@ -30,6 +32,10 @@ __all__ = ["BackgroundRecorder"]
 
 _BATCH_FRAMES = 4096  # a backstop; batches normally go out once per planner tick
 _BATCH_PERIOD_S = 0.25  # ... or at this period when no ticks run (connect, takeoff, land)
+# Frames travel packed into one bytes object per run of frames (each: this header, then the
+# frame): pickling hundreds of small tuples a tick held the GIL in the sender thread for
+# 0.5 ms (median) to 4 ms (p99) at 100 vehicles, and the planner's thread waited for it
+_FRAME_HEADER = struct.Struct("<HIq")  # (vehicle, direction) key, length, t_ns
 
 
 def _yield_cpu() -> None:
@@ -63,6 +69,7 @@ def _serve(conn: Connection, path: str, mission_text: str, version: str, name: s
     rec = FlightRecorder(path, mission_text=mission_text, software_version=version,
                          mission_name=name, live_port=live_port)
     rec.open()
+    keys: dict[int, tuple[str, str]] = {}
     try:
         while True:
             try:
@@ -70,12 +77,29 @@ def _serve(conn: Connection, path: str, mission_text: str, version: str, name: s
             except (EOFError, OSError):
                 return  # the service is gone: finish the file with what arrived
             for item in batch:  # (method, args), or (method, args, kwargs)
-                if item[0] == "close":
+                if item[0] == "frames":
+                    _unpack_frames(rec, keys, item[1][0])
+                elif item[0] == "frame_key":
+                    key, name, direction = item[1]
+                    keys[key] = (name, direction)
+                elif item[0] == "close":
                     return
-                getattr(rec, item[0])(*item[1], **(item[2] if len(item) > 2 else {}))
+                else:
+                    getattr(rec, item[0])(*item[1], **(item[2] if len(item) > 2 else {}))
     finally:
         rec.close()
         conn.close()
+
+
+def _unpack_frames(rec: FlightRecorder, keys: dict[int, tuple[str, str]], blob: bytes) -> None:
+    size = _FRAME_HEADER.size
+    off = 0
+    while off < len(blob):
+        key, n, t_ns = _FRAME_HEADER.unpack_from(blob, off)
+        off += size
+        name, direction = keys[key]
+        rec.frame(name, direction, blob[off:off + n], t_ns)
+        off += n
 
 
 class BackgroundRecorder:
@@ -89,6 +113,9 @@ class BackgroundRecorder:
         self._conn: Connection | None = None
         self._proc: mp.process.BaseProcess | None = None
         self._batch: list[tuple[Any, ...]] = []
+        self._frames = bytearray()  # the run of frames since the batch's last item
+        self._n_frames = 0  # frames in the batch
+        self._frame_keys: dict[tuple[str, str], int] = {}
         self._last_send = 0.0
         self._queue: queue.SimpleQueue[list[tuple[Any, ...]] | None] = (
             queue.SimpleQueue())
@@ -127,7 +154,15 @@ class BackgroundRecorder:
                 self._sender_error = exc
                 return
 
+    def _close_frames(self) -> None:
+        """End the run of frames: it goes into the batch, in its place among the rest."""
+        if self._frames:
+            self._batch.append(("frames", (bytes(self._frames),)))
+            self._frames.clear()
+
     def _send(self) -> None:
+        self._close_frames()
+        self._n_frames = 0
         if self._sender_error is not None:
             self._batch = []  # nowhere to go
             if not self._failure_reported:  # the fleet's loop learns of it once, and aborts;
@@ -144,15 +179,17 @@ class BackgroundRecorder:
     def _put(self, method: str, *args: Any, **kwargs: Any) -> None:
         if self._conn is None:
             raise RuntimeError("recorder is not open")
-        # a frame is (method, args): no kwargs dict to pickle on the hot path
+        self._close_frames()
         self._batch.append((method, args, kwargs) if kwargs else (method, args))
-        if len(self._batch) >= _BATCH_FRAMES or time.monotonic() - self._last_send > _BATCH_PERIOD_S:
+        if (len(self._batch) + self._n_frames >= _BATCH_FRAMES
+                or time.monotonic() - self._last_send > _BATCH_PERIOD_S):
             self._send()
 
     def close(self) -> None:
         """Hand over what is left, let the recorder process finish the file, and wait."""
         if self._conn is None:
             return
+        self._close_frames()
         self._batch.append(("close", ()))
         if self._sender_error is None:
             self._send()
@@ -176,7 +213,18 @@ class BackgroundRecorder:
         self._put("add_vehicle", name, sysid, compid, remote, signing)
 
     def frame(self, name: str, direction: str, data: bytes, t_ns: int) -> None:
-        self._put("frame", name, direction, data, t_ns)
+        if self._conn is None:
+            raise RuntimeError("recorder is not open")
+        key = self._frame_keys.get((name, direction))
+        if key is None:
+            key = self._frame_keys[(name, direction)] = len(self._frame_keys)
+            self._put("frame_key", key, name, direction)
+        self._frames += _FRAME_HEADER.pack(key, len(data), t_ns)
+        self._frames += data
+        self._n_frames += 1
+        if (self._n_frames >= _BATCH_FRAMES
+                or time.monotonic() - self._last_send > _BATCH_PERIOD_S):
+            self._send()
 
     def setpoints(self, *args: Any) -> None:
         """Setpoints of a tick, sent after the tick's latency was measured: hand over the batch."""

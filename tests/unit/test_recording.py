@@ -598,6 +598,40 @@ def test_background_recorder_process_writes_the_same_log(tmp_path: Path) -> None
     assert flight.mission_text.startswith("[mission]") and flight.complete
 
 
+def test_background_recorder_keeps_every_frame_of_many_links_in_order_among_the_rest(
+        tmp_path: Path) -> None:
+    """Frames travel packed; those of two vehicles, both ways, interleaved with the
+    tick's records, come out on their channels as they went in, bytes and times."""
+    from offboard.recording.background import BackgroundRecorder
+    from offboard.recording.reader import read_flight
+
+    path = tmp_path / "many.mcap"
+    rec = BackgroundRecorder(path, mission_text="", software_version="9.9")
+    rec.open()
+    rec.add_vehicle("uav1", 1, 1, "udpin:127.0.0.1:14540")
+    rec.add_vehicle("uav2", 2, 1, "udpin:127.0.0.1:14541")
+    mavs = {n: mavlink2.MAVLink(None, srcSystem=i + 1, srcComponent=1)
+            for i, n in enumerate(("uav1", "uav2"))}
+    sent: dict[tuple[str, str], list[tuple[int, bytes]]] = {}
+    t = 1_000_000
+    for i in range(3000):
+        name, direction = ("uav1", "uav2")[i % 2], ("rx", "rx", "tx")[i % 3]
+        msg = mavlink2.MAVLink_attitude_message(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+        frame = bytes(msg.pack(mavs[name]))
+        t += 1000
+        sent.setdefault((name, direction), []).append((t, frame))
+        rec.frame(name, direction, frame, t)
+        if i % 40 == 39:  # a tick's records between runs of frames
+            rec.setpoints(t, i / 40, ["uav1", "uav2"], np.zeros((2, 3)), np.zeros(2))
+            rec.json("/planner/debug", t, {"i": i})
+    rec.close()
+    flight = read_flight(path)
+    assert set(flight.frames) == set(sent)
+    for key, frames in sent.items():
+        assert flight.frames[key] == frames, key
+    assert len(flight.setpoints) == 75 and flight.complete
+
+
 def test_background_recorder_never_blocks_the_caller_on_a_stalled_recorder(
         tmp_path: Path) -> None:
     """With the recorder process stopped (SIGSTOP), the pipe fills; the fleet's calls
