@@ -38,7 +38,7 @@ from offboard.mission import Mission, RouteConfig
 from offboard.planning.base import Goal, Planner, Route, World
 
 __all__ = ["Fleet", "FlightResult", "ArmedReport", "TickInputs", "StopRequested", "FleetError",
-           "TakeoverRefused", "mission_world"]
+           "TakeoverRefused", "LeftOffboard", "mission_world"]
 
 Array = NDArray[np.float64]
 
@@ -62,6 +62,11 @@ class FleetError(RuntimeError):
 
 class TakeoverRefused(FleetError):
     """A vehicle was already armed or flying: the service sends it nothing."""
+
+
+class LeftOffboard(FleetError):
+    """In the mission, a vehicle left offboard for another mode (its pilot's switch, or
+    its autopilot's own failsafe): it is not the service's to fly any more."""
 
 
 @dataclass(frozen=True)
@@ -172,6 +177,8 @@ class Fleet:
         self.slots = mission.final_slots_ned_m()
         self._stop = False
         self._lost = np.zeros(self.n, dtype=bool)
+        # vehicles that left offboard in the mission: sent nothing more (but heartbeats)
+        self._released = np.zeros(self.n, dtype=bool)
         self._last_state: list[str] = [""] * self.n
         self.tick = TickPipeline(
             self.names, self.links, self.clock, self.wall,
@@ -238,6 +245,8 @@ class Fleet:
                 if not self._lost[i]:
                     link.send_heartbeat()
         self._check_links(now)
+        if self.phase == "mission":
+            self._check_offboard()
         t = self.vehicle_time_s()
         if self._streaming and t >= self._next_tick_t - 1e-4:
             # a fixed schedule in vehicle time: telemetry stamps are whole milliseconds, so
@@ -281,6 +290,19 @@ class Fleet:
                 self.result.lost_vehicles.append(link.name)
                 raise LinkLost(f"{link.name}: link lost (no valid frame for {timeout:.1f} s; "
                                f"last known: {self._last_state[i]})")
+
+    def _check_offboard(self) -> None:
+        """A vehicle that leaves offboard in the mission was switched out of it by its
+        pilot or by its autopilot's own failsafe: whoever did it flies it now, so the
+        service sends it nothing more (no setpoint, no Hold, no landing) and lands the
+        rest; it is reported, and counted as left armed while it is."""
+        for i, lk in enumerate(self.links):
+            if self._lost[i] or self._released[i] or lk.telemetry.mode == Mode.OFFBOARD:
+                continue
+            self._released[i] = True
+            raise LeftOffboard(f"{lk.name}: left offboard for mode {lk.telemetry.mode_name} "
+                               f"({self._describe(i)}); the service sends it nothing more "
+                               f"and lands the others")
 
     def _wait(self, what: str, done: Callable[[], bool], timeout_vehicle_s: float,
               wall_floor_s: float = 5.0, behind: Callable[[], list[int]] | None = None) -> None:
@@ -426,7 +448,9 @@ class Fleet:
                     self.result.left_armed.append(ArmedReport(
                         lk.name, True, f"link lost; last known: {self._last_state[i]}"))
             elif lk.telemetry.armed:
-                why = "" if touched else "armed before the service connected; not touched: "
+                why = ("" if touched else "armed before the service connected; not touched: ")
+                if self._released[i]:
+                    why = "left offboard, flown by its pilot or autopilot; not touched since: "
                 self.result.left_armed.append(ArmedReport(lk.name, False,
                                                           why + self._describe(i)))
 
@@ -615,7 +639,7 @@ class Fleet:
         self._set_phase("abort", self.result.reason)
         self._streaming = False
         self._stop = False
-        ok = [i for i in range(self.n) if not self._lost[i]]
+        ok = [i for i in range(self.n) if not self._lost[i] and not self._released[i]]
         for i in ok:
             lk = self.links[i]
             try:

@@ -66,6 +66,10 @@ class FakeFaults:
     # NAV_MC_ALT_RAD), and in this mode (LAND: a failsafe during the takeoff)
     takeoff_short_m: float = 0.0
     takeoff_ends_in: Mode = Mode.HOLD
+    # vehicle time at which it leaves OFFBOARD for ``leaves_offboard_for`` (OTHER: its
+    # pilot's position mode, holding where it is), as a pilot's or a failsafe's switch
+    leaves_offboard_at_s: float = math.inf
+    leaves_offboard_for: Mode = Mode.OTHER
 
 
 @dataclass
@@ -101,6 +105,7 @@ class FakeLink:
         self.faults = faults or FakeFaults()
         self.commands: list[tuple[str, float]] = []  # (description, vehicle time) log
         self.velocity_setpoints = 0
+        self.setpoints_when_left: int | None = None  # velocity_setpoints as it left offboard
         self._clock = clock
         self._speed = speed
         self._tau = time_constant_s
@@ -287,6 +292,10 @@ class FakeLink:
         if s.mode == Mode.OFFBOARD and self._t - s.last_sp_t > 1.0:
             s.mode = Mode.HOLD  # offboard loss failsafe, as PX4 after COM_OF_LOSS_T
             s.hold_pos = s.pos.copy()
+        if s.mode == Mode.OFFBOARD and self._t >= self.faults.leaves_offboard_at_s:
+            s.mode = self.faults.leaves_offboard_for
+            s.hold_pos = s.pos.copy()
+            self.setpoints_when_left = self.velocity_setpoints
         if s.mode == Mode.OFFBOARD:
             target = s.vel_sp
         elif s.mode == Mode.TAKEOFF:

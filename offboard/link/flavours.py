@@ -9,7 +9,7 @@ be in before it is armed. The fleet reads these; it has no per-autopilot branche
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from offboard.link.base import Mode
 
@@ -59,6 +59,9 @@ class Flavour:
     # NAV_TAKEOFF flies in a TAKEOFF mode that the autopilot leaves for HOLD when it
     # judges the altitude reached (PX4: within NAV_MC_ALT_RAD, 0.8 m by default)
     takeoff_ends_in_hold: bool = False
+    # custom_mode -> the autopilot's own name, for the modes the fleet does not ask for
+    # (a pilot's or a failsafe's), so that messages name them
+    other_mode_names: dict[int, str] = field(default_factory=dict)
 
     def set_mode_params(self, mode: Mode) -> tuple[float, ...]:
         main, sub = self.modes[mode]
@@ -69,7 +72,7 @@ class Flavour:
         for mode, (main, sub) in self.modes.items():
             if self.encode(main, sub) == custom_mode:
                 return mode, f"{self.name}:{mode.value}"
-        return Mode.OTHER, f"{self.name}:{custom_mode}"
+        return Mode.OTHER, f"{self.name}:{self.other_mode_names.get(custom_mode, custom_mode)}"
 
     def encode(self, main: int, sub: int) -> int:
         if self.name == "px4":
@@ -100,6 +103,22 @@ _COMMON = (
     Stream(74, "VFR_HUD", 4.0, required=False, data_stream=11),
 )
 
+# PX4's main modes, and AUTO's sub modes (px4_custom_mode.h)
+_PX4_MODE_NAMES = {
+    **{main << 16: name for main, name in ((1, "manual"), (2, "altctl"), (3, "posctl"),
+                                           (5, "acro"), (7, "stabilized"), (8, "rattitude"),
+                                           (10, "termination"))},
+    **{4 << 16 | sub << 24: name for sub, name in (
+        (1, "auto.ready"), (4, "auto.mission"), (5, "auto.rtl"), (7, "auto.rtgs"),
+        (8, "auto.follow_target"), (9, "auto.precland"), (10, "auto.vtol_takeoff"))},
+}
+# ArduPilot Copter's mode numbers (the ones the fleet asks for excepted)
+_COPTER_MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 5: "LOITER",
+                      6: "RTL", 7: "CIRCLE", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
+                      15: "AUTOTUNE", 16: "POSHOLD", 18: "THROW", 19: "AVOID_ADSB",
+                      20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW",
+                      24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL"}
+
 # PX4: custom_mode = main << 16 | sub << 24; OFFBOARD needs a setpoint stream first.
 # type_mask 0x9C7 = ignore position, acceleration and yaw rate: velocity + yaw.
 PX4 = Flavour(
@@ -109,6 +128,7 @@ PX4 = Flavour(
     modes={Mode.OFFBOARD: (6, 0), Mode.HOLD: (4, 3), Mode.LAND: (4, 6), Mode.TAKEOFF: (4, 2)},
     takeoff_param7_is_relative=False,
     takeoff_ends_in_hold=True,
+    other_mode_names=_PX4_MODE_NAMES,
     streams=tuple(Stream(s.msg_id, s.name, s.rate_hz, s.required) for s in _COMMON),
 )
 
@@ -126,6 +146,7 @@ ARDUPILOT = Flavour(
     mode_before_arm=Mode.OFFBOARD,
     needs_ekf_position=True,
     land_by_mode=True,
+    other_mode_names=_COPTER_MODE_NAMES,
 )
 
 

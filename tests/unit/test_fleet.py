@@ -183,6 +183,27 @@ def test_a_takeoff_timeout_names_each_vehicle_still_climbing_with_its_state() ->
     assert_all_safe(links)
 
 
+def test_a_vehicle_switched_out_of_offboard_is_left_to_whoever_switched_it() -> None:
+    # b's pilot (or its autopilot's failsafe) takes it out of offboard mid-mission: the
+    # service sends it nothing more, lands the others, and reports b as still armed
+    fleet, links, _ = make_fleet({1: FakeFaults(leaves_offboard_at_s=12.0)})
+    result = fleet.run()
+    assert not result.success
+    assert result.reason.startswith("b: left offboard for mode fake:other (armed, in air"), \
+        result.reason
+    assert "still armed: b" in result.reason
+    b = links[1]
+    left_at = 12.0
+    assert b.setpoints_when_left is not None and b.velocity_setpoints == b.setpoints_when_left
+    assert [d for d, t in b.commands if t >= left_at] == []  # no Hold, no landing, no disarm
+    assert b.armed and b.true_pos_ned_m[2] < -2.0  # still up, where its pilot holds it
+    assert [a.name for a in result.left_armed] == ["b"]
+    assert "left offboard, flown by its pilot or autopilot" in result.left_armed[0].detail
+    assert_all_safe([links[0], links[2]])
+    for lk in (links[0], links[2]):
+        assert [d for d, t in lk.commands if t >= left_at][:2] == ["set mode hold", "land"]
+
+
 def test_sequencing_runs_on_vehicle_time_at_any_speed() -> None:
     slow, _, c1 = make_fleet(speed=1.0)
     fast, _, c10 = make_fleet(speed=10.0)

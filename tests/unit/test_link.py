@@ -97,6 +97,17 @@ def test_px4_flavour_encodes_custom_modes_and_amsl_takeoff() -> None:
     assert math.isnan(PX4.takeoff_params(2.5, None)[6])  # unknown home: MIS_TAKEOFF_ALT
 
 
+def test_modes_the_fleet_does_not_ask_for_are_named_as_their_autopilot_names_them() -> None:
+    # PX4's px4_custom_mode.h: main mode in byte 2, AUTO's sub mode in byte 3
+    assert PX4.decode_mode(3 << 16) == (Mode.OTHER, "px4:posctl")
+    assert PX4.decode_mode((4 << 16) | (5 << 24)) == (Mode.OTHER, "px4:auto.rtl")
+    assert PX4.decode_mode(6 << 16) == (Mode.OFFBOARD, "px4:offboard")
+    # ArduPilot Copter's mode numbers
+    assert ARDUPILOT.decode_mode(5) == (Mode.OTHER, "ardupilot:LOITER")
+    assert ARDUPILOT.decode_mode(6) == (Mode.OTHER, "ardupilot:RTL")
+    assert ARDUPILOT.decode_mode(99) == (Mode.OTHER, "ardupilot:99")  # unknown: the number
+
+
 def test_commands_are_retried_until_acked(ardupilot) -> None:  # type: ignore[no-untyped-def]
     peer, link = ardupilot
     pc = link.arm(True)
