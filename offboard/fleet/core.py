@@ -297,7 +297,13 @@ class Fleet:
         service sends it nothing more (no setpoint, no Hold, no landing) and lands the
         rest; it is reported, and counted as left armed while it is."""
         for i, lk in enumerate(self.links):
-            if self._lost[i] or self._released[i] or lk.telemetry.mode == Mode.OFFBOARD:
+            if self._lost[i] or self._released[i]:
+                continue
+            if not lk.telemetry.armed:  # a kill switch, or the autopilot's own disarm
+                self._released[i] = True
+                raise LeftOffboard(f"{lk.name}: disarmed in the mission ({self._describe(i)}); "
+                                   f"the service lands the others")
+            if lk.telemetry.mode == Mode.OFFBOARD:
                 continue
             self._released[i] = True
             raise LeftOffboard(f"{lk.name}: left offboard for mode {lk.telemetry.mode_name} "

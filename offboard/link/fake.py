@@ -70,6 +70,7 @@ class FakeFaults:
     # pilot's position mode, holding where it is), as a pilot's or a failsafe's switch
     leaves_offboard_at_s: float = math.inf
     leaves_offboard_for: Mode = Mode.OTHER
+    disarms_at_s: float = math.inf  # vehicle time at which it disarms (a kill switch)
 
 
 @dataclass
@@ -292,6 +293,9 @@ class FakeLink:
         if s.mode == Mode.OFFBOARD and self._t - s.last_sp_t > 1.0:
             s.mode = Mode.HOLD  # offboard loss failsafe, as PX4 after COM_OF_LOSS_T
             s.hold_pos = s.pos.copy()
+        if self._t >= self.faults.disarms_at_s:
+            s.armed = False
+            return
         if s.mode == Mode.OFFBOARD and self._t >= self.faults.leaves_offboard_at_s:
             s.mode = self.faults.leaves_offboard_for
             s.hold_pos = s.pos.copy()

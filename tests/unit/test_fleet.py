@@ -204,6 +204,18 @@ def test_a_vehicle_switched_out_of_offboard_is_left_to_whoever_switched_it() -> 
         assert [d for d, t in lk.commands if t >= left_at][:2] == ["set mode hold", "land"]
 
 
+def test_a_vehicle_that_disarms_mid_mission_ends_it_and_the_others_land() -> None:
+    fleet, links, _ = make_fleet({1: FakeFaults(disarms_at_s=12.0)})
+    result = fleet.run()
+    assert not result.success
+    assert result.reason.startswith("b: disarmed in the mission (disarmed,"), result.reason
+    assert result.left_armed == []
+    assert_all_safe([links[0], links[2]])
+    assert [d for d, t in links[1].commands if t >= 12.0] == []
+    for lk in (links[0], links[2]):
+        assert [d for d, t in lk.commands if t >= 12.0][:2] == ["set mode hold", "land"]
+
+
 def test_sequencing_runs_on_vehicle_time_at_any_speed() -> None:
     slow, _, c1 = make_fleet(speed=1.0)
     fast, _, c10 = make_fleet(speed=10.0)
