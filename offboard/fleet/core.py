@@ -245,7 +245,7 @@ class Fleet:
                 if not self._lost[i]:
                     link.send_heartbeat()
         self._check_links(now)
-        if self.phase == "mission":
+        if self.phase in ("prestream", "mission"):
             self._check_offboard()
         t = self.vehicle_time_s()
         if self._streaming and t >= self._next_tick_t - 1e-4:
@@ -292,21 +292,26 @@ class Fleet:
                                f"last known: {self._last_state[i]})")
 
     def _check_offboard(self) -> None:
-        """A vehicle that leaves offboard in the mission was switched out of it by its
-        pilot or by its autopilot's own failsafe: whoever did it flies it now, so the
-        service sends it nothing more (no setpoint, no Hold, no landing) and lands the
-        rest; it is reported, and counted as left armed while it is."""
+        """A vehicle that leaves offboard in the mission (or, before it, the mode its
+        takeoff ended in) was switched by its pilot or by its autopilot's own failsafe:
+        whoever did it flies it now, so the service sends it nothing more (no setpoint,
+        no mode, no landing) and lands the rest; it is reported, and counted as left
+        armed while it is."""
         for i, lk in enumerate(self.links):
             if self._lost[i] or self._released[i]:
                 continue
             if not lk.telemetry.armed:  # a kill switch, or the autopilot's own disarm
                 self._released[i] = True
-                raise LeftOffboard(f"{lk.name}: disarmed in the mission ({self._describe(i)}); "
-                                   f"the service lands the others")
-            if lk.telemetry.mode == Mode.OFFBOARD:
+                raise LeftOffboard(f"{lk.name}: disarmed in the {self.phase} "
+                                   f"({self._describe(i)}); the service lands the others")
+            mission = self.phase == "mission"
+            expected = (Mode.OFFBOARD if mission or not lk.takeoff_ends_in_hold
+                        else Mode.HOLD)  # (ArduPilot takes off in GUIDED, our OFFBOARD)
+            if lk.telemetry.mode == expected:
                 continue
             self._released[i] = True
-            raise LeftOffboard(f"{lk.name}: left offboard for mode {lk.telemetry.mode_name} "
+            left = "offboard" if mission else "its hold before offboard"
+            raise LeftOffboard(f"{lk.name}: left {left} for mode {lk.telemetry.mode_name} "
                                f"({self._describe(i)}); the service sends it nothing more "
                                f"and lands the others")
 

@@ -66,10 +66,10 @@ class FakeFaults:
     # NAV_MC_ALT_RAD), and in this mode (LAND: a failsafe during the takeoff)
     takeoff_short_m: float = 0.0
     takeoff_ends_in: Mode = Mode.HOLD
-    # vehicle time at which it leaves OFFBOARD for ``leaves_offboard_for`` (OTHER: its
-    # pilot's position mode, holding where it is), as a pilot's or a failsafe's switch
-    leaves_offboard_at_s: float = math.inf
-    leaves_offboard_for: Mode = Mode.OTHER
+    # vehicle time from which it is switched, once and in the air, to ``switched_to``
+    # (OTHER: its pilot's position mode, holding where it is), as by a pilot or a failsafe
+    switched_at_s: float = math.inf
+    switched_to: Mode = Mode.OTHER
     disarms_at_s: float = math.inf  # vehicle time at which it disarms (a kill switch)
 
 
@@ -106,7 +106,7 @@ class FakeLink:
         self.faults = faults or FakeFaults()
         self.commands: list[tuple[str, float]] = []  # (description, vehicle time) log
         self.velocity_setpoints = 0
-        self.setpoints_when_left: int | None = None  # velocity_setpoints as it left offboard
+        self.setpoints_when_left: int | None = None  # velocity_setpoints when switched
         self._clock = clock
         self._speed = speed
         self._tau = time_constant_s
@@ -296,8 +296,9 @@ class FakeLink:
         if self._t >= self.faults.disarms_at_s:
             s.armed = False
             return
-        if s.mode == Mode.OFFBOARD and self._t >= self.faults.leaves_offboard_at_s:
-            s.mode = self.faults.leaves_offboard_for
+        if (self.setpoints_when_left is None and not s.landed
+                and self._t >= self.faults.switched_at_s):
+            s.mode = self.faults.switched_to
             s.hold_pos = s.pos.copy()
             self.setpoints_when_left = self.velocity_setpoints
         if s.mode == Mode.OFFBOARD:

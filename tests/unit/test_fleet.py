@@ -186,7 +186,7 @@ def test_a_takeoff_timeout_names_each_vehicle_still_climbing_with_its_state() ->
 def test_a_vehicle_switched_out_of_offboard_is_left_to_whoever_switched_it() -> None:
     # b's pilot (or its autopilot's failsafe) takes it out of offboard mid-mission: the
     # service sends it nothing more, lands the others, and reports b as still armed
-    fleet, links, _ = make_fleet({1: FakeFaults(leaves_offboard_at_s=12.0)})
+    fleet, links, _ = make_fleet({1: FakeFaults(switched_at_s=12.0)})
     result = fleet.run()
     assert not result.success
     assert result.reason.startswith("b: left offboard for mode fake:other (armed, in air"), \
@@ -202,6 +202,27 @@ def test_a_vehicle_switched_out_of_offboard_is_left_to_whoever_switched_it() -> 
     assert_all_safe([links[0], links[2]])
     for lk in (links[0], links[2]):
         assert [d for d, t in lk.commands if t >= left_at][:2] == ["set mode hold", "land"]
+
+
+def test_a_vehicle_switched_before_offboard_is_not_put_in_offboard() -> None:
+    # between its takeoff's Hold and the switch to offboard, b's pilot takes it
+    box: dict[str, FakeLink] = {}
+
+    def on_update(snap) -> None:  # type: ignore[no-untyped-def]
+        if snap.phase == "prestream":
+            box["b"].faults.switched_at_s = 0.0
+
+    fleet, links, _ = make_fleet(on_update=on_update)
+    box["b"] = links[1]
+    result = fleet.run()
+    assert not result.success
+    assert result.reason.startswith(
+        "b: left its hold before offboard for mode fake:other (armed, in air"), result.reason
+    b = links[1]
+    assert "set mode offboard" not in [d for d, _ in b.commands]
+    assert b.setpoints_when_left is not None and b.velocity_setpoints == b.setpoints_when_left
+    assert [a.name for a in result.left_armed] == ["b"]
+    assert_all_safe([links[0], links[2]])
 
 
 def test_a_vehicle_that_disarms_mid_mission_ends_it_and_the_others_land() -> None:
