@@ -3,14 +3,14 @@
 The fleet's loop only appends raw frames to a byte buffer (a header and the frame's
 bytes each; other records to a list, in order between the runs of frames) and, once per
 planner tick (or a few times a second between ticks), queues the batch. A sender
-thread pickles it into a pipe to the recorder process, so the loop never waits on the pipe, even when the
-recorder falls behind and the pipe is full: the batches then wait in memory, in
-order. Decoding the JSON views, building chunks, zstd compression and the disk all
-happen in the recorder process, outside this process's GIL, so none of it sits on
-the path from telemetry in to setpoints out. If this process dies, the recorder
-process sees the pipe close and finishes the file with what it was handed; what was
-still queued here (normally one tick's batch; more only while the recorder lags on
-a saturated machine) is lost with it.
+thread pickles it into a pipe to the recorder process, so the loop never waits on the
+pipe, even when the recorder falls behind and the pipe is full: the batches then wait
+in memory, in order. Decoding the JSON views, building chunks, zstd compression and
+the disk all happen in the recorder process, outside this process's GIL, so none of it
+sits on the path from telemetry in to setpoints out. If this process dies, the
+recorder process sees the pipe close and finishes the file with what it was handed;
+what was still queued here (normally one tick's batch; more only while the recorder
+lags on a saturated machine) is lost with it.
 """
 
 from __future__ import annotations
