@@ -459,7 +459,7 @@ class Fleet:
                     self.result.left_armed.append(ArmedReport(
                         lk.name, True, f"link lost; last known: {self._last_state[i]}"))
             elif lk.telemetry.armed:
-                why = ("" if touched else "armed before the service connected; not touched: ")
+                why = "" if touched else "armed before the service connected; not touched: "
                 if self._released[i]:
                     why = "left offboard, flown by its pilot or autopilot; not touched since: "
                 self.result.left_armed.append(ArmedReport(lk.name, False,
@@ -602,6 +602,8 @@ class Fleet:
             return (tel.mode == Mode.HOLD and tel.in_air
                     and height >= alt - min(TAKEOFF_HOLD_TOLERANCE_M, 0.5 * alt))
 
+        # every vehicle is looked at each pass (a list, not a short-circuit), so that each
+        # one's TAKEOFF is seen
         self._wait(f"takeoff to {alt:.1f} m", lambda: all([is_up(i) for i in range(self.n)]),
                    30.0 + 3.0 * alt, behind=lambda: [i for i in range(self.n) if not is_up(i)])
         self._set_phase("prestream")

@@ -179,7 +179,8 @@ def test_a_takeoff_timeout_names_each_vehicle_still_climbing_with_its_state() ->
     assert result.reason.startswith(
         "timed out after 39 s waiting for takeoff to 3.0 m: b armed, taking off, mode fake:takeoff"
     ), result.reason
-    assert "0.50 m above home" in result.reason and "a " not in result.reason
+    assert "0.50 m above home" in result.reason
+    assert "a armed" not in result.reason and "c armed" not in result.reason  # only b
     assert_all_safe(links)
 
 
