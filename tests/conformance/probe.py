@@ -320,10 +320,18 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
             v.command(176, 1, 6)
             v.stream_velocity((1.0, 0.0, 0.0), 2.0)
             said0 = len(v.said)
-            z_loss = v.rel_alt_m
-            v.wait(lambda: False, 2.5, 8.0)  # COM_OF_LOSS_T and a heartbeat
+            z_loss, t_loss = v.rel_alt_m, v.t_s
+            hold_profile: list[tuple[float, float, float, str]] = []
+
+            def track_hold() -> bool:  # (time since the last setpoint, height, vz, mode)
+                if not hold_profile or v.t_s - t_loss - hold_profile[-1][0] >= 0.5:
+                    hold_profile.append((round(v.t_s - t_loss, 1), round(v.rel_alt_m, 2),
+                                         round(v.vel[2], 2), v.mode))
+                return False
+            v.wait(track_hold, 2.5, 8.0)  # COM_OF_LOSS_T and a heartbeat
             out["obl_hold_mode_2p5s"] = v.mode
-            v.wait(lambda: False, 5.0)
+            v.wait(track_hold, 5.0)
+            out["obl_hold_profile"] = hold_profile
             out["obl_hold_mode_7p5s"] = v.mode
             out["obl_hold_armed_7p5s"] = v.armed
             out["obl_hold_height_change_m"] = round(v.rel_alt_m - z_loss, 2)

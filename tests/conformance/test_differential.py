@@ -92,8 +92,17 @@ def test_a_takeoff_below_home_stays_on_the_ground_on_both(
 @pytest.mark.timeout(400)
 def test_an_offboard_loss_with_hold_set_holds_height_on_both(
         reports: tuple[dict[str, Any], dict[str, Any]]) -> None:
-    for r in reports:  # COM_OBL_RC_ACT = 5: no descent (PX4 SIH's height wanders 0.3 m)
-        assert abs(r["obl_hold_height_change_m"]) < 0.5, r["obl_hold_height_change_m"]
+    # COM_OBL_RC_ACT = 5: Hold, not the default Land, which would take the vehicle down at
+    # MPC_LAND_SPEED (0.7 m/s), 3.5 m in the 5 s the profile covers after the switch
+    px4, ours = reports
+    for r in reports:
+        heights = [h for _, h, *_ in r["obl_hold_profile"]]
+        z_loss = heights[0]
+        assert min(heights) > z_loss - 0.5, r["obl_hold_profile"]  # it never goes down
+    # PX4 SIH's height estimate climbs back 0.3-0.5 m after the sag of the step before
+    # the loss, and wanders 0.3 m; the bundled simulator's does neither
+    assert abs(px4["obl_hold_height_change_m"]) < 1.0, px4["obl_hold_profile"]
+    assert abs(ours["obl_hold_height_change_m"]) < 0.1, ours["obl_hold_profile"]
 
 
 @pytest.mark.timeout(400)
@@ -106,7 +115,7 @@ def test_every_remaining_difference_is_in_the_readme_with_both_figures(
         "takeoff_below_home_alt_m", "takeoff_below_home_text", "offboard_loss_text",
         "step_height_loss_m", "nav_land_profile", "offboard_loss_profile",
         "offboard_loss_to_ground_s",
-        "obl_hold_height_change_m"}  # shown, not compared (see WITHIN_20_PERCENT)
+        "obl_hold_height_change_m", "obl_hold_profile"}  # shown, not compared (see WITHIN_20_PERCENT)
     px4, ours = reports
     assert set(px4) <= covered and set(ours) <= covered, set(px4) - covered
     for item in KNOWN_DIFFERENCES:
