@@ -22,7 +22,7 @@ names the key::
                  min_obstacle_clearance_m, min_separation_m, max_formation_error_m, settle_s
     [world]      obstacles, no-fly zones and terrain (known ones are given to the planner)
     [tracking]   enabled (true), model ("cv" | "imm"), and the tracker's settings (see
-                 :class:`offboard.estimation.tracker.TrackerConfig`)
+                 :class:`offboard.estimation.tracker_config.TrackerConfig`)
 
 A mission either has a formation and a goal for its centre, or a goal per vehicle
 (and no formation).
@@ -52,7 +52,7 @@ from offboard.common.missionfile import (
     signing_keys,
     vehicle_tables,
 )
-from offboard.estimation.tracker import TrackerConfig
+from offboard.estimation.tracker_config import TrackerConfig
 from offboard.planning import registry
 from offboard.planning.params import parse_params
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+import offboard.common.geometry_kernels  # noqa: F401  (compiled now, not at the first step)
 from offboard.common.geometry import (
     NoFlyZone,
     Obstacle,

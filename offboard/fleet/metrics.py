@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+import offboard.common.geometry_kernels  # noqa: F401  (compiled now, not at the first tick)
 from offboard.common.geometry import NoFlyZone, nearest_points, no_fly_clearance_m
 from offboard.mission import Mission
 from offboard.planning.base import FleetState, World
