@@ -218,6 +218,12 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
             v.command(400, 0)
         v.wait(lambda: not v.armed, 5.0)
 
+        def took_off(alt_m: float) -> bool:
+            # PX4 ends a takeoff in Hold within NAV_MC_ALT_RAD (0.8 m) of the altitude, and
+            # SIH's estimate then sits up to 0.5 m low: the height only tells this Hold
+            # from the one on the ground before the takeoff (a 1 Hz heartbeat lags)
+            return v.rel_alt_m > alt_m - 1.0 and v.mode == "AUTO.LOITER"
+
         # a takeoff and its landed-state sequence
         seq: list[str] = []
 
@@ -228,7 +234,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         v.command(400, 1)
         out["takeoff"] = v.command(22, math.nan, 0, 0, math.nan, math.nan, math.nan,
                                    home_amsl_m + 2.5)
-        v.wait(lambda: (note(), v.rel_alt_m > 2.3 and v.mode == "AUTO.LOITER")[1], 30.0)
+        v.wait(lambda: (note(), took_off(2.5))[1], 30.0)
         v.wait(lambda: (note(), False)[1], 2.0)
         out["takeoff_landed_states"] = seq.copy()
         out["disarm_in_air"] = v.command(400, 0)
@@ -283,7 +289,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         v.command(176, 1, 4, 3)
         if v.command(400, 1) == "ACCEPTED":
             v.command(22, math.nan, 0, 0, math.nan, math.nan, math.nan, home_amsl_m + 2.0)
-            v.wait(lambda: v.rel_alt_m > 1.9 and v.mode == "AUTO.LOITER", 30.0)
+            v.wait(lambda: took_off(2.0), 30.0)
             v.wait(lambda: False, 1.0)
             seq = []
             t0 = v.t_s
@@ -314,7 +320,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         v.command(176, 1, 4, 3)
         if v.command(400, 1) == "ACCEPTED":
             v.command(22, math.nan, 0, 0, math.nan, math.nan, math.nan, home_amsl_m + 2.5)
-            v.wait(lambda: v.rel_alt_m > 2.3 and v.mode == "AUTO.LOITER", 30.0)
+            v.wait(lambda: took_off(2.5), 30.0)
             v.wait(lambda: False, 1.0)
             v.stream_velocity((0.0, 0.0, 0.0), 1.0)
             v.command(176, 1, 6)
