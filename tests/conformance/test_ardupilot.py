@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -31,6 +32,7 @@ from tests.conformance.peers import (
     mission_toml,
 )
 from tests.conformance.rawlog import final_world_ned_m, of_type, raw_frames
+from tests.integration.sitl import command_long, mavutil
 from tests.integration.truthlog import json_messages
 
 pytestmark = [pytest.mark.slow,
@@ -39,7 +41,8 @@ pytestmark = [pytest.mark.slow,
 
 SPEEDUP = 5.0  # ArduPilot's --speedup; the service flies with --speed SPEEDUP
 SPAWNS = [(0.0, -4.0, 0.0), (0.0, 0.0, 0.0), (0.0, 4.0, 0.0)]
-GUIDED, LAND_MODE, BRAKE = 4, 9, 17
+GUIDED, LOITER, LAND_MODE, BRAKE = 4, 5, 9, 17
+MAV = mavutil.mavlink
 
 
 def _fly(tmp: Path, mission: Path, *extra: str, timeout_s: float = 240.0
@@ -239,3 +242,67 @@ def test_a_copter_flies_over_tcp(tmp_path: Path) -> None:
     slot = mission.final_slots_ned_m()[0]
     assert math.hypot(n_ - slot[0], e_ - slot[1]) <= mission.goal.radius_m
     assert not of_type(rx, "HEARTBEAT")[-1].base_mode & 0x80
+
+
+@pytest.mark.timeout(300)
+def test_a_copter_a_ground_station_switches_to_loiter_is_left_to_it(tmp_path: Path) -> None:
+    """A pilot's mode switch mid-mission: plain pymavlink on copter 2's SERIAL1 (ArduPilot's
+    second TCP server, 5762 + 10 I, a ground station's port) asks for LOITER, with its
+    sticks centred (RC_CHANNELS_OVERRIDE: SITL's own RC has the throttle at the bottom,
+    and LOITER climbs or sinks at the throttle's command). Whoever switched it flies it
+    now: the service sends it nothing more, lands the other two and reports it still
+    armed."""
+    base, first = 14810, 4
+    mpath = _mission(tmp_path, base)
+    mpath.write_text(mpath.read_text().replace("point_ned_m = [12.0", "point_ned_m = [60.0"))
+    log = tmp_path / "flight.mcap"
+    acks: list[Any] = []
+    done = threading.Event()
+    gcs: list[Any] = []
+
+    def sticks_centred() -> None:  # RC_OVERRIDE_TIME is 3 s of its time: 0.6 s of ours
+        while not done.wait(0.1):
+            gcs[0].mav.rc_channels_override_send(2, 1, *([1500] * 8))
+
+    def switch(_proc: subprocess.Popen[str]) -> None:
+        gcs.append(mavutil.mavlink_connection(f"tcp:127.0.0.1:{5762 + 10 * (first + 1)}",
+                                              source_system=255, source_component=190,
+                                              dialect="ardupilotmega"))
+        gcs[0].mav.rc_channels_override_send(2, 1, *([1500] * 8))
+        threading.Thread(target=sticks_centred, daemon=True).start()
+        acks.append(command_long(gcs[0], 2, MAV.MAV_CMD_DO_SET_MODE, 1, LOITER))
+
+    try:
+        with ardupilot_fleet(tmp_path, SPAWNS, base, SPEEDUP, first_instance=first):
+            code, out, err = _fly_when(mpath, log, "mission", switch)
+    finally:
+        done.set()
+        time.sleep(0.2)
+        for conn in gcs:
+            conn.close()
+    assert acks and acks[0].result == MAV.MAV_RESULT_ACCEPTED, acks
+    assert code == 1, out + err
+    assert "uav2: left offboard for mode ardupilot:LOITER (armed, in air" in out, out
+    assert "still armed: uav2" in out, out
+
+    frames = raw_frames(log)
+    rx2 = frames["/mavlink/uav2/rx"]
+    hb2 = [(t, m) for t, m in rx2 if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
+    t_guided = next(t for t, m in hb2 if m.custom_mode == GUIDED)
+    t_left = next(t for t, m in hb2 if t > t_guided and m.custom_mode != GUIDED)
+    assert dict(hb2)[t_left].custom_mode == LOITER
+    after = [m for t, m in frames["/mavlink/uav2/tx"] if t >= t_left]
+    # nothing but the service's own heartbeat: no setpoint, no mode, no landing
+    assert {m.get_type() for m in after} <= {"HEARTBEAT"}, {m.get_type() for m in after}
+    # uav2 flies on in LOITER at its height, armed and in the air, to the end of the log
+    assert hb2[-1][1].custom_mode == LOITER and hb2[-1][1].base_mode & 0x80
+    assert of_type(rx2, "EXTENDED_SYS_STATE")[-1].landed_state == 2
+    heights = [m.relative_alt * 1e-3 for t, m in rx2
+               if t >= t_left and m.get_type() == "GLOBAL_POSITION_INT"]
+    assert min(heights) > 2.0, (min(heights), heights[-1])
+    for name in ("uav1", "uav3"):
+        rx, tx = frames[f"/mavlink/{name}/rx"], frames[f"/mavlink/{name}/tx"]
+        assert any(c.command == 176 and int(c.param2) == LAND_MODE
+                   for c in of_type(tx, "COMMAND_LONG")), name
+        assert not of_type(rx, "HEARTBEAT")[-1].base_mode & 0x80, name
+        assert abs(final_world_ned_m(rx, ORIGIN)[2]) < 0.5, name
