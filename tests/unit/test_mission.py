@@ -228,3 +228,19 @@ def test_a_world_for_the_simulator_alone_has_no_goal_but_every_key_is_checked(
     with pytest.raises(MissionError) as info:
         load_mission(bad, world_only=True)
     assert info.value.key == "mission.speed"
+
+
+def test_reading_a_mission_file_loads_no_compiler_and_no_filter_library(
+        tmp_path: Path) -> None:
+    """``offboard --help``, a mistyped path or a malformed table answer in a fraction of a
+    second: the mission module brings neither numba (the geometry's compiled loop) nor
+    filterpy and scipy.stats (the tracker). A fresh interpreter, so that nothing the
+    test session imported counts."""
+    probe = ("import sys\n"
+             "import offboard.cli, offboard.mission\n"
+             "heavy = sorted(m for m in ('numba', 'filterpy', 'scipy.stats') if m in sys.modules)\n"
+             "print(','.join(heavy))\n")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "", r.stdout
