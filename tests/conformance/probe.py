@@ -254,6 +254,12 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         v.stream_velocity((2.0, 0.0, 0.0), 4.2, sample)
         out.update(samples)
         out["step_height_loss_m"] = round(z0 - min(low), 2)
+        # back up to the height before the step (PX4 sags up to 1 m in it), so that the
+        # failsafe descent below starts from the same height on both and lasts seconds
+        t_up = v.t_s
+        while v.rel_alt_m < z0 and v.t_s - t_up < 8.0:
+            v.stream_velocity((0.0, 0.0, -0.5), 0.25)
+        v.stream_velocity((0.0, 0.0, 0.0), 1.0)
 
         # offboard loss, no RC: what happens after the last setpoint
         t_last = v.t_s
@@ -272,8 +278,18 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         seq = []
         landed = v.wait(lambda: (note(), track_loss())[1], 40.0)
         out["offboard_loss_profile"] = loss_profile
-        # the failsafe's descent speed: vz once the failsafe began, above the last 0.3 m
-        descent = sorted(vz for t, h, vz, _ in loss_profile if t >= 1.5 and h > 0.3)
+        # the failsafe's descent speed: vz once the descent is under way (from 2 s, a
+        # second after COM_OF_LOSS_T) up to the touchdown, where vz falls below 60 % of
+        # the fastest before it. Judged on vz alone: on the ground SIH's height estimate
+        # reads up to 1.5 m below zero, and its vz stays up to 0.6 m/s for seconds
+        descent = []
+        for t, _, vz, _ in loss_profile:
+            if t < 2.0:
+                continue
+            if descent and vz < 0.6 * max(descent):
+                break
+            descent.append(vz)
+        descent.sort()
         out["offboard_loss_descent_m_s"] = (round(descent[len(descent) // 2], 2) if descent
                                             else None)
         out["offboard_loss_lands"] = landed
