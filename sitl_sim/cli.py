@@ -13,6 +13,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from offboard.common.cliargs import (
     EXIT_FAILURE,
@@ -30,10 +31,10 @@ from offboard.common.cliargs import (
 )
 from offboard.common.config import ConfigError
 from offboard.common.signing import load_key
-from sitl_sim.core import Simulation
-from sitl_sim.endpoint import MavlinkEndpoint, PortConfig, run
 from sitl_sim.scenario import Scenario, default_scenario, load_scenario
-from sitl_sim.truth import TruthRecorder
+
+if TYPE_CHECKING:
+    from sitl_sim.core import Simulation
 
 __all__ = ["main", "build_parser"]
 
@@ -255,6 +256,12 @@ def _main(args: argparse.Namespace) -> int:
         ParentWatch.check()
     if args.truth_log is not None:
         make_parent(args.truth_log, "--truth-log")
+
+    # the simulator itself (numba-compiled dynamics), once the arguments are known good:
+    # a mistyped argument is answered at once
+    from sitl_sim.core import Simulation
+    from sitl_sim.endpoint import MavlinkEndpoint, PortConfig, run
+    from sitl_sim.truth import TruthRecorder
 
     sim = Simulation(scenario)
     ports = PortConfig(host=args.host, base_port=args.base_port,

@@ -43,7 +43,7 @@ from offboard.common.missionfile import (
     signing_keys,
     vehicle_tables,
 )
-from sitl_sim.world import SensorConfig, Wind
+from sitl_sim.worldconfig import SensorConfig, Wind
 
 __all__ = [
     "Origin",

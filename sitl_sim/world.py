@@ -25,6 +25,7 @@ from offboard.common.geometry import (
     obstacle_clearance_m,
 )
 from sitl_sim.dynamics import rotation_body_to_ned
+from sitl_sim.worldconfig import SensorConfig, Wind
 
 __all__ = [
     "Peak",
@@ -45,16 +46,6 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class Wind:
-    """Mean wind plus gusts as a first-order Gauss-Markov process per axis."""
-
-    mean_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_std_m_s: float = 0.0
-    gust_time_constant_s: float = 2.0
-    seed: int = 0
 
 
 @dataclass
@@ -94,24 +85,6 @@ class WindState:
         for j in range(len(out)):
             self.gust_ned_m_s = a * self.gust_ned_m_s + scale * xi[j]
             out[j] = mean + self.gust_ned_m_s
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    """Per-vehicle obstacle sensor (seed 004: 10 m range, 180 deg front field of view)."""
-
-    enabled: bool = True
-    range_m: float = 10.0
-    fov_deg: float = 180.0
-    noise_std_m: float = 0.05
-    rate_hz: float = 10.0
-    report_ids: bool = False
-    seed: int = 0
-    # what a detection locates: "surface", the obstacle's nearest point (a range sensor),
-    # or "centre", its centre (a detector that reports an object's position)
-    report: str = "surface"
-    # the other vehicles are detected too (as spheres of the vehicle radius)
-    detect_vehicles: bool = False
 
 
 @dataclass(frozen=True)

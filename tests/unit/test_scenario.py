@@ -103,3 +103,26 @@ def test_cli_rejects_a_missing_file_and_bad_speed(tmp_path: Path) -> None:
 def test_every_shipped_mission_loads_in_the_simulator(path: Path) -> None:
     scenario = load_scenario(path)
     assert len(scenario.vehicles) >= 1
+
+
+def test_the_simulators_arguments_and_mission_are_checked_without_its_compiled_code(
+        tmp_path: Path) -> None:
+    """``sitl-sim --help``, a bad argument or a malformed mission are answered before
+    the simulator's numba-compiled dynamics load (about a second): the command line and
+    the mission reader bring no numba. A fresh interpreter, so that nothing the test
+    session imported counts; then a bad mission through the command itself."""
+    mission = REPO / "config" / "missions" / "swap_10.toml"
+    probe = ("import sys\n"
+             "import sitl_sim.cli\n"
+             "from sitl_sim.scenario import load_scenario\n"
+             f"load_scenario({str(mission)!r})\n"
+             "print('numba' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False", r.stdout
+    bad = tmp_path / "bad.toml"
+    bad.write_text(mission.read_text().replace("d_safe_vehicle_m = 2.5", 'd_safe_vehicle_m = "x"'))
+    r = subprocess.run([sys.executable, "-m", "sitl_sim", "--mission", str(bad)],
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and "safety.d_safe_vehicle_m" in r.stderr, r.stderr
