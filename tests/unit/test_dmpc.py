@@ -85,6 +85,36 @@ def test_the_qp_flies_its_own_prediction_and_keeps_off_a_fixed_plan() -> None:
     assert res.slack_m < 0.05
 
 
+def test_hard_terminal_rows_are_met_or_infeasible_where_a_priced_miss_is_paid() -> None:
+    """Equation 11 as the seed states it (an infinite terminal_weight): no miss variables,
+    the rows met to the solver's tolerance; a target out of reach is an infeasible QP,
+    where the priced rows (the live planner's) fly as near as they can and pay the miss."""
+    soft = VehicleQP(linear_model(0.5), 40, seed000.limits(), max_neighbours=1, eps=1e-6,
+                     max_iter=50000, terminal_weight=1e4)
+    hard = VehicleQP(linear_model(0.5), 40, seed000.limits(), max_neighbours=1, eps=1e-6,
+                     max_iter=50000, terminal_weight=math.inf)
+    assert soft.nz - hard.nz == 6 * 40 and hard.m == soft.m
+    s0 = seed000.INITIAL[0]
+    target = (seed000.TARGET + seed000.OFFSETS)[0]
+    far = target + np.array([2000.0, 0.0, 0.0])  # 2 km on: out of reach at 25 m/s in 20 s
+    for qp in (soft, hard):
+        qp.set_state(s0)
+        qp.set_separation(np.zeros((40, 3)), [])
+    for qp in (soft, hard):
+        qp.set_terminal(36, target, seed000.TERMINAL_VEL)
+        res = qp.solve(36)
+        assert res.ok, res.status
+        for k in range(36, 41):  # on the target from step 36, flying on at its velocity
+            want = target + seed000.TERMINAL_VEL * (k - 36) * 0.5
+            assert np.linalg.norm(res.states[k - 1, POS] - want) < 1e-3
+    assert hard.solve(36).terminal_miss == 0.0  # nothing to miss by
+    for qp in (soft, hard):
+        qp.set_terminal(40, far, seed000.TERMINAL_VEL)
+    out = soft.solve(40)
+    assert out.ok and out.terminal_miss > 100.0
+    assert not hard.solve(40).ok
+
+
 def test_an_infeasible_problem_falls_back_and_says_so() -> None:
     """A vehicle already faster than v_max breaks the speed polygon at its first step
     whatever it does (s(1) has s(0)'s velocity): OSQP finds the QP infeasible, and the

@@ -2,7 +2,8 @@
 nonlinear program, solved by IPOPT through CasADi.
 
 The same problem as :class:`~offboard.planning.dmpc.qp.VehicleQP` (the dynamics, the
-cost, the terminal rows at the same quadratic price for a miss, the speed polygon, the
+cost, the terminal rows at the same quadratic price for a miss or, with an infinite
+price, hard, as bounds on the states they fix, the speed polygon, the
 attitude and input bounds), but the separation is the circle itself,
 ``|pos(k) - q(k)|^2 >= R^2`` against each neighbour's plan ``q``, not its half-plane:
 the problem is no longer convex. Each row may miss at ``slack_weight`` per m^2.
@@ -43,6 +44,7 @@ class VehicleNLP:
                  slack_weight: float = 1e4, terminal_weight: float = 1e4,
                  tol: float = 1e-6, max_iter: int = 3000) -> None:
         self.model, self.n, self.limits = model, n, limits
+        self.hard_terminal = math.isinf(terminal_weight)
         self.weights = np.asarray(input_weights, dtype=float)
         self.u_ref = np.zeros(NU)
         self.max_neighbours = max_neighbours
@@ -67,8 +69,9 @@ class VehicleNLP:
             ubg += [0.0] * NX
             prev = X[:, k]
             cost += ca.dot(ca.DM(self.weights) * U[:, k], U[:, k])
-            miss = X[pv, k] - tgt[:, k]
-            cost += terminal_weight * mask[k] * ca.dot(miss, miss)
+            if not self.hard_terminal:  # else bounds on the states (solve)
+                miss = X[pv, k] - tgt[:, k]
+                cost += terminal_weight * mask[k] * ca.dot(miss, miss)
             cost += regularisation * (ca.dot(X[:, k], X[:, k]) + ca.dot(U[:, k], U[:, k]))
             # speed polygon (equation 12)
             m = limits.polygon_sides
@@ -159,7 +162,13 @@ class VehicleNLP:
         w0 = time.perf_counter()
         p = np.concatenate([self._s0, self._tgt.T.reshape(-1, order="F"), self._mask,
                             self._q.T.reshape(-1, order="F"), self._d2])
-        kw = {"x0": self._x0, "p": p, "lbx": self._lbx, "ubx": self._ubx,
+        lbx, ubx = self._lbx, self._ubx
+        if self.hard_terminal:  # the terminal rows as bounds on the states they fix
+            steps = np.flatnonzero(self._mask > 0)
+            idx = NX * steps[:, None] + np.concatenate([POS, VEL])[None, :]
+            lbx, ubx = lbx.copy(), ubx.copy()
+            lbx[idx] = ubx[idx] = self._tgt[steps]
+        kw = {"x0": self._x0, "p": p, "lbx": lbx, "ubx": ubx,
               "lbg": self._lbg, "ubg": self._ubg}
         if self._lam_g is not None:
             kw["lam_g0"] = self._lam_g

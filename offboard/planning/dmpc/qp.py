@@ -24,7 +24,9 @@ O(N) non-zeros where the condensed ``F`` has O(N^2).
   live vehicle's state can make the rows unreachable (it lags its plan, or too few
   steps are left); so each row may miss, at ``terminal_weight`` times the miss squared
   (a smooth price, which ADMM converges on where an L1 price stalls it). Where the rows
-  can be met the miss is of the order of the solver's tolerance.
+  can be met the miss is of the order of the solver's tolerance. With an infinite
+  ``terminal_weight`` the rows are hard, as equation 11 states them (no miss variables;
+  an unreachable target is then an infeasible QP, and the caller's fallback).
 * **Altitude floor** (not in seed 000): ``z(k) >= floor`` once :meth:`set_floor` is
   called, so that a plan that gives way does not dive into the ground.
 * **Vertical speed** (not in seed 000): within ``QpLimits.vz_range_m_s``, an
@@ -129,7 +131,9 @@ class VehicleQP:
         self.slots = max_neighbours + max_obstacles
         self.max_neighbours, self.max_obstacles = max_neighbours, max_obstacles
         self.n_slack = (max_neighbours + max_obstacles) * n
-        self.n_tslack = 6 * n  # a terminal row's miss (either sign)
+        # a terminal row's miss (either sign); none with an infinite price: hard rows
+        self.hard_terminal = math.isinf(terminal_weight)
+        self.n_tslack = 0 if self.hard_terminal else 6 * n
         nz = (NX + NU) * n + self.n_slack + self.n_tslack
         self.nz = nz
         ss = (NX + NU) * n  # where the separation slacks start
@@ -164,7 +168,8 @@ class VehicleQP:
         for k in range(n):
             for i in np.concatenate([POS, VEL]).tolist():
                 put(r, NX * k + i, 1.0)
-                put(r, ts + r - self.r_term, 1.0)
+                if not self.hard_terminal:
+                    put(r, ts + r - self.r_term, 1.0)
                 r += 1
         # speed polygon
         self.r_poly = r
@@ -224,7 +229,8 @@ class VehicleQP:
 
         pdiag = np.full(nz, 2.0 * regularisation)
         pdiag[su:ss] += 2.0 * np.tile(self.weights, n)
-        pdiag[ts:] = 2.0 * terminal_weight  # a quadratic price on the terminal miss
+        if not self.hard_terminal:
+            pdiag[ts:] = 2.0 * terminal_weight  # a quadratic price on the terminal miss
         wp, wv = self.tracking
         for k in range(n):  # the tracking stage cost (zero in seed 000's problem)
             pdiag[NX * k + POS] += 2.0 * wp

@@ -6,7 +6,10 @@ at 20 s with a terminal velocity of (20, 0, 0) m/s. Speeds stay within 25 m/s (a
 16-sided polygon, equation 12) and accelerations within 3.5 m/s^2 (a tilt of
 3.5 / g rad in the linear model, and u_z within g +- 3.5). R = 25 m, dt = 0.5 s, a
 decision every 1 s and a 20 s horizon (N = 40). The seed reports the Nash cost of the
-first decision, 11773.5.
+first decision, 11773.5. The terminal rows are hard, as equation 11 states them (the
+live planner prices a miss instead: a live vehicle can lag its plan out of their
+reach); the centralised QP's coupled hard rows take OSQP up to about 14,000 iterations
+in one solve, so the cap is 40,000.
 
 The horizon shrinks to the fixed terminal time: the decision at t has its terminal step
 at K = (20 - t) / dt. Each decision's first two inputs (1 s) are applied to the same
@@ -50,7 +53,8 @@ def limits() -> QpLimits:
 
 
 def settings(**kw: Any) -> NashSettings:
-    return replace(NashSettings(separation_m=R_M), **kw)
+    return replace(NashSettings(separation_m=R_M, terminal_weight=math.inf,
+                                osqp_max_iter=40000), **kw)
 
 
 def fly(nash: NashSettings | None = None, centralised: bool = False) -> dict[str, Any]:
