@@ -201,3 +201,34 @@ def test_the_warm_start_moved_on_is_the_last_plan_from_where_it_has_flown() -> N
     assert abs(warm.cost - ref.cost) <= 1e-4 * ref.cost, (warm.cost, ref.cost)
     assert np.linalg.norm(warm.states[37, POS] - target) < 1e-2  # at step 38
     assert np.linalg.norm(warm.states[:, POS] - other, axis=1).min() >= 25.0 - 0.05
+
+
+def test_each_vehicle_keeps_apart_from_its_nearest_active_neighbours_in_range() -> None:
+    """The separation rows' partners: the ``max_neighbours`` other active vehicles whose
+    plans come nearest to this one's at any step, within ``comm_range_m``, the nearest
+    first (ties in index order), against a plain loop over the pairs."""
+    rng = np.random.default_rng(11)
+    V, n = 12, 16
+    mpc = DistributedMPC(linear_model(0.5), n, V, seed000.limits(),
+                         seed000.settings(separation_m=2.5, max_neighbours=4,
+                                          comm_range_m=30.0))
+    plans = np.zeros((V, n, NX))
+    plans[:, :, POS] = rng.uniform(-40.0, 40.0, (V, 1, 3)) + rng.normal(0.0, 3.0, (V, n, 3))
+    plans[7, :, POS] = plans[3, :, POS] + 10.0  # 7 and 9 tie as 3's neighbours
+    plans[9, :, POS] = plans[3, :, POS] - 10.0
+    active = np.ones(V, dtype=bool)
+    active[5] = False
+    for i in range(V):
+        ref = []
+        for j in range(V):
+            if j != i and active[j]:
+                d = min(math.dist(plans[i, k, POS], plans[j, k, POS]) for k in range(n))
+                if d <= 30.0:
+                    ref.append((d, j))
+        ref.sort()
+        got = [q for q, _r in mpc._others(i, plans, active)]
+        want = [plans[j][:, POS] for _d, j in ref[:4]]
+        assert len(got) == len(want), i
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w), i
+    assert any(np.array_equal(q, plans[7][:, POS]) for q, _r in mpc._others(3, plans, active))

@@ -142,20 +142,22 @@ class DistributedMPC:
         """The neighbours' plans (positions) for vehicle i, the nearest first."""
         st = self.settings
         mine = plans[i][:, POS]
-        cand = []
-        for j in range(len(plans)):
-            if j == i or not active[j]:
-                continue
-            q = plans[j][:, POS]
-            d = float(np.linalg.norm(mine - q, axis=1).min())
-            if d <= st.comm_range_m:
-                cand.append((d, j))
-        cand.sort()
-        mates = [j for _, j in cand[:self.qps[i].max_neighbours]]
+        # each other's least distance from this plan over the horizon, all at once (a
+        # loop over the others was a quarter of a 50-vehicle decision's time)
+        diff = plans[:, :, POS] - mine[None]
+        dist = np.sqrt(np.einsum("vkc,vkc->vk", diff, diff)).min(axis=1)
+        near = np.asarray(active, dtype=bool) & (dist <= st.comm_range_m)
+        near[i] = False
+        cand = np.flatnonzero(near)
+        # the nearest first; ties in index order
+        mates = cand[np.argsort(dist[cand], kind="stable")][:self.qps[i].max_neighbours].tolist()
         out: list[SepRow]
         if st.split:
-            out = [(0.5 * (mine + plans[j][:, POS]), 0.5 * st.separation_m,
-                    self._turned(mine, plans[j][:, POS])) for j in mates]
+            theirs = plans[mates][:, :, POS]  # (M, N, 3)
+            mids = 0.5 * (mine[None] + theirs)
+            turned = self._turned(mine[None], theirs)
+            out = [(mids[m], 0.5 * st.separation_m, None if turned is None else turned[m])
+                   for m in range(len(mates))]
         else:
             out = [(plans[j][:, POS], st.separation_m) for j in mates]
         if self.obstacles and st.max_obstacles:
@@ -172,17 +174,18 @@ class DistributedMPC:
     def _turned(self, mine: Array, other: Array) -> Array | None:
         """The split plane's normals (N, 3) for the pair, turned by give_way_rad about
         the vertical (None: not turned). The pair's two vehicles turn their opposite
-        normals the same way, so that both planes stay one: n (x_i - x_j) >= R still."""
+        normals the same way, so that both planes stay one: n (x_i - x_j) >= R still.
+        (Positions along the last axis: (M, N, 3) gives M pairs' at once.)"""
         a = self.settings.give_way_rad
         if a == 0.0:
             return None
         d = mine - other
-        nrm = d / np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
+        nrm = d / np.maximum(np.linalg.norm(d, axis=-1), 1e-9)[..., None]
         c, s = math.cos(a), math.sin(a)
         out = nrm.copy()
         # model frame x north, y east, z up: a turn to the right (clockwise from above)
-        out[:, 0] = c * nrm[:, 0] + s * nrm[:, 1]
-        out[:, 1] = -s * nrm[:, 0] + c * nrm[:, 1]
+        out[..., 0] = c * nrm[..., 0] + s * nrm[..., 1]
+        out[..., 1] = -s * nrm[..., 0] + c * nrm[..., 1]
         return out
 
     def _fallback(self, i: int, s0: Array, t_shift_steps: int) -> tuple[Array, Array, str]:

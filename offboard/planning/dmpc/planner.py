@@ -527,14 +527,14 @@ class DmpcPlanner:
         now = self._plan_state(t_s)
         ahead = self._plan_state(t_s + prm.feedforward_s)
         out = np.zeros((fleet.n, 3))
-        for i in range(fleet.n):
-            if not fleet.active[i] or not np.all(np.isfinite(pos[i])) \
-                    or not np.all(np.isfinite(dec.plans[i])):
-                continue
-            cmd = model_to_ned(ahead[i, VEL]) + prm.position_gain * (
-                model_to_ned(now[i, POS]) - pos[i])
-            sp = float(np.linalg.norm(cmd))
-            out[i] = cmd * (v_max / sp) if sp > v_max else cmd
+        flying = (np.asarray(fleet.active, dtype=bool) & np.all(np.isfinite(pos), axis=1)
+                  & np.all(np.isfinite(dec.plans), axis=(1, 2)))
+        cmd = model_to_ned(ahead[flying][:, VEL]) + prm.position_gain * (
+            model_to_ned(now[flying][:, POS]) - pos[flying])
+        sp = np.linalg.norm(cmd, axis=1)
+        fast = sp > v_max
+        cmd[fast] *= (v_max / sp[fast])[:, None]
+        out[flying] = cmd
         evading = 0
         if prm.evade:  # the last-resort escape behind every planner (evasion.py)
             out, evading = finish(self._evasion, out, fleet, world, v_max,
