@@ -1,6 +1,7 @@
 """The simulated world's settings that a mission file gives: the wind and the obstacle
-sensor. Plain data, apart from :mod:`sitl_sim.world` (which steps them) so that reading
-a mission loads no compiled code: ``sitl-sim`` checks its arguments first."""
+sensor. Plain data, kept out of :mod:`sitl_sim.world` (which steps them, with compiled
+code) so that reading a mission compiles nothing: ``sitl-sim`` checks its arguments
+and mission before it loads the simulator."""
 
 from __future__ import annotations
 
