@@ -48,6 +48,9 @@ class Vehicle:
         self.texts: list[str] = []
         self.said: list[tuple[int, str]] = []  # (severity, text) of every STATUSTEXT
         self.acks: list[Any] = []
+        # (vehicle time, what): every command with its answer and every STATUSTEXT, in
+        # order; not compared, it tells what went on when a comparison fails
+        self.timeline: list[tuple[float, str]] = []
         self.other: list[Any] = []
         self.prearm = False
         self._hb_due = 0.0
@@ -86,6 +89,7 @@ class Vehicle:
             elif t == "STATUSTEXT":
                 self.texts.append(m.text)
                 self.said.append((int(m.severity), m.text.strip()))  # PX4 ends some in a TAB
+                self.timeline.append((round(self.t_s, 2), f"said {m.text.strip()!r}"))
             elif t == "COMMAND_ACK":
                 self.acks.append(m)
             elif t in ("AUTOPILOT_VERSION", "TIMESYNC", "PARAM_VALUE", "MESSAGE_INTERVAL",
@@ -116,8 +120,25 @@ class Vehicle:
                 self.pump(0.02)
                 for a in self.acks:
                     if a.command == command and a.result != 5:
-                        return RESULTS.get(a.result, str(a.result))
-        return "NO_ACK"
+                        return self._noted(command, params, RESULTS.get(a.result, str(a.result)))
+        return self._noted(command, params, "NO_ACK")
+
+    def _noted(self, command: int, params: tuple[float, ...], result: str) -> str:
+        shown = ", ".join(f"{x:g}" for x in params[:2])
+        self.timeline.append((round(self.t_s, 2), f"command {command}({shown}) {result} in "
+                              f"{self.mode}, {'armed' if self.armed else 'disarmed'}, "
+                              f"landed state {LANDED.get(self.landed, '?')}"))
+        return result
+
+    def arm(self, vehicle_s: float = 10.0) -> str:
+        """Arm, as an operator would: on a refusal (PX4 says why in a STATUSTEXT), try
+        again each second while the vehicle says it is not ready, up to ``vehicle_s``."""
+        t0 = self.t_s
+        while True:
+            result = self.command(400, 1)
+            if result == "ACCEPTED" or self.t_s - t0 >= vehicle_s:
+                return result
+            self.wait(lambda: False, 1.0, 5.0)
 
     def wait(self, what: Any, vehicle_s: float, wall_s: float | None = None) -> bool:
         """Pump until ``what()`` or ``vehicle_s`` of vehicle time (a wall cap, too)."""
@@ -205,7 +226,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         v.wait(lambda: False, 1.0, 5.0)
 
         # takeoff with p7 below home: stays on the ground?
-        if v.command(400, 1) == "ACCEPTED":
+        if v.arm() == "ACCEPTED":
             v.texts.clear()
             said0 = len(v.said)
             out["takeoff_below_home"] = v.command(22, math.nan, 0, 0, math.nan, math.nan,
@@ -231,7 +252,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
             name = LANDED.get(v.landed, "?")
             if not seq or seq[-1] != name:
                 seq.append(name)
-        v.command(400, 1)
+        v.arm()
         out["takeoff"] = v.command(22, math.nan, 0, 0, math.nan, math.nan, math.nan,
                                    home_amsl_m + 2.5)
         v.wait(lambda: (note(), took_off(2.5))[1], 30.0)
@@ -303,7 +324,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
 
         # NAV_LAND from 2 m
         v.command(176, 1, 4, 3)
-        if v.command(400, 1) == "ACCEPTED":
+        if v.arm() == "ACCEPTED":
             v.command(22, math.nan, 0, 0, math.nan, math.nan, math.nan, home_amsl_m + 2.0)
             v.wait(lambda: took_off(2.0), 30.0)
             v.wait(lambda: False, 1.0)
@@ -334,7 +355,7 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         out["obl_hold_param_echo"] = None if p is None else struct.unpack(
             "<i", struct.pack("<f", p.param_value))[0]
         v.command(176, 1, 4, 3)
-        if v.command(400, 1) == "ACCEPTED":
+        if v.arm() == "ACCEPTED":
             v.command(22, math.nan, 0, 0, math.nan, math.nan, math.nan, home_amsl_m + 2.5)
             v.wait(lambda: took_off(2.5), 30.0)
             v.wait(lambda: False, 1.0)
@@ -361,5 +382,6 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
             v.command(21, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
             v.wait(lambda: not v.armed, 40.0)
     finally:
+        out["timeline"] = v.timeline
         v.close()
     return out

@@ -60,12 +60,19 @@ def reports(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], d
     return px4, ours
 
 
+def timelines(px4: dict[str, Any], ours: dict[str, Any]) -> str:
+    """Both probes' commands and STATUSTEXTs in vehicle time, for a failure's message."""
+    return "".join(f"\n{name}:" + "".join(f"\n  {t:7.2f} {what}" for t, what in r["timeline"])
+                   for name, r in (("PX4", px4), ("bundled", ours)))
+
+
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("item", EXACT)
 def test_the_bundled_simulator_answers_as_px4(reports: tuple[dict[str, Any], dict[str, Any]],
                                               item: str) -> None:
     px4, ours = reports
-    assert ours[item] == px4[item], (item, ours[item], px4[item])
+    assert item in px4 and item in ours, (item, timelines(px4, ours))
+    assert ours[item] == px4[item], (item, ours[item], px4[item], timelines(px4, ours))
 
 
 @pytest.mark.timeout(400)
@@ -73,7 +80,8 @@ def test_the_bundled_simulator_answers_as_px4(reports: tuple[dict[str, Any], dic
 def test_response_times_match_px4_within_20_percent(
         reports: tuple[dict[str, Any], dict[str, Any]], item: str) -> None:
     px4, ours = reports
-    assert px4[item] is not None and ours[item] is not None, (item, ours[item], px4[item])
+    assert px4[item] is not None and ours[item] is not None, (item, ours[item], px4[item],
+                                                              timelines(px4, ours))
     # the disarm is seen in the HEARTBEAT, which both send at 1 Hz: a period more
     slack = 1.0 if item == "auto_disarm_after_ground_s" else 0.0
     assert abs(ours[item] - px4[item]) <= 0.2 * px4[item] + slack, (item, ours[item], px4[item])
@@ -114,7 +122,7 @@ def test_every_remaining_difference_is_in_the_readme_with_both_figures(
     covered = set(EXACT) | set(WITHIN_20_PERCENT) | set(KNOWN_DIFFERENCES) | {
         "takeoff_below_home_alt_m", "takeoff_below_home_text", "offboard_loss_text",
         "step_height_loss_m", "nav_land_profile", "offboard_loss_profile",
-        "offboard_loss_to_ground_s",
+        "offboard_loss_to_ground_s", "timeline",
         "obl_hold_height_change_m", "obl_hold_profile"}  # shown, not compared (see WITHIN_20_PERCENT)
     px4, ours = reports
     assert set(px4) <= covered and set(ours) <= covered, set(px4) - covered
