@@ -17,6 +17,11 @@ For each fleet size (``--sizes``, default 4,20,100) it measures, in one run:
    At >= 50 vehicles the mission's ``time_limit_s`` is ``--time-limit-large`` (default
    20 s), so the mission phase ends by timeout and the fleet lands everyone; the
    "mission ticks" column tells how many ticks each case produced.
+   Beside it, the machine's own tail: after the flight, with the simulator still
+   running, a job that never varies (a plain interpreter loop), calibrated to the flight's tick median, runs
+   ``--fixed-job-calls`` (500) times at the tick's pace on the fleet's CPU, waiting on
+   the fleet's ports between jobs as the loop does (:func:`fixed_job_baseline`). Its p99
+   is what the machine adds to a tick of that median whatever the code does.
 2. **NSB alone**: ``NsbPlanner.plan`` on synthetic, flight-like FleetState/World of the
    same mission: the fleet starts on its spawn grid at take-off height and is moved
    kinematically by the planner's own setpoints (p += v dt at 25 Hz, plus 2 cm noise),
@@ -67,6 +72,7 @@ import argparse
 import json
 import math
 import os
+import select
 import signal
 import socket
 import statistics
@@ -290,6 +296,8 @@ class FlightRun:
     cpu: int | None
     sim_cpu: int | None
     profiled: bool = False
+    fixed_job_median_ms: float = math.nan  # see fixed_job_baseline
+    fixed_job_p99_ms: float = math.nan
 
 
 @dataclass
@@ -344,6 +352,65 @@ def _start_sim(mission_path: Path, n: int, speed: float, args: argparse.Namespac
 
 
 STAGES = ("poll", "observe+estimate", "plan", "guard", "send")
+
+
+def fixed_job_baseline(n: int, args: argparse.Namespace, job_ms: float, period_s: float,
+                       count: int) -> tuple[float, float]:
+    """The machine's own tail for work that never varies: (median, p99) ms.
+
+    A fixed job (a plain interpreter loop) calibrated to ``job_ms`` runs ``count``
+    times, once every ``period_s`` (the planner's tick period), on the fleet's CPU, after
+    the flight and with the simulator still running. Between jobs the child waits on sockets bound to
+    the fleet's ports, which still receive every vehicle's telemetry, and drains them, as
+    the fleet's loop waits between ticks. Any spread of the job's time is the machine's
+    (wake-ups of an idle core, other processes, the hypervisor), not the code's: a tick
+    p99 below this job's p99 cannot be had on this machine at this tick median.
+    """
+    def job(k: int) -> int:  # interpreter work alone: no library threads, no allocation
+        x = 0
+        for i in range(k):
+            x += i * i
+        return x
+
+    job(200_000)
+    t0 = time.perf_counter()
+    job(200_000)
+    k = max(1, round(200_000 * job_ms / ((time.perf_counter() - t0) * 1e3)))
+    socks = []
+    for i in range(n):
+        sk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sk.setblocking(False)
+        try:
+            sk.bind((HOST, args.client_base_port + i))
+        except OSError:
+            sk.close()
+            continue
+        socks.append(sk)
+    times: list[float] = []
+    try:
+        due = time.perf_counter() + period_s
+        while len(times) < count:
+            now = time.perf_counter()
+            if now >= due:
+                t = time.perf_counter()
+                job(k)
+                times.append((time.perf_counter() - t) * 1e3)
+                due += period_s
+                continue
+            readable = select.select(socks, [], [], min(0.005, due - now))[0] if socks else []
+            if not socks:
+                time.sleep(min(0.005, due - now))
+            for sk in readable:
+                try:
+                    while True:
+                        sk.recv(2048)
+                except BlockingIOError:
+                    pass
+    finally:
+        for sk in socks:
+            sk.close()
+    times.sort()
+    return statistics.median(times), _pct(times, 0.99)
 
 
 def breakdown(stages: list[tuple[float, float, float, float, float]], ticks: list[float]) -> str:
@@ -421,6 +488,7 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
         old_term = signal.signal(signal.SIGTERM, _on_signal)
         sim_err = tmpd / "sim.stderr"
         sim = None
+        fixed = (math.nan, math.nan)
         try:
             sim = _start_sim(mpath, n, speed, args, args.sim_cpu, sim_err)
             w0 = time.perf_counter()
@@ -428,6 +496,11 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
             result = fleet.run()
             wall = time.perf_counter() - w0
             busy = (time.process_time() - c0) / wall
+            if args.fixed_job_calls > 0 and result.tick_compute_s:
+                job_ms = (args.fixed_job_ms if args.fixed_job_ms is not None
+                          else 1e3 * statistics.median(result.tick_compute_s))
+                fixed = fixed_job_baseline(n, args, job_ms, 1.0 / PLANNER_RATE_HZ / speed,
+                                           args.fixed_job_calls)
         finally:
             signal.signal(signal.SIGINT, old_int)
             signal.signal(signal.SIGTERM, old_term)
@@ -444,6 +517,8 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
             prof.dump_stats(str(args.profile))
         if args.breakdown:
             print(breakdown(result.tick_stages_s, result.tick_compute_s), file=sys.stderr)
+            print(f"fixed job (at the tick's pace): median "
+                  f"{fixed[0]:.3f} ms, p99 {fixed[1]:.3f} ms", file=sys.stderr)
         if args.ticks_json is not None:  # every mission tick, in order, by parts (s)
             args.ticks_json.write_text(json.dumps(
                 [{"tick_s": t, **dict(zip(STAGES, st)), "plan_call_s": p}
@@ -469,6 +544,7 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
         sim_summary=summary.removeprefix("sitl-sim: "), sim_collisions=len(collision_lines),
         sim_collision_lines=collision_lines[:20],
         cpu=args.cpu, sim_cpu=args.sim_cpu, profiled=prof is not None,
+        fixed_job_median_ms=fixed[0], fixed_job_p99_ms=fixed[1],
     )
 
 
@@ -557,7 +633,8 @@ def _common_args(args: argparse.Namespace) -> list[str]:
            "--gcs-bind-port", str(args.gcs_bind_port), "--nsb-calls", str(args.nsb_calls),
            "--nsb-episode", str(args.nsb_episode),
            "--nsb-paced-calls", str(args.nsb_paced_calls),
-           "--nsb-paced-gap-ms", str(args.nsb_paced_gap_ms)]
+           "--nsb-paced-gap-ms", str(args.nsb_paced_gap_ms),
+           "--fixed-job-calls", str(args.fixed_job_calls)]
     return out  # --speed is given per case
 
 
@@ -627,11 +704,12 @@ def render(flights: dict[Case, list[FlightRun]], nsb: dict[int, list[NsbRun]],
                f"{reps} flight(s) and {nreps} NSB-only run(s) per case, one core")
     out.append("")
     out.append("| vehicles | sim speed | recording | mission ticks | tick median ms "
-               "| tick p99 ms | tick max ms | plan() in flight, median ms "
+               "| tick p99 ms | tick max ms | fixed job of the tick median, p99 ms "
+               "| plan() in flight, median ms "
                "| NSB alone median ms | NSB alone p99 ms | NSB alone, paced, median ms "
                "| tick / NSB alone (median) "
                "| fleet CPU busy | target | result |")
-    out.append("|---:|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|")
+    out.append("|---:|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|")
     for case in sorted(flights, key=_case_order):
         n, rec, speed = case
         runs = flights[case]
@@ -651,6 +729,7 @@ def render(flights: dict[Case, list[FlightRun]], nsb: dict[int, list[NsbRun]],
             f"| {n} | {speed:g}x | {'on' if rec else 'off'} "
             f"| {sum(r.ticks for r in runs) // len(runs)} | {_fmt(med)} | {_fmt(p99)} "
             f"| {_fmt(_med([r.tick_max_ms for r in runs]))} "
+            f"| {_fmt(_med([r.fixed_job_p99_ms for r in runs]))} "
             f"| {_fmt(_med([r.plan_median_ms for r in runs]))} "
             f"| {_fmt(nmed, 3)} | {_fmt(np99, 3)} "
             f"| {_fmt(_med([r.paced_median_ms for r in nb]), 3)} | {_fmt_ratio(med, nmed)} "
@@ -721,7 +800,11 @@ def render(flights: dict[Case, list[FlightRun]], nsb: dict[int, list[NsbRun]],
         f"every {args.nsb_episode} ticks; 'paced': {args.nsb_paced_calls} more, each after a "
         f"{args.nsb_paced_gap_ms:g} ms sleep as between ticks in flight (an idle core runs the "
         f"same call several times slower). Fleet CPU busy = CPU time / wall time of Fleet.run. "
-        f"A row in parentheses is a cross-check at another sim speed, not the target case.")
+        f"A row in parentheses is a cross-check at another sim speed, not the target case. "
+        f"Fixed job: after each flight, with the simulator still running, a job that never "
+        f"varies (a plain interpreter loop), calibrated to the flight's tick median, "
+        f"{args.fixed_job_calls} times at the tick's pace on the fleet's CPU, waiting on the fleet's ports between jobs "
+        f"as the loop does: the machine's own tail at that median (see fixed_job_baseline).")
     some = next(iter(flights.values()))[0] if flights else None
     if some is not None:
         out.append(f"Fleet child on CPU {some.cpu}, simulator on CPU {some.sim_cpu}.")
@@ -798,6 +881,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "ticks at 2x (default 25)")
     p.add_argument("--nsb-episode", type=int, default=500, metavar="K",
                    help="NSB-only: restart from the spawn grid every K ticks (default 500)")
+    p.add_argument("--fixed-job-calls", type=int, default=500, metavar="K",
+                   help="after each flight, a fixed job of the tick median's length K times "
+                        "at the tick's pace, the machine's own tail (default 500; 0: none)")
     p.add_argument("--record-size", type=int, default=TARGET_N, metavar="N",
                    help=f"size flown again without recording (default {TARGET_N})")
     p.add_argument("--no-record-compare", action="store_true",
@@ -826,6 +912,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="fly N vehicles once in this process and print one JSON line")
     child.add_argument("--nsb", type=int, default=None, metavar="N",
                        help="time NsbPlanner.plan for N vehicles and print one JSON line")
+    child.add_argument("--fixed-job-ms", type=positive, default=None, metavar="MS",
+                       help="with --flight: the fixed job's length (default: the tick median)")
     child.add_argument("--no-record", action="store_true", help="with --flight: recorder=None")
     child.add_argument("--signing", action="store_true",
                        help="with --flight: MAVLink 2 signing on every link (a test key)")
