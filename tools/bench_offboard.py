@@ -18,10 +18,11 @@ For each fleet size (``--sizes``, default 4,20,100) it measures, in one run:
    20 s), so the mission phase ends by timeout and the fleet lands everyone; the
    "mission ticks" column tells how many ticks each case produced.
    Beside it, the machine's own tail: after the flight, with the simulator still
-   running, a job that never varies (a plain interpreter loop), calibrated to the flight's tick median, runs
-   ``--fixed-job-calls`` (500) times at the tick's pace on the fleet's CPU, waiting on
-   the fleet's ports between jobs as the loop does (:func:`fixed_job_baseline`). Its p99
-   is what the machine adds to a tick of that median whatever the code does.
+   running, a job that never varies (a plain interpreter loop), calibrated to the
+   flight's tick median, runs ``--fixed-job-calls`` (500) times at the tick's pace on
+   the fleet's CPU, waiting on the fleet's ports between jobs as the loop does
+   (:func:`fixed_job_baseline`). Its p99 is what the machine adds to a tick of that
+   median whatever the code does.
 2. **NSB alone**: ``NsbPlanner.plan`` on synthetic, flight-like FleetState/World of the
    same mission: the fleet starts on its spawn grid at take-off height and is moved
    kinematically by the planner's own setpoints (p += v dt at 25 Hz, plus 2 cm noise),
@@ -360,11 +361,12 @@ def fixed_job_baseline(n: int, args: argparse.Namespace, job_ms: float, period_s
 
     A fixed job (a plain interpreter loop) calibrated to ``job_ms`` runs ``count``
     times, once every ``period_s`` (the planner's tick period), on the fleet's CPU, after
-    the flight and with the simulator still running. Between jobs the child waits on sockets bound to
-    the fleet's ports, which still receive every vehicle's telemetry, and drains them, as
-    the fleet's loop waits between ticks. Any spread of the job's time is the machine's
-    (wake-ups of an idle core, other processes, the hypervisor), not the code's: a tick
-    p99 below this job's p99 cannot be had on this machine at this tick median.
+    the flight and with the simulator still running. Between jobs the child waits on
+    sockets bound to the fleet's ports, which still receive every vehicle's telemetry,
+    and drains them, as the fleet's loop waits between ticks. Any spread of the job's
+    time is the machine's (wake-ups of an idle core, other processes, the hypervisor),
+    not the code's: a tick p99 below this job's p99 cannot be had on this machine at
+    this tick median.
     """
     def job(k: int) -> int:  # interpreter work alone: no library threads, no allocation
         x = 0
@@ -397,10 +399,7 @@ def fixed_job_baseline(n: int, args: argparse.Namespace, job_ms: float, period_s
                 times.append((time.perf_counter() - t) * 1e3)
                 due += period_s
                 continue
-            readable = select.select(socks, [], [], min(0.005, due - now))[0] if socks else []
-            if not socks:
-                time.sleep(min(0.005, due - now))
-            for sk in readable:
+            for sk in select.select(socks, [], [], min(0.005, due - now))[0]:
                 try:
                     while True:
                         sk.recv(2048)
@@ -803,8 +802,9 @@ def render(flights: dict[Case, list[FlightRun]], nsb: dict[int, list[NsbRun]],
         f"A row in parentheses is a cross-check at another sim speed, not the target case. "
         f"Fixed job: after each flight, with the simulator still running, a job that never "
         f"varies (a plain interpreter loop), calibrated to the flight's tick median, "
-        f"{args.fixed_job_calls} times at the tick's pace on the fleet's CPU, waiting on the fleet's ports between jobs "
-        f"as the loop does: the machine's own tail at that median (see fixed_job_baseline).")
+        f"{args.fixed_job_calls} times at the tick's pace on the fleet's CPU, waiting on the "
+        f"fleet's ports between jobs as the loop does: the machine's own tail at that median "
+        f"(see fixed_job_baseline).")
     some = next(iter(flights.values()))[0] if flights else None
     if some is not None:
         out.append(f"Fleet child on CPU {some.cpu}, simulator on CPU {some.sim_cpu}.")

@@ -131,8 +131,8 @@ class Vehicle:
         return result
 
     def arm(self, vehicle_s: float = 10.0) -> str:
-        """Arm, as an operator would: on a refusal (PX4 says why in a STATUSTEXT), try
-        again each second while the vehicle says it is not ready, up to ``vehicle_s``."""
+        """Arm, as an operator would: on a refusal (PX4 says why in a STATUSTEXT, which
+        the timeline keeps), try again each second, for up to ``vehicle_s``."""
         t0 = self.t_s
         while True:
             result = self.command(400, 1)
