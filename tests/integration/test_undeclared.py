@@ -41,16 +41,30 @@ def test_nsb_flies_round_undeclared_moving_spheres_over_udp(tmp_path: Path) -> N
     t_obs = np.array([t for t, _ in truth.obstacles])
     declared = truth.obstacles[0][1]
     assert len(declared) == 2
+    # confirmed tracks: (vehicle time, position), vehicle time being the simulator's here
+    confirmed = [(d["vehicle_time_s"], np.array(tr["position_ned_m"]))
+                 for _topic, _t, d in json_messages(log, ["/tracks"])
+                 for tr in d["tracks"] if tr["status"] == "confirmed"]
+    met = []
     for j, ob in enumerate(declared):
         c = np.array([obs[j]["center_ned_m"] for _, obs in truth.obstacles])
         at = np.column_stack([np.interp(truth.t_s, t_obs, c[:, k]) for k in range(3)])
-        clearance = np.linalg.norm(truth.pos_ned_m - at[:, None, :], axis=2) - ob["radius_m"]
+        dist = np.linalg.norm(truth.pos_ned_m - at[:, None, :], axis=2)
+        clearance = dist - ob["radius_m"]
         assert clearance.min() >= 1.0, (ob["id"], float(clearance.min()))
         assert np.ptp(c[:, 1]) > 20.0  # it did move across
+        # an obstacle that came within 7 m of a vehicle (the sensors reach 10 m) was
+        # tracked: a confirmed track lay within 0.5 m of its true centre at the time.
+        # Where the fleet meets the to-and-fro sphere depends on how the first crossing
+        # went (over UDP its timing varies by seconds), and it may be 10 m off the path
+        # then, out of reach; the first sphere is met in every flight
+        if dist.min() <= 7.0:
+            met.append(j)
+            near = [float(np.linalg.norm(p - [np.interp(t, t_obs, c[:, k]) for k in range(3)]))
+                    for t, p in confirmed]
+            assert near and min(near) <= 0.5, (ob["id"], min(near, default=None))
+    assert 0 in met, "the fleet never met the first sphere"
     # the planner knew of them only as tracks
-    confirmed = {tr["id"] for _topic, _t, d in json_messages(log, ["/tracks"])
-                 for tr in d["tracks"] if tr["status"] == "confirmed"}
-    assert len(confirmed) >= 2
     planned = {o["id"] for _topic, _t, d in json_messages(log, ["/planner/inputs"])
                for o in d["obstacles"]}
     assert planned and all(i >= 100_000 for i in planned)
