@@ -46,9 +46,11 @@ when there is one. The parent prints medians over ``--repeats`` (default 1 for f
 because a flight takes 20-60 s; NSB-only uses ``--nsb-repeats``, default 3) and a
 markdown table for the README with the machine line. By default the ``--record-size``
 case is also flown at 1x (``--no-realtime-row`` skips it), since at 2x the link carries
-twice the telemetry per wall second that a real flight does. The default run takes about
-4 minutes on a 2-CPU machine (NSB alone ~45 s; flights: 4 and 20 vehicles ~25-30 s each
-at 2x, 100 vehicles ~40 s, 20 vehicles at 1x ~60 s). With one flight per case the
+twice the telemetry per wall second that a real flight does (the default
+``--record-size``, 100, is flown at 1x already, so there is no extra row). The default run
+takes about 5 minutes on a 2-CPU machine (NSB alone ~45 s; flights: 4 and 20 vehicles
+~25-35 s each at 2x, 100 vehicles ~40 s; the fixed job after each, 10 s at 2x and 20 s
+at 1x). With one flight per case the
 loaded cases (20 vehicles recording, 100 vehicles) vary by up to 2x between runs; use
 ``--repeats 3`` (~12 minutes) for figures to publish.
 
@@ -61,7 +63,7 @@ overlap at the largest size and for being free before each flight.
 
 Run from the repository root::
 
-    python tools/bench_offboard.py                       # 4,20,100 vehicles, ~4 min
+    python tools/bench_offboard.py                       # 4,20,100 vehicles, ~5 min
     python tools/bench_offboard.py --sizes 20 --repeats 3
     python tools/bench_offboard.py --flight 20 --profile /tmp/tick20.pstats   # one flight, profiled
     python tools/bench_offboard.py --flight 20 --breakdown     # one flight, tick by parts
