@@ -4,7 +4,8 @@ The cascade is seed 002's, with PX4's structure around it::
 
     position P  ->  velocity PID  ->  accelerations (U_x, U_y, U_z)
       -> thrust U1 and desired roll/pitch (seed 002 eqs. 7-8, written for NED)
-      -> attitude P (angles to body rates)  ->  rate PID  ->  torques  ->  mixer
+      -> attitude P (PX4's law: tilt first, yaw about the thrust axis)  ->  body rates
+      ->  rate PID  ->  torques  ->  mixer
 
 Everything is vectorised over vehicles: arrays have the vehicle on axis 0.
 Setpoints use NaN for "not controlled", as MAVLink's SET_POSITION_TARGET does
@@ -50,6 +51,7 @@ class Gains:
     tilt_max_rad: float = np.deg2rad(35.0)
     att_p_rp: float = 6.5
     att_p_yaw: float = 2.8
+    yaw_weight: float = 0.4  # MC_YAW_WEIGHT: roll/pitch first, yaw after (see _attitude_rates)
     rate_max_rp_rad_s: float = np.deg2rad(220.0)
     rate_max_yaw_rad_s: float = np.deg2rad(200.0)
     rate_p: tuple[float, float, float] = (18.0, 18.0, 12.0)
@@ -130,8 +132,8 @@ _G_VEL_INT_LIM, _G_VMAX_XY, _G_VMAX_UP, _G_VMAX_DN = 8, 9, 10, 11
 _G_TAN_TILT, _G_ATT_P_RP, _G_ATT_P_YAW = 12, 13, 14
 _G_RATE_MAX_RP, _G_RATE_MAX_YAW = 15, 16
 _G_RATE_P, _G_RATE_I, _G_RATE_D = 17, 20, 23  # 3 each
-_G_RATE_INT_LIM, _G_MIN_VERT = 26, 27
-_G_LEN = 28
+_G_RATE_INT_LIM, _G_MIN_VERT, _G_YAW_W = 26, 27, 28
+_G_LEN = 29
 
 _Q_MASS, _Q_A_MAX, _Q_LO, _Q_HI = 0, 1, 2, 3
 _Q_INERTIA = 4  # 3
@@ -162,6 +164,7 @@ def pack_gains(g: Gains) -> Array:
     v[_G_RATE_D:_G_RATE_D + 3] = g.rate_d
     v[_G_RATE_INT_LIM] = g.rate_int_limit_rad_s2
     v[_G_MIN_VERT] = g.min_vertical_accel_g * GRAVITY_M_S2
+    v[_G_YAW_W] = min(max(g.yaw_weight, 0.0), 1.0)
     return v
 
 
@@ -307,24 +310,10 @@ def control_row(x: Array, sp_pos: Array, sp_vel: Array, sp_acc: Array, sp_yaw: f
     theta_d = math.atan(-(ah0 * cpsi + ah1 * spsi) / vert_lim)
     phi_d = math.atan(math.cos(theta_d) * (-ah0 * spsi + ah1 * cpsi) / vert_lim)
     thrust = pv[_Q_MASS] * vert_lim / (math.cos(phi_d) * math.cos(theta_d))
-    # --- attitude P: Euler-angle errors -> Euler rates -> body rates -----------------
-    e_yaw = ((yaw_sp - psi) + math.pi) % (2.0 * math.pi) - math.pi
-    er0 = (phi_d - phi) * gv[_G_ATT_P_RP]
-    er1 = (theta_d - theta) * gv[_G_ATT_P_RP]
-    if math.isfinite(sp_yaw):
-        er2 = e_yaw * gv[_G_ATT_P_YAW]
-    else:
-        er2 = sp_yaw_rate if math.isfinite(sp_yaw_rate) else 0.0
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
+    # --- attitude P, PX4's law: tilt first, then yaw about the thrust axis ------------
     rs = np.empty(3)
-    rs[0] = er0 - er2 * st
-    rs[1] = er1 * cf + er2 * sf * ct
-    rs[2] = -er1 * sf + er2 * cf * ct
-    rmax = gv[_G_RATE_MAX_RP]
-    rs[0] = min(max(rs[0], -rmax), rmax)
-    rs[1] = min(max(rs[1], -rmax), rmax)
-    rs[2] = min(max(rs[2], -gv[_G_RATE_MAX_YAW]), gv[_G_RATE_MAX_YAW])
+    _attitude_rates(phi, theta, psi, ah0, ah1, vert_lim, yaw_sp, sp_yaw_rate,
+                    math.isfinite(sp_yaw), gv, rs)
     # --- rate PID -> angular acceleration -> torque (with gyroscopic feed-forward) ----
     e_r = np.empty(3)
     torque = np.empty(3)
@@ -350,6 +339,97 @@ def control_row(x: Array, sp_pos: Array, sp_vel: Array, sp_acc: Array, sp_yaw: f
         vel_sp_out[k] = vel_sp[k] if active[k] else np.nan
     att_sp[0], att_sp[1], att_sp[2] = phi_d, theta_d, yaw_sp
     return thrust, saturated
+
+
+@numba.njit(cache=True)
+def _quat(phi: float, theta: float, psi: float) -> Array:  # pragma: no cover - compiled
+    """The unit quaternion (w, x, y, z) of ZYX Euler angles (body to NED)."""
+    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+@numba.njit(cache=True)
+def _qmul(a: Array, b: Array) -> Array:  # pragma: no cover - compiled
+    return np.array([a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+                     a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+                     a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+                     a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]])
+
+
+@numba.njit(cache=True)
+def _qconj(a: Array) -> Array:  # pragma: no cover - compiled
+    return np.array([a[0], -a[1], -a[2], -a[3]])
+
+
+@numba.njit(cache=True)
+def _body_z(q: Array) -> Array:  # pragma: no cover - compiled
+    """The body z axis (thrust axis, down) in NED: the rotation matrix's third column."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return np.array([2.0 * (x * z + w * y), 2.0 * (y * z - w * x),
+                     w * w - x * x - y * y + z * z])
+
+
+@numba.njit(cache=True)
+def _attitude_rates(phi: float, theta: float, psi: float, ah0: float, ah1: float,
+                    vert: float, yaw_sp: float, yaw_rate_sp: float, yaw_controlled: bool, gv: Array,
+                    rs: Array) -> None:  # pragma: no cover - compiled
+    """Body-rate setpoints ``rs`` (3,) from the attitude error, as PX4's AttitudeControl.
+
+    The reduced attitude (the shortest rotation that brings the thrust axis onto the
+    desired one) is corrected fully; the yaw left over, about the thrust axis, only by
+    ``yaw_weight`` of it, with the yaw gain divided by the weight so that a small yaw
+    error is corrected at MC_YAW_P. A yaw step thus turns the vehicle about its thrust
+    axis and never takes tilt from the velocity loop. With no yaw setpoint the yaw
+    rate setpoint is fed forward about the world's vertical. ``ah0, ah1, vert``: the
+    horizontal acceleration and the upward specific force the thrust must give."""
+    q = _quat(phi, theta, psi)
+    yaw = yaw_sp if yaw_controlled else psi
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    theta_d = math.atan(-(ah0 * cy + ah1 * sy) / vert)  # the tilt for that thrust at yaw
+    phi_d = math.atan(math.cos(theta_d) * (-ah0 * sy + ah1 * cy) / vert)
+    qd = _quat(phi_d, theta_d, yaw)
+    ez = _body_z(q)
+    ezd = _body_z(qd)
+    # the shortest rotation from ez to ezd (world frame), applied to q
+    c0 = ez[1] * ezd[2] - ez[2] * ezd[1]
+    c1 = ez[2] * ezd[0] - ez[0] * ezd[2]
+    c2 = ez[0] * ezd[1] - ez[1] * ezd[0]
+    dot = ez[0] * ezd[0] + ez[1] * ezd[1] + ez[2] * ezd[2]
+    red = np.array([1.0 + dot, c0, c1, c2])
+    norm = math.sqrt(red[0] ** 2 + red[1] ** 2 + red[2] ** 2 + red[3] ** 2)
+    if norm < 1e-6 or abs(red[1] / norm) > 1.0 - 1e-5 or abs(red[2] / norm) > 1.0 - 1e-5:
+        qd_red = qd  # opposite thrust axes: the full attitude
+    else:
+        qd_red = _qmul(red / norm, q)
+    mix = _qmul(_qconj(qd_red), qd)
+    if mix[0] < 0.0:
+        mix = -mix
+    w = gv[_G_YAW_W]
+    m0 = min(max(mix[0], -1.0), 1.0)
+    m3 = min(max(mix[3], -1.0), 1.0)
+    qd_w = _qmul(qd_red, np.array([math.cos(w * math.acos(m0)), 0.0, 0.0,
+                                   math.sin(w * math.asin(m3))]))
+    qe = _qmul(_qconj(q), qd_w)
+    sgn = 1.0 if qe[0] >= 0.0 else -1.0
+    kp_rp = gv[_G_ATT_P_RP]
+    kp_y = gv[_G_ATT_P_YAW] / w if w > 1e-4 else gv[_G_ATT_P_YAW]
+    rs[0] = 2.0 * sgn * qe[1] * kp_rp
+    rs[1] = 2.0 * sgn * qe[2] * kp_rp
+    rs[2] = 2.0 * sgn * qe[3] * kp_y
+    if not yaw_controlled and math.isfinite(yaw_rate_sp):
+        zb0 = 2.0 * (q[1] * q[3] - q[0] * q[2])  # the world's z in the body frame
+        zb1 = 2.0 * (q[2] * q[3] + q[0] * q[1])
+        zb2 = q[0] * q[0] - q[1] * q[1] - q[2] * q[2] + q[3] * q[3]
+        rs[0] += zb0 * yaw_rate_sp
+        rs[1] += zb1 * yaw_rate_sp
+        rs[2] += zb2 * yaw_rate_sp
+    rmax = gv[_G_RATE_MAX_RP]
+    rs[0] = min(max(rs[0], -rmax), rmax)
+    rs[1] = min(max(rs[1], -rmax), rmax)
+    rs[2] = min(max(rs[2], -gv[_G_RATE_MAX_YAW]), gv[_G_RATE_MAX_YAW])
 
 
 @numba.njit(cache=True)

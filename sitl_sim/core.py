@@ -305,7 +305,7 @@ def period_kernel(x: Array, w: Array, sp: Array, cs: Array, armed: NDArray[np.bo
     mix = dpv[_P_MIX:_P_MIX + 4]
     for j in range(wind_seq.shape[0]):
         if (phase + j) % ctrl_every == 0:
-            for i in range(n):
+            for i in range(n):  # the cascade of sitl_sim.control, one vehicle
                 th, sat = control_row(x[i], sp[i, 0:3], sp[i, 3:6], sp[i, 6:9], sp[i, 9],
                                       sp[i, 10], cs[i, 0:3], cs[i, 3:6], cs[i, 6:9],
                                       cs[i, 9:12], cs[i, 12] > 0.5, gv, cpv, dt_ctrl, rot, vsp,

@@ -143,3 +143,33 @@ def test_yaw_setpoint_is_tracked_the_short_way_round() -> None:
     sim.step(100)
     # -170 is 20 degrees away through 180, so yaw must not swing back through 0
     assert abs(sim.x[0, 8]) > math.radians(150)
+
+
+def _reverse(flip_yaw: bool) -> np.ndarray:
+    """From 4.6 m/s north, a step to (-2, 1.5) m/s, the yaw held or flipped to face it."""
+    sim = airborne_sim()
+    enter_offboard(sim)
+    fly_velocity(sim, (4.6, 0.0, 0.0), 5.0)
+    mask = VEL_ONLY & ~0x400 if flip_yaw else VEL_ONLY  # 0x400: ignore yaw
+    yaw = math.atan2(1.5, -2.0) if flip_yaw else 0.0
+    out = []
+    for _ in range(60):
+        for ap in sim.autopilots:
+            ap.handle_position_target(sim.t_s, mask, (0, 0, 0), (-2.0, 1.5, 0.0), (0, 0, 0),
+                                      yaw, 0.0)
+        for _ in range(int(round(0.05 / sim.dt_s))):
+            sim.step()
+            out.append(sim.x[0].copy())
+    return np.array(out)
+
+
+def test_a_yaw_flip_while_tilted_takes_no_tilt_from_the_velocity_loop() -> None:
+    # PX4's attitude law (AttitudeControl: the reduced attitude first, yaw about the
+    # thrust axis at MC_YAW_WEIGHT): a 143 deg yaw step in a hard reversal turns the
+    # vehicle about its thrust axis, and its velocity follows the setpoint as with the
+    # heading held. Rolling towards a yaw rate the mixer cannot give (Euler rates mapped
+    # to body rates) sent it 0.7 m/s the wrong way across.
+    held, flipped = _reverse(False), _reverse(True)
+    assert np.abs(flipped[:, 3:5] - held[:, 3:5]).max() < 0.35
+    assert flipped[:, 4].min() > -0.05  # east velocity never goes against the setpoint
+    assert math.degrees(flipped[-1, 8]) == pytest.approx(143.1, abs=2.0)  # and it turned
