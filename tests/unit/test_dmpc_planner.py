@@ -252,3 +252,44 @@ def test_a_start_faster_than_the_plans_may_fly_is_brought_within_their_limits() 
     v_plan = engine.limits_v[0]
     assert math.hypot(start[1], start[3]) <= v_plan + 1e-9
     assert start[5] <= mission.planner.params.climb_max_m_s + 1e-9  # type: ignore[attr-defined]
+
+
+def test_a_plan_that_passes_at_the_distance_it_keeps_is_giving_way() -> None:
+    """``avoiding`` (the formation bound waits while it holds): the committed plan comes
+    within GIVE_WAY_BAND_M of the distance it keeps from an obstacle's predicted centre
+    (a column's axis), or of R from another vehicle."""
+    from offboard.planning.dmpc.engine import Request, Result
+    from offboard.planning.dmpc.planner import GIVE_WAY_BAND_M
+
+    planner = DmpcPlanner()
+    planner._separation_m = 3.0
+    steps, dt = 10, planner.params.dt_s
+    # two vehicles flying north side by side, 10 m apart, at 2 m/s
+    t = np.arange(steps + 1) * dt
+    track = np.zeros((2, steps + 1, 6))
+    track[:, :, 0] = 2.0 * t
+    track[1, :, 1] = 10.0
+    track[:, :, 3] = 2.0
+
+    def gives_way(obstacles: tuple, active: tuple[bool, bool] = (True, True),
+                  y1: float = 10.0) -> bool:
+        tr = track.copy()
+        tr[1, :, 1] = y1
+        req = Request(1, 0.0, 0.0, tr[:, 0, :3], tr[:, 0, 3:], np.array(active), obstacles,
+                      np.zeros(2), True, math.nan)
+        return planner._gives_way(req, Result(1, 0.0, tr))
+
+    assert not gives_way(())
+    # a column 4 m east of the first vehicle's line: the plan passes its axis at 4 m,
+    # kept at just under (not giving way) or just over (giving way) 4 m less the band
+    far = (np.array([5.0, 4.0, -50.0]), np.zeros(3), 4.0 - GIVE_WAY_BAND_M - 0.1, True)
+    near = (np.array([5.0, 4.0, -50.0]), np.zeros(3), 4.0 - GIVE_WAY_BAND_M + 0.1, True)
+    assert not gives_way((far,))
+    assert gives_way((near,))  # level distance: the column's height does not count
+    # a sphere crossing the way: where it will be when the plan gets there
+    crossing = (np.array([2.0 * t[-1], -2.0 * t[-1], 0.0]), np.array([0.0, 2.0, 0.0]), 1.0, False)
+    assert gives_way((crossing,))
+    # the other vehicle within R + band, unless it is not commanded
+    assert gives_way((), y1=3.0 + GIVE_WAY_BAND_M - 0.1)
+    assert not gives_way((), y1=3.0 + GIVE_WAY_BAND_M + 0.1)
+    assert not gives_way((), active=(True, False), y1=3.0)

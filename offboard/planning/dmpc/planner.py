@@ -46,7 +46,9 @@ the last decision's ``nash_iterations``, ``converged``, ``solve_ms`` (its comput
 ``osqp_ms`` (OSQP's own), ``cost``, ``status`` (the worst QP status), ``fallbacks`` (QPs
 that fell back, a running count; ``fallback`` names the last), ``resets``,
 ``deciding``, ``following``, ``late`` (a due decision is not there), ``late_decisions``,
-``dropped``, ``late_ms``, ``runs``
+``dropped``, ``late_ms``, ``avoiding`` (the committed plan gives way: it comes within
+:data:`GIVE_WAY_BAND_M` of the distance it keeps from an obstacle or of ``R`` from
+another vehicle; the formation bound waits while it does), ``runs``
 (``worker process`` or ``in process``), and the values derived at reset
 (:class:`~offboard.planning.dmpc.params.Derived`: ``steps``, ``plan_speed_m_s``,
 ``cruise_speed_m_s``, ``max_iterations``, ``max_neighbours``, ``osqp_max_iter``, ``eps``,
@@ -81,6 +83,9 @@ __all__ = ["DmpcParams", "DmpcPlanner", "ned_to_model", "model_to_ned"]
 Array = NDArray[np.float64]
 _Reference = Reference  # the name the unit tests know it by
 _EPS_T = 1e-9
+#: a plan that comes within this of a distance it must keep is giving way (the formation
+#: bound waits, as for the other planners' ``avoiding``)
+GIVE_WAY_BAND_M = 0.5
 
 
 class DmpcPlanner:
@@ -115,6 +120,8 @@ class DmpcPlanner:
         self.dropped = 0
         self.late_s = 0.0
         self._last_fallback = ""
+        self._avoiding = False  # the committed plan gives way to something
+        self._separation_m = 0.0
 
     # ------------------------------------------------------------------ the clock
     def bind_clock(self, lockstep: bool) -> None:
@@ -148,6 +155,8 @@ class DmpcPlanner:
                       self._v_max, float(world.d_safe_vehicle_m),
                       float(world.d_safe_obstacle_m))
         self._n_vehicles = fleet.n
+        self._separation_m = float(world.d_safe_vehicle_m) + prm.separation_margin_m
+        self._avoiding = False
         if self.lockstep:
             self._engine = DecisionEngine(setup)
         else:
@@ -256,6 +265,7 @@ class DmpcPlanner:
             self._fresh = True
             return
         self._track = res.track_ned
+        self._avoiding = self._gives_way(req, res)
         # a fresh decision that came late is flown from now: the fleet held meanwhile
         self._decided_at = float(t_s) if (late and req.fresh) else res.t0
         self._last = res
@@ -267,6 +277,29 @@ class DmpcPlanner:
         if res.fallbacks:
             self.fallbacks += len(res.fallbacks)
             self._last_fallback = res.fallbacks[-1]
+
+    def _gives_way(self, req: Request, res: Result) -> bool:
+        """The plan comes within :data:`GIVE_WAY_BAND_M` of a distance it keeps: from an
+        obstacle (at its predicted centre; a column's axis, level) or from a vehicle."""
+        pos = res.track_ned[:, :, :3]
+        times = (res.t0 - req.t_s) + np.arange(pos.shape[1]) * self.params.dt_s
+        for centre, vel, keep, column in req.obstacles:
+            at = centre[None, :] + times[:, None] * vel[None, :]
+            diff = pos - at[None]
+            if column:
+                diff = diff[..., :2]
+            if float(np.nanmin(np.sum(diff * diff, axis=-1))) < (keep + GIVE_WAY_BAND_M) ** 2:
+                return True
+        act = np.flatnonzero(req.active)
+        if len(act) > 1:
+            p = pos[act]
+            d = p[:, None] - p[None]
+            d2 = np.sum(d * d, axis=-1)  # (V, V, N + 1)
+            d2[np.arange(len(act)), np.arange(len(act))] = np.inf
+            limit = self._separation_m + GIVE_WAY_BAND_M
+            if float(np.nanmin(d2)) < limit * limit:
+                return True
+        return False
 
     def _plan_end(self) -> float:
         return self._decided_at + self._steps * self.params.dt_s
@@ -328,7 +361,8 @@ class DmpcPlanner:
             "late_decisions": self.late_decisions, "dropped": self.dropped,
             "late_ms": round((t_s - self._pending.t0 if late and self._pending is not None
                               else self.late_s) * 1e3, 1),
-            "late": late, "runs": "in process" if self.lockstep else "worker process"}
+            "late": late, "avoiding": self._avoiding,
+            "runs": "in process" if self.lockstep else "worker process"}
         res = self._last
         if res is not None:
             diag.update({"nash_iterations": res.iterations, "converged": res.converged,
