@@ -38,19 +38,36 @@ _BATCH_PERIOD_S = 0.25  # ... or at this period when no ticks run (connect, take
 _FRAME_HEADER = struct.Struct("<HIq")  # (vehicle, direction) key, length, t_ns
 
 
-def _yield_cpu() -> None:
+def _can_leave_idle() -> bool:
+    """Whether this process may come back from SCHED_IDLE to SCHED_OTHER (Linux lets it
+    with CAP_SYS_NICE, as root, or an RLIMIT_NICE of 20 or more)."""
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        return True
+    try:
+        import resource
+        return resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20
+    except (ImportError, AttributeError, OSError, ValueError):
+        return False
+
+
+def _yield_cpu(finishing: Any) -> None:
     """Recording is not latency-critical: the tick loop and the simulator go first.
 
     On Linux the process takes SCHED_IDLE: a waking tick loop preempts it at once
     instead of at the end of a time slice, as under a nice value (measured at 20
     vehicles: tick p99 2.2 ms against 3.2 ms with nice 10). It runs on every idle
     cycle. On a machine with none to spare it falls behind; the sender thread then
-    queues the batches in memory, so the loop is never held up, and ``close`` waits
-    for the recorder to catch up. Elsewhere it falls back to nice 10.
+    queues the batches in memory, so the loop is never held up. ``close`` sets
+    ``finishing`` and puts the process back at normal priority (on a machine busy with
+    other work an idle-class process barely runs, and the file would wait minutes); the
+    flag, read again after the switch, covers a close that comes before it. A process
+    that could not come back from SCHED_IDLE takes nice 10 instead, as elsewhere.
     """
-    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE") and _can_leave_idle():
         try:
             os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            if finishing.is_set():
+                _finish_cpu(0)
             return
         except OSError:
             pass
@@ -58,14 +75,23 @@ def _yield_cpu() -> None:
         os.nice(10)
 
 
-def _serve(conn: Connection, path: str, mission_text: str, version: str, name: str,
-           live_port: int | None = None) -> None:
+def _finish_cpu(pid: int) -> None:
+    """The recorder back at normal priority, to finish its file once the flight is over."""
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_OTHER"):
+        try:
+            os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:  # nice 10 (it cannot be lowered again), or not ours to change
+            pass
+
+
+def _serve(conn: Connection, finishing: Any, path: str, mission_text: str, version: str,
+           name: str, live_port: int | None = None) -> None:
     # Ctrl-C in a terminal signals the whole process group; the service decides when
     # recording ends (it lands the fleet first), so this process ignores it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(os, "sched_setaffinity"):  # free to run on any core, whatever the parent's pinning
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
-    _yield_cpu()
+    _yield_cpu(finishing)
     rec = FlightRecorder(path, mission_text=mission_text, software_version=version,
                          mission_name=name, live_port=live_port)
     rec.open()
@@ -112,6 +138,7 @@ class BackgroundRecorder:
                       live_port)
         self._conn: Connection | None = None
         self._proc: mp.process.BaseProcess | None = None
+        self._finishing: Any = None  # an Event: close() asks the process to finish
         self._batch: list[tuple[Any, ...]] = []
         self._frames = bytearray()  # the run of frames since the batch's last item
         self._n_frames = 0  # frames in the batch
@@ -131,7 +158,8 @@ class BackgroundRecorder:
     def open(self) -> None:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, *self._args),
+        self._finishing = ctx.Event()
+        self._proc = ctx.Process(target=_serve, args=(child, self._finishing, *self._args),
                                  name="offboard-recorder", daemon=True)
         self._proc.start()
         child.close()
@@ -195,6 +223,9 @@ class BackgroundRecorder:
             self._send()
         self._queue.put(None)
         assert self._sender is not None and self._proc is not None
+        self._finishing.set()  # normal priority to finish (see _yield_cpu)
+        if self._proc.pid is not None:
+            _finish_cpu(self._proc.pid)
         while self._sender.is_alive() and self._proc.is_alive():  # a backlog drains first
             self._sender.join(timeout=1.0)
         # everything is in the pipe now; closing our end is the recorder's EOF even if
