@@ -45,6 +45,7 @@ class Vehicle:
         self.landed = 0
         self.rel_alt_m = math.nan
         self.vel = (math.nan, math.nan, math.nan)
+        self.yaw = math.nan
         self.texts: list[str] = []
         self.said: list[tuple[int, str]] = []  # (severity, text) of every STATUSTEXT
         self.acks: list[Any] = []
@@ -86,6 +87,8 @@ class Vehicle:
                 self.rel_alt_m = m.relative_alt * 1e-3
             elif t == "LOCAL_POSITION_NED":
                 self.vel = (m.vx, m.vy, m.vz)
+            elif t == "ATTITUDE":
+                self.yaw = m.yaw
             elif t == "STATUSTEXT":
                 self.texts.append(m.text)
                 self.said.append((int(m.severity), m.text.strip()))  # PX4 ends some in a TAB
@@ -160,13 +163,15 @@ class Vehicle:
         return None
 
     def stream_velocity(self, vel: tuple[float, float, float], seconds: float,
-                        sample: Any = None) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED velocity at 20 Hz for ``seconds`` of vehicle time."""
+                        sample: Any = None, yaw: float | None = None) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED velocity at 20 Hz for ``seconds`` of vehicle time
+        (and a yaw setpoint, if given; else the yaw is ignored)."""
         t0 = self.t_s
+        mask = 0x9C7 | (0x400 if yaw is None else 0)
         while self.t_s - t0 < seconds:
             self.conn.mav.set_position_target_local_ned_send(
-                self.tb_ms, self.sysid, 1, MAV.MAV_FRAME_LOCAL_NED, 0x9C7 | 0x400,
-                0, 0, 0, vel[0], vel[1], vel[2], 0, 0, 0, 0, 0)
+                self.tb_ms, self.sysid, 1, MAV.MAV_FRAME_LOCAL_NED, mask,
+                0, 0, 0, vel[0], vel[1], vel[2], 0, 0, 0, 0.0 if yaw is None else yaw, 0)
             self.pump(0.05)
             if sample is not None:
                 sample(self.t_s - t0)
@@ -275,12 +280,24 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         v.stream_velocity((2.0, 0.0, 0.0), 4.2, sample)
         out.update(samples)
         out["step_height_loss_m"] = round(z0 - min(low), 2)
-        # back up to the height before the step (PX4 sags up to 1 m in it), so that the
-        # failsafe descent below starts from the same height on both and lasts seconds
+        # from 2 m/s north, 2 m/s east with the yaw turned round: does the yaw take tilt
+        # from the velocity loop (the north velocity going below zero as it stops)?
+        yaw0 = v.yaw
+        vn: list[float] = []
+        v.stream_velocity((0.0, 2.0, 0.0), 3.0, lambda dt: vn.append(v.vel[0]),
+                          yaw=yaw0 + math.pi)
+        out["yaw_flip_min_vn_m_s"] = round(min(vn), 2) if vn else None
+        out["yaw_flip_turned_deg"] = round(abs(math.degrees(
+            (v.yaw - yaw0 + math.pi) % (2 * math.pi) - math.pi)), 1)
+        v.stream_velocity((0.0, 0.0, 0.0), 2.0)
+        # back to the height before the steps (PX4 sags up to 1 m in the first and may
+        # climb in the turn), so that the failsafe descent below starts from the same
+        # height on both and lasts seconds
         t_up = v.t_s
-        while v.rel_alt_m < z0 and v.t_s - t_up < 8.0:
-            v.stream_velocity((0.0, 0.0, -0.5), 0.25)
+        while abs(v.rel_alt_m - z0) > 0.1 and v.t_s - t_up < 8.0:
+            v.stream_velocity((0.0, 0.0, -0.5 if v.rel_alt_m < z0 else 0.5), 0.25)
         v.stream_velocity((0.0, 0.0, 0.0), 1.0)
+        out["loss_start_height_m"] = round(v.rel_alt_m - z0, 2)
 
         # offboard loss, no RC: what happens after the last setpoint
         t_last = v.t_s

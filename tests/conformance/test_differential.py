@@ -114,6 +114,18 @@ def test_an_offboard_loss_with_hold_set_holds_height_on_both(
 
 
 @pytest.mark.timeout(400)
+def test_a_yaw_turned_round_in_a_sideways_step_takes_no_tilt_on_both(
+        reports: tuple[dict[str, Any], dict[str, Any]]) -> None:
+    # PX4's attitude control corrects the thrust axis first and turns the yaw about it
+    # (MC_YAW_WEIGHT): a half turn of yaw while the vehicle brakes from 2 m/s north and
+    # speeds up east leaves the north velocity to fall to zero, not through it. (The
+    # bundled simulator's Euler-rate law, before it took PX4's, sent it to -0.37 m/s.)
+    for r in reports:
+        assert r["yaw_flip_min_vn_m_s"] > -0.2, r["yaw_flip_min_vn_m_s"]
+        assert r["yaw_flip_turned_deg"] > 150.0, r["yaw_flip_turned_deg"]
+
+
+@pytest.mark.timeout(400)
 def test_every_remaining_difference_is_in_the_readme_with_both_figures(
         reports: tuple[dict[str, Any], dict[str, Any]]) -> None:
     readme = (REPO_ROOT / "README.md").read_text()
@@ -123,7 +135,8 @@ def test_every_remaining_difference_is_in_the_readme_with_both_figures(
         "takeoff_below_home_alt_m", "takeoff_below_home_text", "offboard_loss_text",
         "step_height_loss_m", "nav_land_profile", "offboard_loss_profile",
         "offboard_loss_to_ground_s", "timeline",
-        "obl_hold_height_change_m", "obl_hold_profile"}  # shown, not compared (see WITHIN_20_PERCENT)
+        "obl_hold_height_change_m", "obl_hold_profile",
+        "yaw_flip_min_vn_m_s", "yaw_flip_turned_deg", "loss_start_height_m"}  # shown, not compared (see WITHIN_20_PERCENT)
     px4, ours = reports
     assert set(px4) <= covered and set(ours) <= covered, set(px4) - covered
     for item in KNOWN_DIFFERENCES:
