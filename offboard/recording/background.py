@@ -39,10 +39,15 @@ _FRAME_HEADER = struct.Struct("<HIq")  # (vehicle, direction) key, length, t_ns
 
 
 def _can_leave_idle() -> bool:
-    """Whether this process may come back from SCHED_IDLE to SCHED_OTHER (Linux lets it
-    with CAP_SYS_NICE, as root, or an RLIMIT_NICE of 20 or more)."""
-    if hasattr(os, "geteuid") and os.geteuid() == 0:
-        return True
+    """Whether this process may come back from SCHED_IDLE to SCHED_OTHER: Linux lets it
+    with CAP_SYS_NICE in its effective set, or an RLIMIT_NICE of 20 or more."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            caps = next((line.split()[1] for line in f if line.startswith("CapEff:")), "0")
+        if int(caps, 16) & (1 << 23):  # CAP_SYS_NICE
+            return True
+    except (OSError, ValueError):
+        pass
     try:
         import resource
         return resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20
@@ -76,11 +81,19 @@ def _yield_cpu(finishing: Any) -> None:
 
 
 def _finish_cpu(pid: int) -> None:
-    """The recorder back at normal priority, to finish its file once the flight is over."""
-    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_OTHER"):
+    """The recorder back at normal priority, to finish its file once the flight is over:
+    every thread of process ``pid`` (0: this thread), since Linux keeps a policy per
+    thread and the recorder's threads took SCHED_IDLE from its main thread."""
+    if not (hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_OTHER")):
+        return
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")] if pid else [0]
+    except (OSError, ValueError):
+        tids = [pid]
+    for tid in tids:
         try:
-            os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:  # nice 10 (it cannot be lowered again), or not ours to change
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:  # gone, or nice 10 (it cannot be lowered again)
             pass
 
 
