@@ -39,7 +39,11 @@ pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(ardupilot_missing() is not None,
                                  reason=str(ardupilot_missing()))]
 
-SPEEDUP = 5.0  # ArduPilot's --speedup; the service flies with --speed SPEEDUP
+# ArduPilot's --speedup; the service flies with --speed SPEEDUP. At 5 the three
+# autopilots (a third of a core each) and the service filled both cores of a 2-core
+# machine, and a slower one starved the planner past five ticks in a row (a planner
+# fault, the safe outcome, but not what these tests look at)
+SPEEDUP = 3.0
 SPAWNS = [(0.0, -4.0, 0.0), (0.0, 0.0, 0.0), (0.0, 4.0, 0.0)]
 GUIDED, LOITER, LAND_MODE, BRAKE = 4, 5, 9, 17
 MAV = mavutil.mavlink
@@ -214,7 +218,7 @@ def test_a_copter_whose_process_stops_is_declared_lost_and_the_others_land(
                    for c in of_type(tx, "COMMAND_LONG"))
         assert not of_type(rx, "HEARTBEAT")[-1].base_mode & 0x80
         assert abs(final_world_ned_m(rx, ORIGIN)[2]) < 0.5
-    # declared lost within the mission's link timeout (3 s of vehicle time, 0.6 s of wall
+    # declared lost within the mission's link timeout (3 s of vehicle time, 1 s of wall
     # time at this speed) of its last frame, plus a margin for the loop and the recorder
     lost = [p for p in read_flight(log).phases if p.phase == "abort"]
     assert lost and "uav2: link lost" in lost[0].detail
@@ -260,7 +264,7 @@ def test_a_copter_a_ground_station_switches_to_loiter_is_left_to_it(tmp_path: Pa
     done = threading.Event()
     gcs: list[Any] = []
 
-    def sticks_centred() -> None:  # RC_OVERRIDE_TIME is 3 s of its time: 0.6 s of ours
+    def sticks_centred() -> None:  # RC_OVERRIDE_TIME is 3 s of its time: 1 s of ours
         while not done.wait(0.1):
             gcs[0].mav.rc_channels_override_send(2, 1, *([1500] * 8))
 
