@@ -30,6 +30,7 @@ __all__ = [
     "ground_down_m",
     "obstacle_centres",
     "nearest_points",
+    "capsule_points",
     "point_clearance_m",
     "obstacle_clearance_m",
     "no_fly_clearance_m",
@@ -233,6 +234,52 @@ def nearest_points(pos: Array, obstacles: Sequence[Shape], centres: Array
 
     nearest_kernel(pos, np.ascontiguousarray(centres, dtype=np.float64), shape, rel, clear)
     return rel, clear
+
+
+def capsule_points(pos: Array, ends_a: Array, ends_b: Array, radius_m: Array,
+                   column: NDArray[np.bool_], height_m: Array) -> tuple[Array, Array]:
+    """:func:`nearest_points` for capsules: the bodies swept by a sphere (``column``
+    False) or a vertical cylinder standing on the ground up to ``height_m`` (True) of
+    ``radius_m`` along the segment from ``ends_a`` to ``ends_b`` (each (B, 3); a
+    column's segment is level, its down coordinates ignored). Plain numpy: each point's
+    nearest point of the segment is the centre, and the clearance is that of the sphere
+    or the cylinder there.
+
+    Returns (rel (N, B, 3), clearance (N, B)), as :func:`nearest_points` does.
+    """
+    p = np.asarray(pos, dtype=float)[:, None, :]  # (N, 1, 3)
+    a = np.asarray(ends_a, dtype=float)[None]
+    d = np.asarray(ends_b, dtype=float)[None] - a
+    col = np.asarray(column, dtype=bool)[None]
+    d = np.where(col[..., None], d * np.array([1.0, 1.0, 0.0]), d)
+    w = p - a
+    w_dot = np.where(col, w[..., 0] * d[..., 0] + w[..., 1] * d[..., 1],
+                     np.einsum("nbk,nbk->nb", w, np.broadcast_to(d, w.shape)))
+    t = np.clip(w_dot / np.maximum(np.einsum("nbk,nbk->nb", d, d), 1e-18), 0.0, 1.0)
+    s = a + t[..., None] * d  # (N, B, 3), the nearest point of the segment
+    r = np.asarray(radius_m, dtype=float)[None]
+    diff = s - p
+    # a sphere swept along the segment
+    dist = np.linalg.norm(diff, axis=2)
+    k = r / np.maximum(dist, 1e-9)
+    rel_s = diff - k[..., None] * diff
+    clear_s = dist - r
+    # a column swept along it
+    dist_h = np.hypot(diff[..., 0], diff[..., 1])
+    k_h = r / np.maximum(dist_h, 1e-9)
+    top_d = -np.asarray(height_m, dtype=float)[None]
+    above = p[..., 2] < top_d
+    dz = np.where(above, top_d - p[..., 2], 0.0)
+    inside_h = dist_h < r
+    flat = inside_h & above
+    rel_c = np.stack([np.where(flat, 0.0, diff[..., 0] - k_h * diff[..., 0]),
+                      np.where(flat, 0.0, diff[..., 1] - k_h * diff[..., 1]), dz], axis=2)
+    clear_h = dist_h - r
+    clear_c = np.where(~above, clear_h,
+                       np.where(inside_h, dz, np.hypot(np.maximum(clear_h, 0.0), dz)))
+    rel = np.where(col[..., None], rel_c, rel_s)
+    clear = np.where(col, clear_c, clear_s)
+    return np.ascontiguousarray(rel), np.ascontiguousarray(clear)
 
 
 def obstacle_clearance_m(pos: Array, obstacles: tuple[Obstacle, ...], t_s: float) -> Array:

@@ -26,6 +26,12 @@ takes the vehicle out. The rows:
   ``obstacle_margin_m`` from the surface, grown by ``track_margin_sigma`` standard
   deviations of a track's position.
 * **no-fly zones**, as columns, at ``no_fly_margin_m`` from the boundary.
+* **the gap between two static bodies too close to pass**: two columns (or two
+  spheres) whose surfaces are nearer than their two margins leave no way between them,
+  only a notch where the two rows point nearly opposite ways and cannot both be met (a
+  vehicle that slides into it along one is squeezed against the other). The gap is
+  kept out as one body: a capsule along the segment between their centres, of the
+  smaller radius, at the smaller margin, so the pair is gone round as one.
 * **the ground**: the terrain where the mission has one, at ``floor_m``; the row follows
   the terrain's slope under the vehicle.
 * **moving obstacles on their predicted paths**: for an obstacle faster than
@@ -57,7 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.common.geometry import ground_down_m, nearest_points
+from offboard.common.geometry import capsule_points, ground_down_m, nearest_points
 from offboard.planning.base import FleetState, ObstacleEstimate, World
 from offboard.safety.barrier import (
     GROUND,
@@ -106,6 +112,53 @@ class FilterResult:
 def _obstacle_key(o: ObstacleEstimate, zone: bool) -> int:
     source = 2 if zone else (1 if o.source == "track" else 0)
     return source * 1_000_000_000 + int(o.obstacle_id) % 1_000_000_000
+
+
+_BRIDGE = 3  # the source code of a bridge's key
+
+
+@dataclass(frozen=True)
+class _Bridges:
+    """Capsules across the gaps too narrow to pass (see the module doc), one per pair."""
+
+    ends_a: Array  # (B, 3)
+    ends_b: Array  # (B, 3)
+    radius: Array
+    margin: Array
+    column: NDArray[np.bool_]
+    height: Array
+    kind: NDArray[np.int64]
+    key: NDArray[np.int64]
+    pairs: tuple[tuple[int, int], ...]  # the two bodies' keys
+
+
+def _bridges(bodies: list[ObstacleEstimate], centres: Array, margin: Array,
+             kinds: NDArray[np.int64], keys: NDArray[np.int64],
+             static: NDArray[np.bool_]) -> _Bridges | None:
+    """The bridges between the static ``bodies`` whose surfaces are nearer than their two
+    margins: column with column, sphere with sphere."""
+    m = len(bodies)
+    if m < 2 or np.count_nonzero(static) < 2:
+        return None
+    radius = np.array([o.radius_m for o in bodies], dtype=float)
+    column = np.array([o.kind == "cylinder" for o in bodies], dtype=bool)
+    d = centres[:, None, :] - centres[None, :, :]
+    dist = np.where(column[:, None] & column[None, :], np.hypot(d[..., 0], d[..., 1]),
+                    np.linalg.norm(d, axis=2))
+    gap = dist - radius[:, None] - radius[None, :]
+    near = ((gap < margin[:, None] + margin[None, :]) & static[:, None] & static[None, :]
+            & (column[:, None] == column[None, :]))
+    i, j = np.nonzero(np.triu(near, 1))
+    if not len(i):
+        return None
+    kind = np.where((kinds[i] == OBSTACLE) | (kinds[j] == OBSTACLE), OBSTACLE, NO_FLY)
+    ident = (keys[i] * 1_000_003 + keys[j]) % 1_000_000_000
+    height = np.array([min(bodies[a].height_m, bodies[b].height_m) for a, b in zip(i, j)],
+                      dtype=float)
+    return _Bridges(centres[i], centres[j], np.minimum(radius[i], radius[j]),
+                    np.minimum(margin[i], margin[j]), column[i], height,
+                    kind.astype(np.int64), _BRIDGE * 1_000_000_000 + ident,
+                    tuple((int(keys[a]), int(keys[b])) for a, b in zip(i, j)))
 
 
 _EMPTY = np.zeros(0, dtype=np.int64)
@@ -191,6 +244,7 @@ class SafetyFilter:
         self._slack = np.zeros(cap)
         self._hints = np.zeros(cap, dtype=bool)
         self._start = np.zeros(self.n + 1, dtype=np.int64)
+        self._bridged: dict[int, tuple[int, int]] = {}  # this tick's bridges: their bodies' keys
         warm_up()
 
     def reset(self) -> None:
@@ -247,6 +301,7 @@ class SafetyFilter:
         vel = np.ascontiguousarray(np.where(np.isfinite(vel), vel, 0.0))
         bodies, margin, kinds, keys = self._obstacles(world)
         m = len(bodies)
+        self._bridged = {}
         if m:
             centres = np.ascontiguousarray(np.array([o.center_ned_m for o in bodies],
                                                     dtype=float))
@@ -256,6 +311,23 @@ class SafetyFilter:
             radius = np.array([o.radius_m for o in bodies], dtype=float)
             column = np.array([o.kind == "cylinder" for o in bodies], dtype=bool)
             moving = (np.linalg.norm(ovel, axis=1) > prm.moving_m_s) & (kinds == OBSTACLE)
+            br = _bridges(bodies, centres, margin, kinds, keys, ~moving)
+            if br is not None:
+                b_rel, b_clear = capsule_points(np.where(valid[:, None], pos, 0.0),
+                                                br.ends_a, br.ends_b, br.radius, br.column,
+                                                br.height)
+                rel = np.concatenate([rel, b_rel], axis=1)
+                clear = np.concatenate([clear, b_clear], axis=1)
+                centres = np.ascontiguousarray(
+                    np.concatenate([centres, 0.5 * (br.ends_a + br.ends_b)]))
+                ovel = np.ascontiguousarray(np.concatenate([ovel, np.zeros((len(br.key), 3))]))
+                margin = np.concatenate([margin, br.margin])
+                radius = np.concatenate([radius, br.radius])
+                kinds = np.concatenate([kinds, br.kind])
+                keys = np.concatenate([keys, br.key])
+                column = np.concatenate([column, br.column])
+                moving = np.concatenate([moving, np.zeros(len(br.key), dtype=bool)])
+                self._bridged = dict(zip(br.key.tolist(), br.pairs))
         else:
             centres = ovel = np.zeros((0, 3))
             rel, clear = np.zeros((n, 0, 3)), np.zeros((n, 0))
@@ -307,5 +379,10 @@ class SafetyFilter:
         if kind == GROUND:
             return "ground"
         source, ident = divmod(key, 1_000_000_000)
+        if source == _BRIDGE:
+            pair = self._bridged.get(key)
+            if pair is None:
+                return "the gap between two bodies"
+            return "the gap between " + " and ".join(self._describe(OBSTACLE, k) for k in pair)
         what = {0: "obstacle", 1: "track", 2: "no-fly zone"}.get(source, "obstacle")
         return f"{what} {ident}" + (" (path)" if kind == PATH else "")

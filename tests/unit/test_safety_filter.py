@@ -289,3 +289,27 @@ def test_a_sphere_crossing_the_path_at_4_m_s_is_let_by_not_chased() -> None:
         clearance = np.linalg.norm(trace[:, 0] - centres, axis=1) - 1.0
         assert clearance.min() >= 1.0, (phase, clearance.min())
         assert np.linalg.norm(trace[-1, 0] - goal[0]) < 1.0, phase
+
+
+@pytest.mark.parametrize("gap_m", [0.4, 1.3, 2.9])
+def test_two_pillars_closer_than_two_margins_are_gone_round_as_one_body(gap_m: float) -> None:
+    """Two pillars whose surfaces are nearer than twice the margin leave no way between
+    them, only a notch: flown straight at it, a vehicle must go round the pair, not stop
+    in the notch where the two rows point against each other."""
+    margin = FilterParams().obstacle_margin_m
+    assert gap_m < 2 * margin
+    r = 1.0
+    pillars = tuple(ObstacleEstimate(k + 1, "cylinder", np.array([20.0, s * (r + gap_m / 2), 0.0]),
+                                     r) for k, s in enumerate((-1.0, 1.0)))
+    w = world(pillars)
+    goal = np.array([[40.0, 0.0, -5.0]])
+    trace = fly(straight_at(goal), [[0.0, 0.0, -5.0]], lambda t: w, 40.0)
+    for p in pillars:
+        clearance = np.hypot(trace[:, 0, 0] - p.center_ned_m[0],
+                             trace[:, 0, 1] - p.center_ned_m[1]) - r
+        assert clearance.min() >= 0.9 * margin, clearance.min()
+    assert np.linalg.norm(trace[-1, 0] - goal[0]) < 1.0, trace[-1, 0]
+    # what holds it back (before it is turned aside): the gap, named by its two pillars
+    f = SafetyFilter(("v0",), FilterParams(sidestep_gain=0.0), V_MAX, 2.5)
+    res = f.apply(np.array([[5.0, 0.0, 0.0]]), fleet([[17.0, 0.0, -5.0]]), w)
+    assert res.binding == ("the gap between obstacle 1 and obstacle 2",)

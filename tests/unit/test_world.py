@@ -101,6 +101,31 @@ def test_nearest_points_match_a_dense_sampling_of_each_surface() -> None:
             assert np.linalg.norm(rel[i, j]) == pytest.approx(abs(clear[i, j]), abs=1e-9)
 
 
+def test_capsule_points_are_the_nearest_of_the_bodies_along_the_segment() -> None:
+    """A capsule is the body swept along a segment: its clearance and nearest point are
+    those of the nearest of many copies of the body placed along it."""
+    from offboard.common.geometry import capsule_points, nearest_points
+
+    a = np.array([[0.0, 0.0, -4.0], [-3.0, 2.0, 0.0]])
+    b = np.array([[4.0, 3.0, -6.0], [3.0, -1.0, 0.0]])
+    radius = np.array([1.0, 0.8])
+    column = np.array([False, True])
+    height = np.array([np.inf, 5.0])
+    rng = np.random.default_rng(5)
+    pos = rng.uniform([-6, -6, -9], [7, 7, 0], size=(60, 3))
+    pos = np.vstack([pos, [[2.0, 1.5, -5.0], [0.0, 0.5, -7.0], [0.0, 0.5, -3.0]]])
+    rel, clear = capsule_points(pos, a, b, radius, column, height)
+    t = np.linspace(0.0, 1.0, 2001)
+    for j in range(2):
+        copies = [Obstacle(j, "cylinder" if column[j] else "sphere", tuple(c), radius[j],
+                           height_m=height[j]) for c in a[j] + t[:, None] * (b[j] - a[j])]
+        centres = np.array([c.center_ned_m for c in copies])
+        r_all, c_all = nearest_points(pos, copies, centres)
+        k = np.argmin(c_all, axis=1)
+        np.testing.assert_allclose(clear[:, j], c_all[np.arange(len(pos)), k], atol=2e-3)
+        np.testing.assert_allclose(rel[:, j], r_all[np.arange(len(pos)), k], atol=2e-2)
+
+
 def test_moving_obstacles_follow_velocity_and_looped_paths() -> None:
     mover = Obstacle(1, "sphere", (0.0, 0.0, -5.0), 1.0, velocity_ned_m_s=(1.0, 2.0, 0.0))
     np.testing.assert_allclose(mover.centre_at(3.0), (3.0, 6.0, -5.0))
