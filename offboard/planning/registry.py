@@ -76,9 +76,18 @@ def _dmpc() -> PlannerSpec:
                        "distributed receding-horizon MPC on OSQP (seed 000)")
 
 
+def _trajectory() -> PlannerSpec:
+    from offboard.planning.trajopt.params import TrajectoryParams
+    from offboard.planning.trajopt.planner import TrajectoryPlanner
+
+    return PlannerSpec("trajectory", TrajectoryParams, TrajectoryPlanner,
+                       "fly a plan optimised offline by pseudospectral collocation "
+                       "(seeds 001, 003; offboard plan)")
+
+
 _BUILTIN: dict[str, Callable[[], PlannerSpec]] = {
     "nsb": _nsb, "geometric": _geometric, "repulsion": _repulsion, "astar": _astar,
-    "dmpc": _dmpc}
+    "dmpc": _dmpc, "trajectory": _trajectory}
 _registered: dict[str, PlannerSpec] = {}
 
 
