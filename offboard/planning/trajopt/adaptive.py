@@ -114,7 +114,8 @@ def _scale(sol: Solution) -> Array:
     return 1.0 / (1.0 + np.max(np.abs(sol.X), axis=1))
 
 
-def _curvature_ratio(sol: Solution, k: int, gamma: Array, states: Array) -> float:
+def _curvature_ratio(sol: Solution, k: int, gamma: Array, states: NDArray[np.int64]
+                     ) -> float:
     """Largest over ``states`` of max / mean curvature in segment k, each state's graph
     drawn over the segment's own s in [-1, 1] and its own range there (a state that does
     not move, by 1e-9 of its scale, or moves on a straight line, is left out)."""

@@ -47,6 +47,7 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 Method = Literal["gauss", "radau"]
 
 
@@ -177,7 +178,7 @@ class Scheme:
     method: Method
     n: int
     support: Array
-    colloc_index: Array  # int indices into support
+    colloc_index: IntArray  # indices into support
     D: Array
     weights: Array
 
@@ -192,11 +193,11 @@ def scheme(method: Method, n: int) -> Scheme:
     if method == "radau":
         x, w = lgr_points(n)
         support = np.concatenate([x, [1.0]])
-        idx = np.arange(n)
+        idx = np.arange(n, dtype=np.int64)
     elif method == "gauss":
         x, w = lg_points(n)
         support = np.concatenate([[-1.0], x])
-        idx = np.arange(1, n + 1)
+        idx = np.arange(1, n + 1, dtype=np.int64)
     else:
         raise ValueError(f"unknown collocation method {method!r} (gauss, radau)")
     d = differentiation_matrix(support)[idx]

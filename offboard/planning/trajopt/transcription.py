@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,7 +69,7 @@ class IpoptIteration:
     infeasibility: float  # largest constraint violation, in the NLP's scaled units
 
 
-class _IterationCallback(ca.Callback):  # type: ignore[misc]
+class _IterationCallback(ca.Callback):
     """IPOPT's iteration callback: the objective and the largest violation of each iterate."""
 
     def __init__(self, nx: int, ng: int, g_lb: Array, g_ub: Array,
@@ -103,7 +103,7 @@ class _IterationCallback(ca.Callback):  # type: ignore[misc]
             return ca.Sparsity.dense(self.ng_)
         return ca.Sparsity(0, 0)
 
-    def eval(self, arg: list[Any]) -> list[Any]:
+    def eval(self, arg: Sequence[ca.DM]) -> list[Any]:
         g = np.asarray(arg[2], dtype=float).ravel()
         viol = np.maximum(self.g_lb - g, g - self.g_ub)
         inf = float(viol.max()) if viol.size else 0.0
