@@ -67,7 +67,7 @@ class RefineSettings:
     max_split: int = 6
     curvature_ratio: float = 2.0
     max_points: int = 2000  # a mesh may not grow past this many collocation points
-    saturate_inputs: bool = bool(int(__import__("os").environ.get("TJ_SAT","1")))  # the error under the inputs held within their bounds
+    saturate_inputs: bool = True  # the error under the inputs held within their bounds
     # a segment whose state polynomial passes a bound by more than this share of it, between
     # the collocation points, is split too (None: not looked at)
     bound_tolerance: float | None = 0.005
