@@ -236,7 +236,7 @@ def refine(mesh: Mesh, errors: list[SegmentError], s: RefineSettings
     return Mesh(tuple(breaks), tuple(degrees)), split, raised
 
 
-def solve_adaptive(problem_for: Callable[[Solution | None], Problem], mesh: Mesh,
+def solve_adaptive(problem_for: Problem | Callable[[Solution | None], Problem], mesh: Mesh,
                    method: Method, settings: RefineSettings | None = None,
                    ipopt: IpoptSettings | None = None,
                    on_iteration: Callable[[IpoptIteration], None] | None = None,
@@ -244,11 +244,20 @@ def solve_adaptive(problem_for: Callable[[Solution | None], Problem], mesh: Mesh
                    on_start: Callable[[int, Mesh], None] | None = None) -> AdaptiveResult:
     """Solve and refine until every segment is within tolerance.
 
-    ``problem_for(previous)`` gives the problem to solve next (the same one, or one with
-    more constraints: the lazily added separation pairs); ``on_start`` (iteration, mesh),
-    ``on_iteration`` (each IPOPT iteration) and ``on_mesh`` (each finished mesh) report
-    progress.
+    ``problem_for`` is the problem, or ``problem_for(previous)`` gives the problem to solve
+    next: the *same object* while nothing changes, or a new one with more constraints (the
+    lazily added separation pairs), which is solved again on the same mesh. The loop
+    converges only when it gets the same object back, so a callable that builds an equal
+    problem afresh on each call re-solves until ``max_iterations``; pass the problem itself
+    when it never changes. ``on_start`` (iteration, mesh), ``on_iteration`` (each IPOPT
+    iteration) and ``on_mesh`` (each finished mesh) report progress.
     """
+    next_problem: Callable[[Solution | None], Problem]
+    if isinstance(problem_for, Problem):
+        fixed = problem_for
+        next_problem = lambda _previous: fixed  # noqa: E731
+    else:
+        next_problem = problem_for
     s = settings or RefineSettings()
     t0 = time.perf_counter()
     previous: Solution | None = None
@@ -256,7 +265,7 @@ def solve_adaptive(problem_for: Callable[[Solution | None], Problem], mesh: Mesh
     converged = False
     k = 0
     while True:
-        problem = problem_for(previous)
+        problem = next_problem(previous)
         if on_start is not None:
             on_start(k, mesh)
         sol = solve_on_mesh(problem, mesh, method, previous, ipopt, on_iteration)
@@ -277,7 +286,7 @@ def solve_adaptive(problem_for: Callable[[Solution | None], Problem], mesh: Mesh
             on_mesh(it)
         previous = sol
         if within and sol.success:
-            again = problem_for(sol)
+            again = next_problem(sol)
             if again is problem:
                 converged = True
                 break
