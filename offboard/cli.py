@@ -6,6 +6,7 @@
     offboard replay LOG.mcap [--json | --check | --planner KIND [-o OUT] | --to URL [--rate R]
                     | --live [--port P] [--rate R]] [--set K=V ...]
     offboard report LOG.mcap [--truth TRUTH.mcap] -o DIR
+    offboard plan MISSION.toml [-o PLAN.npz] [--verify | --verify-only] [--quiet]
 
 Exit codes: 0 the mission succeeded; 1 it failed or was stopped (the reason is
 printed, every vehicle was landed and disarmed); 2 the mission file is malformed
@@ -154,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--truth", type=Path, default=None,
                      help="the simulator's truth log: true collisions and clearances too")
     rep.add_argument("-o", "--out", type=Path, required=True, help="output directory")
+    from offboard.planning.trajopt.command import add_parser as add_plan_parser
+
+    add_plan_parser(sub)
     return p
 
 
@@ -757,6 +761,10 @@ def main(argv: list[str] | None = None) -> int:
             return replay_command(args)
         if args.command == "report":
             return report_command(args)
+        if args.command == "plan":
+            from offboard.planning.trajopt.command import plan_command
+
+            return plan_command(args)
     except CliError as exc:
         return fail("offboard", exc, exc.code)
     return EXIT_BAD_INPUT

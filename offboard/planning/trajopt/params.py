@@ -93,6 +93,11 @@ class TrajectoryParams:
     verify_clearance_m: float = param(5.0, ge=0.0, doc="terrain clearance the verification "
                                                        "asks (m)")
     verify_formation_m: float = param(0.05, gt=0.0, doc="formation geometry error allowed (m)")
+    verify_drift_m: float = param(
+        0.1, gt=0.0, doc="the position drift bound over the horizon allowed (m): each grid "
+                         "interval's position defect plus its velocity defect carried to "
+                         "t_f, summed; the plan's state is then within this of what its "
+                         "inputs fly, the final position error's own size (seed 003)")
     # --- flying the plan
     position_gain: float = param(1.0, ge=0.0, le=10.0,
                                  doc="P gain on the plan's position, on top of its velocity "

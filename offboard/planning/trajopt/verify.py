@@ -202,6 +202,12 @@ def verify_plan(plan: Plan, task: Task, params: TrajectoryParams, model: QuadMod
         formation = float(max(err_plan, err_ends))
     overshoot = plan.meta.get("input_overshoot_share")
     failures = []
+    if drift.max() > params.verify_drift_m:
+        vi = int(np.argmax(drift))
+        failures.append(f"the plan's inputs do not fly its states: position drift bound "
+                        f"{float(drift[vi]):.3f} m > {params.verify_drift_m} m (vehicle {vi}; "
+                        f"largest position defect {defects['position']:.2e} m at t = "
+                        f"{at['position'][1]:.2f} s)")
     for b in bounds:
         if b.share > params.verify_bound_share:
             failures.append(f"{b.quantity} {100.0 * b.share:.2f} % past its bound "
