@@ -25,6 +25,15 @@ velocity, attitude, rates and inputs are the slot's):
   uses the distance itself, ``|p_i - p_j|^2 >= d^2``: smooth, and the separation a flight is
   judged on (the box's inscribed ball).
 
+  The cost is regularised, ``J = t_f + (w / V) integral sum_i |u_i|^2 dt`` (``w`` is
+  ``input_weight``; ``u_i`` vehicle i's inputs, U1 - m g over U1,max - m g and the torques
+  over their bounds). On t_f alone the thrust and the torques are bang-bang: the torques
+  (240 rad/s^2 on seed 003's airframe) take the rates across their 2 rad/s bound in 8 ms,
+  and the thrust chatters while the fleet brakes, so every mesh finds new switches inside
+  its segments and the refinement does not converge. The penalty makes the inputs
+  continuous. It costs t_f at most ``w`` times the input integral of the unregularised
+  optimum (``t_f(w) + w P(w) <= t_f* + w P*``); on seed 003 at w = 1e-2, 0.56 ms (0.008 %).
+
 Inputs U1..U4 are bounded by seed 003's rule from omega_max, or directly (seed 001's
 table).
 """
@@ -363,6 +372,13 @@ class FleetFormulation:
         mayer = 0.0
         if p.problem == "min_time":
             mayer = 1.0
+            if p.input_weight > 0.0:  # + (w / V) integral of sum_i |u_i|^2 (module docstring)
+                span = np.r_[lim.u_max[0] - hover, lim.u_max[1:]]
+                terms = [weight[s] * ca.sumsqr((u[NU * s:NU * (s + 1)]
+                                                - ca.DM([hover, 0.0, 0.0, 0.0])) / ca.DM(span))
+                         for s in range(S)]
+                lagrange = ca.Function("fleet_input_penalty", [x, u],
+                                       [p.input_weight / t.n * ca.sum1(ca.vertcat(*terms))])
         else:  # P_i = (U1 / m g)^2 + sum_k (U_k / U_k,max)^2, summed over the fleet
             norm = np.array([hover, lim.u_max[1], lim.u_max[2], lim.u_max[3]])
             terms = [weight[s] * ca.sumsqr(u[NU * s:NU * (s + 1)] / ca.DM(norm))

@@ -69,6 +69,12 @@ class TrajectoryParams:
     final_time_s: float | None = param(
         None, gt=0.0, doc="fixed final time (seed 001: 330 s); none: minimised (min_time)")
     max_time_s: float = param(120.0, gt=0.0, doc="a free final time's upper bound")
+    input_weight: float = param(
+        1e-2, ge=0.0, doc="min_time: J = t_f + w (1/V) integral of sum_i |u_i|^2 dt, u_i the "
+                          "inputs of vehicle i about hover over their bounds; it makes the "
+                          "bang-bang thrust and torques continuous, so that the hp refinement "
+                          "converges (0: t_f alone). It moves t_f by at most w times the "
+                          "unregularised plan's integral; seed 003: +0.56 ms (0.008 %) at 1e-2")
     separation_m: float = param(0.5, ge=0.0, doc="d_min between any two vehicles (seed 003)")
     separation_watch_m: float = param(
         1.0, ge=0.0, doc="a pair's separation enters the NLP once it comes within d_min + "
