@@ -33,7 +33,7 @@ __all__ = ["add_parser", "plan_command"]
 EXIT_OK, EXIT_FAILED = 0, 1
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parser(sub: argparse._SubParsersAction) -> None:
     pl = sub.add_parser("plan", help="solve a mission's trajectory optimisation before "
                                      "take-off (pseudospectral collocation, IPOPT) and write "
                                      "the plan that offboard fly flies")

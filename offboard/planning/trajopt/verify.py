@@ -203,9 +203,10 @@ def verify_plan(plan: Plan, task: Task, params: TrajectoryParams, model: QuadMod
     overshoot = plan.meta.get("input_overshoot_share")
     failures = []
     if drift.max() > params.verify_drift_m:
-        vi = int(np.argmax(drift))
+        worst = int(np.argmax(drift))
         failures.append(f"the plan's inputs do not fly its states: position drift bound "
-                        f"{float(drift[vi]):.3f} m > {params.verify_drift_m} m (vehicle {vi}; "
+                        f"{float(drift[worst]):.3f} m > {params.verify_drift_m} m (vehicle "
+                        f"{worst}; "
                         f"largest position defect {defects['position']:.2e} m at t = "
                         f"{at['position'][1]:.2f} s)")
     for b in bounds:
