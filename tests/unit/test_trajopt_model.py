@@ -15,7 +15,8 @@ from offboard.planning.trajopt.model import QuadModel
 from sitl_sim.dynamics import DynamicsParams, derivative
 
 
-@pytest.mark.parametrize("name", ["seed002_1p4kg", "seed003_0p625kg", "seed004_0p5kg"])
+@pytest.mark.parametrize("name", ["seed001_0p087kg", "seed002_1p4kg", "seed003_0p625kg",
+                                  "seed004_0p5kg"])
 @pytest.mark.parametrize("drag", [True, False])
 def test_the_planning_model_is_the_simulators_derivative_without_the_rotor_gyro(
         name: str, drag: bool) -> None:
