@@ -43,6 +43,8 @@ from sitl_sim.world import (
 
 __all__ = ["Simulation", "VehicleTruth"]
 
+_LIMIT_PARAMS = ("MPC_TILTMAX_AIR", "MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN")
+
 Array = NDArray[np.float64]
 
 AUTOPILOT_RATE_HZ = 50.0  # mode machine and setpoint selection (PX4 commander/navigator rates)
@@ -121,7 +123,7 @@ class Simulation:
         self.detections: list[Detection] = []  # filled at the sensor rate, drained by adapters
         self.motor_saturated = np.zeros(n, dtype=bool)
         self.thrust_sp_N = np.zeros(n)
-        self._tilt_limit_param = math.nan
+        self._limit_params: tuple[float, ...] = ()
         self._gains_packed = pack_gains(self.gains)
         self._ctrl_packed = pack_control_params(self.params)
         self._ctrl_packed_for = self.params
@@ -176,10 +178,17 @@ class Simulation:
             sp.acc_ned_m_s2[i] = out.acc_ned_m_s2
             sp.yaw_rad[i] = out.yaw_rad
             sp.yaw_rate_rad_s[i] = out.yaw_rate_rad_s
-        tilt = self.autopilots[0].params["MPC_TILTMAX_AIR"]
-        if tilt != self._tilt_limit_param:
-            self._tilt_limit_param = tilt
-            self.gains = replace(self.gains, tilt_max_rad=math.radians(min(max(tilt, 5.0), 85.0)))
+        # the limits the velocity and attitude loops apply, from the parameters (as PX4's
+        # controllers read MPC_TILTMAX_AIR and the MPC_*_VEL_MAX), the fleet's first's
+        ap0 = self.autopilots[0].params
+        limits = tuple(ap0[k] for k in _LIMIT_PARAMS)
+        if limits != self._limit_params:
+            self._limit_params = limits
+            tilt, v_xy, v_up, v_dn = limits
+            self.gains = replace(self.gains,
+                                 tilt_max_rad=math.radians(min(max(tilt, 5.0), 85.0)),
+                                 vel_max_xy_m_s=max(v_xy, 0.0), vel_max_up_m_s=max(v_up, 0.0),
+                                 vel_max_down_m_s=max(v_dn, 0.0))
             self._gains_packed = pack_gains(self.gains)
 
     def step(self, n_steps: int = 1) -> None:

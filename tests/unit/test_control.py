@@ -173,3 +173,22 @@ def test_a_yaw_flip_while_tilted_takes_no_tilt_from_the_velocity_loop() -> None:
     assert np.abs(flipped[:, 3:5] - held[:, 3:5]).max() < 0.35
     assert flipped[:, 4].min() > -0.05  # east velocity never goes against the setpoint
     assert math.degrees(flipped[-1, 8]) == pytest.approx(143.1, abs=2.0)  # and it turned
+
+
+@pytest.mark.parametrize("param, value, vel, axis, expect", [
+    ("MPC_Z_VEL_MAX_UP", None, (0.0, 0.0, -5.0), 2, -3.0),  # PX4's default climb limit
+    ("MPC_Z_VEL_MAX_UP", 6.0, (0.0, 0.0, -5.0), 2, -5.0),
+    ("MPC_Z_VEL_MAX_DN", 2.5, (0.0, 0.0, 4.0), 2, 2.5),
+    ("MPC_XY_VEL_MAX", 4.0, (6.0, 0.0, 0.0), 0, 4.0),
+])
+def test_the_velocity_limit_parameters_reach_the_velocity_loop(
+        param: str, value: float | None, vel: tuple[float, float, float], axis: int,
+        expect: float) -> None:
+    """A parameter set at run time (PARAM_SET) limits the velocity the controller flies,
+    not only the setpoint the autopilot accepts: the vehicle settles at the limit."""
+    sim = airborne_sim(alt_m=40.0)
+    enter_offboard(sim)
+    if value is not None:
+        assert all(ap.set_param(param, value) for ap in sim.autopilots)
+    fly_velocity(sim, vel, 3.0)
+    assert sim.x[0, 3 + axis] == pytest.approx(expect, abs=0.1)
