@@ -109,6 +109,10 @@ class TrajectoryParams:
                                  doc="P gain on the plan's position, on top of its velocity "
                                      "(1/s)")
     max_correction_m_s: float = param(2.0, ge=0.0, doc="largest feedback part of a command")
+    lead_s: float = param(0.55, ge=0.0, le=2.0,
+                          doc="the velocity sent is the plan's this far ahead, so that the "
+                              "autopilot's velocity loop, a lag of about 1/K (PX4's "
+                              "MPC_XY_VEL_P_ACC, 1.8 /s), flies the plan's velocity now (s)")
     yaw: Literal["plan", "keep"] = param("plan", doc="fly the plan's yaw, or keep the heading")
 
     def __post_init__(self) -> None:

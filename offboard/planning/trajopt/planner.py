@@ -5,10 +5,14 @@ path relative to the mission file); ``plan()`` reads nothing. The plan's clock s
 the mission's start (the planner's reset). At plan time ``tau`` each vehicle is sent the
 plan's velocity as feed-forward with position feedback::
 
-    v_cmd = v_plan(tau) + sat(k_p (p_plan(tau) - p), max_correction_m_s)
+    v_cmd = v_plan(tau + lead_s) + sat(k_p (p_plan(tau) - p), max_correction_m_s)
     yaw   = psi_plan(tau)                          (or NaN: keep the heading)
 
 linear between the plan's samples, and the plan's last point (still) after its end. The
+velocity is taken ``lead_s`` ahead because the autopilot flies a velocity setpoint through
+its velocity loop, close to a first-order lag of ``1/K`` (PX4: ``MPC_XY_VEL_P_ACC`` = 1.8
+/s, so 0.55 s): a plan that accelerates at ``a`` would otherwise be flown ``a/K`` slower,
+and seed 003's, at up to 7 m/s^2, falls 3.5 m behind. The
 tracking error ``|p_plan(tau) - p|`` is the tick's diagnostics (``tracking_error_m``, the
 largest over the active vehicles, and ``tracking_error_mean_m``), recorded with every
 tick. The planner keeps no safety margins of its own: its command passes the safety layer
@@ -90,7 +94,8 @@ class TrajectoryPlanner:
             self._t0 = t_s
         tau = t_s - self._t0
         p = self.params
-        pos, vel, yaw = self.reference(tau)
+        pos, _vel, yaw = self.reference(tau)
+        vel = self.reference(tau + p.lead_s)[1] if tau < self.plan_data.tf_s else _vel
         err = pos - fleet.pos_ned_m
         corr = p.position_gain * err
         size = np.linalg.norm(corr, axis=1, keepdims=True)
