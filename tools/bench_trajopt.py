@@ -1,8 +1,9 @@
-"""Benchmark of the trajectory optimiser on seed 003 beside MAPTOR, from one run.
+"""Benchmark of the trajectory optimiser on seed 003 beside MAPTOR, from one run, and
+seed 001's solve time.
 
     python tools/bench_trajopt.py [--maptor-python /path/to/python] [--maptor-cap-s 1200]
                                   [--maptor-tf-cap-s 600] [--tf-mesh-iterations 6]
-                                  [--no-maptor]
+                                  [--no-maptor] [--no-seed001]
 
 MAPTOR (an hp-adaptive Radau pseudospectral solver on CasADi and IPOPT) is an optional,
 benchmark-only dependency: ``pip install -e '.[bench]'`` puts it beside the project, or
@@ -68,6 +69,7 @@ sys.path.insert(0, str(REPO))
 from tools.benchlib import machine_line, positive  # noqa: E402
 
 SEED003 = REPO / "config" / "missions" / "seed003_reconfiguration.toml"
+SEED001 = REPO / "config" / "missions" / "seed001_formation.toml"
 TF_UNREGULARISED_S = 7.3772  # t_f alone, the refinement run to 0.14 ms segments (the docs)
 AGREE_SHARE = 1e-3  # t_f "agrees" within 0.1 %
 
@@ -107,6 +109,43 @@ def _ours(params: Any, task: Any, name: str, label: str) -> dict[str, Any]:
     return {"tf": tf, "wall": wall, "cpu": cpu, "converged": res.result.converged,
             "segments": meta["mesh"]["segments"], "points": meta["mesh"]["points"],
             "passed": v.passed, "min_separation": v.min_separation_m, "res": res}
+
+
+def _seed001() -> None:
+    """Seed 001's leader-follower formation: solve and verify, the figures and times."""
+    from offboard.mission import load_mission
+    from offboard.planning.trajopt.formulation import Limits, input_bounds
+    from offboard.planning.trajopt.offline import Progress, params_of, solve_plan, task_from_mission
+    from offboard.planning.trajopt.verify import verify_plan
+
+    mission = load_mission(SEED001)
+    params = params_of(mission)
+    task = task_from_mission(mission)
+    print(f"\nseed 001 ({SEED001.relative_to(REPO)}): {task.n} drones as one rigid formation, "
+          f"t_f {params.final_time_s:g} s fixed, energy cost, {params.method} collocation, "
+          f"tolerance {params.tolerance:g}:")
+
+    def mesh_done(it: Any) -> None:
+        print(f"    mesh {it.index}: {it.mesh.n_segments} segments / {it.mesh.n_points} "
+              f"points, largest error {it.max_error:.2e}, {it.ipopt_iterations} IPOPT "
+              f"iterations ({it.ipopt_status}), {it.solve_s:.1f} s", flush=True)
+
+    c0, w0 = time.process_time(), time.perf_counter()
+    res = solve_plan(task, params, mission.name, Progress(mesh_done=mesh_done))
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    lo, hi = input_bounds(res.formulation.airframe, params)
+    v0 = time.perf_counter()
+    v = verify_plan(res.plan, task, params, res.model,
+                    Limits(params.velocity_max_m_s, params.tilt_max_rad,
+                           params.rate_max_rad_s, lo, hi))
+    meta = res.plan.meta
+    print(f"  t_f {res.plan.tf_s:.4f} s, objective {meta['objective']:.3f}; "
+          f"{'converged' if res.result.converged else 'NOT converged'} in "
+          f"{len(res.result.iterations)} meshes (largest error {meta['max_error']:.2e}); "
+          f"solve {wall:.1f} s wall, {cpu:.1f} s CPU; verification "
+          f"{time.perf_counter() - v0:.1f} s, {'PASSED' if v.passed else 'FAILED'}")
+    for line in v.lines():
+        print(f"    verify: {line}")
 
 
 # ---------------------------------------------------------------- the shared problem
@@ -399,6 +438,7 @@ def main() -> int:
     ap.add_argument("--tf-mesh-iterations", type=int, default=6,
                     help="meshes this project solves on t_f alone (it does not converge)")
     ap.add_argument("--no-maptor", action="store_true", help="this project's figures only")
+    ap.add_argument("--no-seed001", action="store_true", help="leave seed 001's solve out")
     args = ap.parse_args()
 
     from offboard.mission import load_mission
@@ -419,6 +459,8 @@ def main() -> int:
                     f"t_f alone, capped at {args.tf_mesh_iterations} meshes")
     print(f"  t_f with the penalty / t_f alone (capped): {ours['tf'] / ours_tf['tf']:.6f}; "
           f"the optimum on t_f alone from the finest meshes: {TF_UNREGULARISED_S} s")
+    if not args.no_seed001:
+        _seed001()
     if args.no_maptor:
         return 0
     python = _maptor_python(args.maptor_python)
