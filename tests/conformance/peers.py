@@ -26,6 +26,7 @@ ORIGIN = (47.397742, 8.545594, 488.0)
 
 
 PX4_DIR = PEERS / "px4"
+PEER_CACHE = REPO_ROOT / ".pytest_cache" / "peers"  # px4_tree's runnable copy of PX4's bin
 
 
 def px4_tree(cache: Path) -> Path:
@@ -55,7 +56,7 @@ def px4_missing(cache: Path) -> str | None:
         return f"PX4 SITL not found at {PX4_DIR} (set OFFBOARD_PEERS_DIR)"
     try:
         binary = px4_tree(cache) / "px4"
-        r = subprocess.run([str(binary), "-h"], capture_output=True, timeout=10)
+        r = subprocess.run([str(binary), "-h"], capture_output=True, timeout=60)
     except (OSError, subprocess.TimeoutExpired) as exc:
         return f"PX4 SITL cannot run here: {exc}"
     if b"px4" not in (r.stdout + r.stderr).lower():
@@ -127,8 +128,8 @@ def ardupilot_missing() -> str | None:
     if not os.access(ARDUCOPTER, os.X_OK):
         return f"{ARDUCOPTER} is not executable"
     try:
-        r = subprocess.run([str(ARDUCOPTER), "--help"], capture_output=True, timeout=10)
-    except OSError as exc:
+        r = subprocess.run([str(ARDUCOPTER), "--help"], capture_output=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
         return f"{ARDUCOPTER} cannot run here: {exc}"
     if b"speedup" not in r.stdout + r.stderr:
         return f"{ARDUCOPTER} --help does not look like ArduPilot SITL"

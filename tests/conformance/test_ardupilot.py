@@ -28,7 +28,6 @@ from tests.conformance.peers import (
     ORIGIN,
     REPO_ROOT,
     ardupilot_fleet,
-    ardupilot_missing,
     mission_toml,
 )
 from tests.conformance.rawlog import final_world_ned_m, of_type, raw_frames
@@ -36,8 +35,7 @@ from tests.integration.sitl import command_long, mavutil
 from tests.integration.truthlog import json_messages
 
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(ardupilot_missing() is not None,
-                                 reason=str(ardupilot_missing()))]
+              pytest.mark.usefixtures("ardupilot_peer")]
 
 # ArduPilot's --speedup; the service flies with --speed SPEEDUP. At 5 the three
 # autopilots (a third of a core each) and the service filled both cores of a 2-core

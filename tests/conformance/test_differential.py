@@ -14,13 +14,13 @@ from typing import Any
 
 import pytest
 
-from tests.conformance.peers import REPO_ROOT, px4_fleet, px4_missing
+from tests.conformance.peers import REPO_ROOT, px4_fleet
 from tests.conformance.probe import probe
 from tests.integration.sitl import sitl
 
 CACHE = REPO_ROOT / ".pytest_cache" / "peers"
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(px4_missing(CACHE) is not None, reason=str(px4_missing(CACHE)))]
+              pytest.mark.usefixtures("px4_peer")]
 
 HOME_AMSL_M = 488.0
 EXACT = [

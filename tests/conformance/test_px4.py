@@ -15,12 +15,12 @@ import pytest
 
 from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import load_mission
-from tests.conformance.peers import REPO_ROOT, mission_toml, px4_fleet, px4_missing
+from tests.conformance.peers import REPO_ROOT, mission_toml, px4_fleet
 from tests.conformance.rawlog import assert_landed_at_goal, of_type, raw_frames
 
 CACHE = Path(__file__).resolve().parents[2] / ".pytest_cache" / "peers"
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(px4_missing(CACHE) is not None, reason=str(px4_missing(CACHE)))]
+              pytest.mark.usefixtures("px4_peer")]
 
 SPAWNS = [(0.0, -4.0, 0.0), (0.0, 0.0, 0.0), (0.0, 4.0, 0.0)]
 FIRST = 5  # PX4 instances 5, 6, 7: system ids 6, 7, 8, sending to 14545..14547

@@ -26,13 +26,13 @@ import numpy as np
 import pytest
 
 from offboard.mission import load_mission
-from tests.conformance.peers import ORIGIN, REPO_ROOT, px4_fleet, px4_missing
+from tests.conformance.peers import ORIGIN, REPO_ROOT, px4_fleet
 from tests.conformance.rawlog import assert_landed_at_goal, of_type, raw_frames
 from tests.integration.truthlog import json_messages
 
 CACHE = REPO_ROOT / ".pytest_cache" / "peers"
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(px4_missing(CACHE) is not None, reason=str(px4_missing(CACHE)))]
+              pytest.mark.usefixtures("px4_peer")]
 
 FIRST = 2  # PX4 instances 2, 3, 4: system ids 3, 4, 5, sending to 14542..14544
 RADIUS_M = 5.0
