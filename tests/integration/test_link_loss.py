@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from offboard.harness.lockstep import fly_lockstep, load_sim_scenario
@@ -22,16 +23,28 @@ DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
 LOSS, LATENCY_MS = 0.3, 100.0
 
 
-def _judge_lossy_flight(completed: bool, detail: str, lost: list[str], truth_path: Path) -> None:
-    """The mission phase reached the goal and every vehicle landed, no link was taken for
-    lost, and nothing touched anything in truth. (The service's own bounds are judged as
-    always; with a 200 ms loop delay the demo's 1 m clearance bound can be missed, which
-    the summary then says: that is the guard of the bounds working, not a lost link.)"""
-    assert lost == [], f"falsely declared lost: {lost}"
-    assert completed, detail
+GOAL_NED_M = np.array([40.0, 0.0, -4.0])  # the demo's goal point, its triangle's centre
+CIRCUMRADIUS_M, GOAL_RADIUS_M = 3.0, 1.0
+
+
+def _judge_lossy_flight(log: Path, truth_path: Path) -> None:
+    """On the simulator's truth: the triangle's centroid came within the goal radius of
+    the goal point with every vehicle at its vertex distance from it, nothing touched
+    anything, and every vehicle landed and disarmed. On the flight log's phases: the
+    sequence ran to its end without an abort, so no link was taken for lost. (The
+    service's own bounds are not judged here: with a 200 ms loop delay the demo's 1 m
+    clearance bound can be missed, and the service then exits 1, as it should.)"""
     truth = read_truth(truth_path)
+    centroid = truth.pos_ned_m.mean(axis=1)
+    near = np.linalg.norm(centroid - GOAL_NED_M, axis=1) <= GOAL_RADIUS_M
+    assert near.any(), np.linalg.norm(centroid - GOAL_NED_M, axis=1).min()
+    radii = np.linalg.norm(truth.pos_ned_m[near] - GOAL_NED_M, axis=2)
+    assert (np.abs(radii - CIRCUMRADIUS_M) <= GOAL_RADIUS_M).all(axis=1).any()
     assert truth.collisions == []
     assert truth.landed_and_disarmed()
+    phases = [d["phase"] for _topic, _t, d in json_messages(log, ["/planner/phase"])]
+    assert "abort" not in phases, phases
+    assert {"mission", "land"} <= set(phases) and phases[-1] == "done", phases
 
 
 @pytest.mark.slow
@@ -40,11 +53,9 @@ def test_thirty_percent_loss_and_100_ms_latency_in_lockstep(tmp_path: Path) -> N
     mission = load_mission(DEMO)
     scenario = load_sim_scenario(mission, loss=LOSS, latency_ms=LATENCY_MS)
     assert all(v.link.loss == LOSS for v in scenario.vehicles)
-    flight = fly_lockstep(mission, tmp_path / "f.mcap", scenario=scenario, seed=5,
-                          truth_path=tmp_path / "truth.mcap")
-    r = flight.result
-    _judge_lossy_flight(r.mission_time_s > 0.0, r.reason, r.lost_vehicles,
-                        tmp_path / "truth.mcap")
+    fly_lockstep(mission, tmp_path / "f.mcap", scenario=scenario, seed=5,
+                 truth_path=tmp_path / "truth.mcap")
+    _judge_lossy_flight(tmp_path / "f.mcap", tmp_path / "truth.mcap")
 
 
 @pytest.mark.slow
@@ -58,10 +69,8 @@ def test_thirty_percent_loss_and_100_ms_latency_over_udp(tmp_path: Path) -> None
                         "--speed", "2", "--loss", str(LOSS), "--latency-ms", str(LATENCY_MS),
                         "--seed", "5", "--log", str(log), "--no-live"],
                        capture_output=True, text=True, timeout=220, cwd=REPO)
-    lost = [ln for ln in r.stdout.splitlines() if "lost links" in ln or "link lost" in ln]
-    mission_time = next(ln for ln in r.stdout.splitlines() if "mission time" in ln)
-    _judge_lossy_flight(r.returncode in (0, 1) and "n/a" not in mission_time,
-                        r.stdout + r.stderr, lost, tmp_path / "flight.truth.mcap")
+    assert r.returncode in (0, 1), r.stdout + r.stderr  # 1: a bound of the service's own
+    _judge_lossy_flight(log, tmp_path / "flight.truth.mcap")
 
 
 OUTAGE_AT_S = 12.0
