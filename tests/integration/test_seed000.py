@@ -43,6 +43,8 @@ def test_the_reproduction_keeps_r_reaches_the_formation_and_costs_no_more(
     assert d["terminal_pos_error_m"] <= 0.5 and d["terminal_vel_error_m_s"] <= 0.5
     # the positions are the velocities' (Euler) integral: x(k+1) = x(k) + v(k) dt
     assert np.allclose(np.diff(pos, axis=1), vel[:, :-1] * 0.5, atol=1e-6)
-    assert d["J_nash"] <= 1.02 * J_SEED
+    # seed 000's own J of the same problem, within 2 % above and 5 % below (a cost far
+    # under the seed's optimum would be another problem solved, not a better solution)
+    assert 0.95 * J_SEED <= d["J_nash"] <= 1.02 * J_SEED, d["J_nash"]
     assert d["iterations"] >= 1 and d["converged"]
     assert "min separation" in r.stdout

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pytest
@@ -92,7 +93,6 @@ def test_swap_8_with_the_lower_id_rule_loses_separation(tmp_path: Path) -> None:
     m = load_mission(MISSION)
     bare = dataclasses.replace(m, safety=dataclasses.replace(
         m.safety, filter=dataclasses.replace(m.safety.filter, enabled=False)))
-    seed_rule = dataclasses.replace(m.planner.params, neighbour_rule="lower_id")
-    assert isinstance(seed_rule, NsbParams)
+    seed_rule = dataclasses.replace(cast(NsbParams, m.planner.params), neighbour_rule="lower_id")
     _ok, _reason, _t, pos, _collisions = fly(bare, tmp_path, NsbPlanner(seed_rule))
     assert min_separation(pos) < 0.9 * m.safety.d_safe_vehicle_m

@@ -331,13 +331,13 @@ def test_closed_loop_tetrahedron_passes_two_spheres_safely_and_reforms(saturatio
     rng = np.random.default_rng(2002)
     pos = start + offsets + rng.normal(0.0, 0.3, (4, 3))
     # seed 002's formation: the slots and the leader as it writes them
-    planner: Planner = NsbPlanner(NsbParams(lambda_o=lam_o, lambda_f=5.0, r_d_m=1.0,
+    planner = NsbPlanner(NsbParams(lambda_o=lam_o, lambda_f=5.0, r_d_m=1.0,
                                             leader_wait_error_m=w_wait,
                                             saturation=saturation,  # type: ignore[arg-type]
                                             neighbour_rule=rule,  # type: ignore[arg-type]
                                             project_slots=False, leader_path=False,
                                             leader_min_speed_fraction=0.0))
-    assert isinstance(planner, NsbPlanner)
+    _as_registered: Planner = planner  # the interface a registered planner meets (mypy)
     planner.reset(fleet(pos), w)
     i_low = np.tril_indices(4, -1)
     d_obs_min = d_veh_min = np.inf
