@@ -1,7 +1,8 @@
 """Geodetic <-> local NED about one origin (flat-earth tangent plane, WGS-84 radii).
 
-Accurate to centimetres within a few kilometres of the origin, the scale of a
-formation mission. Pure functions; the planner uses the same ones to put every
+Within 10 cm of the exact tangent plane horizontally within 500 m of the origin, the
+scale of a formation mission, and about 1 m at 3 km (``tests/unit/test_geodesy.py``
+measures it against the ellipsoid through ECEF). Pure functions; the planner uses the same ones to put every
 vehicle into the common frame from GLOBAL_POSITION_INT / HOME_POSITION.
 """
 

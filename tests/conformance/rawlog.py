@@ -1,4 +1,6 @@
-"""The raw MAVLink frames of a flight log, decoded with plain pymavlink (no service code)."""
+"""The raw MAVLink frames of a flight log, decoded with plain pymavlink, placed with the
+tests' own WGS-84 tangent plane and judged against the mission file's own goal (no
+service code)."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ from typing import Any
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import ardupilotmega as plain
 
-from offboard.common.geodesy import geodetic_to_ned
+from tests.reference import geodetic_to_ned, goal_slots_ned_m
 
 
 def raw_frames(log: Path) -> dict[str, list[tuple[int, Any]]]:
@@ -62,7 +64,7 @@ def assert_landed_at_goal(log: Path, mission: Any, autopilot_id: int,
     last EXTENDED_SYS_STATE) and its last heartbeat disarmed; from the raw frames alone.
     (The estimated altitude of a landed PX4 SIH wanders by more than half a metre.)"""
     frames = raw_frames(log)
-    slots = mission.final_slots_ned_m()
+    slots = goal_slots_ned_m(mission.text)
     origin = mission.origin.lat_lon_alt
     for v in mission.vehicles:
         rx = frames[f"/mavlink/{v.name}/rx"]

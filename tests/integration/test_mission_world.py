@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from offboard.common.geodesy import geodetic_to_ned
 from tests.integration.sitl import mavutil, sitl, wait_for
+from tests.reference import geodetic_to_ned
 
 MAV = mavutil.mavlink
 
