@@ -155,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--truth", type=Path, default=None,
                      help="the simulator's truth log: true collisions and clearances too")
     rep.add_argument("-o", "--out", type=Path, required=True, help="output directory")
-    from offboard.planning.trajopt.command import add_parser as add_plan_parser
+    from offboard.commands.plan import add_parser as add_plan_parser
 
     add_plan_parser(sub)
     return p
@@ -762,7 +762,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "report":
             return report_command(args)
         if args.command == "plan":
-            from offboard.planning.trajopt.command import plan_command
+            from offboard.commands.plan import plan_command
 
             return plan_command(args)
     except CliError as exc:

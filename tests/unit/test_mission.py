@@ -71,7 +71,7 @@ def test_formation_shapes() -> None:
 # (what to change in the seed 002 mission, the dotted key the error must name, words it must say)
 BAD = [
     ("[planner]\nkind = \"nsb\"", "[planner]\nkind = \"magic\"", "planner.kind",
-     "unknown planner kind 'magic' (known: astar, dmpc, geometric, nsb, repulsion)"),
+     "unknown planner kind 'magic' (known: astar, dmpc, geometric, nsb, repulsion, trajectory)"),
     ("v_max_m_s = 8.0", "v_max_m_s = -8.0", "safety.v_max_m_s", "must be >"),
     ("v_max_m_s = 8.0", 'v_max_m_s = "fast"', "safety.v_max_m_s", "expected a number"),
     ("size_m = 6.0", "size_m = 1.0", "formation.size_m", "inside d_safe_vehicle_m"),

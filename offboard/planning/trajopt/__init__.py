@@ -13,5 +13,5 @@ loads only :mod:`~offboard.planning.trajopt.params`):
 * ``adaptive``: the error estimate and the hp refinement loop
 * ``model``: the 12-state quadrotor the plans are made on
 * ``formulation``: seeds 001 and 003 as problems; ``offline``: a mission solved into a plan
-* ``planfile``, ``verify``, ``planner``, ``command`` (``offboard plan``)
+* ``planfile``, ``verify``, ``planner``; ``offboard plan`` is :mod:`offboard.commands.plan`
 """
