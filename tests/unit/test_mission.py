@@ -122,26 +122,26 @@ def test_bad_mission_raises_an_error_naming_the_key(tmp_path: Path, old: str, ne
 def test_offboard_fly_exits_2_with_one_line_and_touches_no_vehicle(
     tmp_path: Path, old: str, new: str, key: str, words: str
 ) -> None:
-    # a "vehicle" listening where vehicle 0 would be reached; nothing may arrive
-    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    vehicle.bind(("127.0.0.1", 0))
-    vehicle.settimeout(0.2)
-    f = _bad_file(tmp_path, old, new)
-    text = f.read_text().replace("[mission]\n", "[mission]\nclient_base_port = 31540\n", 1)
-    text = text.replace('name = "uav1"\n',
-                        f'name = "uav1"\nconnection = "udpout:127.0.0.1:{vehicle.getsockname()[1]}"\n', 1)
-    f.write_text(text)
-    t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(f), "--sitl", "--no-live"],
-                       capture_output=True, text=True, timeout=60, cwd=REPO)
-    assert r.returncode == 2, r.stdout + r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and key in lines[0] and words in lines[0], r.stderr
-    assert r.stdout == ""  # no simulator was started, no summary
-    assert time.monotonic() - t0 < 30
-    with pytest.raises(socket.timeout):
-        vehicle.recv(100)
-    vehicle.close()
+    # a "vehicle" listening where vehicle 0 would be reached; nothing may arrive (closed
+    # however the test ends: a socket left open would warn in a later test)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as vehicle:
+        vehicle.bind(("127.0.0.1", 0))
+        vehicle.settimeout(0.2)
+        f = _bad_file(tmp_path, old, new)
+        text = f.read_text().replace("[mission]\n", "[mission]\nclient_base_port = 31540\n", 1)
+        text = text.replace('name = "uav1"\n',
+                            f'name = "uav1"\nconnection = "udpout:127.0.0.1:{vehicle.getsockname()[1]}"\n', 1)
+        f.write_text(text)
+        t0 = time.monotonic()
+        r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(f), "--sitl", "--no-live"],
+                           capture_output=True, text=True, timeout=60, cwd=REPO)
+        assert r.returncode == 2, r.stdout + r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and key in lines[0] and words in lines[0], r.stderr
+        assert r.stdout == ""  # no simulator was started, no summary
+        assert time.monotonic() - t0 < 30
+        with pytest.raises(socket.timeout):
+            vehicle.recv(100)
 
 
 SWAP = REPO / "config" / "missions" / "swap_8.toml"
