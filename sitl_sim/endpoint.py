@@ -159,13 +159,17 @@ class MavlinkEndpoint:
 
     ``tap`` (optional) is called with (vehicle, direction, frame bytes) for every frame.
     ``port_factory`` binds the ports (UDP sockets by default; the lockstep harness passes
-    in-memory ones).
+    in-memory ones). ``wall_s`` (unix seconds) stamps the signed frames and judges the
+    age of new signed streams: the machine's clock by default; the lockstep harness
+    passes the simulated time, so that its signed frames repeat for a seed.
     """
 
     def __init__(self, sim: Simulation, ports: PortConfig = PortConfig(), seed: int = 0,
                  tap: Callable[[int | None, str, bytes], None] | None = None,
-                 port_factory: PortFactory = udp_port) -> None:
+                 port_factory: PortFactory = udp_port,
+                 wall_s: Callable[[], float] = time.time) -> None:
         self.sim = sim
+        self._wall_s = wall_s
         self.ports = ports
         self._port_factory = port_factory
         self.links: list[_Link] = []
@@ -181,10 +185,10 @@ class MavlinkEndpoint:
         self._keys = [v.signing_key for v in sim.scenario.vehicles]
         for enc, key in zip(self._enc, self._keys):
             if key is not None:
-                attach(enc, key, 0)
+                attach(enc, key, 0, wall_s())
         # one verifier per key for the whole endpoint: a frame accepted on one port is
         # as old on every other (no replay from port to port)
-        self._verifiers = {k: Verifier(k) for k in self._keys if k is not None}
+        self._verifiers = {k: Verifier(k, wall_s) for k in self._keys if k is not None}
         self._interval_s = [
             {mid: (1.0 / hz if hz > 0 else math.inf) for mid, hz in DEFAULT_RATES_HZ.items()}
             for _ in range(sim.n)
@@ -567,7 +571,7 @@ class MavlinkEndpoint:
     # ------------------------------------------------------------------ send
     def _encode(self, v: int, msg: mavlink.MAVLink_message) -> bytes:
         if self._keys[v] is not None:
-            catch_up(self._enc[v])
+            catch_up(self._enc[v], self._wall_s())
         self._enc[v].send(msg)
         return self._sinks[v].frame
 
@@ -627,19 +631,21 @@ class MavlinkEndpoint:
         x = sim.x[v]
         tb = sim.time_boot_ms
         enc = self._enc[v]
+        now_s = self._wall_s() if self._keys[v] is not None else None
         if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
-            return _ENC_ATTITUDE.encode(enc, tb, x[6], x[7], x[8], x[9], x[10], x[11])
+            return _ENC_ATTITUDE.encode(enc, tb, x[6], x[7], x[8], x[9], x[10], x[11],
+                                        now_s=now_s)
         if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             home = sim.home_ned_m[v]
             return _ENC_LPN.encode(enc, tb, x[0] - home[0], x[1] - home[1], x[2] - home[2],
-                                   x[3], x[4], x[5])
+                                   x[3], x[4], x[5], now_s=now_s)
         if mid == MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             o, home = sim.origin, sim.home_ned_m[v]
             lat, lon, alt = ned_to_geodetic(o.lat_deg, o.lon_deg, o.alt_m, x[0], x[1], x[2])
             return _ENC_GPI.encode(enc, tb, round(lat * 1e7), round(lon * 1e7),
                                    round(alt * 1000), round((home[2] - x[2]) * 1000),
                                    _i16(x[3] * 100), _i16(x[4] * 100), _i16(x[5] * 100),
-                                   _cdeg(x[8]))
+                                   _cdeg(x[8]), now_s=now_s)
         return None
 
     def emit_due(self) -> None:

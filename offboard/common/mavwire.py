@@ -104,23 +104,30 @@ def split_frames(data: bytes) -> list[tuple[int, int, int, bytes]] | None:
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic len incompat compat seq sys comp msgid(24)
 
 
-def encode_frame(mav: mavlink.MAVLink, msgid: int, payload: bytes) -> bytes:
+def encode_frame(mav: mavlink.MAVLink, msgid: int, payload: bytes,
+                 now_s: float | None = None) -> bytes:
     """The bytes ``mav.send`` would write for message ``msgid`` with this full-length
     ``payload`` (fields in wire order, as ``cls.unpacker.pack`` gives them): unsigned
     MAVLink 2, trailing zeros stripped, ``mav``'s ids and sequence number (advanced).
 
     For the per-tick setpoint stream, where building a pymavlink message object for
     every vehicle costs more than the encoding itself. With ``mav.signing.sign_outgoing``
-    the frame is signed as pymavlink signs it, on ``mav``'s key, link id and timestamp.
+    the frame is signed as pymavlink signs it, on ``mav``'s key, link id and timestamp,
+    which the wall time ``now_s`` (unix seconds, the caller's clock) must then give.
     """
     signed = bool(mav.signing.sign_outgoing)
+    if signed and now_s is None:
+        raise ValueError("a signed frame needs the wall time now_s")
     body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 keeps at least one byte
     head = _V2_HEADER.pack(_V2_MAGIC, len(body), _SIGNED if signed else 0, 0, mav.seq,
                            mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
     mav.seq = (mav.seq + 1) % 256
     crc = frame_crc(head[1:] + body, _CRC_EXTRA[msgid])
     frame = head + body + crc.to_bytes(2, "little")
-    return sign_frame(mav, frame) if signed else frame
+    if signed:
+        assert now_s is not None
+        return sign_frame(mav, frame, now_s)
+    return frame
 
 
 class MessageEncoder:
@@ -139,7 +146,9 @@ class MessageEncoder:
         self._order = [names.index(n) for n in wire]
         self._identity = self._order == list(range(len(names)))
 
-    def encode(self, mav: mavlink.MAVLink, *values: float | int) -> bytes:
+    def encode(self, mav: mavlink.MAVLink, *values: float | int,
+               now_s: float | None = None) -> bytes:
+        """The frame of these field values; ``now_s`` as :func:`encode_frame`."""
         if not self._identity:
             values = tuple(values[i] for i in self._order)
-        return encode_frame(mav, self.msgid, self._pack(*values))
+        return encode_frame(mav, self.msgid, self._pack(*values), now_s)

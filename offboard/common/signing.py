@@ -15,6 +15,10 @@ A frame is accepted when it is signed, its signature matches the key, and its
 timestamp is newer than the last accepted one of its stream (link id, system,
 component). A stream not seen before must not be more than one minute behind the local
 timestamp (the highest of this clock and every timestamp accepted).
+
+The clock is always the caller's (unix seconds): the service passes its injected wall
+clock, so that in lockstep the timestamps follow the simulated time and a flight's
+signed frames repeat byte for byte; nothing here reads the machine's clock.
 """
 
 from __future__ import annotations
@@ -22,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import hmac
 import struct
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,10 +43,11 @@ EPOCH_2015_S = 1420070400.0  # 2015-01-01T00:00:00Z
 NEW_STREAM_MAX_AGE = 6_000_000  # one minute, in 10 us units
 
 
-def signing_timestamp(now_s: float | None = None) -> int:
-    """MAVLink signing's timestamp for the wall time ``now_s`` (unix seconds)."""
-    t = time.time() if now_s is None else now_s
-    return int((t - EPOCH_2015_S) * 100_000)
+def signing_timestamp(now_s: float) -> int:
+    """MAVLink signing's timestamp for the wall time ``now_s`` (unix seconds); negative
+    before 2015 (a lockstep clock, which starts at 0: the stream's own count then rules,
+    see :func:`sign_frame`)."""
+    return int((now_s - EPOCH_2015_S) * 100_000)
 
 
 def load_key(path: Path, what: str) -> bytes:
@@ -67,12 +71,12 @@ def load_key(path: Path, what: str) -> bytes:
                                        f"{len(raw)} bytes)")
 
 
-def attach(mav: Any, key: bytes, link_id: int,
-           now: Callable[[], float] = time.time) -> None:
-    """Make pymavlink's ``MAVLink`` object ``mav`` sign everything it sends with ``key``."""
+def attach(mav: Any, key: bytes, link_id: int, now_s: float) -> None:
+    """Make pymavlink's ``MAVLink`` object ``mav`` sign everything it sends with ``key``,
+    its timestamps starting at the wall time ``now_s`` (unix seconds)."""
     mav.signing.secret_key = key
     mav.signing.link_id = link_id & 0xFF
-    mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp(now()))
+    mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp(now_s))
     mav.signing.sign_outgoing = True
 
 
@@ -80,22 +84,22 @@ _LINK_TS = struct.Struct("<BIH")  # link id, timestamp (48 bits: low 32, high 16
 _sha256 = hashlib.sha256
 
 
-def catch_up(mav: Any) -> None:
-    """Before a signed send: ``mav``'s timestamp is at least the wall clock's. pymavlink
+def catch_up(mav: Any, now_s: float) -> None:
+    """Before a signed send: ``mav``'s timestamp is at least the wall time ``now_s``'s. pymavlink
     only adds one per frame, so at 100 frames a second it falls behind real time by
     about a second every second, and a receiver that starts a minute later would take
     the stream for a stale one."""
-    now = signing_timestamp()
+    now = signing_timestamp(now_s)
     if mav.signing.timestamp < now:
         mav.signing.timestamp = now
 
 
-def sign_frame(mav: Any, unsigned_with_flag: bytes) -> bytes:
+def sign_frame(mav: Any, unsigned_with_flag: bytes, now_s: float) -> bytes:
     """Append the signature block to a frame whose header already has the signed flag
-    and whose checksum covers it: timestamp the wall clock's or one more than the last,
-    advanced (as pymavlink does)."""
+    and whose checksum covers it: timestamp that of the wall time ``now_s`` or one more
+    than the last, advanced (as pymavlink does)."""
     s = mav.signing
-    ts = max(s.timestamp, signing_timestamp())
+    ts = max(s.timestamp, signing_timestamp(now_s))
     head = unsigned_with_flag + _LINK_TS.pack(s.link_id, ts & 0xFFFFFFFF, ts >> 32)
     s.timestamp = ts + 1
     return head + _sha256(s.secret_key + head).digest()[:6]
@@ -129,7 +133,7 @@ class Verifier:
     """Checks the signature of incoming frames with one key (see the module's rules)."""
 
     key: bytes = field(repr=False)
-    now: Callable[[], float] = time.time
+    now: Callable[[], float]  # the wall clock (unix seconds) a new stream's age is judged on
     rejected: RejectCounts = field(default_factory=RejectCounts)
     accepted: int = 0
     _streams: dict[tuple[int, int, int], int] = field(default_factory=dict)

@@ -133,7 +133,7 @@ class MavlinkLink:
         # with a good signature (unsigned, forged and replayed ones are refused, counted)
         self.verifier: Verifier | None = None
         if signing_key is not None:
-            attach(self._enc, signing_key, signing_link_id)
+            attach(self._enc, signing_key, signing_link_id, self._clock.time_ns() / 1e9)
             # judged on the link's clock: a replay's is the recorded receive time, so a
             # log replays as it flew, however long after (on the machine's clock every
             # stream of a log a minute old would be stale)
@@ -176,7 +176,7 @@ class MavlinkLink:
         if not self._open or self._remote is None:
             return  # udpin: nothing heard yet, nowhere to send
         if self.verifier is not None:
-            catch_up(self._enc)
+            catch_up(self._enc, self._clock.time_ns() / 1e9)
         self._enc.send(msg)
         self._send_frame(self._sink.frame)
 
@@ -187,12 +187,16 @@ class MavlinkLink:
         if self._tap is not None:
             self._tap(self.name, "tx", frame, self._clock.time_ns())
 
+    def _signing_now_s(self) -> float | None:
+        """The wall time (unix s) a signed frame is stamped with; None unsigned."""
+        return self._clock.time_ns() / 1e9 if self.verifier is not None else None
+
     def send_heartbeat(self) -> None:
         if not self._open or self._remote is None:
             return
         self._send_frame(_ENC_HEARTBEAT.encode(
             self._enc, MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0,
-            MAV.MAV_STATE_ACTIVE, 3))
+            MAV.MAV_STATE_ACTIVE, 3, now_s=self._signing_now_s()))
 
     @property
     def busy(self) -> bool:
@@ -213,7 +217,7 @@ class MavlinkLink:
                               float(vel_ned_m_s[0]), float(vel_ned_m_s[1]),
                               float(vel_ned_m_s[2]), 0.0, 0.0, 0.0, float(yaw_rad), 0.0,
                               mask, self.sysid, 1, MAV.MAV_FRAME_LOCAL_NED)
-        self._send_frame(encode_frame(self._enc, _SPTLN_ID, payload))
+        self._send_frame(encode_frame(self._enc, _SPTLN_ID, payload, self._signing_now_s()))
 
     def _command(self, command: int, params: tuple[float, ...], what: str) -> PendingCommand:
         """Send a COMMAND_LONG, or queue it behind one of the same command still waiting

@@ -113,14 +113,14 @@ def test_strangers_cannot_arm_a_signed_vehicle_and_the_key_holder_can(tmp_path: 
         forger = MAV.MAVLink(None, srcSystem=255, srcComponent=190)
         forger.signing.secret_key = os.urandom(32)
         forger.signing.sign_outgoing = True
-        forger.signing.timestamp = signing_timestamp()
+        forger.signing.timestamp = signing_timestamp(time.time())
         # a signed arm request captured on the way and held back, while a newer frame of
         # the same stream went through: re-sent, it is a replay
         thief = MAV.MAVLink(None, srcSystem=255, srcComponent=190)
         thief.signing.secret_key = KEY
         thief.signing.sign_outgoing = True
         thief.signing.link_id = 7
-        thief.signing.timestamp = signing_timestamp()
+        thief.signing.timestamp = signing_timestamp(time.time())
         captured = _arm_frame(thief, 1)
         newer = bytes(MAV.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(thief))
         stranger.write(newer)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -28,7 +29,7 @@ def _pymavlink(key: bytes, sysid: int = 7, link_id: int = 2) -> mavlink.MAVLink:
     mav.signing.secret_key = key
     mav.signing.link_id = link_id
     mav.signing.sign_outgoing = True
-    mav.signing.timestamp = signing_timestamp()
+    mav.signing.timestamp = signing_timestamp(time.time())
     return mav
 
 
@@ -39,12 +40,12 @@ def _signed_by_pymavlink(mav: mavlink.MAVLink) -> bytes:
 
 def test_the_fast_encoder_signs_byte_for_byte_as_pymavlink() -> None:
     ours = mavlink.MAVLink(FrameSink(), srcSystem=7, srcComponent=1)
-    attach(ours, KEY, 2)
+    attach(ours, KEY, 2, time.time())
     theirs = _pymavlink(KEY)
     # ahead of the wall clock, so both count one up per frame (ours never goes behind it)
-    ours.signing.timestamp = theirs.signing.timestamp = signing_timestamp() + 10**8
+    ours.signing.timestamp = theirs.signing.timestamp = signing_timestamp(time.time()) + 10**8
     for _ in range(3):
-        frame = MessageEncoder(mavlink.MAVLink_heartbeat_message).encode(ours, *HEARTBEAT)
+        frame = MessageEncoder(mavlink.MAVLink_heartbeat_message).encode(ours, *HEARTBEAT, now_s=time.time())
         assert frame == _signed_by_pymavlink(theirs)
         assert frame[2] & 1 and len(frame) == 12 + 9 + 13
         # pymavlink's own receiver, with the key, accepts it
@@ -55,7 +56,7 @@ def test_the_fast_encoder_signs_byte_for_byte_as_pymavlink() -> None:
 
 
 def test_frames_signed_by_pymavlink_are_accepted_once_and_the_rest_refused() -> None:
-    v = Verifier(KEY)
+    v = Verifier(KEY, time.time)
     mav = _pymavlink(KEY)
     good = [_signed_by_pymavlink(mav) for _ in range(5)]
     assert all(v.check(f) for f in good)
@@ -72,13 +73,13 @@ def test_frames_signed_by_pymavlink_are_accepted_once_and_the_rest_refused() -> 
 
 
 def test_a_new_stream_more_than_a_minute_behind_is_refused() -> None:
-    v = Verifier(KEY)
+    v = Verifier(KEY, time.time)
     old = _pymavlink(KEY, sysid=9)
-    old.signing.timestamp = signing_timestamp() - NEW_STREAM_MAX_AGE - 100_000  # 61 s ago
+    old.signing.timestamp = signing_timestamp(time.time()) - NEW_STREAM_MAX_AGE - 100_000  # 61 s ago
     assert not v.check(_signed_by_pymavlink(old))
     assert v.rejected.stale == 1
     recent = _pymavlink(KEY, sysid=9)
-    recent.signing.timestamp = signing_timestamp() - 30 * 100_000  # 30 s ago: accepted
+    recent.signing.timestamp = signing_timestamp(time.time()) - 30 * 100_000  # 30 s ago: accepted
     assert v.check(_signed_by_pymavlink(recent))
 
 
@@ -86,9 +87,9 @@ def test_a_forged_far_future_frame_does_not_lock_out_the_true_sender() -> None:
     """pymavlink's own check moves a stream's timestamp before it checks the signature;
     this one only moves it for a frame whose signature holds."""
     forger = _pymavlink(os.urandom(32))
-    forger.signing.timestamp = signing_timestamp() + 10**12
+    forger.signing.timestamp = signing_timestamp(time.time()) + 10**12
     true_sender = _pymavlink(KEY)
-    v = Verifier(KEY)
+    v = Verifier(KEY, time.time)
     assert not v.check(_signed_by_pymavlink(forger))
     assert v.check(_signed_by_pymavlink(true_sender))
 
@@ -114,15 +115,15 @@ def test_a_long_running_sender_is_not_stale_to_a_receiver_that_starts_later() ->
     from offboard.common.signing import catch_up, signing_timestamp
 
     mav = mavlink.MAVLink(FrameSink(), srcSystem=7, srcComponent=1)
-    attach(mav, KEY, 2)
-    mav.signing.timestamp = signing_timestamp() - 90 * 100_000  # 90 s of frames ago
-    fast = MessageEncoder(mavlink.MAVLink_heartbeat_message).encode(mav, *HEARTBEAT)
-    assert Verifier(KEY).check(fast)
-    mav.signing.timestamp = signing_timestamp() - 90 * 100_000
-    catch_up(mav)
-    assert Verifier(KEY).check(_signed_by_pymavlink(mav))
-    assert "key" not in repr(Verifier(KEY)).split("(", 1)[1].split(",")[0]
-    assert KEY.hex() not in repr(Verifier(KEY)) and str(KEY) not in repr(Verifier(KEY))
+    attach(mav, KEY, 2, time.time())
+    mav.signing.timestamp = signing_timestamp(time.time()) - 90 * 100_000  # 90 s of frames ago
+    fast = MessageEncoder(mavlink.MAVLink_heartbeat_message).encode(mav, *HEARTBEAT, now_s=time.time())
+    assert Verifier(KEY, time.time).check(fast)
+    mav.signing.timestamp = signing_timestamp(time.time()) - 90 * 100_000
+    catch_up(mav, time.time())
+    assert Verifier(KEY, time.time).check(_signed_by_pymavlink(mav))
+    assert "key" not in repr(Verifier(KEY, time.time)).split("(", 1)[1].split(",")[0]
+    assert KEY.hex() not in repr(Verifier(KEY, time.time)) and str(KEY) not in repr(Verifier(KEY, time.time))
 
 
 def test_the_simulator_checks_each_frame_against_its_target_vehicles_key() -> None:
@@ -179,7 +180,7 @@ def test_a_link_judges_signed_frames_on_its_own_clock() -> None:
     from offboard.link.flavours import PX4
     from offboard.link.mavlink_link import MavlinkLink
 
-    day_ago = signing_timestamp() - 86_400 * 100_000
+    day_ago = signing_timestamp(time.time()) - 86_400 * 100_000
     recorded_at = FakeClock(t0=EPOCH + day_ago / 100_000 + 0.01)  # 10 ms after sending
     link = MavlinkLink("v", 7, "udpout:127.0.0.1:9", PX4, (47.4, 8.5, 488.0),
                        clock=recorded_at, signing_key=KEY)
@@ -193,3 +194,29 @@ def test_a_link_judges_signed_frames_on_its_own_clock() -> None:
     late.signing.timestamp = day_ago - NEW_STREAM_MAX_AGE - 100_000
     link._handle(_signed_by_pymavlink(late), recorded_at.monotonic_s())
     assert link.verifier.rejected.stale == 1
+
+
+def test_a_link_signs_on_its_injected_clock_not_the_machines() -> None:
+    """In lockstep the wall clock is the simulated one: what a link signs is stamped on
+    it, so two runs sign the same bytes."""
+    from offboard.link.fake import FakeClock
+    from offboard.link.flavours import PX4
+    from offboard.link.mavlink_link import MavlinkLink
+
+    class Sink:
+        def open(self) -> None: ...
+        def close(self) -> None: ...
+        def fileno(self) -> None: return None
+        def send(self, frame: bytes, addr: object) -> bool: return True
+
+    sent: list[bytes] = []
+    clock = FakeClock(t0=EPOCH + 100.0)  # 100 s after the signing epoch
+    link = MavlinkLink("v", 7, "udpout:127.0.0.1:9", PX4, (47.4, 8.5, 488.0), clock=clock,
+                       signing_key=KEY, tap=lambda _n, _d, frame, _t: sent.append(frame),
+                       transport=Sink())  # type: ignore[arg-type]
+    link.open()
+    link.send_heartbeat()
+    clock.t += 50.0
+    link.send_velocity((1.0, 0.0, 0.0), 0.0)
+    stamps = [int.from_bytes(f[-12:-6], "little") for f in sent]
+    assert stamps == [100 * 100_000, 150 * 100_000]  # 10 us units since 2015, the clock's
