@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from offboard import __version__
-from offboard.clock import WallClock
+from offboard.clock import SystemClock, WallClock
 from offboard.link.flavours import flavour
 from offboard.link.mavlink_link import MavlinkLink
 from offboard.link.transport import Transport
@@ -30,13 +30,20 @@ def build_planner(mission: Mission) -> Planner:
     return spec.build(mission.planner.params, ctx)
 
 
-def open_recorder(mission: Mission, log_path: Path,
-                  live_port: int | None = None) -> BackgroundRecorder:
+def open_recorder(mission: Mission, log_path: Path, live_port: int | None = None,
+                  clock: WallClock | None = None) -> BackgroundRecorder:
     """An open flight recorder (a separate process) with every vehicle registered; with
-    ``live_port`` it also serves the Foxglove views live on that port."""
+    ``live_port`` it also serves the Foxglove views live on that port.
+
+    ``clock`` is the flight's wall clock (default the machine's): it gives the log's
+    ``started_utc``; on a clock that moves only when waited on (lockstep) the
+    crash-safety flushes follow log time, so that the file repeats byte for byte.
+    """
+    clock = clock if clock is not None else SystemClock()
     rec = BackgroundRecorder(log_path, mission_text=mission.text,
                              software_version=__version__, mission_name=mission.name,
-                             live_port=live_port)
+                             live_port=live_port, started_ns=clock.time_ns(),
+                             flush_on_log_time=not clock.real_time)
     rec.open()
     for v in mission.vehicles:
         rec.add_vehicle(v.name, v.sysid, 1, v.connection, signing=v.signing_key is not None)

@@ -98,7 +98,8 @@ def _finish_cpu(pid: int) -> None:
 
 
 def _serve(conn: Connection, finishing: Any, path: str, mission_text: str, version: str,
-           name: str, live_port: int | None = None) -> None:
+           name: str, live_port: int | None = None, started_ns: int | None = None,
+           flush_on_log_time: bool = False) -> None:
     # Ctrl-C in a terminal signals the whole process group; the service decides when
     # recording ends (it lands the fleet first), so this process ignores it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -106,7 +107,8 @@ def _serve(conn: Connection, finishing: Any, path: str, mission_text: str, versi
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
     _yield_cpu(finishing)
     rec = FlightRecorder(path, mission_text=mission_text, software_version=version,
-                         mission_name=name, live_port=live_port)
+                         mission_name=name, live_port=live_port, started_ns=started_ns,
+                         flush_on_log_time=flush_on_log_time)
     rec.open()
     keys: dict[int, tuple[str, str]] = {}
     try:
@@ -142,13 +144,18 @@ def _unpack_frames(rec: FlightRecorder, keys: dict[int, tuple[str, str]], blob: 
 
 
 class BackgroundRecorder:
-    """The :class:`FlightRecorder` API, served by a recorder process."""
+    """The :class:`FlightRecorder` API, served by a recorder process.
+
+    ``started_ns`` and ``flush_on_log_time`` are the :class:`FlightRecorder`'s (values,
+    not clocks: the recorder process has none of the service's).
+    """
 
     def __init__(self, path: str | Path, mission_text: str, software_version: str,
-                 mission_name: str = "", live_port: int | None = None) -> None:
+                 mission_name: str = "", live_port: int | None = None,
+                 started_ns: int | None = None, flush_on_log_time: bool = False) -> None:
         self.path = Path(path)
         self._args = (str(self.path), mission_text, software_version, mission_name,
-                      live_port)
+                      live_port, started_ns, flush_on_log_time)
         self._conn: Connection | None = None
         self._proc: mp.process.BaseProcess | None = None
         self._finishing: Any = None  # an Event: close() asks the process to finish

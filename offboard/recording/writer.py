@@ -28,7 +28,13 @@ Metadata record ``offboard``: ``software_version``, ``mission_name``, ``started_
 Crash safety: chunks are closed and the file flushed at least every
 ``flush_interval_s`` of the injected clock (checked on every write and by a background
 thread while the recorder is quiet), so a crash of the process loses at most that much.
-The data is in the OS page cache, not fsynced: a power loss may lose more.
+The data is in the OS page cache, not fsynced: a power loss may lose more. With
+``flush_on_log_time`` the interval is of log time instead, checked on every write and
+with no background thread: a lockstep log's chunks then end at the same messages in
+every run, where a machine's clock would cut them elsewhere each time.
+
+``started_ns`` (the caller's wall clock, ns since the Unix epoch) is ``started_utc`` and
+the mission attachment's time; without it, the machine's clock when the file is opened.
 """
 
 from __future__ import annotations
@@ -237,7 +243,8 @@ class FlightRecorder:
     def __init__(self, path: str | Path, mission_text: str, software_version: str,
                  flush_interval_s: float = 1.0, *, mission_name: str = "",
                  clock: Callable[[], float] = time.monotonic,
-                 chunk_size: int = 1024 * 1024, live_port: int | None = None) -> None:
+                 chunk_size: int = 1024 * 1024, live_port: int | None = None,
+                 started_ns: int | None = None, flush_on_log_time: bool = False) -> None:
         if not flush_interval_s > 0.0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
         self.path = Path(path)
@@ -248,6 +255,8 @@ class FlightRecorder:
         self.mission_name = mission_name
         self.flush_interval_s = float(flush_interval_s)
         self._clock = clock
+        self._started_ns = started_ns
+        self._flush_on_log_time = flush_on_log_time
         self._chunk_size = chunk_size
         self._lock = threading.Lock()
         self._file: IO[bytes] | None = None
@@ -276,7 +285,7 @@ class FlightRecorder:
         try:
             w = Writer(f, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
             w.start(profile="", library=f"offboard/{self.software_version}")
-            started_ns = time.time_ns()
+            started_ns = time.time_ns() if self._started_ns is None else int(self._started_ns)
             started = _dt.datetime.fromtimestamp(started_ns / 1e9, tz=_dt.timezone.utc)
             w.add_metadata("offboard", {
                 "software_version": self.software_version,
@@ -304,9 +313,11 @@ class FlightRecorder:
                 self._register_json_locked(topic, name, schema)
             for topic, cls in ((TOPIC_SCENE, fm.SceneUpdate), (TOPIC_TF, fm.FrameTransforms)):
                 self._register_proto_locked(topic, cls)
-            self._flush_locked(self._clock())
+            self._flush_locked(math.nan if self._flush_on_log_time else self._clock())
         self._stop.clear()
         self._flusher_error = None
+        if self._flush_on_log_time:
+            return  # flushed as log time passes, on the writes (no clock of the machine's)
         self._flusher = threading.Thread(target=self._flush_loop, name="FlightRecorder-flush",
                                          daemon=True)
         self._flusher.start()
@@ -404,7 +415,7 @@ class FlightRecorder:
             w.add_message(raw_id, log_time=t_ns, data=raw, publish_time=t_ns)
             w.add_message(dec, log_time=t_ns, data=self._decoded_view(direction, raw),
                           publish_time=t_ns)
-            self._after_write_locked()
+            self._after_write_locked(t_ns)
 
     def _decoded_view(self, direction: str, raw: bytes) -> bytes:
         try:
@@ -540,7 +551,7 @@ class FlightRecorder:
                 self._register_proto_locked(topic, cls)
             self._before_write_locked(w, t_ns)
             w.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
-            self._after_write_locked()
+            self._after_write_locked(t_ns)
         if self._live is not None:
             self._live.log(topic, cls, data, t_ns)
 
@@ -551,7 +562,7 @@ class FlightRecorder:
             w = self._require_open()
             self._before_write_locked(w, t_ns)
             w.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
-            self._after_write_locked()
+            self._after_write_locked(t_ns)
 
     def _before_write_locked(self, w: Writer, t_ns: int) -> None:
         """Write ``/tf`` with the first message and then once per second of log time."""
@@ -563,8 +574,14 @@ class FlightRecorder:
         if self._live is not None:
             self._live.log(TOPIC_TF, fm.FrameTransforms, data, t_ns)
 
-    def _after_write_locked(self) -> None:
-        now = self._clock()
+    def _after_write_locked(self, t_ns: int) -> None:
+        if self._flush_on_log_time:
+            now = t_ns / 1e9
+            if math.isnan(self._last_flush_s):  # the first message starts the interval
+                self._last_flush_s = now
+                return
+        else:
+            now = self._clock()
         if now - self._last_flush_s >= self.flush_interval_s:
             self._flush_locked(now)
 

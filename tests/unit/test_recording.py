@@ -701,3 +701,36 @@ def test_background_recorder_reports_a_batch_that_cannot_be_handed_over(
         rec.close()
     flight = read_flight(path)
     assert [p.phase for p in flight.phases][:1] == ["connect"]
+
+
+def test_a_log_on_log_time_starts_on_the_callers_clock_and_repeats_byte_for_byte(
+        tmp_path: Path) -> None:
+    """A lockstep log: ``started_utc`` is the flight clock's start, and the crash-safety
+    flushes follow log time, not the machine's clock (no background thread), so two
+    recordings of one stream are the same file however long the writes took."""
+    mav = _packer(1)
+    frames = [_pack(mav, mavlink2.MAVLink_timesync_message(i, i)) for i in range(300)]
+
+    def record(path: Path, stall_s: float) -> FlightRecorder:
+        rec = FlightRecorder(path, MISSION, "0.1.0", flush_interval_s=0.05, started_ns=0,
+                             flush_on_log_time=True)
+        rec.open()
+        assert [t.name for t in threading.enumerate()
+                if t.name == "FlightRecorder-flush"] == []
+        rec.add_vehicle("uav0", 1, 1, "udp:127.0.0.1:14580")
+        for i, buf in enumerate(frames):  # 3 s of log time at 100 frames/s
+            rec.frame("uav0", "rx", buf, i * 10_000_000)
+            if i in (50, 51):
+                time.sleep(stall_s)  # the machine's clock moves on; the log's does not
+        rec.close()
+        return rec
+
+    a = record(tmp_path / "a.mcap", 0.0)
+    record(tmp_path / "b.mcap", 0.12)
+    assert 40 < a.flush_count <= 60  # at open, then about every 50 ms of log time
+    assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
+    flight = read_flight(tmp_path / "a.mcap")
+    assert flight.metadata["started_utc"] == "1970-01-01T00:00:00.000000+00:00"
+    with open(tmp_path / "a.mcap", "rb") as f:
+        attachment, = make_reader(f).iter_attachments()
+    assert attachment.log_time == attachment.create_time == 0
