@@ -272,6 +272,12 @@ class TickPipeline:
         if self.recorder is not None:  # after the latency was taken: not in it
             if planning and outcome.setpoints is not None:
                 self._paths = outcome.setpoints.paths_ned_m
+            if not self.wall.real_time:
+                # the log's figures are on the flight's clock: on one that stands still
+                # while the service works (lockstep), the tick took no time, and the
+                # machine's own figures (stats, the flight's summary) would make two
+                # runs' logs differ
+                latency, plan_s = 0.0, (0.0 if math.isfinite(plan_s) else plan_s)
             self._record(t_s, inputs, vel, yaw, latency, plan_s, verdict, diagnostics)
         if planning:
             airborne = np.array([lk.telemetry.in_air for lk in self.links], dtype=bool)

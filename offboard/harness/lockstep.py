@@ -8,16 +8,20 @@ one I/O period (10 ms of vehicle time, as ``sitl-sim`` polls and sends), and the
 clock reads the simulated time. A flight is therefore deterministic for a seed and runs
 as fast as the CPU allows.
 
-Two things stay on the machine's real clock: the tick latency figures (measurement
-only) and the planner's tick budget, which the guard enforces in real time whatever
-clock drives the flight. A planner that finishes within its budget leaves the flight
-deterministic. A planner that decides off the tick (dmpc) is waited for: the fleet's
+One thing stays on the machine's real clock: the planner's tick budget, which the guard
+enforces in real time whatever clock drives the flight. A planner that finishes within
+its budget leaves the flight deterministic. The tick latency figures are measured on the
+machine's clock too, for the flight's summary; the log records them on the flight's
+clock, on which a tick takes no time. A planner that decides off the tick (dmpc) is waited for: the fleet's
 :class:`~offboard.safety.runner.InlineRunner` has its decision ready at the vehicle time
 it is due (the planner's ``await_due``, outside the budget), so such a flight is
 deterministic too.
 
 In a lockstep flight log, ``log_time`` is the simulated time since the simulation
-started, in nanoseconds.
+started, in nanoseconds; ``started_utc`` is that clock's zero (1970-01-01T00:00:00Z);
+``compute_s`` and ``plan_s`` of ``/planner/tick`` are 0; MAVLink signing timestamps
+count on from the signing epoch's zero, one per frame. Two runs with one seed, no planner
+call over its budget, write the same flight and truth logs, byte for byte.
 """
 
 from __future__ import annotations
@@ -104,7 +108,8 @@ class Lockstep:
         self.ports = PortConfig(host=HOST, base_port=base,
                                 client_base_port=mission.client_base_port, gcs_port=None)
         self.endpoint = MavlinkEndpoint(self.sim, self.ports, seed=seed,
-                                        port_factory=self.net.bind)
+                                        port_factory=self.net.bind,
+                                        wall_s=lambda: self.sim.t_s)
         self._chunk = max(1, round(IO_PERIOD_S / self.sim.dt_s))
         self.clock = LockstepClock(self.step, lambda: self.sim.t_s)
         self.truth = (None if truth_path is None
@@ -178,7 +183,7 @@ def fly_lockstep(mission: Mission, log_path: Path | None, *, seed: int = 0,
     """
     scenario = scenario if scenario is not None else load_sim_scenario(mission)
     harness = Lockstep(mission, scenario, seed=seed, truth_path=truth_path)
-    recorder = (open_recorder(mission, log_path, live_port=live_port)
+    recorder = (open_recorder(mission, log_path, live_port=live_port, clock=harness.clock)
                 if log_path is not None else None)
     w0 = time.perf_counter()
     try:
