@@ -512,6 +512,8 @@ def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | Non
         print(f"  COLLISION (truth)       {line}")
     if result.lost_vehicles:
         print(f"  lost links              {', '.join(result.lost_vehicles)}")
+    for line in result.stop_errors:
+        print(f"  SAFE STOP FAILED        {line}")
     for a in result.left_armed:
         print(f"  STILL ARMED             {a.name}: {a.detail}")
     if log_path is not None:

@@ -92,6 +92,8 @@ class FlightResult:
     settled_from_s: float = math.nan  # since mission start: when the bound last came into force
     lost_vehicles: list[str] = field(default_factory=list)
     left_armed: list[ArmedReport] = field(default_factory=list)
+    # the safe stop's commands that failed: "<vehicle>: <what> failed: <cause>"
+    stop_errors: list[str] = field(default_factory=list)
     tick_compute_s: list[float] = field(default_factory=list)  # telemetry in -> setpoints out
     plan_compute_s: list[float] = field(default_factory=list)  # plan() alone
     # per mission tick: (poll, observe + estimate, plan + hand-over, safety, send) seconds
@@ -707,8 +709,9 @@ class Fleet:
                     lk.land()
                 elif lk.telemetry.armed:
                     lk.arm(False)
-            except Exception:
-                pass
+            except Exception as exc:  # said, recorded; the other vehicles still land
+                self._stop_failed(lk.name, "hold and land" if lk.telemetry.in_air
+                                  else "disarm", exc)
         wall = self.wall
         deadline = wall.monotonic_s() + self._wall_timeout(
             60.0 + 3.0 * self.mission.takeoff_alt_m) + 10.0
@@ -726,11 +729,21 @@ class Fleet:
                 retry_at = wall.monotonic_s() + 2.0
                 for i in ok:
                     lk = self.links[i]
-                    if lk.telemetry.armed and lk.telemetry.on_ground:
-                        lk.arm(False)
-                    elif lk.telemetry.armed and lk.telemetry.mode != Mode.LAND:
-                        lk.land()
+                    try:
+                        if lk.telemetry.armed and lk.telemetry.on_ground:
+                            lk.arm(False)
+                        elif lk.telemetry.armed and lk.telemetry.mode != Mode.LAND:
+                            lk.land()
+                    except Exception as exc:
+                        self._stop_failed(lk.name, "land or disarm again", exc)
         self._set_phase("aborted")
+
+    def _stop_failed(self, name: str, what: str, exc: Exception) -> None:
+        """A safe stop's command that failed: in the result (the summary says it) and in
+        the log's phases, with the vehicle and the cause."""
+        why = f"{name}: {what} failed: {type(exc).__name__}: {exc}"
+        self.result.stop_errors.append(why)
+        self._set_phase("abort", f"safe stop: {why}")
 
     def _finish(self) -> None:
         r, m, g = self.result, self.metrics, self.guard.stats

@@ -95,6 +95,7 @@ class JsonLines:
             "planner_tick_p99_ms": p99_ms, "fallbacks": r.fallbacks,
             "truth_collisions": list(r.truth_collisions), "lost_vehicles": list(r.lost_vehicles),
             "left_armed": [{"name": a.name, "detail": a.detail} for a in r.left_armed],
+            "stop_errors": list(r.stop_errors),
             "flight_log": str(log_path) if log_path is not None else None,
             "truth_log": str(truth_path) if truth_path is not None else None,
             "dropped_state_lines": self.dropped,

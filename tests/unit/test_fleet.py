@@ -468,3 +468,54 @@ def test_a_vehicle_sliding_along_the_avoidance_edge_is_still_avoiding() -> None:
     assert metrics.formation_breach is not None
     assert metrics.formation_breach.t_s == pytest.approx(8.02 + 2.0, abs=0.03)
     assert metrics.worst_formation_error_at_s == pytest.approx(metrics.formation_breach.t_s)
+
+
+class _LandFailsOnce(FakeLink):
+    """A link whose first LAND command raises (a socket error, a bug in a flavour)."""
+
+    failed = False
+
+    def land(self):  # type: ignore[no-untyped-def]
+        if not self.failed:
+            self.failed = True
+            raise OSError(101, "Network is unreachable")
+        return super().land()
+
+
+class _Phases:
+    """A recorder that keeps the phases and ignores the rest."""
+
+    def __init__(self) -> None:
+        self.phases: list[tuple[str, str]] = []
+
+    def phase(self, t_ns: int, phase: str, detail: str = "") -> None:
+        self.phases.append((phase, detail))
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return lambda *args, **kwargs: None
+
+
+def test_a_landing_command_that_fails_in_the_safe_stop_is_reported_and_the_rest_land() -> None:
+    m = mission()
+    clock = FakeClock()
+    links = [(_LandFailsOnce if v.name == "b" else FakeLink)(v.name, v.sysid, v.spawn_ned_m,
+                                                             clock.now)
+             for v in m.vehicles]
+    box: dict[str, Fleet] = {}
+
+    def on_update(snap) -> None:  # type: ignore[no-untyped-def]
+        if snap.phase == "mission" and snap.t_s >= 2.0:
+            box["fleet"].request_stop()
+
+    rec = _Phases()
+    fleet = box["fleet"] = Fleet(m, links, SlotPlanner(), clock=clock, on_update=on_update,
+                                 recorder=rec)  # type: ignore[arg-type]
+    result = fleet.run()
+    why = "b: hold and land failed: OSError: [Errno 101] Network is unreachable"
+    assert result.stop_errors == [why]
+    assert ("abort", f"safe stop: {why}") in rec.phases
+    assert rec.phases[-1][0] == "aborted"
+    # a and c were landed all the same, and b at the safe stop's next try
+    assert all(any(d == "land" for d, _ in lk.commands) for lk in links)
+    assert_all_safe(links)
+    assert result.left_armed == []
