@@ -159,7 +159,10 @@ class Mission:
     log_path: str
     frame: str  # "home_position" | "spawn"
     client_base_port: int
-    link_timeout_s: float  # no valid frame from a vehicle for this long (vehicle time): lost
+    # no valid frame from a vehicle for this long: lost. Wall time, divided by --speed
+    # for a faster simulator (at least 0.5 s): a link that falls silent stops vehicle
+    # time with it, so vehicle time could not tell
+    link_timeout_s: float
     # how long a vehicle may take to report it can arm (vehicle time; ArduPilot's EKF
     # needs ~30 s after boot), and to accept the arm command once it does
     ready_timeout_s: float = 120.0
