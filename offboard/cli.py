@@ -512,6 +512,8 @@ def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | Non
         print(f"  COLLISION (truth)       {line}")
     if result.lost_vehicles:
         print(f"  lost links              {', '.join(result.lost_vehicles)}")
+    if result.planner_left_running:
+        print(f"  PLANNER STILL RUNNING   {result.planner_left_running}")
     for line in result.stop_errors:
         print(f"  SAFE STOP FAILED        {line}")
     for a in result.left_armed:

@@ -94,6 +94,8 @@ class FlightResult:
     left_armed: list[ArmedReport] = field(default_factory=list)
     # the safe stop's commands that failed: "<vehicle>: <what> failed: <cause>"
     stop_errors: list[str] = field(default_factory=list)
+    # what of the planner's runner was still running when the flight ended ("" nothing)
+    planner_left_running: str = ""
     tick_compute_s: list[float] = field(default_factory=list)  # telemetry in -> setpoints out
     plan_compute_s: list[float] = field(default_factory=list)  # plan() alone
     # per mission tick: (poll, observe + estimate, plan + hand-over, safety, send) seconds
@@ -451,7 +453,9 @@ class Fleet:
         finally:
             self._streaming = False
             if self.tick.runner is not None:
-                self.tick.runner.close()
+                left = self.tick.runner.close()
+                if left is not None:
+                    self.result.planner_left_running = left
             self._report_armed(touched)
             for link in opened:
                 link.close()

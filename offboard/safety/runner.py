@@ -156,26 +156,42 @@ class PlannerRunner(_Calls):
             return None, f"planner raised {type(e).__name__}: {e}", job.compute_s
         return job.result, None, job.compute_s
 
-    def close(self) -> None:
+    def close(self, wait_s: float = 10.0) -> str | None:
+        """Stop the worker: it ends after the call it is in, which is waited for up to
+        ``wait_s``. Returns None once it has ended, else what is left running (a planner
+        stuck in a call cannot be stopped from outside; the daemon thread then ends
+        with the process), for the caller to report."""
         with self._cv:
             self._closed = True
             self._cv.notify()
-        self._thread.join(timeout=0.5)  # a planner stuck in a call is left behind (daemon)
+        self._thread.join(timeout=wait_s)
         _close_planner(self.planner)
+        if self._thread.is_alive():
+            return (f"the planner's thread is still in a call {wait_s:.0f} s after the "
+                    f"flight ended; it is left to end with the process")
+        return None
 
 
 class _GcPauses:
-    """Total time the interpreter spent in garbage collection (perf clock), process-wide."""
+    """Total time the interpreter spent in garbage collection (perf clock), process-wide,
+    while at least one runner that asked for it is open: the hook is in ``gc.callbacks``
+    from the first :meth:`install` to the last :meth:`uninstall`."""
 
     total_s = 0.0
     _start = 0.0
-    installed = False
+    users = 0
 
     @classmethod
     def install(cls) -> None:
-        if not cls.installed:
+        if cls.users == 0:
             gc.callbacks.append(cls._on_gc)
-            cls.installed = True
+        cls.users += 1
+
+    @classmethod
+    def uninstall(cls) -> None:
+        cls.users -= 1
+        if cls.users == 0:
+            gc.callbacks.remove(cls._on_gc)
 
     @classmethod
     def _on_gc(cls, phase: str, info: dict[str, int]) -> None:
@@ -204,6 +220,7 @@ class InlineRunner(_Calls):
         self.budget_s = budget_s
         self._perf = perf
         _GcPauses.install()
+        self._closed = False
         _bind_clock(planner, lockstep=True)
         self._await_due = getattr(planner, "await_due", None)
 
@@ -231,8 +248,14 @@ class InlineRunner(_Calls):
             return None, f"planner overran its {budget_s * 1e3:.0f} ms budget", compute_s
         return result, None, compute_s
 
-    def close(self) -> None:
+    def close(self) -> str | None:
+        """Remove the garbage-collection hook (once) and close the planner; None (nothing
+        runs beside the caller)."""
+        if not self._closed:
+            self._closed = True
+            _GcPauses.uninstall()
         _close_planner(self.planner)
+        return None
 
 
 Runner = PlannerRunner | InlineRunner

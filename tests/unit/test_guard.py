@@ -213,3 +213,42 @@ def test_inline_runner_reports_what_the_planner_raised_and_lets_ctrl_c_through()
         r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
     wrong = InlineRunner(Planner(lambda t: "fast"), 0.05, time.perf_counter)  # type: ignore[arg-type,return-value]
     assert "not Setpoints" in (wrong.plan(0.0, fleet(), None).error or "")  # type: ignore[arg-type]
+
+
+def test_closing_the_inline_runners_removes_their_garbage_collection_hook() -> None:
+    before = list(gc.callbacks)  # (an open runner of another test may have the hook in)
+    planner = Planner(lambda t: Setpoints(np.zeros((3, 3)), np.zeros(3)))
+    a = InlineRunner(planner, 0.5, time.perf_counter)
+    b = InlineRunner(planner, 0.5, time.perf_counter)
+    hooks = [cb for cb in gc.callbacks if cb not in before or before.count(cb)]
+    assert len(gc.callbacks) - len(before) in (0, 1) and len(hooks) >= 1  # one hook at most
+    a.close()
+    a.close()  # twice is once
+    assert len(gc.callbacks) >= len(before)  # b still counts the pauses
+    b.close()
+    assert gc.callbacks == before
+
+
+def test_closing_the_runner_ends_its_thread_after_the_call_it_is_in() -> None:
+    release = threading.Event()
+
+    def slow(t: float) -> Setpoints:
+        release.wait(5.0)
+        return Setpoints(np.zeros((3, 3)), np.zeros(3))
+
+    r = PlannerRunner(Planner(slow), 0.05, time.perf_counter)
+    assert "overran" in (r.plan(0.0, fleet(), None).error or "")  # type: ignore[arg-type]
+    threading.Timer(0.8, release.set).start()  # the call ends 0.8 s from now
+    assert r.close() is None  # waited for it, and the thread is gone
+    assert not r._thread.is_alive()
+
+
+def test_a_runner_whose_planner_never_returns_says_so_when_closed() -> None:
+    release = threading.Event()
+    r = PlannerRunner(Planner(lambda t: release.wait(30.0)), 0.05, time.perf_counter)
+    try:
+        r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
+        left = r.close(wait_s=0.2)
+        assert left is not None and "still in a call" in left
+    finally:
+        release.set()
