@@ -44,7 +44,7 @@ Each case runs in a fresh child process (``--flight N`` / ``--nsb N``) pinned to
 (``os.sched_setaffinity``); a flight child starts the simulator pinned to another CPU
 when there is one. The parent prints medians over ``--repeats`` (default 1 for flights,
 because a flight takes 20-60 s; NSB-only uses ``--nsb-repeats``, default 3) and a
-markdown table for the README with the machine line. By default the ``--record-size``
+markdown table for the Benchmarks page with the machine line. By default the ``--record-size``
 case is also flown at 1x (``--no-realtime-row`` skips it), since at 2x the link carries
 twice the telemetry per wall second that a real flight does (the default
 ``--record-size``, 100, is flown at 1x already, so there is no extra row). The default run

@@ -22,7 +22,7 @@ Each (size, repeat) runs in a fresh child process (``--one N``) pinned to one CP
 (``os.sched_setaffinity``), with the drain process pinned to another CPU when there
 is one; the parent collects one JSON line per child and prints medians over
 ``--repeats``, because shared machines are noisy. The output is a markdown table for
-the README with PASS/FAIL against the targets (>= 15x at 10 vehicles and >= 5x at 100
+the Benchmarks page with PASS/FAIL against the targets (>= 15x at 10 vehicles and >= 5x at 100
 vehicles with full telemetry), the baseline figures from the issue
 (gym-pybullet-drones: 2.1x at 10 drones, 0.8x at 80) and one line describing the machine.
 

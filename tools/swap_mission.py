@@ -15,7 +15,7 @@ import math
 
 PLANNER = {
     # no [planner.dmpc] table: the planner's defaults, and what it derives from the
-    # fleet's size at reset, are safe at any size (README, "Distributed MPC")
+    # fleet's size at reset, are safe at any size (docs/guide/planners.md, "Distributed MPC")
     "dmpc": """[planner]
 kind = "dmpc"
 rate_hz = 20

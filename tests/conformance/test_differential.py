@@ -3,12 +3,13 @@
 The same MAVLink script (:mod:`tests.conformance.probe`) runs against one PX4 SIH
 instance and against one vehicle of ``sitl-sim`` over UDP, both at real time, and their
 reports are compared item by item. Each item either matches PX4 (exactly, or within 20 %
-for response times), or is a difference the README lists with its reason; the test
-checks that list too, so the README cannot claim less or more than is true.
+for response times), or is a difference the documentation lists with its reason (``docs/guide/sitl-sim.md``);
+the test checks that list too, so the documentation cannot claim less or more than is true.
 """
 
 from __future__ import annotations
 
+import re
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -38,7 +39,7 @@ EXACT = [
 # (the time to the ground after an offboard loss is not compared: it follows from the
 # height the velocity step before it left, and PX4 sags about 0.9 m in that step)
 WITHIN_20_PERCENT = ["offboard_loss_descent_m_s", "auto_disarm_after_ground_s"]
-# listed in the README's "Differences from PX4" table, with the reason
+# listed in the "Differences from PX4" table (docs/guide/sitl-sim.md), with the reason
 KNOWN_DIFFERENCES = ["vx_at_1s", "vx_at_2s", "vx_at_4s", "nav_land_to_ground_s"]
 
 
@@ -126,11 +127,11 @@ def test_a_yaw_turned_round_in_a_sideways_step_takes_no_tilt_on_both(
 
 
 @pytest.mark.timeout(400)
-def test_every_remaining_difference_is_in_the_readme_with_both_figures(
+def test_every_remaining_difference_is_in_the_docs_with_both_figures(
         reports: tuple[dict[str, Any], dict[str, Any]]) -> None:
-    readme = (REPO_ROOT / "README.md").read_text()
-    section = readme[readme.index("### Differences from PX4"):]
-    section = section[:section.index("\n## ")]
+    page = (REPO_ROOT / "docs" / "guide" / "sitl-sim.md").read_text()
+    section = page[page.index("\n## Differences from PX4\n"):]
+    section = re.split(r"\n#{1,2} ", section[1:], maxsplit=1)[0]  # to the next section
     covered = set(EXACT) | set(WITHIN_20_PERCENT) | set(KNOWN_DIFFERENCES) | {
         "takeoff_below_home_alt_m", "takeoff_below_home_text", "offboard_loss_text",
         "step_height_loss_m", "nav_land_profile", "offboard_loss_profile",
@@ -140,4 +141,4 @@ def test_every_remaining_difference_is_in_the_readme_with_both_figures(
     px4, ours = reports
     assert set(px4) <= covered and set(ours) <= covered, set(px4) - covered
     for item in KNOWN_DIFFERENCES:
-        assert f"`{item}`" in section, f"{item} is not in the README's differences table"
+        assert f"`{item}`" in section, f"{item} is not in the docs' differences table"

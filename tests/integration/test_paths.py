@@ -1,4 +1,5 @@
-"""The log path rules as the README states them, checked by running them."""
+"""The log path rules as the documentation states them (docs/guide/fly.md), checked by
+running them."""
 
 from __future__ import annotations
 

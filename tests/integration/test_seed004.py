@@ -6,8 +6,8 @@ obstacle; A* finds no path, says the goal is unreachable and ends the mission; t
 repulsion method holds off outside r_s, librating in and out, until the safety layer
 ends the mission: the goal lies inside the obstacle's margin. Mission (b), an obstacle
 met head-on at 5 m/s: every method avoids it. Mission (c), three moving obstacles
-crossing: no method collides. (The command's fast form runs as the README gives it
-in tests/integration/test_readme.py, which also checks its results.json.)
+crossing: no method collides. (The command's fast form runs as the documentation
+gives it in tests/integration/test_readme.py, which also checks its results.json.)
 """
 
 from __future__ import annotations
