@@ -23,6 +23,9 @@ markdown_extensions:
   - admonition
   - pymdownx.superfences
   - pymdownx.highlight
+# the docstrings' :class:`X` roles read as code on the API pages
+hooks:
+  - tools/mkdocs_hooks.py
 plugins:
   - search
   - mkdocstrings:
