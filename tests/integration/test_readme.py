@@ -59,6 +59,7 @@ ELSEWHERE = {
     "python tools/bench_dmpc.py": "benchmark",
     "python tools/bench_safety.py": "benchmark",
     "python tools/bench_replay.py": "benchmark",
+    "python tools/bench_trajopt.py": "benchmark",
     # the Foxglove layout's generator: the test compares its output with the shipped file
     "python tools/foxglove_layout.py": "tests/integration/test_foxglove.py::"
         "test_the_shipped_layout_is_the_generators_and_names_recorded_topics",
@@ -84,6 +85,14 @@ ELSEWHERE = {
     # tests/unit/test_stress_suite.py's)
     "python tools/make_stress_suite.py --seed K --out DIR":
         "tests/unit/test_stress_suite.py::test_the_same_seed_writes_identical_files",
+    # seed 003's plan solved, verified and flown (on a copy of the mission whose plan is
+    # a temporary file), and seed 001's solved and verified by the same code
+    "offboard plan config/missions/seed003_reconfiguration.toml --verify":
+        "tests/integration/test_trajectory_flight.py::test_seed003_plan_flies_over_udp_at_speed_10",
+    "offboard fly config/missions/seed003_reconfiguration.toml --sitl --speed 10":
+        "tests/integration/test_trajectory_flight.py::test_seed003_plan_flies_over_udp_at_speed_10",
+    "offboard plan config/missions/seed001_formation.toml --verify":
+        "tests/unit/test_trajopt_seed001.py::test_seed001_converges_and_verifies",
     # the head-on bound's sweep (26 flights, about 10 s), run by hand for its table
     "python tools/headon_bound.py": "by hand",
 }
@@ -93,7 +102,8 @@ def _is_command(cmd: str) -> bool:
     """A whole command line: it names what it runs (a mission file, a module, a tool),
     not a mode mentioned in prose (``offboard fly --sitl``), a synopsis with [options]
     or output (``sitl-sim: error: ...``)."""
-    return (bool(re.match(r"(offboard fly|offboard evaluate|sitl-sim|python|mavproxy\.py) ",
+    return (bool(re.match(r"(offboard (fly|evaluate|plan|replay|report)|sitl-sim|python|"
+                          r"mavproxy\.py) ",
                           cmd) or re.fullmatch(r"mkdocs (build|serve)\b.*", cmd))
             and not re.search(r"\[-", cmd) and ": error:" not in cmd
             and bool(re.search(r"\.toml\b|tools/|-m |mavproxy\.py|pytest|suites/|^mkdocs ",
