@@ -77,7 +77,6 @@ AGREE_SHARE = 1e-3  # t_f "agrees" within 0.1 %
 # ---------------------------------------------------------------- this project
 def _ours(params: Any, task: Any, name: str, label: str) -> dict[str, Any]:
     """Solve, verify, print; the figures for the comparison."""
-    from offboard.planning.trajopt.formulation import Limits, input_bounds
     from offboard.planning.trajopt.offline import Progress, solve_plan
     from offboard.planning.trajopt.verify import verify_plan
 
@@ -92,10 +91,7 @@ def _ours(params: Any, task: Any, name: str, label: str) -> dict[str, Any]:
     res = solve_plan(task, params, name, Progress(mesh_done=mesh_done))
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     meta = res.plan.meta
-    lo, hi = input_bounds(res.formulation.airframe, params)
-    limits = Limits(params.velocity_max_m_s, params.tilt_max_rad, params.rate_max_rad_s,
-                    lo, hi)
-    v = verify_plan(res.plan, task, params, res.model, limits)
+    v = verify_plan(res.plan, task, params, res.model, res.formulation.limits)
     tf = float(meta["tf_s"])
     print(f"    t_f* {tf:.5f} s ({100.0 * (tf / TF_UNREGULARISED_S - 1.0):+.3f} % against "
           f"{TF_UNREGULARISED_S} s), objective {meta['objective']:.6f}; "
@@ -114,7 +110,6 @@ def _ours(params: Any, task: Any, name: str, label: str) -> dict[str, Any]:
 def _seed001() -> None:
     """Seed 001's leader-follower formation: solve and verify, the figures and times."""
     from offboard.mission import load_mission
-    from offboard.planning.trajopt.formulation import Limits, input_bounds
     from offboard.planning.trajopt.offline import Progress, params_of, solve_plan, task_from_mission
     from offboard.planning.trajopt.verify import verify_plan
 
@@ -133,11 +128,8 @@ def _seed001() -> None:
     c0, w0 = time.process_time(), time.perf_counter()
     res = solve_plan(task, params, mission.name, Progress(mesh_done=mesh_done))
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    lo, hi = input_bounds(res.formulation.airframe, params)
     v0 = time.perf_counter()
-    v = verify_plan(res.plan, task, params, res.model,
-                    Limits(params.velocity_max_m_s, params.tilt_max_rad,
-                           params.rate_max_rad_s, lo, hi))
+    v = verify_plan(res.plan, task, params, res.model, res.formulation.limits)
     meta = res.plan.meta
     print(f"  t_f {res.plan.tf_s:.4f} s, objective {meta['objective']:.3f}; "
           f"{'converged' if res.result.converged else 'NOT converged'} in "

@@ -147,7 +147,7 @@ def plan_command(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
 
 def _verify(path: Path, task: Task, params: TrajectoryParams, out: TextIO) -> int:
     from offboard.common.airframe import load_airframe
-    from offboard.planning.trajopt.formulation import Limits, input_bounds
+    from offboard.planning.trajopt.formulation import Limits
     from offboard.planning.trajopt.model import QuadModel
     from offboard.planning.trajopt.planfile import PlanError, load_plan
     from offboard.planning.trajopt.verify import verify_plan
@@ -161,10 +161,8 @@ def _verify(path: Path, task: Task, params: TrajectoryParams, out: TextIO) -> in
         raise CliError("--out", str(exc)) from None
     af = load_airframe(params.airframe)
     model = QuadModel.from_airframe(af, drag=params.drag)
-    lo, hi = input_bounds(af, params)
-    limits = Limits(params.velocity_max_m_s, params.tilt_max_rad, params.rate_max_rad_s, lo, hi)
     try:
-        v = verify_plan(plan, task, params, model, limits)
+        v = verify_plan(plan, task, params, model, Limits.of(af, params))
     except ValueError as exc:
         raise CliError("--out", f"{path}: {exc}") from None
     for line in v.lines():

@@ -18,6 +18,7 @@ from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import Mission, load_mission
 from offboard.planning.trajopt.planfile import load_plan
 from tests.integration.truthlog import json_messages, read_truth
+from tests.reference import goal_slots_ned_m
 
 REPO = Path(__file__).resolve().parents[2]
 SEED003 = REPO / "config" / "missions" / "seed003_reconfiguration.toml"
@@ -46,7 +47,7 @@ def planned(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 def judge(truth_path: Path, log_path: Path, mission: Mission, plan_path: Path) -> float:
     """The flight on its truth; returns the largest tracking error the log holds."""
     truth = read_truth(truth_path)
-    slots = mission.final_slots_ned_m()
+    slots = goal_slots_ned_m(mission.text)  # from the mission file, not the service
     at_goal = np.linalg.norm(truth.pos_ned_m - slots[None], axis=2).min(axis=0)
     assert np.all(at_goal <= mission.goal.radius_m), at_goal
     assert truth.collisions == []

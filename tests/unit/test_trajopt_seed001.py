@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from offboard.mission import load_mission
-from offboard.planning.trajopt.formulation import Limits, input_bounds
+from offboard.planning.trajopt.formulation import input_bounds
 from offboard.planning.trajopt.offline import params_of, solve_plan, task_from_mission
 from offboard.planning.trajopt.verify import verify_plan
 
@@ -43,11 +43,10 @@ def test_seed001_converges_and_verifies() -> None:
 
     assert res.plan.tf_s == pytest.approx(330.0, abs=1e-9)  # seed 001's time of arrival
 
-    lo, hi = input_bounds(res.formulation.airframe, params)
+    _lo, hi = input_bounds(res.formulation.airframe, params)
     assert list(hi) == [21.03, 0.67, 0.67, 0.1]  # seed 001's table (U4 the mission's)
-    limits = Limits(params.velocity_max_m_s, params.tilt_max_rad, params.rate_max_rad_s,
-                    lo, hi)
-    v = verify_plan(res.plan, task, params, res.model, limits)
+    assert list(res.formulation.limits.u_max) == list(hi)
+    v = verify_plan(res.plan, task, params, res.model, res.formulation.limits)
     assert v.passed, v.failures
     assert v.substeps / res.plan.dt_s >= 1000.0 - 1e-6  # RK4 at 1 kHz or finer
     assert v.position_drift_bound_m <= params.verify_drift_m

@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 
 from offboard.mission import load_mission
-from offboard.planning.trajopt.formulation import Limits, input_bounds
 from offboard.planning.trajopt.offline import params_of, solve_plan, task_from_mission
 from offboard.planning.trajopt.verify import verify_plan
 
@@ -41,10 +40,7 @@ def test_seed003_converges_and_verifies() -> None:
     assert tf <= 7.87  # seed 003's t_f*
     assert abs(tf - TF_UNREGULARISED_S) <= 1e-3 * TF_UNREGULARISED_S
 
-    lo, hi = input_bounds(res.formulation.airframe, params)
-    limits = Limits(params.velocity_max_m_s, params.tilt_max_rad, params.rate_max_rad_s,
-                    lo, hi)
-    v = verify_plan(res.plan, task, params, res.model, limits)
+    v = verify_plan(res.plan, task, params, res.model, res.formulation.limits)
     assert v.passed, v.failures
     assert v.substeps / res.plan.dt_s >= 1000.0 - 1e-6  # RK4 at 1 kHz or finer
     assert v.final_position_error_m <= 0.1

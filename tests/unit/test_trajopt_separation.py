@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from offboard.mission import load_mission
-from offboard.planning.trajopt.formulation import Limits, input_bounds
 from offboard.planning.trajopt.offline import params_of, solve_plan, task_from_mission
 from offboard.planning.trajopt.verify import verify_plan
 
@@ -48,10 +47,7 @@ def test_a_head_on_pair_is_kept_d_min_apart(tmp_path: Path) -> None:
     assert gap.min() >= params.separation_m - 1e-3
     assert gap.min() < params.separation_m + 0.2  # it binds: they pass close, not wide
 
-    lo, hi = input_bounds(res.formulation.airframe, params)
-    limits = Limits(params.velocity_max_m_s, params.tilt_max_rad, params.rate_max_rad_s,
-                    lo, hi)
-    v = verify_plan(res.plan, task, params, res.model, limits)
+    v = verify_plan(res.plan, task, params, res.model, res.formulation.limits)
     assert v.passed, v.failures
     assert v.min_separation_m is not None and v.min_separation_m >= params.separation_m
     assert v.final_position_error_m <= 0.1

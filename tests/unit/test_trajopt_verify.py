@@ -15,7 +15,7 @@ import pytest
 
 from offboard.common.airframe import GRAVITY_M_S2, load_airframe
 from offboard.common.geometry import NoFlyZone
-from offboard.planning.trajopt.formulation import Limits, Task, input_bounds
+from offboard.planning.trajopt.formulation import Limits, Task
 from offboard.planning.trajopt.model import QuadModel
 from offboard.planning.trajopt.params import TrajectoryParams
 from offboard.planning.trajopt.planfile import Plan
@@ -24,8 +24,7 @@ from offboard.planning.trajopt.verify import verify_plan
 PARAMS = TrajectoryParams(drag=False, rotor_speed_max_rad_s=1207.37)
 AF = load_airframe(PARAMS.airframe)
 MODEL = QuadModel.from_airframe(AF, drag=False)
-LO, HI = input_bounds(AF, PARAMS)
-LIMITS = Limits(PARAMS.velocity_max_m_s, PARAMS.tilt_max_rad, PARAMS.rate_max_rad_s, LO, HI)
+LIMITS = Limits.of(AF, PARAMS)
 HZ = 100.0
 
 

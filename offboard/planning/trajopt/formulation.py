@@ -71,6 +71,13 @@ class Limits:
     u_min: Array  # (4,)
     u_max: Array  # (4,)
 
+    @classmethod
+    def of(cls, airframe: Airframe, params: TrajectoryParams) -> Limits:
+        """The mission's bounds: its state limits and :func:`input_bounds`."""
+        lo, hi = input_bounds(airframe, params)
+        return cls(params.velocity_max_m_s, params.tilt_max_rad, params.rate_max_rad_s,
+                   lo, hi)
+
     def state_bounds(self) -> tuple[Array, Array]:
         v, a, r = self.velocity_m_s, self.tilt_rad, self.rate_rad_s
         hi = np.array([np.inf] * 3 + [v] * 3 + [a, a, 2.0 * math.pi] + [r] * 3)
@@ -148,9 +155,8 @@ class FleetFormulation:
     def __init__(self, task: Task, params: TrajectoryParams, airframe: Airframe) -> None:
         self.task, self.params, self.airframe = task, params, airframe
         self.model = QuadModel.from_airframe(airframe, drag=params.drag)
-        lo, hi = input_bounds(airframe, params)
-        self.limits = Limits(params.velocity_max_m_s, params.tilt_max_rad,
-                             params.rate_max_rad_s, lo, hi)
+        self.limits = Limits.of(airframe, params)
+        hi = self.limits.u_max
         if hi[0] <= self.model.hover_thrust_N:
             raise ValueError(f"the largest thrust, {hi[0]:.2f} N, cannot hold the "
                              f"{self.model.mass_kg} kg airframe in hover")
