@@ -63,6 +63,7 @@ nav:
       - Architecture: design/architecture.md
   - Benchmarks: benchmarks.md
   - API:
+      - offboard.domain: api/domain.md
       - offboard.planning.base: api/planning.base.md
       - offboard.planning.registry: api/planning.registry.md
       - offboard.planning.params: api/planning.params.md

@@ -41,10 +41,10 @@ def _pct(values: list[float], q: float) -> float:
 def measure(n: int, calls: int, episode: int, gather: int) -> dict[str, float | int]:
     import numpy as np
 
+    from offboard.domain import FleetState
     from offboard.estimation import DeclaredWorld
     from offboard.fleet import mission_world
     from offboard.mission import parse_mission
-    from offboard.planning.base import FleetState
     from offboard.service import build_planner
 
     text = bench_offboard.mission_toml(n, 40540, 20.0 if n >= bench_offboard.LARGE_N else 120.0,

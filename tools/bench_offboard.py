@@ -557,10 +557,10 @@ def measure_nsb(n: int, args: argparse.Namespace) -> NsbRun:
 
     import numpy as np
 
+    from offboard.domain import FleetState
     from offboard.estimation import DeclaredWorld
     from offboard.fleet import mission_world
     from offboard.mission import parse_mission
-    from offboard.planning.base import FleetState
     from offboard.planning.nsb import avoidance_task, lower_id_rule
     from offboard.service import build_planner
 

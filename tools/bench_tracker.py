@@ -26,8 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchlib import machine_line, sizes_type  # noqa: E402
 from filterpy.kalman import KalmanFilter  # noqa: E402
 
+from offboard.domain import FleetState
 from offboard.estimation.tracker import Tracker, TrackerConfig, rotation_frd_to_ned  # noqa: E402
-from offboard.planning.base import FleetState, SensedObstacle  # noqa: E402
+from offboard.planning.base import SensedObstacle  # noqa: E402
 
 TARGET_MS = 1.0
 

@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from offboard.common.geometry import obstacle_centres
+from offboard.domain import FleetState, Setpoints, World
 from offboard.fleet import Fleet
 from offboard.harness.lockstep import Lockstep
 from offboard.mission import parse_mission
-from offboard.planning.base import FleetState, Setpoints, World
 from sitl_sim.scenario import parse_scenario
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import FleetState, SensedObstacle
+from offboard.domain import FleetState, SensedObstacle
 
 __all__ = ["Observation", "FleetStateEstimator"]
 

@@ -45,8 +45,8 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
+from offboard.domain import FleetState, ObstacleEstimate, SensedObstacle
 from offboard.estimation.tracker_config import TrackerConfig
-from offboard.planning.base import FleetState, ObstacleEstimate, SensedObstacle
 
 __all__ = ["TrackerConfig", "Track", "Tracker", "world_point", "rotation_frd_to_ned",
            "rotations_frd_to_ned", "TRACK_ID_BASE"]

@@ -13,8 +13,8 @@ from dataclasses import replace
 from typing import Any, Protocol
 
 from offboard.common.geometry import Obstacle
+from offboard.domain import FleetState, ObstacleEstimate, SensedObstacle, World
 from offboard.estimation.tracker import Tracker
-from offboard.planning.base import FleetState, ObstacleEstimate, SensedObstacle, World
 
 __all__ = ["WorldEstimator", "DeclaredWorld", "TrackedWorld"]
 

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.clock import SystemClock, WallClock
+from offboard.domain import Goal, Route, World
 from offboard.estimation import DeclaredWorld
 from offboard.estimation.tracker import Tracker
 from offboard.estimation.world import TrackedWorld, WorldEstimator
@@ -35,7 +36,7 @@ from offboard.fleet.view import FleetSnapshot, VehicleView
 from offboard.link.base import CommandError, LinkLost, Mode, PendingCommand, VehicleLink
 from offboard.link.flavours import AUTOPILOT_NAMES
 from offboard.mission import Mission, RouteConfig
-from offboard.planning.base import Goal, Planner, Route, World
+from offboard.planning.base import Planner
 from offboard.safety.layer import SafetyLayer
 from offboard.safety.runner import InlineRunner, PlannerFault, PlannerRunner
 

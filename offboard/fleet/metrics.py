@@ -35,8 +35,8 @@ from numpy.typing import NDArray
 
 import offboard.common.geometry_kernels  # noqa: F401  (compiled now, not at the first tick)
 from offboard.common.geometry import NoFlyZone, nearest_points, no_fly_clearance_m
+from offboard.domain import FleetState, World
 from offboard.mission import Mission
-from offboard.planning.base import FleetState, World
 
 __all__ = ["AVOIDANCE_HYSTERESIS_M", "FlightMetrics", "FormationBreach"]
 

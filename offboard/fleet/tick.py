@@ -23,12 +23,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.clock import WallClock
+from offboard.domain import FleetState, SensedObstacle, World
 from offboard.estimation import FleetStateEstimator, Observation
 from offboard.estimation.world import WorldEstimator
 from offboard.fleet.clock import FleetClock
 from offboard.fleet.metrics import FlightMetrics
 from offboard.link.base import Detection, VehicleLink
-from offboard.planning.base import FleetState, SensedObstacle, World
 from offboard.safety.layer import SafetyLayer, SafetyResult
 from offboard.safety.runner import Runner
 

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import ObstacleEstimate
+from offboard.domain import ObstacleEstimate
 from offboard.planning.reactive.astar import Grid, _load_kernel, astar_search, clearance_field
 from offboard.planning.reactive.common import obstacle_arrays
 

@@ -72,7 +72,7 @@ from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.optimize import nnls
 
 from offboard.common.geometry import NoFlyZone, nearest_points
-from offboard.planning.base import FleetState, ObstacleEstimate, Route, Setpoints, World
+from offboard.domain import FleetState, ObstacleEstimate, Route, Setpoints, World
 from offboard.planning.gridpath import carrot, level_path, load_search
 from offboard.planning.params import param
 from offboard.planning.reactive.common import heading_yaw

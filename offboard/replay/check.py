@@ -34,13 +34,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from offboard.domain import FleetState, Setpoints, World
 from offboard.fleet.clock import FleetClock
 from offboard.fleet.core import world_estimator_for
 from offboard.fleet.metrics import FlightMetrics
 from offboard.fleet.tick import CLOCK_TOPIC, RESET_TOPIC, TickPipeline
 from offboard.link.transport import Address
 from offboard.mission import Mission, MissionError, parse_mission
-from offboard.planning.base import FleetState, Planner, Setpoints, World
+from offboard.planning.base import Planner
 from offboard.recording.reader import RecordedLog
 from offboard.recording.writer import (
     TOPIC_INPUTS,

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import ObstacleEstimate
+from offboard.domain import ObstacleEstimate
 from offboard.safety.params import EvasionParams
 
 __all__ = ["EvasionParams", "Evasion", "rollout_clearance"]

@@ -64,7 +64,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.common.geometry import capsule_points, ground_down_m, nearest_points
-from offboard.planning.base import FleetState, ObstacleEstimate, World
+from offboard.domain import FleetState, ObstacleEstimate, World
 from offboard.safety.barrier import (
     GROUND,
     NO_FLY,
@@ -201,7 +201,7 @@ def warm_up() -> None:
         return
     _WARM = True
     from offboard.common.geometry import NoFlyZone
-    from offboard.planning.base import Goal, Route
+    from offboard.domain import Goal, Route
 
     names = ("a", "b", "c")
     f = SafetyFilter(names, FilterParams(), 5.0, 2.0)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import FleetState
+from offboard.domain import FleetState
 from offboard.safety.runner import PlannerFault, PlanOutcome
 
 __all__ = ["GuardResult", "GuardStats", "SetpointGuard"]

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import FleetState, ObstacleEstimate, World
+from offboard.domain import FleetState, ObstacleEstimate, World
 from offboard.safety.evasion import Evasion
 from offboard.safety.filter import FilterResult, SafetyFilter
 from offboard.safety.guard import GuardResult, SetpointGuard

@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.common.geometry import nearest_points
-from offboard.planning.base import FleetState, ObstacleEstimate, World
+from offboard.domain import FleetState, ObstacleEstimate, World
 from offboard.planning.gridpath import carrot, level_path
 from offboard.safety.params import LivenessParams
 

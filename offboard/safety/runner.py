@@ -34,7 +34,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from offboard.planning.base import FleetState, Planner, Setpoints, World
+from offboard.domain import FleetState, Setpoints, World
+from offboard.planning.base import Planner
 
 __all__ = ["PlanOutcome", "Runner", "PlannerRunner", "InlineRunner", "PlannerFault"]
 

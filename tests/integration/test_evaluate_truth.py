@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from offboard.domain import FleetState, World
 from offboard.harness.evaluate import (
     ROW_FIELDS,
     Job,
@@ -36,7 +37,7 @@ from offboard.harness.evaluate import (
     write_results,
 )
 from offboard.planning import registry
-from offboard.planning.base import FleetState, PlannerContext, World
+from offboard.planning.base import PlannerContext
 
 REPO = Path(__file__).resolve().parents[2]
 

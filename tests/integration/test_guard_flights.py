@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from offboard.domain import FleetState, Setpoints, World
 from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import load_mission
-from offboard.planning.base import FleetState, Planner, Setpoints, World
+from offboard.planning.base import Planner
 from offboard.service import build_planner
 from tests.integration.truthlog import json_messages, read_truth
 

@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from offboard.common.config import ConfigError
+from offboard.domain import FleetState, Setpoints, World
 from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import load_mission
 from offboard.planning import registry
-from offboard.planning.base import FleetState, PlannerContext, Setpoints, World
+from offboard.planning.base import PlannerContext
 from offboard.planning.params import param
 from tests.integration.truthlog import read_truth
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.planning.base import Setpoints
+from offboard.domain import Setpoints
 from offboard.planning.params import param
 from offboard.planning.registry import PlannerSpec
 

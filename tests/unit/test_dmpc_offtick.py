@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from offboard.domain import FleetState
 from offboard.estimation.world import DeclaredWorld
 from offboard.fleet.core import mission_world
 from offboard.mission import load_mission
-from offboard.planning.base import FleetState
 from offboard.planning.dmpc.params import DmpcParams, derive
 from offboard.planning.dmpc.planner import DmpcPlanner
 from offboard.safety.runner import InlineRunner, PlannerRunner

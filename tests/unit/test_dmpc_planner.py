@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from offboard.domain import FleetState, World
 from offboard.fleet.core import mission_world
 from offboard.mission import Mission, load_mission
-from offboard.planning.base import FleetState, World
 from offboard.planning.dmpc import seed000
 from offboard.planning.dmpc.model import NU, NX, POS, VEL, linear_model, prediction_matrices
 from offboard.planning.dmpc.planner import DmpcPlanner, _Reference

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.planning.base import ObstacleEstimate
+from offboard.domain import ObstacleEstimate
 from offboard.safety.evasion import Evasion, EvasionParams, rollout_clearance
 
 V = 5.0

@@ -10,11 +10,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from offboard.domain import FleetState, Setpoints, World
 from offboard.fleet import Fleet
 from offboard.link.base import Mode
 from offboard.link.fake import FakeClock, FakeFaults, FakeLink
 from offboard.mission import Mission, parse_mission
-from offboard.planning.base import FleetState, Setpoints, World
 
 MISSION = """
 [mission]
@@ -435,8 +435,8 @@ def test_a_vehicle_sliding_along_the_avoidance_edge_is_still_avoiding() -> None:
     """A vehicle held on the d_safe edge of an obstacle, a hair outside it (as NSB holds
     it there, the formation pulled out of shape), keeps the formation bound off until it
     is AVOIDANCE_HYSTERESIS_M farther out for settle_s; then the bound applies."""
+    from offboard.domain import Goal, ObstacleEstimate, Route
     from offboard.fleet.metrics import AVOIDANCE_HYSTERESIS_M, FlightMetrics
-    from offboard.planning.base import Goal, ObstacleEstimate, Route
 
     text = MISSION.replace("[safety]", "[safety]\nmax_formation_error_m = 1.0\nsettle_s = 2.0"
                            "\nd_safe_obstacle_m = 5.0")

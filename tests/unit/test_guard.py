@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from offboard.planning.base import FleetState, Setpoints
+from offboard.domain import FleetState, Setpoints
 from offboard.safety.guard import SetpointGuard
 from offboard.safety.runner import InlineRunner, PlannerFault, PlannerRunner, PlanOutcome
 

@@ -9,7 +9,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Route, Setpoints, World
+from offboard.domain import FleetState, Goal, ObstacleEstimate, Route, Setpoints, World
 from offboard.planning.gridpath import level_path
 from offboard.safety.layer import SafetyLayer
 from offboard.safety.liveness import Liveness

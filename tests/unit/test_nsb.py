@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 from offboard.common.config import ConfigError
+from offboard.domain import FleetState, Goal, ObstacleEstimate, Route, World
 from offboard.planning import nsb
-from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Planner, Route, World
+from offboard.planning.base import Planner
 from offboard.planning.nsb import (
     NeighbourPairs,
     NsbParams,

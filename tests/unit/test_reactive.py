@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Route, World
+from offboard.domain import FleetState, Goal, ObstacleEstimate, Route, World
 from offboard.planning.reactive.astar import AstarParams, AstarPlanner, Grid, astar_search
 from offboard.planning.reactive.geometric import GeometricParams, GeometricPlanner, pca
 from offboard.planning.reactive.reference import SplineReference, cruise_speed

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from offboard.common.geometry import NoFlyZone, Peak, Terrain
-from offboard.planning.base import FleetState, Goal, ObstacleEstimate, Route, World
+from offboard.domain import FleetState, Goal, ObstacleEstimate, Route, World
 from offboard.safety.barrier import orca_plane
 from offboard.safety.filter import SafetyFilter, stopping_speed
 from offboard.safety.params import FilterParams

@@ -14,6 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from offboard.common.geometry import Obstacle
+from offboard.domain import FleetState, ObstacleEstimate, SensedObstacle
 from offboard.estimation.tracker import (
     TRACK_ID_BASE,
     Tracker,
@@ -22,7 +23,6 @@ from offboard.estimation.tracker import (
     rotations_frd_to_ned,
     world_point,
 )
-from offboard.planning.base import FleetState, ObstacleEstimate, SensedObstacle
 from sitl_sim.world import SensorConfig, detect
 
 RATE_HZ = 10.0

@@ -64,7 +64,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.common.geometry import ground_down_m, nearest_points
-from offboard.planning.base import FleetState, Setpoints, World
+from offboard.domain import FleetState, Setpoints, World
 from offboard.planning.dmpc.engine import (
     DecisionEngine,
     Reference,

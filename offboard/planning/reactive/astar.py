@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import FleetState, ObstacleEstimate, Setpoints, World
+from offboard.domain import FleetState, ObstacleEstimate, Setpoints, World
 from offboard.planning.params import param
 from offboard.planning.reactive.common import (
     ObstacleArrays,

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 
-from offboard.planning.base import FleetState, ObstacleEstimate, World
+from offboard.domain import FleetState, ObstacleEstimate, World
 from offboard.planning.params import param
 from offboard.planning.reactive.reference import SplineReference
 

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import FleetState, Setpoints, World
+from offboard.domain import FleetState, Setpoints, World
 from offboard.planning.params import param
 from offboard.planning.reactive.common import (
     ReferenceFollower,

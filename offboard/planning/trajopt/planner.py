@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.planning.base import Diagnostics, FleetState, PlannerContext, Setpoints, World
+from offboard.domain import Diagnostics, FleetState, Setpoints, World
+from offboard.planning.base import PlannerContext
 from offboard.planning.trajopt.params import TrajectoryParams
 from offboard.planning.trajopt.planfile import Plan, PlanError, load_plan
 
