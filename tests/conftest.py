@@ -8,6 +8,19 @@ import time
 
 import pytest
 
+from tests.ports import FIXED_PORTS_GROUP
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests on ports that cannot move share one xdist group, which ``--dist loadgroup``
+    runs one test at a time on one worker: the real autopilots' tests (PX4's and
+    ArduPilot's instance ports are fixed) and those marked ``fixed_ports`` (the README's
+    commands, typed as a user types them, on the default ports). Every other test that
+    binds a port takes a block of its worker's own (tests/ports.py)."""
+    for item in items:
+        if "conformance" in item.path.parts or item.get_closest_marker("fixed_ports"):
+            item.add_marker(pytest.mark.xdist_group(FIXED_PORTS_GROUP))
+
 
 def pytest_collection_finish(session: pytest.Session) -> None:
     if not any(part in ("integration", "conformance") for item in session.items

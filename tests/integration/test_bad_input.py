@@ -14,10 +14,11 @@ from pathlib import Path
 import pytest
 
 from tests.integration.sitl import port_free
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
-BASE = 31540  # the missions' client_base_port here: away from every other test's ports
+BASE = next_ports().client_base  # this worker's block (tests/ports.py)
 
 
 def _mission(tmp: Path, edit: Callable[[str], str] = lambda s: s, name: str = "m.toml") -> str:
@@ -205,7 +206,9 @@ def test_bad_input_is_one_line_and_the_exit_code(case: Case, tmp_path: Path) -> 
     assert "ready" not in r.stdout and "SUCCESS" not in r.stdout
     # nothing left running or bound, no log begun
     assert _processes_naming(str(tmp_path)) == []
-    for port in (BASE, BASE + 1, BASE + 2, BASE + 40, BASE + 41, BASE + 42, BASE + 4030, 14580,
-                 18570):
+    # the ports of this test's block; not the simulator's defaults (14580, 18570), which the
+    # real autopilots' tests may hold beside this one (an exited process holds no port,
+    # and a child left running is found above)
+    for port in (BASE, BASE + 1, BASE + 2, BASE + 40, BASE + 41, BASE + 42, BASE + 4030):
         assert port_free(port), port
     assert not list(tmp_path.rglob("*.mcap"))

@@ -22,6 +22,7 @@ from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import Mission, load_mission
 from offboard.planning.dmpc.planner import DmpcParams
 from tests.integration.truthlog import json_messages, read_truth
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "seed000_formation.toml"
@@ -92,7 +93,7 @@ def test_dmpc_flies_seed000_in_lockstep_keeping_R(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_dmpc_flies_seed000_over_udp_at_speed_10_keeping_R(tmp_path: Path) -> None:
-    text = MISSION.read_text().replace("[mission]\n", "[mission]\nclient_base_port = 30740\n", 1)
+    text = MISSION.read_text().replace("[mission]\n", f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1)
     path = tmp_path / "seed000_formation.toml"
     path.write_text(text)
     m = load_mission(path)

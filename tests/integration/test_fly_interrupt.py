@@ -14,6 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from offboard.recording.reader import read_flight
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "demo_triangle.toml"
@@ -24,7 +25,7 @@ MISSION = REPO / "config" / "missions" / "demo_triangle.toml"
 def test_ctrl_c_mid_mission_lands_and_disarms_every_vehicle(tmp_path: Path) -> None:
     mission = tmp_path / "demo.toml"
     mission.write_text(MISSION.read_text().replace("[mission]\n",
-                                                   "[mission]\nclient_base_port = 32540\n", 1))
+                                                   f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1))
     log = tmp_path / "flight.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mission), "--sitl",
                              "--speed", "4", "--log", str(log), "--no-live"],

@@ -23,6 +23,7 @@ from offboard.mission import Mission, load_mission
 from offboard.service import build_planner
 from sitl_sim.core import Simulation
 from tests.integration.truthlog import read_truth
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "seed002_tetrahedron.toml"
@@ -112,7 +113,7 @@ def test_seed002_flies_in_lockstep(lockstep_figures: Figures) -> None:
 @pytest.mark.timeout(300)
 def test_seed002_flies_over_udp_and_reaches_the_lockstep_outcome(
         tmp_path: Path, lockstep_figures: Figures) -> None:
-    text = MISSION.read_text().replace("[mission]\n", "[mission]\nclient_base_port = 30540\n", 1)
+    text = MISSION.read_text().replace("[mission]\n", f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1)
     mission_path = tmp_path / "seed002_tetrahedron.toml"
     mission_path.write_text(text)
     mission = load_mission(mission_path)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from tests.integration.sitl import command_long, mavutil, sitl, wait_for
+from tests.ports import next_ports
 
 MAV = mavutil.mavlink
 
@@ -78,7 +79,7 @@ def test_random_and_mutated_frames_on_every_port_leave_the_simulator_running_and
 ) -> None:
     rng = np.random.default_rng(20261212)
     n = 2
-    with sitl(base_port=27580, speed=2.0, vehicles=n, tmp_path=tmp_path) as sim:
+    with sitl(base_port=next_ports().sitl_base, speed=2.0, vehicles=n, tmp_path=tmp_path) as sim:
         conns = [sim.connect(i) for i in range(n)]
         ports = [sim.base_port + i for i in range(n)] + [sim.base_port + 200]
         frames = valid_frames(rng)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.integration.sitl import command_long, mavutil, sitl
+from tests.ports import next_ports
 
 MAV = mavutil.mavlink
 
@@ -15,7 +16,7 @@ MAV = mavutil.mavlink
 @pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_gcs_port_sees_every_vehicle_and_arms_one(tmp_path: Path) -> None:
-    with sitl(base_port=26580, speed=2.0, vehicles=4, tmp_path=tmp_path) as sim:
+    with sitl(base_port=next_ports().sitl_base, speed=2.0, vehicles=4, tmp_path=tmp_path) as sim:
         gcs = sim.listen(sim.gcs_port)
         seen: dict[int, object] = {}
         deadline = time.monotonic() + 10
@@ -71,7 +72,7 @@ def test_mavlink_ftp_is_answered_at_once_as_px4_answers_a_missing_file(tmp_path:
     """The replies real PX4 v1.16 gives (observed): MAVProxy's parameter download over FTP
     (OpenFileRO ``@PARAM/param.pck?withdefaults=1``) gets NAK FileNotFound, its
     TerminateSession then NAK InvalidSession; seq is the request's + 1, the session echoed."""
-    with sitl(base_port=26680, speed=1.0, vehicles=2, tmp_path=tmp_path) as sim:
+    with sitl(base_port=next_ports().sitl_base, speed=1.0, vehicles=2, tmp_path=tmp_path) as sim:
         gcs = sim.listen(sim.gcs_port)
         assert gcs.wait_heartbeat(timeout=10) is not None
         t0 = time.monotonic()

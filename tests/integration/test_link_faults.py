@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.integration.sitl import command_long, mavutil, sitl, wait_for
+from tests.ports import next_ports
 
 MAV = mavutil.mavlink
 
@@ -61,7 +62,7 @@ def rate_hz(conn, msg_type: str, seconds: float, clock_conn=None) -> float:  # t
 def test_loss_and_latency_knobs_and_default_rates(tmp_path: Path) -> None:
     mission = tmp_path / "links.toml"
     mission.write_text(MISSION)
-    with sitl("--mission", str(mission), base_port=29580, speed=1.0, vehicles=None,
+    with sitl("--mission", str(mission), base_port=next_ports().sitl_base, speed=1.0, vehicles=None,
               tmp_path=tmp_path) as sim:
         clean, lossy, slow = (sim.connect(i, timeout_s=15) for i in range(3))
         # default rates: LOCAL_POSITION_NED 30 Hz; about half of it over the lossy link

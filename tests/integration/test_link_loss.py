@@ -17,6 +17,7 @@ import pytest
 from offboard.harness.lockstep import fly_lockstep, load_sim_scenario
 from offboard.mission import load_mission
 from tests.integration.truthlog import json_messages, read_truth
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
@@ -63,7 +64,7 @@ def test_thirty_percent_loss_and_100_ms_latency_in_lockstep(tmp_path: Path) -> N
 def test_thirty_percent_loss_and_100_ms_latency_over_udp(tmp_path: Path) -> None:
     mission = tmp_path / "demo.toml"
     mission.write_text(DEMO.read_text().replace("[mission]\n",
-                                                "[mission]\nclient_base_port = 34540\n", 1))
+                                                f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1))
     log = tmp_path / "flight.mcap"
     r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(mission), "--sitl",
                         "--speed", "2", "--loss", str(LOSS), "--latency-ms", str(LATENCY_MS),

@@ -81,6 +81,7 @@ def test_json_lines_give_every_phase_then_the_result(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.fixed_ports  # the demo as typed: the default ports
 @pytest.mark.timeout(120)
 def test_sigterm_in_a_terminal_lands_the_fleet_and_gives_the_cursor_back(tmp_path: Path) -> None:
     """In a real terminal (a pty) the live view hides the cursor; a SIGTERM mid-flight

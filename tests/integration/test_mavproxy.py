@@ -27,6 +27,7 @@ import pytest
 from sitl_sim.params import PARAM_DEFAULTS
 from tests.integration.sitl import sitl
 from tests.integration.truthlog import read_truth
+from tests.ports import next_ports
 
 
 class MavProxy:
@@ -84,7 +85,7 @@ def test_mavproxy_sees_two_vehicles_gets_parameters_at_once_and_takeoff_4_as_px4
         tmp_path: Path) -> None:
     pytest.importorskip("MAVProxy")
     truth_path = tmp_path / "truth.mcap"
-    with sitl("--truth-log", str(truth_path), base_port=26880, vehicles=2,
+    with sitl("--truth-log", str(truth_path), base_port=next_ports().sitl_base, vehicles=2,
               tmp_path=tmp_path) as sim:
         mp = MavProxy(f"udpin:127.0.0.1:{sim.gcs_port}", tmp_path)
         try:

@@ -23,6 +23,8 @@ from typing import Any, AsyncIterator, Callable
 
 import pytest
 
+from tests.ports import next_ports
+
 pytest.importorskip("mavsdk.asyncio", reason="needs the native MAVSDK binding (mavsdk>=4)")
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -42,9 +44,10 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa:
 SPEED = float(os.environ.get("SITL_SIM_TEST_SPEED", "1.0"))
 
 N_VEHICLES = 3
-BASE_PORT = 24580  # vehicle i binds 127.0.0.1:(BASE_PORT + i)
-CLIENT_BASE_PORT = 24540  # ... and sends to 127.0.0.1:(CLIENT_BASE_PORT + i), where MAVSDK listens
-GCS_PORT = 24550
+PORTS = next_ports()  # this worker's block (tests/ports.py)
+BASE_PORT = PORTS.sitl_base  # vehicle i binds 127.0.0.1:(BASE_PORT + i)
+CLIENT_BASE_PORT = PORTS.client_base  # ... and sends to 127.0.0.1:(CLIENT_BASE_PORT + i), where MAVSDK listens
+GCS_PORT = PORTS.port(10)
 
 TAKEOFF_ALT_M = 2.5
 ALT_TOL_M = 0.2
@@ -126,6 +129,8 @@ def sitl_fleet(tmp_path: Path) -> Any:
         str(CLIENT_BASE_PORT),
         "--gcs-port",
         str(GCS_PORT),
+        "--gcs-bind-port",
+        str(PORTS.port(240)),
     ]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH")) if p)

@@ -11,6 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 from tests.integration.sitl import mavutil, sitl, wait_for
+from tests.ports import next_ports
 from tests.reference import geodetic_to_ned
 
 MAV = mavutil.mavlink
@@ -48,7 +49,7 @@ def test_obstacle_sensor_collisions_and_truth_log(tmp_path: Path) -> None:
     mission = tmp_path / "world.toml"
     mission.write_text(MISSION)
     truth = tmp_path / "truth.mcap"
-    with sitl("--mission", str(mission), "--truth-log", str(truth), base_port=28580, speed=2.0,
+    with sitl("--mission", str(mission), "--truth-log", str(truth), base_port=next_ports().sitl_base, speed=2.0,
               vehicles=None, tmp_path=tmp_path) as sim:
         seer = sim.connect(0)
         victim = sim.connect(1)

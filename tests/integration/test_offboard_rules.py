@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from tests.integration.sitl import command_long, mavutil, sitl, wait_for
+from tests.ports import next_ports
 
 MAV = mavutil.mavlink
 LOITER = (4 << 16) | (3 << 24)
@@ -39,7 +40,7 @@ def set_param(conn, name: str, value: float) -> None:  # type: ignore[no-untyped
 def test_offboard_is_refused_without_stream_and_setpoint_loss_descends_and_lands(
     speed: float, tmp_path: Path
 ) -> None:
-    base = 25580 if speed == 1.0 else 25680
+    base = next_ports().sitl_base
     with sitl(base_port=base, speed=speed, tmp_path=tmp_path) as sim:
         conn = sim.connect(0)
         # the heartbeat stays at 1 Hz, as on PX4 (which refuses another rate)

@@ -16,10 +16,11 @@ import pytest
 from offboard.recording.reader import read_flight
 from tests.integration.sitl import port_free
 from tests.integration.truthlog import read_truth
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "demo_triangle.toml"
-BASE = 33540
+BASE = next_ports().client_base  # this worker's block (tests/ports.py)
 COM_OF_LOSS_T = 1.0  # PX4's default, the simulator's too
 
 

@@ -19,10 +19,11 @@ import pytest
 from tests.conformance.rawlog import of_type, raw_frames
 from tests.integration.sitl import command_long, mavutil
 from tests.integration.truthlog import read_truth
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
-BASE = 37540  # the service's links; --sitl puts the simulator's GCS copy at BASE + 10
+BASE = next_ports().client_base  # this worker's block (tests/ports.py)
 MAV = mavutil.mavlink
 PX4_OFFBOARD = 6 << 16
 PX4_LOITER = (4 << 16) | (3 << 24)

@@ -214,6 +214,7 @@ def test_the_docs_build_strict(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.fixed_ports  # as written: the default ports
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("cmd", sorted(RUN_HERE))
 def test_the_shown_command_runs_as_written(cmd: str, tmp_path: Path) -> None:

@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import load_mission
 from offboard.recording.reader import read_log
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -476,7 +477,7 @@ def test_check_passes_on_a_udp_flight_of_a_seed004_planner_with_tracks(tmp_path:
     timing, and the replay still gives every setpoint."""
     text = (REPO / "config" / "suites" / "seed004" / "b_head_on.toml").read_text()
     text = text.replace('kind = "nsb"', 'kind = "geometric"').replace(
-        "[mission]\n", "[mission]\nclient_base_port = 30940\n", 1)
+        "[mission]\n", f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1)
     (tmp_path / "m.toml").write_text(text)
     log = tmp_path / "f.mcap"
     r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(tmp_path / "m.toml"),

@@ -21,6 +21,7 @@ from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import load_mission
 from tests.integration.sitl import command_long, mavutil, sitl, wait_for
 from tests.integration.truthlog import read_truth
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
@@ -93,7 +94,7 @@ def test_strangers_cannot_arm_a_signed_vehicle_and_the_key_holder_can(tmp_path: 
     key_file.write_bytes(KEY)
     truth_path = tmp_path / "truth.mcap"
     with sitl("--signing-key", str(key_file), "--truth-log", str(truth_path),
-              base_port=26780, vehicles=1, tmp_path=tmp_path) as sim:
+              base_port=next_ports().sitl_base, vehicles=1, tmp_path=tmp_path) as sim:
         port = sim.base_port
         owner = mavutil.mavlink_connection(f"udpin:127.0.0.1:{sim.client_base_port}",
                                            source_system=255, source_component=190,

@@ -24,10 +24,11 @@ import pytest
 
 from offboard.mission import load_mission
 from tests.integration.truthlog import read_truth
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
-BASE = 35540
+BASE = next_ports().client_base  # this worker's block (tests/ports.py)
 
 CHECK = """
 import importlib.util, sys

@@ -18,6 +18,7 @@ from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import Mission, load_mission
 from offboard.planning.trajopt.planfile import load_plan
 from tests.integration.truthlog import json_messages, read_truth
+from tests.ports import next_ports
 from tests.reference import goal_slots_ned_m
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,7 +35,7 @@ def planned(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     text = SEED003.read_text()
     start = text.index("plan = ")
     text = text[:start] + f'plan = "{plan}"' + text[text.index("\n", start):]
-    text = text.replace("[mission]\n", "[mission]\nclient_base_port = 30740\n", 1)
+    text = text.replace("[mission]\n", f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1)
     mission = tmp / "seed003.toml"
     mission.write_text(text)
     r = subprocess.run([sys.executable, "-m", "offboard", "plan", str(mission), "--verify",

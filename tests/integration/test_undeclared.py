@@ -18,10 +18,11 @@ import pytest
 
 from tests.integration.sitl import port_free
 from tests.integration.truthlog import json_messages, read_truth
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "undeclared_crossing.toml"
-BASE = 36540
+BASE = next_ports().client_base  # this worker's block (tests/ports.py)
 
 
 @pytest.mark.slow
