@@ -8,17 +8,21 @@ import time
 
 import pytest
 
-from tests.ports import FIXED_PORTS_GROUP
+from tests.ports import ARDUPILOT_GROUP, FIXED_PORTS_GROUP
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Tests on ports that cannot move share one xdist group, which ``--dist loadgroup``
-    runs one test at a time on one worker: the real autopilots' tests (PX4's and
-    ArduPilot's instance ports are fixed) and those marked ``fixed_ports`` (the README's
-    commands, typed as a user types them, on the default ports). Every other test that
-    binds a port takes a block of its worker's own (tests/ports.py)."""
+    """Tests on ports that cannot move are put in xdist groups, each of which
+    ``--dist loadgroup`` runs one test at a time on one worker: PX4's tests (its instance
+    ports are fixed, and its GCS link sends to 14550) with those marked ``fixed_ports``
+    (the README's commands as a user types them, on the default ports, which PX4's
+    instances send to), and ArduPilot's (its instances' TCP and simulator ports are
+    fixed, apart from PX4's). Every other test that binds a port takes a block of its
+    worker's own (tests/ports.py)."""
     for item in items:
-        if "conformance" in item.path.parts or item.get_closest_marker("fixed_ports"):
+        if "conformance" in item.path.parts and item.path.name == "test_ardupilot.py":
+            item.add_marker(pytest.mark.xdist_group(ARDUPILOT_GROUP))
+        elif "conformance" in item.path.parts or item.get_closest_marker("fixed_ports"):
             item.add_marker(pytest.mark.xdist_group(FIXED_PORTS_GROUP))
 
 

@@ -1,8 +1,9 @@
 """UDP and TCP ports for tests that bind real sockets, one block per test.
 
 The suite runs on several pytest-xdist workers at once, so no two tests that run at the
-same time may bind the same port. Each worker owns a region of its own, and each test
-on it takes the next block of that region in turn:
+same time may bind the same port. Each worker owns a region of its own, and each call of
+:func:`next_ports` on it (per test, or per test module) takes the next block of that
+region in turn:
 
 * worker ``w`` (``gw0``, ``gw1``, ...; 0 without xdist) owns ``20000 + 1000 w`` up to
   ``+ 1000``, below Linux's ephemeral range (32768-60999), so that no socket bound to
@@ -14,8 +15,9 @@ on it takes the next block of that region in turn:
   :data:`MAX_WORKERS` workers.
 
 Tests whose ports cannot move (the real autopilots' fixed instance ports, the README's
-commands as a user types them) are in the ``fixed_ports`` xdist group instead, which
-runs them one at a time on one worker (``--dist loadgroup``).
+commands as a user types them) are in xdist groups instead, each run one test at a time
+on one worker (``--dist loadgroup``; tests/conftest.py): PX4's with the default ports'
+(``FIXED_PORTS_GROUP``), and ArduPilot's (``ARDUPILOT_GROUP``).
 """
 
 from __future__ import annotations
@@ -24,14 +26,16 @@ import itertools
 import os
 from dataclasses import dataclass
 
-__all__ = ["Ports", "next_ports", "worker_index", "MAX_WORKERS", "FIXED_PORTS_GROUP"]
+__all__ = ["Ports", "next_ports", "worker_index", "MAX_WORKERS", "FIXED_PORTS_GROUP",
+           "ARDUPILOT_GROUP"]
 
 FIRST = 20000
 REGION = 1000
 BLOCK = 250  # sitl()'s GCS bind port is client_base + 240; a 12-vehicle --sitl run's + 224
 BLOCKS = 4
 MAX_WORKERS = 4  # the regions' --sitl GCS bind ports (+4030) start above the 4th region
-FIXED_PORTS_GROUP = "fixed_ports"
+FIXED_PORTS_GROUP = "px4_and_default_ports"
+ARDUPILOT_GROUP = "ardupilot_ports"
 
 _counter = itertools.count()
 

@@ -18,6 +18,7 @@ import pytest
 from tests.conformance.peers import REPO_ROOT, px4_fleet
 from tests.conformance.probe import probe
 from tests.integration.sitl import sitl
+from tests.ports import next_ports
 
 CACHE = REPO_ROOT / ".pytest_cache" / "peers"
 pytestmark = [pytest.mark.slow,
@@ -55,7 +56,7 @@ def reports(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], d
     # socket): the script takes about 75 s a vehicle at real time
     with ThreadPoolExecutor(max_workers=1) as pool:
         px4_report = pool.submit(against_px4)
-        with sitl(base_port=24680, speed=1.0, vehicles=1, tmp_path=tmp) as sim:
+        with sitl(base_port=next_ports().sitl_base, speed=1.0, vehicles=1, tmp_path=tmp) as sim:
             ours = probe(f"udpin:127.0.0.1:{sim.client_base_port}", 1, HOME_AMSL_M)
         px4 = px4_report.result()
     return px4, ours

@@ -21,23 +21,17 @@ KEY = bytes.fromhex("5b2e77c1" * 8)
 
 
 def _pair(tmp: Path, mission: Mission, seed: int) -> tuple[Path, Path]:
-    """The logs of two flights of ``mission`` with ``seed``. The planner's budget is
-    judged on the machine's clock, also in lockstep: a machine stalled past it (20 ms)
-    turns a tick into a fallback and the flights part. Such a pair says nothing about
-    determinism, and is flown again (at most three pairs)."""
-    for attempt in range(3):
-        logs = []
-        fallbacks = 0
-        for run in "ab":
-            log = tmp / f"{attempt}{run}.mcap"
-            flight = fly_lockstep(mission, log, seed=seed,
-                                  truth_path=log.with_suffix(".truth.mcap"))
-            assert flight.result.success, flight.result.reason
-            fallbacks += flight.result.fallbacks
-            logs.append(log)
-        if fallbacks == 0:
-            return logs[0], logs[1]
-    pytest.fail("every pair of flights had a planner call over its budget")
+    """The logs of two flights of ``mission`` with ``seed``. In lockstep the planner's
+    budget is judged in vehicle time, in which a call takes none, so the machine's load
+    (another test beside this one) changes nothing in them."""
+    logs = []
+    for run in "ab":
+        log = tmp / f"{run}.mcap"
+        flight = fly_lockstep(mission, log, seed=seed, truth_path=log.with_suffix(".truth.mcap"))
+        assert flight.result.success, flight.result.reason
+        assert flight.result.fallbacks == 0
+        logs.append(log)
+    return logs[0], logs[1]
 
 
 def _assert_same_files(a: Path, b: Path) -> None:

@@ -41,15 +41,10 @@ def _fly(tmp: Path, name: str, seed: int) -> tuple[Path, int]:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_two_runs_with_one_seed_record_byte_identical_setpoints(tmp_path: Path) -> None:
-    # A lockstep flight repeats exactly when no planner call overran its budget, which
-    # the guard measures in real time: a machine stalled for longer than the budget (20 ms)
-    # makes that tick a fallback. Such a pair of runs says nothing about determinism and
-    # is flown again (at most twice).
-    for attempt in range(3):
-        (a, fa), (b, fb) = _fly(tmp_path, f"a{attempt}", 7), _fly(tmp_path, f"b{attempt}", 7)
-        if fa == fb == 0:
-            break
-    assert fa == fb == 0, f"every pair of runs had a planner call over budget ({fa}, {fb})"
+    # in lockstep the budget is judged in vehicle time, in which a call takes none: a
+    # loaded machine makes no tick a fallback, and the pair repeats however long it took
+    (a, fa), (b, fb) = _fly(tmp_path, "a", 7), _fly(tmp_path, "b", 7)
+    assert fa == fb == 0, (fa, fb)
     c, _ = _fly(tmp_path, "c", 8)
     sp_a, sp_b = _channel(a, "/planner/setpoints"), _channel(b, "/planner/setpoints")
     assert len(sp_a) > 500

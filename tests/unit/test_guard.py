@@ -160,17 +160,34 @@ def test_a_late_planner_is_not_waited_for_and_its_answer_is_discarded() -> None:
         r.close()
 
 
-def test_on_a_clock_that_waits_one_late_call_is_one_fallback() -> None:
-    """In lockstep the simulation stands still while the service works: a late call is
-    discarded for the fallback, and the next tick plans again."""
+def test_on_a_clock_that_waits_a_late_call_is_used_and_counted() -> None:
+    """In lockstep the simulation stands still while the service works: the budget, in
+    vehicle time, is never overrun, so a call that took longer than it on the machine's
+    clock is used all the same (the flight does not depend on the machine's load), and
+    counted."""
     sp = Setpoints(np.zeros((3, 3)), np.zeros(3))
     planner = Planner(lambda t: (time.sleep(0.12), sp)[1] if t == 0.0 else sp)
     r = InlineRunner(planner, 0.05, time.perf_counter)
     late = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
+    assert late.setpoints is sp and late.error is None
+    assert late.compute_s >= 0.12 and r.over_budget == 1
+    nxt = r.plan(0.04, fleet(), None)  # type: ignore[arg-type]
+    assert nxt.setpoints is sp and planner.calls == 2 and r.over_budget == 1
+    r.close()
+
+
+def test_on_a_clock_that_waits_an_enforced_budget_makes_one_late_call_one_fallback() -> None:
+    """``enforce=True``: the budget is judged on the machine's clock; a late call is
+    discarded for the fallback, and the next tick plans again."""
+    sp = Setpoints(np.zeros((3, 3)), np.zeros(3))
+    planner = Planner(lambda t: (time.sleep(0.12), sp)[1] if t == 0.0 else sp)
+    r = InlineRunner(planner, 0.05, time.perf_counter, enforce=True)
+    late = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
     assert late.setpoints is None and "overran its 50 ms budget" in (late.error or "")
-    assert late.compute_s >= 0.12
+    assert late.compute_s >= 0.12 and r.over_budget == 1
     nxt = r.plan(0.04, fleet(), None)  # type: ignore[arg-type]
     assert nxt.setpoints is sp and planner.calls == 2
+    r.close()
 
 
 def test_inline_runner_does_not_count_the_interpreters_garbage_collection() -> None:
@@ -190,11 +207,13 @@ def test_inline_runner_does_not_count_the_interpreters_garbage_collection() -> N
             a: list[object] = []
             a.append(a)
         del a
-        r = InlineRunner(Planner(collects), 0.005, time.perf_counter)
+        r = InlineRunner(Planner(collects), 0.005, time.perf_counter, enforce=True)
         out = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
     finally:
         gc.enable()
     assert out.setpoints is sp and out.error is None, out.error
+    assert r.over_budget == 0
+    r.close()
 
 
 def test_inline_runner_reports_what_the_planner_raised_and_lets_ctrl_c_through() -> None:
