@@ -12,7 +12,9 @@ is one task of both vehicles, dD/dt >= h(D), h = lambda_o (d_safe - D) inside d_
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
+import pkgutil
 
 import numpy as np
 import pytest
@@ -1316,7 +1318,7 @@ def test_dependent_rows_are_solved_by_the_working_set_method(monkeypatch) -> Non
     def no_fallback(*_a, **_k):
         raise AssertionError("fell back to the whole-component least-distance solution")
 
-    monkeypatch.setattr(nsb, "_tied_components", no_fallback)
+    monkeypatch.setattr(nsb.reciprocal, "_tied_components", no_fallback)
     res = reciprocal_avoidance(*args)
     monkeypatch.undo()
     ref = reference_reciprocal(*args)
@@ -1332,7 +1334,10 @@ def test_planner_kernels_release_the_gil() -> None:
     """The planner runs on its own thread and the tick waits for it at most its budget;
     a compiled kernel that held the interpreter lock would hold the tick past that budget
     (a 100-vehicle first tick waited 92 ms on a 20 ms budget)."""
-    kernels = [v for v in vars(nsb).values() if hasattr(v, "targetoptions")]
+    modules = [importlib.import_module(f"{nsb.__name__}.{m.name}")
+               for m in pkgutil.iter_modules(nsb.__path__)]
+    kernels = list({id(v): v for m in modules for v in vars(m).values()
+                    if hasattr(v, "targetoptions")}.values())
     assert len(kernels) >= 10
     assert all(k.targetoptions.get("nogil") for k in kernels), [
         k.__name__ for k in kernels if not k.targetoptions.get("nogil")]
@@ -1351,13 +1356,13 @@ def test_working_set_factor_is_the_gram_matrix_of_its_rows(seed: int) -> None:
     ref_rows, veh_rows = neighbour_pairs(pos, act, veh, 1.0)
     pairs = nsb.NeighbourPairs.concat([ref_rows, veh_rows])
     proj = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-    system = nsb._PairSystem(pairs.first, pairs.second, pairs.unit, -pairs.unit, proj, n,
+    system = nsb.solver._PairSystem(pairs.first, pairs.second, pairs.unit, -pairs.unit, proj, n,
                              nsb.RCOND)
     v0 = rng.uniform(-3.0, 3.0, (n, 3))
     h = nsb.pair_floor(pairs, act, 2.0, 5.0, 2.0, 1.0)
     lack0 = h - system.rate(v0)
     start = np.nonzero(rng.random(len(pairs)) < 0.2)[0]
-    found = nsb._binding_rows(system, lack0, start, 1e-9, 4 * len(pairs) + 8)
+    found = nsb.solver._binding_rows(system, lack0, start, 1e-9, 4 * len(pairs) + 8)
     assert found is not None
     work, lam, upper, _ = found
     assert len(work) > 20
