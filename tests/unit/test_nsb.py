@@ -1356,8 +1356,8 @@ def test_working_set_factor_is_the_gram_matrix_of_its_rows(seed: int) -> None:
     ref_rows, veh_rows = neighbour_pairs(pos, act, veh, 1.0)
     pairs = nsb.NeighbourPairs.concat([ref_rows, veh_rows])
     proj = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-    system = nsb.solver._PairSystem(pairs.first, pairs.second, pairs.unit, -pairs.unit, proj, n,
-                             nsb.RCOND)
+    system = nsb.solver.PairSystem(pairs.first, pairs.second, pairs.unit, -pairs.unit, proj, n,
+                                   nsb.RCOND)
     v0 = rng.uniform(-3.0, 3.0, (n, 3))
     h = nsb.pair_floor(pairs, act, 2.0, 5.0, 2.0, 1.0)
     lack0 = h - system.rate(v0)

@@ -97,7 +97,15 @@ from offboard.planning.nsb.pairs import (
 )
 from offboard.planning.nsb.planner import NsbParams, NsbPlanner
 from offboard.planning.nsb.reciprocal import ReciprocalResult, reciprocal_avoidance
-from offboard.planning.nsb.solver import least_distance
+from offboard.planning.nsb.solver import (
+    DEFAULT_SOLVER,
+    Daqp,
+    DualActiveSet,
+    LeastDistance,
+    LeastDistanceSolver,
+    PairSystem,
+    least_distance,
+)
 from offboard.planning.nsb.tasks import (
     avoidance_task,
     formation_task,
@@ -133,6 +141,12 @@ __all__ = [
     "roundabout_sidestep",
     "saturate_groups",
     "least_distance",
+    "LeastDistanceSolver",
+    "LeastDistance",
+    "PairSystem",
+    "DualActiveSet",
+    "Daqp",
+    "DEFAULT_SOLVER",
     "reciprocal_avoidance",
     "formation_task",
     "goal_gain",

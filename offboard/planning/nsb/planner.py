@@ -35,6 +35,7 @@ from offboard.planning.nsb.pairs import (
     saturate_groups,
 )
 from offboard.planning.nsb.reciprocal import _EMPTY_KEYS, _load_kernels, reciprocal_avoidance
+from offboard.planning.nsb.solver import DEFAULT_SOLVER, LeastDistanceSolver
 from offboard.planning.nsb.tasks import (
     _obstacle_task,
     avoidance_task,
@@ -196,8 +197,12 @@ class NsbPlanner:
 
     name = "nsb"
 
-    def __init__(self, params: NsbParams | None = None) -> None:
+    def __init__(self, params: NsbParams | None = None,
+                 solver: LeastDistanceSolver = DEFAULT_SOLVER) -> None:
+        """``solver``: the least-distance backend of the reciprocal rule
+        (:mod:`~offboard.planning.nsb.solver`)."""
         self.params = params if params is not None else NsbParams()
+        self.solver = solver
         if self.params.neighbour_rule == "reciprocal":
             _load_kernels()  # now, not at the first tick whose rows break
         if self.params.leader_path:
@@ -366,7 +371,7 @@ class NsbPlanner:
             res = reciprocal_avoidance(J_o, s_o, w, ref_rows, veh_rows, act,
                                        world.d_safe_vehicle_m, prm.lambda_o, prm.braking_m_s2,
                                        v_max, prm.reaction_s, prm.saturation, turn, prm.rcond,
-                                       self._binding_keys)
+                                       self._binding_keys, self.solver)
             self._binding_keys = res.on_keys  # where the next tick's solution starts
             vel = res.vel_ned_m_s
             n_obs = int(np.count_nonzero(np.any(J_o != 0.0, axis=2)))

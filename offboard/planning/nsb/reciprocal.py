@@ -25,7 +25,8 @@ and the rows that bind at that velocity are the ones on (a least-distance proble
 solved exactly). Its solution touches only the vehicles that rows tie: with each vehicle
 first fused alone (v_0), the rows v_0 breaks are taken in, then any row the new velocity
 breaks, one at a time, dropping a row whose multiplier would turn negative, until no row
-breaks (Lawson and Hanson's active-set iteration on the dual; :func:`_binding_rows`).
+breaks (Lawson and Hanson's active-set iteration on the dual;
+:class:`~offboard.planning.nsb.solver.DualActiveSet`).
 J_1 is then block diagonal over the groups that the binding rows tie, and a vehicle no
 row holds keeps v_0. Outside d_safe, -h is a closing-speed limit:
 the largest closing speed from which the pair, reacting after t_r + 1/lambda_o and then
@@ -89,7 +90,12 @@ from offboard.planning.nsb.pairs import (
     roundabout_sidestep,
     saturate_groups,
 )
-from offboard.planning.nsb.solver import _binding_rows, _PairSystem, least_distance
+from offboard.planning.nsb.solver import (
+    DEFAULT_SOLVER,
+    LeastDistanceSolver,
+    PairSystem,
+    least_distance,
+)
 
 __all__ = ["ReciprocalResult", "reciprocal_avoidance"]
 
@@ -216,18 +222,19 @@ def _tied_components(J_o: Array, s_o: Array, w: Array, v1: Array, rest: Array,
     return on, feasible, cand
 
 
-def _fuse_binding(system: _PairSystem, work: NDArray[np.intp], lam: Array, upper: Array,
-                  h: Array, v0: Array, v1: Array, rest: Array, J_o: Array, s_o: Array,
-                  act: NDArray[np.bool_], on: NDArray[np.bool_]) -> bool:
-    """The NSB fusion of the binding rows ``work`` (multipliers ``lam``, ``Q = R^T R``):
-    ``v = v_0 + P A_on^T lam`` and ``v_1 = x_E + P A_on^T mu``, the minimum-norm solutions of
-    ``[E; A_on] v = [e; h_on]`` nearest w' and nearest 0, as ``J_1^+`` gives them, for the
-    vehicles the rows move. Writes ``v1``, ``rest`` = v - v_1 and ``on`` in place. False
-    (nothing written) when that is not the fusion ``J_1^+``: rows that only bind to
-    rounding that leave the others dependent, or a moved vehicle whose obstacle rows are
-    inconsistent (``x_E`` their least-squares solution)."""
+def _fuse_binding(system: PairSystem, work: NDArray[np.intp], lam: Array,
+                  upper: Array | None, h: Array, v0: Array, v1: Array, rest: Array,
+                  J_o: Array, s_o: Array, act: NDArray[np.bool_], on: NDArray[np.bool_]
+                  ) -> bool:
+    """The NSB fusion of the binding rows ``work`` (multipliers ``lam``, ``Q = R^T R``;
+    ``upper`` None: factored here): ``v = v_0 + P A_on^T lam`` and ``v_1 = x_E + P A_on^T mu``,
+    the minimum-norm solutions of ``[E; A_on] v = [e; h_on]`` nearest w' and nearest 0, as
+    ``J_1^+`` gives them, for the vehicles the rows move. Writes ``v1``, ``rest`` = v - v_1
+    and ``on`` in place. False (nothing written) when that is not the fusion ``J_1^+``:
+    rows that only bind to rounding that leave the others dependent, or a moved vehicle
+    whose obstacle rows are inconsistent (``x_E`` their least-squares solution)."""
     sel = lam > 1e-12 * max(float(lam.max(initial=0.0)), 1e-300)
-    if not sel.all():  # multipliers at rounding level: those rows are not on
+    if upper is None or not sel.all():  # multipliers at rounding level: those rows are not on
         work = work[sel]
         factor = system.factor(work)
         if factor is None:
@@ -269,6 +276,7 @@ def reciprocal_avoidance(
     sidestep_gain: float = 1.0,
     rcond: float = RCOND,
     start_keys: NDArray[np.int64] | None = None,
+    solver: LeastDistanceSolver = DEFAULT_SOLVER,
 ) -> ReciprocalResult:
     """The fleet's velocity under the reciprocal rule (see the module docstring).
 
@@ -280,11 +288,12 @@ def reciprocal_avoidance(
     pair row, the fleet gets the velocity nearest to ``w'`` that meets every vehicle's
     obstacle rows and every pair row; that is the NSB fusion ``v = J_1^+ sigma_dot_1 +
     N(J_1) w'`` whose ``J_1`` stacks the obstacle rows and the pair rows that bind. The
-    binding rows are found by a working-set method (:func:`_binding_rows`) that only
-    visits the rows ``v_0`` breaks and those that break as it goes, so only the vehicles
-    those rows tie are solved together (``J_1`` is block diagonal over them); every
-    other vehicle keeps ``v_0``. ``start_keys`` (the ``on_keys`` of the last tick) seeds
-    the working set; the result does not depend on it. Should that method find that no
+    binding rows are those of the least-distance problem that ``solver`` solves
+    (:mod:`~offboard.planning.nsb.solver`; the default, a working-set method, only visits
+    the rows ``v_0`` breaks and those that break as it goes, so only the vehicles those
+    rows tie are solved together: ``J_1`` is block diagonal over them); every other
+    vehicle keeps ``v_0``. ``start_keys`` (the ``on_keys`` of the last tick) seeds the
+    working set; the result does not depend on it. Should the solver find that no
     velocity meets the rows (or run out of pivots), every component of the rows with a
     late row is solved at once by
     :func:`least_distance`; if its rows cannot all be met (a vehicle pinned by obstacle
@@ -338,15 +347,16 @@ def reciprocal_avoidance(
     v0 = v1 + rest
     late = pairs.rate(v0) < h - 1e-9
     if late.any():
-        system = _PairSystem(pairs.first, pairs.second, pairs.unit * act[pairs.first, None],
-                             -pairs.unit * act[pairs.second, None], proj, n, rcond,
-                             ~np.any(J_o != 0.0, axis=(1, 2)))
+        system = PairSystem(pairs.first, pairs.second, pairs.unit * act[pairs.first, None],
+                            -pairs.unit * act[pairs.second, None], proj, n, rcond,
+                            ~np.any(J_o != 0.0, axis=(1, 2)))
         start = (_EMPTY_ROWS if start_keys is None or start_keys.size == 0
                  else np.nonzero(np.isin(keys, start_keys))[0])
-        found = _binding_rows(system, h - system.rate(v0), start, 1e-9, 4 * len(pairs) + 8)
-        if found is not None and _fuse_binding(system, found[0], found[1], found[2], h, v0,
-                                               v1, rest, J_o, s_o, act, on):
-            worked = found[3]
+        found = solver(system, h - system.rate(v0), start)  # min |x| s.t. A P x >= lack
+        if found is not None and _fuse_binding(system, found.rows, found.multipliers,
+                                               found.factor, h, v0, v1, rest, J_o, s_o,
+                                               act, on):
+            worked = found.worked
         else:
             on, feasible, worked = _tied_components(J_o, s_o, w, v1, rest, pairs, h, late,
                                                     act, rcond)

@@ -1,16 +1,54 @@
-"""The least-distance problems of the reciprocal rule and their solvers."""
+"""The least-distance problem of the reciprocal rule, and its solvers.
+
+Each tick the reciprocal rule asks for the velocity nearest the lower tasks that meets
+the pair rows (:mod:`~offboard.planning.nsb.reciprocal`). With each vehicle first fused
+alone (``v_0``) and free only in the null space ``P_i`` of its obstacle rows, that is the
+least-distance problem (LDP)
+
+    min 1/2 |x|^2   subject to   G x >= f,        x = v - v_0  (3 N,),
+
+``G = A P`` (P, 3 N): a pair row ``g_first . v_first + g_second . v_second >= h`` becomes
+``(P g_first) . x_first + (P g_second) . x_second >= h - A v_0 = f``. Its KKT conditions:
+``x = G^T u``, ``u >= 0``, ``u_p (G x - f)_p = 0``; the rows with ``u_p > 0`` are the ones
+that bind, which the NSB fusion then stacks into ``J_1``.
+
+A :class:`LeastDistanceSolver` takes G as a :class:`PairSystem` (its rows by their two
+vehicles' blocks; ``G.matrix()`` is the dense G), f, and a guess of the binding rows, and
+returns the binding rows and their multipliers (:class:`LeastDistance`), or None when no
+x meets the rows (or it gave up). Backends:
+
+* :class:`DualActiveSet` (the default): Lawson and Hanson's active-set iteration on the
+  dual, compiled (:mod:`~offboard.planning.nsb.active_set`), working on the pair rows'
+  sparsity and started from the guess;
+* :class:`Daqp`: DAQP's dual active-set QP solver on the dense G (the optional ``daqp``
+  package: ``pip install daqp``, or the ``bench`` extra).
+
+:func:`least_distance` is the same problem for any dense G, by non-negative least
+squares; the reciprocal rule's fallback uses it on a component's rows.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.optimize import nnls
 
-from offboard.planning.nsb.active_set import _binding_kernel
+from offboard.planning.nsb.active_set import _binding_kernel, _binding_steps
 from offboard.planning.nsb.algebra import Array
 
-__all__ = ["least_distance"]
+__all__ = [
+    "PairSystem",
+    "LeastDistance",
+    "LeastDistanceSolver",
+    "DualActiveSet",
+    "Daqp",
+    "DEFAULT_SOLVER",
+    "least_distance",
+]
 
 
 def least_distance(G: Array, f: Array) -> tuple[Array, Array] | None:
@@ -37,7 +75,7 @@ def least_distance(G: Array, f: Array) -> tuple[Array, Array] | None:
     return -r[:q] / r[q] * scale, u
 
 
-class _PairSystem:
+class PairSystem:
     """The pair rows ``g_first . v_first + g_second . v_second >= h`` (P,) as the nearest-
     velocity problem sees them, with each vehicle free only in ``proj`` (N, 3, 3), the null
     space of its obstacle rows: ``v = v_0 + sum_p lam_p (P g)_p`` moves vehicle i by
@@ -120,8 +158,32 @@ class _PairSystem:
             return np.zeros(0)
         return dpotrs(upper, rhs[:, None], lower=0)[0][:, 0]
 
+    def __len__(self) -> int:
+        return int(self.first.shape[0])
 
-def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], tol: float,
+    def matrix(self, vehicles: NDArray[np.intp] | None = None) -> Array:
+        """The dense ``G = A P`` (P, 3 m) over the blocks of ``vehicles`` (m,), sorted
+        (default: all N); a row's block of a vehicle not in ``vehicles`` is left out."""
+        if vehicles is None:
+            vehicles = np.arange(self.n, dtype=np.intp)
+        col = np.full(self.n, -1, dtype=np.intp)
+        col[vehicles] = np.arange(vehicles.shape[0])
+        out = np.zeros((len(self), vehicles.shape[0], 3))
+        rows = np.arange(len(self))
+        for ends, pg in ((self.first, self.pg_first), (self.second, self.pg_second)):
+            held = col[ends] >= 0
+            out[rows[held], col[ends[held]]] += pg[held]
+        return out.reshape(len(self), -1)
+
+    def change(self, rows: NDArray[np.intp], multipliers: Array) -> Array:
+        """``x = G^T u`` (N, 3) of the multipliers of ``rows``: the velocity change
+        ``sum_p u_p (P g)_p`` on the vehicles."""
+        coef = np.zeros((rows.shape[0], 2))
+        coef[:, 0] = multipliers
+        return _binding_steps(self.ends, self.rows, rows.astype(np.int64), coef, self.n)[:, :3]
+
+
+def _binding_rows(system: PairSystem, lack0: Array, start: NDArray[np.intp], tol: float,
                   max_pivots: int
                   ) -> tuple[NDArray[np.intp], Array, Array, NDArray[np.bool_]] | None:
     """The rows that bind at the nearest velocity, by a dual active-set method.
@@ -154,3 +216,103 @@ def _binding_rows(system: _PairSystem, lack0: Array, start: NDArray[np.intp], to
     if status != 0:
         return None
     return work.astype(np.intp), lam, lower.T, worked  # R = L^T, Fortran order as LAPACK's
+
+
+@dataclass(frozen=True)
+class LeastDistance:
+    """A solution of the LDP: the rows that bind and their multipliers, ``x = G^T u``.
+
+    ``rows`` (W,) in the solver's order, ``multipliers`` (W,) >= 0 (a multiplier at
+    rounding level is the caller's to drop); ``factor``: R (W, W) upper with
+    ``G_W G_W^T = R^T R``, when the solver kept it (None: the caller factors); ``worked``
+    (P,): the rows the solver worked with (the vehicles it solved together)."""
+
+    rows: NDArray[np.intp]
+    multipliers: Array
+    factor: Array | None
+    worked: NDArray[np.bool_]
+
+    def x(self, G: PairSystem) -> Array:
+        """The solution ``x = G^T u`` (N, 3), the change to each vehicle's velocity."""
+        return G.change(self.rows, self.multipliers)
+
+
+class LeastDistanceSolver(Protocol):
+    """``min 1/2 |x|^2`` subject to ``G x >= f`` (see the module docstring)."""
+
+    @property
+    def name(self) -> str:
+        """The backend's name, as benchmarks print it."""
+        ...
+
+    def __call__(self, G: PairSystem, f: Array, start: NDArray[np.intp]
+                 ) -> LeastDistance | None:
+        """``f`` (P,) the rows' lack, ``start`` the rows thought to bind (e.g. those that
+        bound at the last tick; the solution does not depend on it). None when no x meets
+        the rows, or the solver gave up."""
+        ...
+
+
+@dataclass(frozen=True)
+class DualActiveSet:
+    """The compiled dual active-set method (:func:`_binding_rows`): a row counts as broken
+    when it lacks more than ``tol``; at most ``4 P + 8`` pivots."""
+
+    tol: float = 1e-9
+    name: str = "dual_active_set"
+
+    def __call__(self, G: PairSystem, f: Array, start: NDArray[np.intp]
+                 ) -> LeastDistance | None:
+        found = _binding_rows(G, f, start, self.tol, 4 * len(G) + 8)
+        if found is None:
+            return None
+        return LeastDistance(*found)
+
+
+@dataclass(frozen=True)
+class Daqp:
+    """DAQP (Arnström, Bemporad and Axehill's dual active-set QP solver) on the dense G,
+    over the vehicles the rows touch: ``min 1/2 x^T I x`` subject to ``f <= G x``. The
+    rows of ``start`` are its first working set (``sense`` 1); should it fail from there,
+    it starts again from none. ``primal_tol`` is DAQP's feasibility tolerance; a
+    multiplier above ``multiplier_tol`` marks a binding row. Needs the ``daqp`` package,
+    imported on the first solve."""
+
+    primal_tol: float = 1e-9
+    multiplier_tol: float = 0.0
+    name: str = "daqp"
+
+    def __call__(self, G: PairSystem, f: Array, start: NDArray[np.intp]
+                 ) -> LeastDistance | None:
+        solve = _daqp_solve()
+        vehicles = np.unique(np.concatenate([G.first, G.second]))
+        A = G.matrix(vehicles)
+        q = A.shape[1]
+        lower = np.ascontiguousarray(f, dtype=float)
+        upper = np.full(lower.shape[0], 1e30)  # DAQP's infinity
+        sense = np.zeros(lower.shape[0], dtype=np.int32)
+        sense[start] = 1  # active: the first working set
+        H, c = np.eye(q), np.zeros(q)
+        _, _, flag, info = solve(H, c, A, upper, lower, sense, primal_tol=self.primal_tol)
+        if flag < 0 and start.size:
+            _, _, flag, info = solve(H, c, A, upper, lower, np.zeros_like(sense),
+                                     primal_tol=self.primal_tol)
+        if flag not in (1, 2):  # 1 optimal, 2 soft optimal; < 0 infeasible or gave up
+            return None
+        u = -np.asarray(info["lam"], dtype=float)  # a lower bound's multiplier is <= 0
+        rows = np.nonzero(u > self.multiplier_tol)[0].astype(np.intp)
+        return LeastDistance(rows, u[rows], None, u > self.multiplier_tol)
+
+
+def _daqp_solve() -> Any:
+    try:
+        import daqp
+    except ImportError:
+        raise ImportError("the Daqp least-distance backend needs the daqp package: "
+                          "pip install daqp (or the bench extra: pip install -e '.[bench]')"
+                          ) from None
+    return daqp.solve
+
+
+DEFAULT_SOLVER: LeastDistanceSolver = DualActiveSet()
+"""The backend the reciprocal rule uses unless it is given one."""
