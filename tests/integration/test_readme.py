@@ -49,6 +49,7 @@ ELSEWHERE = {
     "python tools/bench_autopilots.py": "benchmark",
     "python tools/bench_lockstep.py": "benchmark",
     "python tools/bench_nsb_phases.py --sizes 100": "benchmark",
+    "python tools/bench_nsb_solver.py --sizes 20,100 --cpu 0": "benchmark",
     "python tools/bench_offboard.py --flight 100 --cpu 0 --sim-cpu 1 --ticks-json T.json":
         "benchmark",
     "python tools/bench_offboard.py --repeats 3": "benchmark",
