@@ -315,4 +315,6 @@ def _daqp_solve() -> Any:
 
 
 DEFAULT_SOLVER: LeastDistanceSolver = DualActiveSet()
-"""The backend the reciprocal rule uses unless it is given one."""
+"""The backend the reciprocal rule uses unless it is given one: on the planner's own
+problems DAQP takes 6x its time at 20 vehicles and 40x or more at 100
+(``tools/bench_nsb_solver.py``, docs/benchmarks.md)."""
