@@ -23,6 +23,7 @@ from offboard.common.geometry import (
     no_fly_clearance_m,
     obstacle_centres,
     obstacle_clearance_m,
+    signed_distance_rows,
 )
 from sitl_sim.dynamics import rotation_body_to_ned
 from sitl_sim.worldconfig import SensorConfig, Wind
@@ -128,9 +129,10 @@ def detect(
         ids = [o.obstacle_id if cfg.report_ids else 65535 for o in obstacles]
     if cfg.detect_vehicles and n > 1:
         d = pos[None, :, :] - pos[:, None, :]  # (i, j): j relative to i
-        dist = np.linalg.norm(d, axis=2, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            near = np.where(dist > 1e-9, d - d / dist * vehicle_radius_m, d)
+        # each vehicle a sphere of the vehicle radius: from i to j's nearest surface point
+        spheres = np.tile([1.0, vehicle_radius_m, -np.inf], (n, 1))
+        clear, grad = signed_distance_rows(pos, pos, spheres)
+        near = -clear[:, :, None] * grad
         surface = np.concatenate([surface, near], axis=1)
         rel = np.concatenate([rel, near if cfg.report != "centre" else d], axis=1)
         ids = ids + [65535] * n

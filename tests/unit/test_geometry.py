@@ -379,3 +379,24 @@ def test_surface_distance_gives_nsbs_numbers(body: ObstacleEstimate) -> None:
     for d0, g0 in (old_nsb_surface_distance(p, body), nsb_surface_distance(p, body)):
         np.testing.assert_allclose(d, d0, rtol=0, atol=TOL)
         np.testing.assert_allclose(g, g0, rtol=0, atol=TOL)
+
+
+def test_the_simulators_sensor_sees_the_other_vehicles_where_it_did() -> None:
+    """sitl_sim.world.detect: each other vehicle's nearest surface point (a sphere of the
+    vehicle radius) as the former formula gave it, ``d - d / |d| r``, in body FRD."""
+    from sitl_sim.dynamics import rotation_body_to_ned
+    from sitl_sim.world import SensorConfig, detect
+
+    rng = np.random.default_rng(8)
+    pos = rng.uniform(-6.0, 6.0, size=(6, 3))
+    euler = rng.uniform(-0.4, 0.4, size=(6, 3))
+    cfg = SensorConfig(noise_std_m=0.0, range_m=100.0, fov_deg=360.0, detect_vehicles=True)
+    seen = detect(pos, euler, (), 0.0, cfg, np.random.default_rng(0), vehicle_radius_m=0.4)
+    assert len(seen) == 6 * 5
+    rot = rotation_body_to_ned(euler)
+    for i in range(6):  # vehicle i's detections, in the order of the others' indices
+        mine = [s for s in seen if s.vehicle == i]
+        for s, j in zip(mine, [k for k in range(6) if k != i], strict=True):
+            d = pos[j] - pos[i]
+            near = d - d / np.linalg.norm(d) * 0.4
+            np.testing.assert_allclose(s.rel_frd_m, rot[i].T @ near, rtol=0, atol=TOL)
