@@ -400,3 +400,42 @@ def test_the_simulators_sensor_sees_the_other_vehicles_where_it_did() -> None:
             d = pos[j] - pos[i]
             near = d - d / np.linalg.norm(d) * 0.4
             np.testing.assert_allclose(s.rel_frd_m, rot[i].T @ near, rtol=0, atol=TOL)
+
+
+def old_relative(centre: Array, radius: Array, cylinder: NDArray[np.bool_], top: Array,
+                 p: Array) -> tuple[Array, Array]:
+    """offboard/planning/reactive/common.py: ObstacleArrays.relative."""
+    rel = centre - p
+    if cylinder.any():
+        z = np.where(p[2] < top, top, p[2])
+        rel[cylinder, 2] = z[cylinder] - p[2]
+    return rel, np.linalg.norm(rel, axis=1) - radius
+
+
+def test_the_reactive_planners_obstacle_distances_are_the_surface_distance() -> None:
+    """ObstacleArrays.relative: its vectors to the nearest axis points as they were, its
+    distances the shared surface distance. These are the former numbers except above a
+    finite cylinder's top, where the former distance was the one from a sphere of the
+    cylinder's radius centred on the top (a vehicle 1 m over a column of radius 1.2 m
+    was 0.2 m inside it)."""
+    from offboard.planning.reactive.common import obstacle_arrays
+
+    arr = obstacle_arrays(BODIES)
+    p = _all_samples(40)
+    above = np.zeros((len(p), len(BODIES)), dtype=bool)
+    for j, b in enumerate(BODIES):
+        above[:, j] = (b.kind == "cylinder") & (p[:, 2] < -b.height_m)
+    assert above[:, 1].sum() > 100 and above[:, 3].sum() > 100  # the two finite columns
+    d_ref = np.column_stack([reference(p, b)[0] for b in BODIES])
+    for i, q in enumerate(p):
+        rel, dist = arr.relative(q)
+        rel0, dist0 = old_relative(arr.centre, arr.radius, arr.cylinder, arr.top, q)
+        np.testing.assert_array_equal(rel, rel0)
+        np.testing.assert_allclose(dist, d_ref[i], rtol=0, atol=TOL)
+        np.testing.assert_allclose(dist[~above[i]], dist0[~above[i]], rtol=0, atol=TOL)
+        assert np.all(dist0[above[i]] <= dist[above[i]] + TOL)  # the former: never more
+    c = BODIES[1].center_ned_m
+    over = np.array([c[0], c[1], -BODIES[1].height_m - 1.0])
+    assert arr.relative(over)[1][1] == pytest.approx(1.0, abs=TOL)
+    assert old_relative(arr.centre, arr.radius, arr.cylinder, arr.top, over)[1][1] == \
+        pytest.approx(1.0 - BODIES[1].radius_m, abs=TOL)

@@ -35,11 +35,13 @@ safety layer, :mod:`offboard.safety`, filters the commands after the planner.)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 
+from offboard.common.geometry import signed_distance_rows
 from offboard.domain import FleetState, ObstacleEstimate, World
 from offboard.planning.params import param
 from offboard.planning.reactive.reference import SplineReference
@@ -395,15 +397,23 @@ class ObstacleArrays:
     def __len__(self) -> int:
         return len(self.radius)
 
+    @cached_property
+    def rows(self) -> Array:
+        """(M, 3) the bodies as :func:`offboard.common.geometry.signed_distance_rows`
+        reads them: (is a sphere, radius, top)."""
+        return np.column_stack([np.where(self.cylinder, 0.0, 1.0), self.radius, self.top])
+
     def relative(self, p: Array) -> tuple[Array, Array]:
         """(M, 3) vectors from ``p`` to each obstacle's nearest axis point (a cylinder's
-        axis at p's height, clamped to its top) and (M,) distances to the surfaces."""
+        axis at p's height, clamped to its top) and (M,) signed distances to the surfaces
+        (:func:`offboard.common.geometry.signed_distance_rows`: above a cylinder's top,
+        to its top disc or its rim)."""
         rel = self.centre - p
         cyl = self.cylinder
         if cyl.any():
             z = np.where(p[2] < self.top, self.top, p[2])  # above the top: to the top
             rel[cyl, 2] = z[cyl] - p[2]
-        dist = np.linalg.norm(rel, axis=1) - self.radius
+        dist = signed_distance_rows(np.reshape(p, (1, 3)), self.centre, self.rows)[0][0]
         return rel, dist
 
 
