@@ -5,8 +5,13 @@ budget. A late answer is not waited for: the tick goes out on time with the guar
 fallback, and the late result is discarded when it comes. While a call is still running,
 later ticks get the fallback too (a planner keeps state; it is never called twice at
 once). :class:`InlineRunner` is its counterpart on a clock that stands still while the
-service works (lockstep): the call runs on the fleet's thread, and one that took longer
-than the budget is discarded for the fallback all the same.
+service works (lockstep): the call runs on the fleet's thread. There the budget is judged
+in vehicle time, in which a call takes none (the simulation waits for it), so no call
+overruns and a flight does not depend on the machine's load; the call's own time is
+measured on the machine's clock and counted against the budget (``over_budget``), as
+``offboard evaluate`` counts ``ticks_over_budget``. ``enforce=True`` judges it on the
+machine's clock instead: a call longer than the budget is discarded for the fallback, as
+in real time.
 
 **A planner that decides off the tick** (the dmpc planner: its decisions take longer than
 a tick, and are computed beside it while ``plan()`` follows the last one) may define
@@ -205,20 +210,29 @@ class _GcPauses:
 class InlineRunner(_Calls):
     """Runs ``reset`` and ``plan`` on the caller's thread; for clocks that stand still.
 
-    In lockstep the simulation waits while the service works, so a late call costs no
-    vehicle time: waiting for it and then discarding it gives the vehicles the fallback at
-    the same vehicle time as a worker thread would, one fallback per late call, without
-    a thread handoff on every tick (on a shared machine that handoff costs more than a
-    small fleet's plan). The budget is judged on the call's own time, measured on
-    ``perf``, less the interpreter's garbage collections during it (the process's
-    pauses, not the planner's work: in lockstep they cost the vehicles nothing). A
-    planner that never returns stalls the flight with the simulation (Ctrl-C still stops
-    it); over a real link the threaded :class:`PlannerRunner` is used.
+    In lockstep the simulation waits while the service works, so a call costs no vehicle
+    time, and the tick budget, judged in vehicle time, is never overrun: each call's
+    answer is used, and a lockstep flight is the same on an idle machine and a loaded
+    one. The call's own time is measured on ``perf``, less the interpreter's garbage
+    collections during it (the process's pauses, not the planner's work), and the calls
+    longer than the budget are counted in :attr:`over_budget`: what the planner would
+    have overrun in real time.
+
+    With ``enforce=True`` the budget is judged on that measured time instead: a late call
+    is waited for and then discarded for the fallback, at the same vehicle time as a
+    worker thread would give it, one fallback per late call, without a thread handoff on
+    every tick (on a shared machine that handoff costs more than a small fleet's plan).
+    A planner that never returns stalls the flight with the simulation (Ctrl-C still
+    stops it); over a real link the threaded :class:`PlannerRunner` is used.
     """
 
-    def __init__(self, planner: Planner, budget_s: float, perf: Callable[[], float]) -> None:
+    def __init__(self, planner: Planner, budget_s: float, perf: Callable[[], float],
+                 enforce: bool = False) -> None:
         self.planner = planner
         self.budget_s = budget_s
+        self.enforce = enforce
+        #: calls whose measured time was over the budget (discarded only with ``enforce``)
+        self.over_budget = 0
         self._perf = perf
         _GcPauses.install()
         self._closed = False
@@ -246,7 +260,9 @@ class InlineRunner(_Calls):
             return None, f"planner raised {type(exc).__name__}: {exc}", self._perf() - t0
         compute_s = max(self._perf() - t0 - (_GcPauses.total_s - gc0), 0.0)
         if compute_s > budget_s:
-            return None, f"planner overran its {budget_s * 1e3:.0f} ms budget", compute_s
+            self.over_budget += 1
+            if self.enforce:
+                return None, f"planner overran its {budget_s * 1e3:.0f} ms budget", compute_s
         return result, None, compute_s
 
     def close(self) -> str | None:

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from offboard.common.geometry import surface_distance
 from offboard.domain import ObstacleEstimate
 from offboard.planning.nsb.algebra import _UP_NED, Array
 
@@ -27,47 +28,8 @@ __all__ = [
 
 # --------------------------------------------------------------------------- task 1
 
-
-def surface_distance(pos_ned_m: Array, obstacle: ObstacleEstimate) -> tuple[Array, Array]:
-    """Signed surface distance D (N,) and its gradient dD/dp (N, 3), unit vectors.
-
-    Sphere: ``D = |p - c| - r``, ``grad = (p - c)/|p - c|``.
-    Vertical cylinder from the ground (down = 0) up to ``height_m`` (its centre's down
-    coordinate is ignored, as in the simulator): below the top ``D = |p - c|_h - r`` with a
-    horizontal gradient; above the top, the distance to the top disc (``D = top - down``,
-    gradient up) or, outside the radius, to the top rim. Negative D means inside. At a
-    singular point (the centre, the axis) the gradient is chosen as straight up / north.
-    """
-    p = np.asarray(pos_ned_m, dtype=float)
-    c = np.asarray(obstacle.center_ned_m, dtype=float)
-    r = float(obstacle.radius_m)
-    if obstacle.kind == "sphere":
-        d = p - c
-        dist = np.sqrt(np.einsum("ni,ni->n", d, d))
-        safe = dist > 1e-12
-        grad = np.where(safe[:, None], d / np.where(safe, dist, 1.0)[:, None], _UP_NED)
-        return dist - r, grad  # D = |p - c| - r,  J = (p - c)^T / |p - c|
-    if obstacle.kind != "cylinder":
-        raise ValueError(f"unknown obstacle kind {obstacle.kind!r}")
-    dh = p[:, :2] - c[:2]
-    dist_h = np.hypot(dh[:, 0], dh[:, 1])
-    safe = dist_h > 1e-12
-    uh = np.where(safe[:, None], dh / np.where(safe, dist_h, 1.0)[:, None], np.array([1.0, 0.0]))
-    clear_h = dist_h - r
-    top_down = -float(obstacle.height_m)  # -inf for an infinitely tall cylinder
-    above = p[:, 2] < top_down
-    dz = np.where(above, top_down - p[:, 2], 0.0)  # height above the top, >= 0
-    over_disc = above & (clear_h <= 0.0)
-    rim = above & ~over_disc
-    D = np.where(over_disc, dz, np.where(rim, np.hypot(clear_h, dz), clear_h))
-    grad = np.zeros_like(p)
-    grad[:, :2] = uh
-    grad[over_disc] = _UP_NED
-    if rim.any():  # (clear_h uh, -dz) / D: from the rim point to the vehicle
-        Dr = D[rim]
-        grad[rim, :2] = uh[rim] * (clear_h[rim] / Dr)[:, None]
-        grad[rim, 2] = -dz[rim] / Dr
-    return D, grad
+# surface_distance (signed distance to an obstacle's surface and its gradient) is
+# offboard.common.geometry's, the one the safety filter and the simulator measure with
 
 
 def _obstacle_rows(
