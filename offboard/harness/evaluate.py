@@ -24,8 +24,9 @@ Scores come from the simulator's ground truth, sampled at every 10 ms step:
   the vehicle came closer to than ``rs_m`` is one r_s violation, closer than
   ``collision_m`` (or that the simulator saw it touch) one collision; static and moving
   obstacles apart;
-* time to goal (the mission time until every vehicle had been in its goal region for
-  the goal's ``hold_s``), or "unreachable" when the planner said so, or None;
+* time to goal: ``truth_time_to_goal_s`` below when the flight ``completed``, else
+  "unreachable" when the planner said so, else None (the fleet's own end of the
+  mission is judged on its estimates, and is not used);
 * path length in the mission phase;
 * tracking: RMSE of confirmed tracks against the true centres they are matched to
   (Hungarian assignment within 3 m, every 0.1 s), and swaps (a track matched to another
@@ -399,13 +400,16 @@ def _fly(job: Job, mission: Mission, scenario: Any, budget_s: float) -> dict[str
         encounters.append({"obstacle": o.obstacle_id, "kind": kind,
                            "closest_m": None if not math.isfinite(d) else round(float(d), 3),
                            "rs_violation": violated, "collision": hit})
-    unreachable = fleet.tick.unreachable is not None and not result.success
+    truth = s.scores(harness.collisions(), mission)
+    # time to goal on truth, as the truth score has it; "unreachable" when the planner said
+    # so and the truth never had the goal held (the fleet's own judgement is on estimates)
+    unreachable = fleet.tick.unreachable is not None and not truth["completed"]
     plan = np.array(result.plan_compute_s) if result.plan_compute_s else np.zeros(1)
     ended = next((p for p in _PLANNER_ENDED if p in result.reason), None)
     row: dict[str, Any] = {
         "mission": job.mission, "planner": job.planner, "repeat": job.repeat,
         "seed": scenario.sensor.seed, **counts,
-        "time_to_goal_s": (round(result.mission_time_s, 2) if result.success else
+        "time_to_goal_s": (truth["truth_time_to_goal_s"] if truth["completed"] else
                            ("unreachable" if unreachable else None)),
         "path_length_m": round(s.path_m, 2),
         "track_rmse_m": (round(math.sqrt(float(np.mean(s.track_sq))), 3) if s.track_sq
@@ -413,7 +417,7 @@ def _fly(job: Job, mission: Mission, scenario: Any, budget_s: float) -> dict[str
         "track_swaps": s.swaps,
         "failed": ended is not None,
         "failure": result.reason if ended is not None else None,
-        **s.scores(harness.collisions(), mission),
+        **truth,
         "filter_active_share": filter_active_share(result),
         "success": result.success, "reason": result.reason,
         "truth_collisions": list(result.truth_collisions),
