@@ -29,8 +29,8 @@ Scores come from the simulator's ground truth, sampled at every 10 ms step:
   mission is judged on its estimates, and is not used);
 * path length in the mission phase;
 * tracking: RMSE of confirmed tracks against the true centres they are matched to
-  (Hungarian assignment within 3 m, every 0.1 s), and swaps (a track matched to another
-  obstacle than before).
+  (Hungarian assignment within 3 m, every 0.1 s of the mission phase from its start),
+  and swaps (a track matched to another obstacle than before).
 
 and, for every flight, on the same truth samples (never the service's own figures):
 
@@ -103,6 +103,8 @@ ROW_FIELDS = ("mission", "planner", "repeat", "seed", "static_rs_violations",
               "time_to_goal_s", "path_length_m", "track_rmse_m", "track_swaps") + TRUTH_FIELDS
 SEPARATION_SHARE = 0.9  # separation_ok: at least this share of d_safe_vehicle_m
 CLEARANCE_OK_M = 1.0  # clearance_ok: at least this far from every obstacle surface
+TRACK_PERIOD_S = 0.1  # tracking is scored every 0.1 s of the mission phase
+TRACK_MATCH_M = 3.0  # a track is matched to a true centre within this
 # how a flight that the planner ended starts its reason (offboard.fleet's words)
 _PLANNER_ENDED = ("planner fault", "internal error")
 
@@ -223,7 +225,7 @@ class _Sampler:
         self.onsets: dict[tuple[str, int, int], int] = {}
         self.path_m = 0.0
         self._last: np.ndarray | None = None
-        self._next_track_t = 0.0
+        self._track_k = 0  # the next tracking sample is the k-th of the mission phase
         self.track_sq: list[float] = []
         self.owner: dict[int, int] = {}
         self.swaps = 0
@@ -243,8 +245,12 @@ class _Sampler:
             if self._last is not None:
                 self.path_m += float(np.linalg.norm(pos - self._last, axis=1).sum())
             self._last = pos.copy()
-            if self.tracker is not None and sim.t_s >= self._next_track_t:
-                self._next_track_t = sim.t_s + 0.1
+            # at t0 + 0.1 k of the mission phase (not 0.1 s after the last sample: in
+            # floats, 10 ms steps would make that 0.11 s at times)
+            assert self.mission_t0 is not None
+            due = self.mission_t0 + TRACK_PERIOD_S * self._track_k
+            if self.tracker is not None and sim.t_s + 1e-6 >= due:
+                self._track_k += 1
                 self._tracks(sim.t_s)
 
     def _truth(self, t_s: float, pos: np.ndarray, airborne: np.ndarray) -> None:
@@ -326,9 +332,9 @@ class _Sampler:
         truth = obstacle_centres(self.obstacles, t_s)
         p = np.array([tr.position_at(t_s)[0] for tr in est])
         d = np.linalg.norm(p[:, None, :] - truth[None, :, :], axis=2)
-        rows, cols = linear_sum_assignment(np.where(d <= 3.0, d, 1e6))
+        rows, cols = linear_sum_assignment(np.where(d <= TRACK_MATCH_M, d, 1e6))
         for r, c in zip(rows.tolist(), cols.tolist()):
-            if d[r, c] > 3.0:
+            if d[r, c] > TRACK_MATCH_M:
                 continue
             self.track_sq.append(float(d[r, c]) ** 2)
             tid, oid = est[r].track_id, self.obstacles[c].obstacle_id
