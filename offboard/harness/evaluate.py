@@ -21,16 +21,18 @@ machine's load; ``ticks_over_budget`` counts them).
 Scores come from the simulator's ground truth, sampled at every 10 ms step:
 
 * per obstacle encounter, as seed 004's Table II counts them: an obstacle whose centre
-  the vehicle came closer to than ``rs_m`` is one r_s violation, closer than
-  ``collision_m`` (or that the simulator saw it touch) one collision; static and moving
-  obstacles apart;
+  an airborne vehicle came closer to than ``rs_m``, at any time of the flight, is one
+  r_s violation, within ``collision_m`` (or that the simulator saw it touch) one
+  collision; static and moving obstacles apart;
 * time to goal: ``truth_time_to_goal_s`` below when the flight ``completed``, else
   "unreachable" when the planner said so, else None (the fleet's own end of the
   mission is judged on its estimates, and is not used);
-* path length in the mission phase;
-* tracking: RMSE of confirmed tracks against the true centres they are matched to
-  (Hungarian assignment within 3 m, every 0.1 s of the mission phase from its start),
-  and swaps (a track matched to another obstacle than before).
+* path length: each vehicle's true path over the mission phase, summed over the
+  vehicles;
+* tracking, the one score of the service's estimates (against truth): RMSE of the
+  tracker's confirmed tracks against the true centres they are matched to (Hungarian
+  assignment within 3 m, every 0.1 s of the mission phase from its start), and swaps (a
+  track matched to another obstacle than before).
 
 and, for every flight, on the same truth samples (never the service's own figures):
 
