@@ -323,7 +323,8 @@ def _main(args: argparse.Namespace) -> int:
         st = endpoint.stats()
         endpoint.close()
         print(f"sitl-sim: stopped at t={sim.t_s:.2f}s, real-time factor {rtf:.2f}, "
-              f"rx {st.rx_messages} msgs, tx {st.tx_frames} frames, bad frames {st.bad_frames}, "
+              f"rx {st.rx_datagrams} datagrams, {st.rx_messages} msgs accepted, "
+              f"tx {st.tx_frames} frames, bad frames {st.bad_frames}, "
               f"unknown msgs {st.unknown_messages}, collisions {len(sim.collisions)}"
               + (f", refused (signing): {st.refused.summary()}" if signed else ""),
               file=sys.stderr, flush=True)
