@@ -123,18 +123,44 @@ def test_strangers_cannot_arm_a_signed_vehicle_and_the_key_holder_can(tmp_path: 
         thief.signing.link_id = 7
         thief.signing.timestamp = signing_timestamp(time.time())
         captured = _arm_frame(thief, 1)
-        newer = bytes(MAV.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(thief))
-        stranger.write(newer)
-        for k in range(1000):
-            if k % 3 == 0:
-                stranger.write(_arm_frame(plain, 1))
-            elif k % 3 == 1:
-                stranger.write(_arm_frame(forger, 1))
-            else:
-                stranger.write(captured)
-            if k % 50 == 49:
-                time.sleep(0.01)
-        time.sleep(1.0)
+        # the key holder's own pings, on a stream of their own: each is answered once the
+        # simulator has read every frame sent before it (one socket, in order), so at most
+        # one batch is ever queued at its port: well under the socket's buffer, none lost
+        pinger = MAV.MAVLink(None, srcSystem=255, srcComponent=190)
+        pinger.signing.secret_key = KEY
+        pinger.signing.sign_outgoing = True
+        pinger.signing.link_id = 8
+        pinger.signing.timestamp = signing_timestamp(time.time())
+        answers: list[str] = []  # every message the stranger's port received, by type
+
+        def answered(link: MAV.MAVLink, seq: int) -> None:
+            msg = MAV.MAVLink_ping_message(0, seq, 0, 0)
+            stranger.write(bytes(msg.pack(link)))
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                m = stranger.recv_match(blocking=True, timeout=0.1)
+                if m is None:
+                    continue
+                answers.append(m.get_type())
+                if m.get_type() == "PING" and m.seq == seq and m.get_srcSystem() == 1:
+                    return
+            raise AssertionError(f"no answer to the signed ping {seq} within 10 s\n"
+                                 + sim.log()[-2000:])
+
+        answered(thief, 0)  # the newer frame of the captured one's stream, accepted
+        batches = 20
+        for b in range(batches):
+            for k in range(50 * b, 50 * b + 50):
+                if k % 3 == 0:
+                    stranger.write(_arm_frame(plain, 1))
+                elif k % 3 == 1:
+                    stranger.write(_arm_frame(forger, 1))
+                else:
+                    stranger.write(captured)
+            answered(pinger, 1 + b)
+        signed_sent = 1 + batches  # the thief's newer ping and the pinger's
+        # an accepted arm request is always answered (accepted or denied): none was
+        assert "COMMAND_ACK" not in answers
         hb = wait_for(owner, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
         assert not hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
         t_owner_ms = wait_for(owner, "ATTITUDE").time_boot_ms
@@ -148,10 +174,22 @@ def test_strangers_cannot_arm_a_signed_vehicle_and_the_key_holder_can(tmp_path: 
         assert ack.result == MAV.MAV_RESULT_ACCEPTED
         wait_for(owner, "LOCAL_POSITION_NED", lambda m: m.z < -2.5, timeout_s=20)
         assert owner.mav.signing.badsig_count == 0
-    stats = re.search(r"refused \(signing\): unsigned (\d+), bad signature (\d+), "
-                      r"replayed (\d+), stale (\d+)", sim.log())
-    assert stats, sim.log()[-2000:]
-    assert [int(x) for x in stats.groups()] == [334, 333, 333, 0]
+    # the simulator's own books: what it accepted is the key holders' frames and nothing
+    # else, and every other frame that reached it was refused, for its own reason (each
+    # cause at most the frames of that kind sent: 334 unsigned, 333 forged, 333 replays;
+    # paced, all of them arrive, but the count does not rely on it)
+    log = sim.log()
+    rx = re.search(r"rx (\d+) datagrams, (\d+) msgs accepted, .*bad frames (\d+), ", log)
+    refused = re.search(r"refused \(signing\): unsigned (\d+), bad signature (\d+), "
+                        r"replayed (\d+), stale (\d+)", log)
+    assert rx and refused, log[-2000:]
+    datagrams, accepted, bad = (int(x) for x in rx.groups())
+    unsigned, forged, replayed, stale = (int(x) for x in refused.groups())
+    good = owner.mav.total_packets_sent + signed_sent
+    assert bad == 0 and accepted == good, (log[-2000:], good)
+    assert unsigned + forged + replayed + stale == datagrams - good
+    assert 0 < unsigned <= 334 and 0 < forged <= 333 and 0 < replayed <= 333, log[-2000:]
+    assert stale == 0
     truth = read_truth(truth_path)
     before = truth.t_s < t_owner_ms / 1000.0
     assert before.sum() > 25 and not truth.armed[before].any()  # never armed by the stranger
