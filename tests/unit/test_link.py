@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import socket
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -37,46 +38,73 @@ class Peer:
         self.sock.sendto(msg.pack(self.mav), self.addr)
         self.mav.seq = (self.mav.seq + 1) % 256
 
-    def recv_all(self, seconds: float = 0.1) -> list[MAV.MAVLink_message]:
+    def recv_all(self) -> list[MAV.MAVLink_message]:
+        """Every message that has come, read until the socket stays quiet for its 50 ms
+        timeout (what the link sent before the call is queued already)."""
         out = []
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
+        while True:
             try:
                 data, self.addr = self.sock.recvfrom(65535)
             except socket.timeout:
-                continue
+                return out
             out.extend(self.parser.parse_buffer(data) or [])
+
+    def recv_until(self, done: Callable[[list[MAV.MAVLink_message]], bool], what: str,
+                   timeout_s: float = 10.0) -> list[MAV.MAVLink_message]:
+        """Messages, read until ``done`` holds for them (a loaded machine delivers late)."""
+        out: list[MAV.MAVLink_message] = []
+        deadline = time.monotonic() + timeout_s
+        while not done(out):
+            assert time.monotonic() < deadline, f"the peer never got {what}: {out}"
+            out += self.recv_all()
         return out
 
     def close(self) -> None:
         self.sock.close()
 
 
-def pump(link: MavlinkLink, seconds: float) -> None:
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        link.poll(time.monotonic())
+def advance(link: MavlinkLink, clock: FakeClock, seconds: float) -> None:
+    """``seconds`` of the link's clock, polled every 10 ms of it (no sleeping)."""
+    end = clock.now() + seconds
+    while clock.now() < end - 1e-9:
+        clock.sleep(0.01)
+        link.poll(clock.now())
+
+
+def pump_until(link: MavlinkLink, done: Callable[[], bool], what: str,
+               timeout_s: float = 10.0) -> None:
+    """Poll the link, its clock standing still, until ``done`` holds: what the peer sent
+    is read whenever the machine delivers it, and nothing is retried meanwhile."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        link.poll(link._clock.monotonic_s())
+        if done():
+            return
+        assert time.monotonic() < deadline, f"the link never got {what}"
         time.sleep(0.01)
 
 
 @pytest.fixture
 def ardupilot():  # type: ignore[no-untyped-def]
     peer = Peer(autopilot=3)
-    link = MavlinkLink("ap", 1, f"udpout:127.0.0.1:{peer.port}", ARDUPILOT, ORIGIN)
+    clock = FakeClock()  # retries run on the link's clock, moved by the tests alone
+    link = MavlinkLink("ap", 1, f"udpout:127.0.0.1:{peer.port}", ARDUPILOT, ORIGIN,
+                       clock=clock)
     link.open()
     link.send_heartbeat()
-    peer.recv_all(0.1)
-    yield peer, link
+    peer.recv_until(lambda m: any(x.get_type() == "HEARTBEAT" for x in m), "a heartbeat")
+    yield peer, link, clock
     link.close()
     peer.close()
 
 
 def test_ardupilot_flavour_uses_guided_and_relative_takeoff(ardupilot) -> None:  # type: ignore[no-untyped-def]
-    peer, link = ardupilot
+    peer, link, _clock = ardupilot
     link.set_mode(Mode.OFFBOARD)
     link.takeoff(4.0)
     link.send_velocity(np.array([1.0, -2.0, 0.5]), math.nan)
-    msgs = [m for m in peer.recv_all(0.2) if m.get_type() != "HEARTBEAT"]
+    msgs = [m for m in peer.recv_until(lambda m: len(m) >= 3, "three frames")
+            if m.get_type() != "HEARTBEAT"]
     mode, takeoff, sp = msgs[0], msgs[1], msgs[2]
     assert (mode.command, mode.param1, mode.param2) == (MAV.MAV_CMD_DO_SET_MODE, 1.0, 4.0)  # GUIDED
     assert takeoff.command == MAV.MAV_CMD_NAV_TAKEOFF and takeoff.param7 == 4.0
@@ -109,24 +137,26 @@ def test_modes_the_fleet_does_not_ask_for_are_named_as_their_autopilot_names_the
 
 
 def test_commands_are_retried_until_acked(ardupilot) -> None:  # type: ignore[no-untyped-def]
-    peer, link = ardupilot
+    peer, link, clock = ardupilot
     pc = link.arm(True)
-    pump(link, 1.2)  # no ACK yet: resent every 0.5 s
-    sent = [m for m in peer.recv_all(0.05) if m.get_type() == "COMMAND_LONG"]
-    assert len(sent) >= 3 and not pc.done
-    assert [m.confirmation for m in sent[:3]] == [0, 1, 2]
+    # no ACK yet: resent every RETRY_INTERVAL_S (0.3 s) of the link's clock, at 0, 0.3, 0.6
+    advance(link, clock, 2.5 * link.RETRY_INTERVAL_S)
+    sent = [m for m in peer.recv_until(lambda m: len(m) >= 3, "three attempts")
+            if m.get_type() == "COMMAND_LONG"]
+    assert len(sent) == 3 and not pc.done
+    assert [m.confirmation for m in sent] == [0, 1, 2]
     peer.send(MAV.MAVLink_command_ack_message(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 255, 191))
-    pump(link, 0.1)
+    pump_until(link, lambda: pc.done, "the COMMAND_ACK")
     assert pc.done and pc.ok and pc.error is None
 
 
 def test_a_refused_command_is_an_error_naming_vehicle_command_and_result(ardupilot) -> None:  # type: ignore[no-untyped-def]
-    peer, link = ardupilot
+    peer, link, _clock = ardupilot
     pc = link.arm(True)
-    peer.recv_all(0.05)
+    peer.recv_until(lambda m: any(x.get_type() == "COMMAND_LONG" for x in m), "the command")
     peer.send(MAV.MAVLink_command_ack_message(MAV.MAV_CMD_COMPONENT_ARM_DISARM,
                                               MAV.MAV_RESULT_DENIED, 0, 0, 255, 191))
-    pump(link, 0.1)
+    pump_until(link, lambda: pc.done, "the COMMAND_ACK")
     assert pc.done and not pc.ok
     assert pc.error == "ap: arm (COMPONENT_ARM_DISARM) refused: DENIED"
 
@@ -145,7 +175,8 @@ def test_a_command_never_acked_is_retried_then_times_out_with_a_clear_error() ->
         attempts = link.MAX_ATTEMPTS
         assert pc.error == f"ap: set mode hold: no COMMAND_ACK after {attempts} attempts"
         assert clock.now() - t0 == pytest.approx(attempts * link.RETRY_INTERVAL_S, abs=0.06)
-        sent = [m for m in peer.recv_all(0.2) if m.get_type() == "COMMAND_LONG"]
+        sent = [m for m in peer.recv_until(lambda m: len(m) >= attempts, f"{attempts} attempts")
+                if m.get_type() == "COMMAND_LONG"]
         assert [m.confirmation for m in sent] == list(range(attempts))
     finally:
         link.close()
@@ -153,7 +184,7 @@ def test_a_command_never_acked_is_retried_then_times_out_with_a_clear_error() ->
 
 
 def test_telemetry_is_decoded_and_others_and_garbage_are_ignored(ardupilot) -> None:  # type: ignore[no-untyped-def]
-    peer, link = ardupilot
+    peer, link, _clock = ardupilot
     peer.send(MAV.MAVLink_heartbeat_message(2, 3, 128 | 1, 4, 4, 3))
     peer.send(MAV.MAVLink_local_position_ned_message(1234, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3))
     peer.send(MAV.MAVLink_home_position_message(473977420, 85455940, 490000, 0.5, 0.0, -0.2,
@@ -162,7 +193,8 @@ def test_telemetry_is_decoded_and_others_and_garbage_are_ignored(ardupilot) -> N
     peer.sock.sendto(b"\xfd\x09garbage-not-mavlink", peer.addr)
     other = MAV.MAVLink(None, srcSystem=7, srcComponent=1)  # another system: ignored
     peer.sock.sendto(MAV.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(other), peer.addr)
-    pump(link, 0.2)
+    peer.send(MAV.MAVLink_statustext_message(6, b"last"))  # after it, all the rest was read
+    pump_until(link, lambda: link.telemetry.last_status_text == "last", "the last frame")
     tel = link.telemetry
     assert tel.armed and tel.mode == Mode.OFFBOARD  # GUIDED
     assert tel.pos_local_ned_m == pytest.approx([1.0, 2.0, -3.0])
@@ -287,12 +319,11 @@ def test_setpoints_encode_to_the_bytes_pymavlink_sends() -> None:
                 0.0).pack(ref)
             assert taps[-1] == want, k
             if k % 50 == 49:  # drain before the socket buffer fills
-                got += [m for m in peer.recv_all(0.05)
+                got += [m for m in peer.recv_all()
                         if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-        deadline = time.monotonic() + 2.0  # a loaded machine may deliver late, not lose
-        while len(got) < 300 and time.monotonic() < deadline:
-            got += [m for m in peer.recv_all(0.05)
-                    if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        # a loaded machine may deliver late, not lose
+        got += [m for m in peer.recv_until(lambda m: len(got) + len(m) >= 300, "300 setpoints")
+                if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
         assert len(got) == 300 and got[-1].target_system == 3
     finally:
         link.close()
@@ -352,24 +383,25 @@ def test_a_stream_link_reassembles_frames_split_across_reads_and_skips_garbage()
 def test_streams_are_asked_for_and_refused_ones_asked_again_by_data_stream(ardupilot) -> None:  # type: ignore[no-untyped-def]
     """An (older) ArduPilot that refuses SET_MESSAGE_INTERVAL gets REQUEST_DATA_STREAM
     for the groups that carry what it refused, at the highest rate asked in each."""
-    peer, link = ardupilot
+    peer, link, _clock = ardupilot
     pcs = link.request_streams()
     asked = []
-    for _ in ARDUPILOT.streams:  # one at a time: an ACK names only the command
-        pump(link, 0.05)
-        sent = [m for m in peer.recv_all(0.05) if m.get_type() == "COMMAND_LONG"]
+    for pc in pcs:  # one at a time: an ACK names only the command
+        link.poll(link._clock.monotonic_s())
+        sent = [m for m in peer.recv_until(len, "a command") if m.get_type() == "COMMAND_LONG"]
         assert len(sent) == 1, sent
         asked += sent
         peer.send(MAV.MAVLink_command_ack_message(MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
                                                   MAV.MAV_RESULT_UNSUPPORTED, 0, 0, 255, 191))
-        pump(link, 0.05)
+        pump_until(link, lambda pc=pc: pc.done, "the COMMAND_ACK")
     assert [(int(m.param1), pytest.approx(m.param2, rel=1e-6)) for m in asked] == [
         (st.msg_id, 1e6 / st.rate_hz) for st in ARDUPILOT.streams]  # float32 on the wire
     assert all(m.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL for m in asked)
     assert all(pc.done and not pc.ok for pc in pcs)
     assert "refused: UNSUPPORTED" in (pcs[0].error or "")
     assert link.fall_back_streams([int(pc.params[0]) for pc in pcs]) == []
-    reqs = [m for m in peer.recv_all(0.1) if m.get_type() == "REQUEST_DATA_STREAM"]
+    reqs = [m for m in peer.recv_until(lambda m: len(m) >= 5, "five requests")
+            if m.get_type() == "REQUEST_DATA_STREAM"]
     assert {(m.req_stream_id, m.req_message_rate) for m in reqs} == {
         (2, 5), (6, 30), (10, 50), (11, 4), (12, 2)}  # EXTENDED_STATUS, POSITION,
     # EXTRA1, EXTRA2 (VFR_HUD), EXTRA3
@@ -382,6 +414,6 @@ def test_streams_are_asked_for_and_refused_ones_asked_again_by_data_stream(ardup
                 MAV.MAVLink_global_position_int_message(10, 0, 0, 0, 0, 0, 0, 0, 0),
                 MAV.MAVLink_ekf_status_report_message(0x33F, 0, 0, 0, 0, 0)):
         peer.send(msg)
-    pump(link, 0.2)
+    pump_until(link, lambda: link.missing_streams() == [], "every stream")
     assert link.missing_streams() == []
     assert link.readiness() is None  # healthy, no prearm bit reported, EKF position ok
