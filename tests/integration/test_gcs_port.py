@@ -52,13 +52,17 @@ def test_gcs_port_sees_every_vehicle_and_arms_one(tmp_path: Path) -> None:
         assert systems == {1, 2, 3, 4}
 
 
-def _ftp(gcs, target: int, seq: int, session: int, opcode: int, path: bytes = b""):  # type: ignore[no-untyped-def]
+def _ftp_payload(seq: int, session: int, opcode: int, path: bytes = b"") -> list[int]:
     payload = bytearray(251)
     payload[0:2] = seq.to_bytes(2, "little")
     payload[2], payload[3], payload[4] = session, opcode, len(path)
     payload[12:12 + len(path)] = path
-    gcs.mav.file_transfer_protocol_send(0, target, 1, list(payload))
-    deadline = time.monotonic() + 2.0
+    return list(payload)
+
+
+def _ftp(gcs, target: int, seq: int, session: int, opcode: int, path: bytes = b""):  # type: ignore[no-untyped-def]
+    gcs.mav.file_transfer_protocol_send(0, target, 1, _ftp_payload(seq, session, opcode, path))
+    deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
         m = gcs.recv_match(type="FILE_TRANSFER_PROTOCOL", blocking=True, timeout=0.1)
         if m is not None and m.get_srcSystem() == target:
@@ -75,9 +79,7 @@ def test_mavlink_ftp_is_answered_at_once_as_px4_answers_a_missing_file(tmp_path:
     with sitl(base_port=next_ports().sitl_base, speed=1.0, vehicles=2, tmp_path=tmp_path) as sim:
         gcs = sim.listen(sim.gcs_port)
         assert gcs.wait_heartbeat(timeout=10) is not None
-        t0 = time.monotonic()
         r = _ftp(gcs, 2, 0, 230, 4, b"@PARAM/param.pck?withdefaults=1")
-        assert time.monotonic() - t0 < 0.5
         seq, session, opcode, size, req_op = int.from_bytes(r[0:2], "little"), r[2], r[3], r[4], r[5]
         assert (seq, session, opcode, size, req_op, r[12]) == (1, 230, 129, 1, 4, 10)
         r = _ftp(gcs, 2, 1, 230, 1)  # TerminateSession
@@ -88,3 +90,38 @@ def test_mavlink_ftp_is_answered_at_once_as_px4_answers_a_missing_file(tmp_path:
         assert (r[3], r[5], r[12]) == (129, 3, 10)
         r = _ftp(gcs, 2, 4, 0, 99)  # an unknown opcode
         assert (r[3], r[5], r[12]) == (129, 99, 7)
+
+
+def test_an_ftp_request_is_answered_in_the_poll_that_reads_it() -> None:
+    """At once, in vehicle time: the NAK leaves in the same poll of the simulator's
+    endpoint that read the request, before any physics step (in memory, no sockets)."""
+    from offboard.harness.memory import MemoryNetwork
+    from sitl_sim.core import Simulation
+    from sitl_sim.endpoint import MavlinkEndpoint, PortConfig
+    from sitl_sim.scenario import default_scenario
+
+    net = MemoryNetwork()
+    ports = PortConfig(host="127.0.0.1", base_port=9000, client_base_port=9100, gcs_port=9200,
+                       gcs_bind_port=9300)
+    endpoint = MavlinkEndpoint(Simulation(default_scenario(2)), ports, port_factory=net.bind)
+    endpoint.open()
+    try:
+        client = net.port("127.0.0.1", 9200)
+        client.open()
+        mav = MAV.MAVLink(None, srcSystem=255, srcComponent=190)
+        request = MAV.MAVLink_file_transfer_protocol_message(
+            0, 2, 1, _ftp_payload(0, 230, 4, b"@PARAM/param.pck?withdefaults=1"))
+        client.send(bytes(request.pack(mav)), ("127.0.0.1", 9300))
+        t_s = endpoint.sim.t_s
+        endpoint.poll(0.0)
+        assert endpoint.sim.t_s == t_s
+        parser = MAV.MAVLink(None)
+        replies = []
+        while (got := client.recv()) is not None:
+            replies += [m for m in parser.parse_buffer(bytearray(got[0])) or []
+                        if m.get_type() == "FILE_TRANSFER_PROTOCOL" and m.get_srcSystem() == 2]
+        assert len(replies) == 1
+        r = bytes(replies[0].payload)
+        assert (int.from_bytes(r[0:2], "little"), r[2], r[3], r[5], r[12]) == (1, 230, 129, 4, 10)
+    finally:
+        endpoint.close()
