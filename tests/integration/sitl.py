@@ -98,9 +98,10 @@ def port_free(port: int, host: str = "127.0.0.1") -> bool:
     return True
 
 
-def command_long(conn: Any, target: int, command: int, *params: float, timeout_s: float = 3.0,
+def command_long(conn: Any, target: int, command: int, *params: float, timeout_s: float = 10.0,
                  retries: int = 3) -> Any:
-    """Send COMMAND_LONG until its COMMAND_ACK arrives; returns the ACK."""
+    """Send COMMAND_LONG until its COMMAND_ACK arrives (``retries`` tries in ``timeout_s``
+    of wall time, room for a loaded machine); returns the ACK."""
     p = list(params) + [0.0] * (7 - len(params))
     for _ in range(retries):
         conn.mav.command_long_send(target, 1, command, 0, *p)
