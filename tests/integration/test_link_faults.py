@@ -57,8 +57,36 @@ def rate_hz(conn, msg_type: str, seconds: float, clock_conn=None) -> float:  # t
     return 1000.0 * n / span_ms if span_ms > 0 else 0.0
 
 
+def request_delay_s(conn, sysid: int) -> float:  # type: ignore[no-untyped-def]
+    """Vehicle time from the newest ATTITUDE stamp the client holds to the stamp of the
+    HOME_POSITION it asks for right then."""
+    drain(conn)
+    seen = wait_for(conn, "ATTITUDE").time_boot_ms
+    while (m := conn.recv_match(type="ATTITUDE", blocking=False)) is not None:
+        seen = m.time_boot_ms
+    conn.mav.command_long_send(sysid, 1, MAV.MAV_CMD_REQUEST_MESSAGE, 0,
+                               MAV.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+    hp = wait_for(conn, "HOME_POSITION", timeout_s=10)
+    return float(hp.time_usec / 1e6 - seen / 1e3)
+
+
+def least_delay_s(conn, sysid: int, low_s: float, high_s: float) -> float:  # type: ignore[no-untyped-def]
+    """:func:`request_delay_s`, asked again (10 times at most) until it is at most
+    ``high_s``; every answer is at least ``low_s``. The client's own time between the
+    newest stamp and the request only adds to the delay, and depends on the machine's
+    load: the least of the answers is the link's."""
+    delays = []
+    for _ in range(10):
+        d = request_delay_s(conn, sysid)
+        assert d >= low_s, (d, delays)
+        delays.append(d)
+        if d <= high_s:
+            return d
+    raise AssertionError(f"no request delay within {high_s} s of vehicle time: {delays}")
+
+
 @pytest.mark.slow
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_loss_and_latency_knobs_and_default_rates(tmp_path: Path) -> None:
     mission = tmp_path / "links.toml"
     mission.write_text(MISSION)
@@ -72,21 +100,8 @@ def test_loss_and_latency_knobs_and_default_rates(tmp_path: Path) -> None:
         # latency applies in both directions, in vehicle time: the telemetry we see is
         # 150 ms old, and the request takes 150 ms to arrive, so the reply is stamped
         # ~300 ms after the newest stamp we had seen when we sent it
-        drain(slow)
-        seen = wait_for(slow, "ATTITUDE").time_boot_ms
-        while (m := slow.recv_match(type="ATTITUDE", blocking=False)) is not None:
-            seen = m.time_boot_ms
-        slow.mav.command_long_send(3, 1, MAV.MAV_CMD_REQUEST_MESSAGE, 0,
-                                   MAV.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
-        hp = wait_for(slow, "HOME_POSITION", timeout_s=5)
-        delay_s = hp.time_usec / 1e6 - seen / 1e3
-        assert 0.29 <= delay_s <= 0.34, delay_s
-        drain(clean)
-        seen = wait_for(clean, "ATTITUDE").time_boot_ms
-        clean.mav.command_long_send(1, 1, MAV.MAV_CMD_REQUEST_MESSAGE, 0,
-                                    MAV.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
-        hp = wait_for(clean, "HOME_POSITION", timeout_s=5)
-        assert hp.time_usec / 1e6 - seen / 1e3 < 0.05
+        assert 0.29 <= least_delay_s(slow, 3, 0.29, 0.34) <= 0.34
+        assert 0.0 <= least_delay_s(clean, 1, 0.0, 0.05) < 0.05
         # SET_MESSAGE_INTERVAL changes a rate; -1 stops a stream; 0 restores the default
         ack = command_long(clean, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
                            MAV.MAVLINK_MSG_ID_ATTITUDE, 100_000)
