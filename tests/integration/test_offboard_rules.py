@@ -67,43 +67,60 @@ def test_offboard_is_refused_without_stream_and_setpoint_loss_descends_and_lands
                                                      0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         ack = command_long(conn, 1, MAV.MAV_CMD_DO_SET_MODE, 1, 6, 0)
         assert ack.result == MAV.MAV_RESULT_ACCEPTED
+        # the heartbeat shows OFFBOARD within 1.6 s of vehicle time (more than one period
+        # of the 1 Hz heartbeat), the setpoints streaming meanwhile; on the telemetry's
+        # stamps, however slowly the machine runs the simulator (30 s of wall time at most)
         last_att_ms = 0
-        t_end = time.monotonic() + 1.6 / speed  # more than one period of the 1 Hz heartbeat
+        t_first_ms: int | None = None
         seen_offboard = False
-        t_last_sp_ms = 0
-        while time.monotonic() < t_end:
+        wall_end = time.monotonic() + 30.0
+        while t_first_ms is None or last_att_ms - t_first_ms < 1600:
+            assert time.monotonic() < wall_end, "no telemetry for 1.6 s of vehicle time"
             conn.mav.set_position_target_local_ned_send(0, 1, 1, MAV.MAV_FRAME_LOCAL_NED,
                                                          VEL_ONLY, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-            # vehicle time of this setpoint: at least the newest telemetry stamp seen
-            t_last_sp_ms = last_att_ms
             deadline = time.monotonic() + period
             while time.monotonic() < deadline:
                 m = conn.recv_match(type=["ATTITUDE", "HEARTBEAT"], blocking=True,
                                     timeout=max(deadline - time.monotonic(), 0.001))
                 if m is not None and m.get_type() == "ATTITUDE":
                     last_att_ms = m.time_boot_ms
+                    t_first_ms = last_att_ms if t_first_ms is None else t_first_ms
                 elif m is not None and m.custom_mode == OFFBOARD:
                     seen_offboard = True
         assert seen_offboard
 
         # 3. setpoints stop: "Failsafe activated" within COM_OF_LOSS_T + 0.2 s of vehicle
-        # time (the STATUSTEXT goes out at once; the 1 Hz heartbeat then shows POSCTL)
+        # time (the STATUSTEXT goes out at once; the 1 Hz heartbeat then shows POSCTL).
+        # The last setpoint's vehicle time is bracketed: at least the newest telemetry
+        # stamp seen before it, at most the stamp of the TIMESYNC answer to a request
+        # sent right after it on the same socket (read in the same poll or a later one)
+        conn.mav.set_position_target_local_ned_send(0, 1, 1, MAV.MAV_FRAME_LOCAL_NED, VEL_ONLY,
+                                                     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        t_sp_low_ms = last_att_ms
+        conn.mav.timesync_send(0, 4242)
+        t_sp_high_ms = None
         t_hold_ms = None
-        deadline = time.monotonic() + 5.0 / speed + 2.0
+        deadline = time.monotonic() + 5.0 / speed + 10.0
         while time.monotonic() < deadline and t_hold_ms is None:
-            m = conn.recv_match(type=["ATTITUDE", "STATUSTEXT"], blocking=True, timeout=0.1)
+            m = conn.recv_match(type=["ATTITUDE", "STATUSTEXT", "TIMESYNC"], blocking=True,
+                                timeout=0.1)
             if m is None:
                 continue
             if m.get_type() == "ATTITUDE":
                 last_att_ms = m.time_boot_ms
+            elif m.get_type() == "TIMESYNC":
+                if m.ts1 == 4242 and m.tc1 != 0:
+                    t_sp_high_ms = m.tc1 / 1e6
             elif m.text == "Failsafe activated":
-                t_hold_ms = last_att_ms
+                t_hold_ms = last_att_ms  # at most the failsafe's time, by 20 ms at most less
         assert t_hold_ms is not None, "no failsafe after setpoint loss"
+        assert t_sp_high_ms is not None, "no answer to the TIMESYNC request"
         hb = wait_for(conn, "HEARTBEAT", lambda m: m.custom_mode == POSCTL,
-                      timeout_s=2.0 / speed + 2)
+                      timeout_s=2.0 / speed + 10.0)
         assert hb.system_status == MAV.MAV_STATE_CRITICAL  # a failsafe
-        delay_s = (t_hold_ms - t_last_sp_ms) / 1000.0
-        assert COM_OF_LOSS_T - 0.05 <= delay_s <= COM_OF_LOSS_T + 0.2, delay_s
+        assert COM_OF_LOSS_T - 0.05 <= (t_hold_ms - t_sp_low_ms) / 1000.0, (t_hold_ms, t_sp_low_ms)
+        assert (t_hold_ms - t_sp_high_ms) / 1000.0 <= COM_OF_LOSS_T + 0.2, (t_hold_ms,
+                                                                           t_sp_high_ms)
 
         # 4. it descends at once, in POSCTL (never LAND), and auto-disarms on the ground
         modes = set()
