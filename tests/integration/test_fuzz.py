@@ -127,8 +127,13 @@ def test_random_and_mutated_frames_on_every_port_leave_the_simulator_running_and
         sim.proc.wait(timeout=10)
         log = sim.log()
         m = re.search(r"bad frames (\d+), unknown msgs (\d+)", log)
-        assert m is not None, log[-2000:]
+        rx = re.search(r"rx (\d+) datagrams", log)
+        assert m is not None and rx is not None, log[-2000:]
         bad, unknown = int(m.group(1)), int(m.group(2))
-        assert bad > 0.2 * sent * 0.5, (bad, sent)  # garbage is counted, not silently eaten
+        # garbage is counted, not silently eaten: against what reached the simulator, as
+        # a simulator slowed by load may have lost some to its full socket buffers
+        received = int(rx.group(1))
+        assert received <= sent + 100, (received, sent)  # datagrams, not frames
+        assert bad > 0.2 * received * 0.5, (bad, received, sent)
         assert unknown > 0
         assert "Traceback" not in log
