@@ -273,7 +273,8 @@ def test_another_planner_runs_open_loop_beside_the_recorded_one(
 
 def test_to_restreams_the_vehicle_frames_in_order_at_the_rate(flight_log: Path) -> None:
     """A pymavlink listener on loopback gets every frame the vehicles sent, in the
-    recorded order, over the recorded span divided by --rate."""
+    recorded order, over the recorded span divided by --rate (timed by the kernel as
+    each datagram arrives, not when this test gets to read it)."""
     import socket
     import time
 
@@ -287,6 +288,12 @@ def test_to_restreams_the_vehicle_frames_in_order_at_the_rate(flight_log: Path) 
     rate = 4.0
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    # the kernel's receive time of each datagram (SCM_TIMESTAMPNS; Linux's number, which
+    # Python does not name); elsewhere, the time this test reads it
+    so_timestampns = getattr(socket, "SO_TIMESTAMPNS", 35)
+    kernel_times = sys.platform == "linux" and struct.calcsize("q") == 8
+    if kernel_times:
+        sock.setsockopt(socket.SOL_SOCKET, so_timestampns, 1)
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(0.2)
     port = sock.getsockname()[1]
@@ -299,12 +306,15 @@ def test_to_restreams_the_vehicle_frames_in_order_at_the_rate(flight_log: Path) 
     try:
         while time.monotonic() < deadline and (proc.poll() is None or len(got) < len(want)):
             try:
-                data = sock.recv(65536)
+                data, anc, _flags, _addr = sock.recvmsg(65536, socket.CMSG_SPACE(16))
             except TimeoutError:
                 if proc.poll() is not None:
                     break
                 continue
-            times.append(time.monotonic())
+            stamps = [struct.unpack("qq", d[:16]) for level, kind, d in anc
+                      if level == socket.SOL_SOCKET and kind == so_timestampns]
+            assert stamps or not kernel_times, anc
+            times.append(stamps[0][0] + stamps[0][1] * 1e-9 if stamps else time.monotonic())
             for m in parser.parse_buffer(bytearray(data)) or []:
                 got.append((m.get_srcSystem(), m.get_msgId(), m.get_seq()))
         out, err = proc.communicate(timeout=30)
