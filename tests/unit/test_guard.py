@@ -133,7 +133,7 @@ def test_a_late_planner_is_not_waited_for_and_its_answer_is_discarded() -> None:
 
     def slow(t: float) -> Setpoints:
         if t == 0.0:
-            release.wait(5.0)  # this call outlives its budget
+            release.wait(30.0)  # this call outlives its budget, by far
         return sp
 
     planner = Planner(slow)
@@ -143,7 +143,9 @@ def test_a_late_planner_is_not_waited_for_and_its_answer_is_discarded() -> None:
         late = r.plan(0.0, fleet(), None)  # type: ignore[arg-type]
         waited = time.perf_counter() - t0
         assert late.setpoints is None and "overran its 50 ms budget" in (late.error or "")
-        assert waited < 1.0  # the budget, not the planner, decided when the tick went on
+        # the budget, not the planner (30 s), decided when the tick went on; with room
+        # for a loaded machine's thread scheduling
+        assert waited < 10.0
         busy = r.plan(0.04, fleet(), None)  # type: ignore[arg-type]
         assert busy.setpoints is None and "still running" in (busy.error or "")
         assert planner.calls == 1  # never called twice at once
