@@ -80,7 +80,7 @@ class MavProxy:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(180)
 def test_mavproxy_sees_two_vehicles_gets_parameters_at_once_and_takeoff_4_as_px4(
         tmp_path: Path) -> None:
     pytest.importorskip("MAVProxy")
@@ -92,14 +92,16 @@ def test_mavproxy_sees_two_vehicles_gets_parameters_at_once_and_takeoff_4_as_px4
             mp.wait_for("Detected vehicle 1:1", 20)
             mp.wait_for("Detected vehicle 2:1", 10)
             mp.wait_for(f"Received {len(PARAM_DEFAULTS)} parameters", 15)
-            mp.wait_for("Mode LOITER", 5)
+            # the bounds are wall time, with room for a loaded machine: the auto-disarm
+            # comes 10 s of vehicle time after arming (COM_DISARM_PRFLT)
+            mp.wait_for("Mode LOITER", 15)
             time.sleep(1.0)
             mp.send("arm throttle")
-            mp.wait_for("ARMED", 10)
+            mp.wait_for("ARMED", 15)
             mp.send("takeoff 4")
-            mp.wait_for("NAV_TAKEOFF: ACCEPTED", 5)
-            mp.wait_for("Already higher than takeoff altitude", 5)
-            mp.wait_for("Disarmed by auto preflight disarming", 15)
+            mp.wait_for("NAV_TAKEOFF: ACCEPTED", 15)
+            mp.wait_for("Already higher than takeoff altitude", 15)
+            mp.wait_for("Disarmed by auto preflight disarming", 40)
             time.sleep(0.5)
         finally:
             mp.stop()

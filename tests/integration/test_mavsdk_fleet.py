@@ -332,7 +332,8 @@ async def fly_vehicle(index: int) -> None:
             log(name, "health_all_ok")
             await _arm(action, mon)
             await mon.wait_until(
-                lambda: mon.latest.get("armed") is True, wall_timeout(3.0), "armed == True"
+                lambda: mon.latest.get("armed") is True, wall_timeout(3.0, floor=10.0),
+                "armed == True",
             )
             log(name, "armed")
 
@@ -434,7 +435,7 @@ async def fly_vehicle(index: int) -> None:
             )
             await mon.wait_until(
                 lambda: mon.latest.get("in_air") is False,
-                wall_timeout(3.0),
+                wall_timeout(3.0, floor=10.0),
                 "in_air == False after the disarm (EXTENDED_SYS_STATE landed_state ON_GROUND)",
             )
             log(name, f"done; flight modes seen: {mon.mode_sequence()}")
