@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,7 +28,9 @@ from offboard.estimation import DeclaredWorld
 from offboard.estimation.tracker import Tracker
 from offboard.estimation.world import TrackedWorld, WorldEstimator
 from offboard.fleet.clock import FleetClock
+from offboard.fleet.errors import FleetError, LeftOffboard, StopRequested, TakeoverRefused
 from offboard.fleet.metrics import FlightMetrics
+from offboard.fleet.result import ArmedReport, FlightResult
 from offboard.fleet.tick import Recorder, TickInputs, TickPipeline
 from offboard.fleet.view import FleetSnapshot, VehicleView
 from offboard.link.base import CommandError, LinkLost, Mode, PendingCommand, VehicleLink
@@ -53,69 +53,6 @@ TAKEOFF_HEIGHT_TOLERANCE_M = 0.3
 # ... and where it does (it left its TAKEOFF mode for HOLD): PX4's NAV_MC_ALT_RAD
 # default (0.8 m) and a margin for the estimate's drift in hover
 TAKEOFF_HOLD_TOLERANCE_M = 1.0
-
-
-class StopRequested(RuntimeError):
-    """The user asked the fleet to stop (Ctrl-C)."""
-
-
-class FleetError(RuntimeError):
-    """A sequencing step failed; the message names the vehicle and the step."""
-
-
-class TakeoverRefused(FleetError):
-    """A vehicle was already armed or flying: the service sends it nothing."""
-
-
-class LeftOffboard(FleetError):
-    """In the mission, a vehicle left offboard for another mode (its pilot's switch, or
-    its autopilot's own failsafe): it is not the service's to fly any more."""
-
-
-@dataclass(frozen=True)
-class ArmedReport:
-    """A vehicle that was still armed (or last known armed) when the service finished."""
-
-    name: str
-    lost: bool
-    detail: str
-
-
-@dataclass
-class FlightResult:
-    success: bool
-    reason: str
-    mission_time_s: float = math.nan
-    min_separation_m: float = math.inf
-    min_obstacle_clearance_m: float = math.inf
-    worst_formation_error_after_settling_m: float = math.nan
-    worst_formation_error_at_s: float = math.nan  # since mission start
-    settled_from_s: float = math.nan  # since mission start: when the bound last came into force
-    lost_vehicles: list[str] = field(default_factory=list)
-    left_armed: list[ArmedReport] = field(default_factory=list)
-    # the safe stop's commands that failed: "<vehicle>: <what> failed: <cause>"
-    stop_errors: list[str] = field(default_factory=list)
-    # what of the planner's runner was still running when the flight ended ("" nothing)
-    planner_left_running: str = ""
-    tick_compute_s: list[float] = field(default_factory=list)  # telemetry in -> setpoints out
-    plan_compute_s: list[float] = field(default_factory=list)  # plan() alone
-    # per mission tick: (poll, observe + estimate, plan + hand-over, safety, send) seconds
-    tick_stages_s: list[tuple[float, float, float, float, float]] = field(default_factory=list)
-    mission_phase_s: float = math.nan  # vehicle time in the mission phase, however it ended
-    fallbacks: int = 0
-    first_fallback: str = ""
-    limited_ticks: int = 0
-    # what the safety layer did (SafetyStats.summary()): active_share, per vehicle, ...
-    safety: dict[str, Any] = field(default_factory=dict)
-    truth_collisions: list[str] = field(default_factory=list)  # filled by the harness
-
-    def fail(self, reason: str) -> None:
-        """Mark the flight failed; the first reason stays first."""
-        if self.success or not self.reason:
-            self.reason = reason
-        elif reason not in self.reason:
-            self.reason = f"{self.reason}; {reason}"
-        self.success = False
 
 
 def _route(r: RouteConfig) -> Route:
