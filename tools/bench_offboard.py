@@ -469,7 +469,7 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
             import cProfile
 
             prof = cProfile.Profile()
-            spin = fleet.spin
+            spin = fleet.loop.spin
 
             def profiled_spin(timeout_wall_s: float = 0.005) -> None:
                 if fleet.phase != "mission":
@@ -480,7 +480,7 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
                 finally:
                     prof.disable()
 
-            fleet.spin = profiled_spin  # type: ignore[method-assign]
+            fleet.loop.spin = profiled_spin  # type: ignore[method-assign]
 
         def _on_signal(signum: int, frame: FrameType | None) -> None:
             fleet.request_stop()

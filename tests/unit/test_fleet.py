@@ -327,7 +327,7 @@ def test_a_vehicle_silent_for_the_link_timeout_is_declared_lost_within_it() -> N
     assert result.lost_vehicles == ["c"] and "c: link lost" in result.reason
     # the abort began within link_timeout_s (3 s) of the vehicle's last frame
     abort_t = next(t for p, t in seen if p == "abort")
-    start = fleet._mission_t0
+    start = fleet.loop.mission_t0
     assert 8.0 < abort_t + start <= 8.0 + fleet.mission.link_timeout_s + 0.1
 
 
@@ -426,7 +426,7 @@ def test_the_live_view_says_when_the_landed_state_is_derived() -> None:
     fleet, links, _ = make_fleet(on_update=snaps.append)
     links[0].telemetry.landed_source = "EXTENDED_SYS_STATE"  # LANDED_FROM_AUTOPILOT
     links[1].telemetry.landed_source = "derived (armed, height above home, vertical speed)"
-    fleet._update_view(force=True)
+    fleet.loop.update_view(force=True)
     states = {v.name: v.landed_state for v in snaps[-1].vehicles}
     assert states["b"].endswith("(derived)") and not states["a"].endswith("(derived)")
 
