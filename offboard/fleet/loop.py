@@ -28,13 +28,22 @@ from offboard.fleet.metrics import FlightMetrics
 from offboard.fleet.result import FlightResult
 from offboard.fleet.tick import Recorder, TickPipeline
 from offboard.fleet.view import FleetSnapshot, VehicleView
-from offboard.link.base import CommandError, LinkLost, Mode, PendingCommand, VehicleLink
+from offboard.link.base import (
+    CommandError,
+    LandedState,
+    LinkLost,
+    Mode,
+    PendingCommand,
+    VehicleLink,
+)
 from offboard.mission import Mission
 from offboard.safety.layer import SafetyLayer
 
 __all__ = ["FleetLoop"]
 
-_LANDED_NAMES = {0: "?", 1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}
+_LANDED_NAMES = {LandedState.UNDEFINED: "?", LandedState.ON_GROUND: "on ground",
+                 LandedState.IN_AIR: "in air", LandedState.TAKEOFF: "taking off",
+                 LandedState.LANDING: "landing"}
 
 
 class FleetLoop:
@@ -160,7 +169,7 @@ class FleetLoop:
         if math.isfinite(height):
             where += f", {height:.2f} m above home"
         return (f"{'armed' if tel.armed else 'disarmed'}, "
-                f"{_LANDED_NAMES.get(tel.landed_state, '?')}, mode {tel.mode_name}{where}")
+                f"{_LANDED_NAMES[tel.landed_state]}, mode {tel.mode_name}{where}")
 
     def _check_links(self, now: float) -> None:
         """A vehicle is lost when no valid frame of it came for ``link_timeout_s`` (wall time
@@ -254,7 +263,7 @@ class FleetLoop:
             views.append(VehicleView(
                 link.name, tel.mode_name, tel.armed, (float(p[0]), float(p[1]), float(p[2])),
                 float(np.linalg.norm(p - self.slots[i])), bool(self.lost[i]),
-                _LANDED_NAMES.get(tel.landed_state, "?")
+                _LANDED_NAMES[tel.landed_state]
                 + ("" if tel.landed_reported else " (derived)"),
                 tel.last_status_text))
         t = self.vehicle_time_s() if self.clock.started else math.nan

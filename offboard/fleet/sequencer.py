@@ -17,13 +17,13 @@ import math
 from offboard.fleet.errors import FleetError, TakeoverRefused
 from offboard.fleet.loop import FleetLoop
 from offboard.fleet.safe_stop import SafeStop
-from offboard.link.base import CommandError, Mode, VehicleLink
-from offboard.link.flavours import AUTOPILOT_NAMES
+from offboard.link.base import CommandError, CommandResult, Mode, VehicleLink
 from offboard.safety.runner import PlannerFault
 
 __all__ = ["Sequencer", "TAKEOFF_HEIGHT_TOLERANCE_M", "TAKEOFF_HOLD_TOLERANCE_M"]
 
-_RETRY_ARM_RESULTS = (1, 4)  # TEMPORARILY_REJECTED, FAILED: not ready yet
+# not ready yet: the arm is sent again
+_RETRY_ARM_RESULTS = (CommandResult.TEMPORARILY_REJECTED, CommandResult.FAILED)
 # A takeoff is over when the vehicle is in the air this close below the takeoff altitude
 # (above home, in its own estimate): where the autopilot does not say so itself ...
 TAKEOFF_HEIGHT_TOLERANCE_M = 0.3
@@ -48,11 +48,9 @@ class Sequencer:
         than its mission flavour, and a fleet with a vehicle already armed or flying."""
         wrong = []
         for lk in self.loop.links:
-            got = lk.telemetry.autopilot_id
-            if got != lk.autopilot_id:
-                wrong.append(f"{lk.name} (system id {lk.sysid}): its HEARTBEAT says autopilot "
-                             f"{AUTOPILOT_NAMES.get(got, got)} ({got}), the mission says "
-                             f"{lk.autopilot} ({lk.autopilot_id})")
+            why = lk.wrong_autopilot()
+            if why is not None:
+                wrong.append(f"{lk.name} (system id {lk.sysid}): {why}")
         if wrong:
             raise TakeoverRefused("; ".join(wrong) + "; refusing to fly (no command was sent)")
         busy = [lk.name for lk in self.loop.links if lk.telemetry.armed or lk.telemetry.in_air]
@@ -76,7 +74,7 @@ class Sequencer:
             refused = [pc for pc in pcs if not pc.ok]
             if refused:
                 self._refused_streams[lk.name] = [pc.error or pc.description for pc in refused]
-                lk.fall_back_streams([int(pc.params[0]) for pc in refused if pc.params])
+                lk.fall_back_streams(refused)
 
     def _not_ready(self, lk: VehicleLink) -> str | None:
         missing = lk.missing_streams()

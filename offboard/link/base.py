@@ -19,6 +19,8 @@ from numpy.typing import NDArray
 
 __all__ = [
     "Mode",
+    "LandedState",
+    "CommandResult",
     "Telemetry",
     "PendingCommand",
     "CommandError",
@@ -39,6 +41,33 @@ class Mode(Enum):
     OFFBOARD = "offboard"
     LAND = "land"
     TAKEOFF = "takeoff"
+    OTHER = "other"
+
+
+class LandedState(Enum):
+    """Whether a vehicle is on the ground or in the air: its autopilot's own word
+    (MAVLink's EXTENDED_SYS_STATE.landed_state, translated by the link), or what the link
+    derives where that does not come. UNDEFINED: not known (also any state the link does
+    not know)."""
+
+    UNDEFINED = "undefined"
+    ON_GROUND = "on ground"
+    IN_AIR = "in air"
+    TAKEOFF = "taking off"
+    LANDING = "landing"
+
+
+class CommandResult(Enum):
+    """How a vehicle answered a command (MAVLink's COMMAND_ACK.result, translated by the
+    link). OTHER: an answer the service does not know, taken as a refusal."""
+
+    ACCEPTED = "accepted"
+    TEMPORARILY_REJECTED = "temporarily rejected"
+    DENIED = "denied"
+    UNSUPPORTED = "unsupported"
+    FAILED = "failed"
+    IN_PROGRESS = "in progress"
+    CANCELLED = "cancelled"
     OTHER = "other"
 
 
@@ -77,18 +106,19 @@ class Telemetry:
     """Latest state reported by one vehicle. Updated by the link's ``poll``.
 
     Positions are the vehicle's own local NED (MAVLink LOCAL_POSITION_NED); the fleet
-    puts them into the common frame using ``local_origin_ned_m``.
+    puts them into the common frame using ``local_origin_ned_m``. The link translates
+    the wire's codes (base_mode bits, custom modes, landed states) into the service's
+    own values here; none of them is carried raw.
     """
 
     heartbeat_wall_s: float = -math.inf
     last_rx_wall_s: float = -math.inf
     armed: bool = False
     mode: Mode = Mode.OTHER
-    mode_name: str = "?"
-    custom_mode: int = 0
+    mode_name: str = "?"  # the flavour's name of the mode ("px4:offboard", "ardupilot:RTL")
     healthy: bool = False
     home_received: bool = False
-    landed_state: int = 0  # MAV_LANDED_STATE
+    landed_state: LandedState = LandedState.UNDEFINED
     time_boot_ms: int = 0
     local_time_boot_ms: int = -1
     pos_local_ned_m: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
@@ -104,10 +134,7 @@ class Telemetry:
     status_texts: list[str] = field(default_factory=list)
     status_times: list[float] = field(default_factory=list)  # wall time of each text
     detections: list[Detection] = field(default_factory=list)
-    autopilot_id: int = -1  # MAV_AUTOPILOT of the vehicle's HEARTBEAT
     prearm_ok: bool | None = None  # SYS_STATUS prearm bit; None where it is not reported
-    ekf_flags: int | None = None  # EKF_STATUS_REPORT flags (ArduPilot)
-    seen: set[int] = field(default_factory=set)  # message ids received from the vehicle
     # where landed_state comes from: LANDED_FROM_AUTOPILOT, or LANDED_DERIVED from the
     # armed state, the height above home and the vertical speed
     landed_source: str = "derived (armed, height above home, vertical speed)"
@@ -127,16 +154,21 @@ class Telemetry:
 
     @property
     def in_air(self) -> bool:
-        return self.landed_state in (2, 3, 4)
+        return self.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF,
+                                     LandedState.LANDING)
 
     @property
     def on_ground(self) -> bool:
-        return self.landed_state == 1
+        return self.landed_state == LandedState.ON_GROUND
 
 
 @dataclass
 class PendingCommand:
-    """A command in flight. ``done`` once ACKed (``result``) or failed (``error``)."""
+    """A command in flight. ``done`` once ACKed (``result``) or failed (``error``).
+
+    ``command`` and ``params`` are the link's own (what it sends, and sends again); the
+    fleet reads ``result``, ``error`` and ``description``.
+    """
 
     command: int
     params: tuple[float, ...]
@@ -144,7 +176,7 @@ class PendingCommand:
     sent_wall_s: float = 0.0
     first_sent_wall_s: float = 0.0
     attempts: int = 0
-    result: int | None = None
+    result: CommandResult | None = None
     error: str | None = None
 
     @property
@@ -153,7 +185,7 @@ class PendingCommand:
 
     @property
     def ok(self) -> bool:
-        return self.result == 0
+        return self.result == CommandResult.ACCEPTED
 
 
 class VehicleLink(Protocol):
@@ -163,7 +195,6 @@ class VehicleLink(Protocol):
     sysid: int
     telemetry: Telemetry
     autopilot: str  # the flavour the mission names: "px4" | "ardupilot"
-    autopilot_id: int  # the MAV_AUTOPILOT its HEARTBEAT must carry
     # the autopilot ends a NAV_TAKEOFF itself, by leaving Mode.TAKEOFF for Mode.HOLD
     takeoff_ends_in_hold: bool
 
@@ -192,13 +223,19 @@ class VehicleLink(Protocol):
 
     def request_home(self) -> PendingCommand: ...
 
+    def wrong_autopilot(self) -> str | None:
+        """None when the vehicle's HEARTBEAT names the autopilot of the mission's flavour;
+        else what the HEARTBEAT says and what the mission says."""
+        ...
+
     def request_streams(self) -> list[PendingCommand]:
         """Ask for every telemetry message the fleet reads, at its rate."""
         ...
 
-    def fall_back_streams(self, refused_msg_ids: Sequence[int]) -> list[str]:
-        """Ask another way (REQUEST_DATA_STREAM) for messages whose interval request was
-        refused; returns the names of those it cannot ask for another way."""
+    def fall_back_streams(self, refused: Sequence[PendingCommand]) -> list[str]:
+        """Ask another way (REQUEST_DATA_STREAM) for the messages whose requests of
+        :meth:`request_streams` were ``refused``; returns the names of those it cannot
+        ask for another way."""
         ...
 
     def missing_streams(self) -> list[str]:

@@ -16,7 +16,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.link.base import LANDED_FROM_AUTOPILOT, Mode, PendingCommand, Telemetry
+from offboard.link.base import (
+    LANDED_FROM_AUTOPILOT,
+    CommandResult,
+    LandedState,
+    Mode,
+    PendingCommand,
+    Telemetry,
+)
+from offboard.link.flavours import PX4, wrong_autopilot
 
 __all__ = ["FakeClock", "FakeFaults", "FakeLink"]
 
@@ -99,8 +107,7 @@ class FakeLink:
                  seed: int = 0) -> None:
         self.name = name
         self.sysid = sysid
-        self.autopilot = "px4"
-        self.autopilot_id = 12
+        self.autopilot = PX4.name
         self.takeoff_ends_in_hold = True
         self.telemetry = Telemetry()
         self.faults = faults or FakeFaults()
@@ -154,72 +161,74 @@ class FakeLink:
         return self._t >= self.faults.link_lost_at_s
 
     # ------------------------------------------------------------------ commands
-    def _reply(self, desc: str, result: int) -> PendingCommand:
+    def _reply(self, desc: str, result: CommandResult) -> PendingCommand:
         pc = PendingCommand(0, (), desc, attempts=1)
         self.commands.append((desc, self._t))
         if self._silent() or self.faults.ignore_commands:
             pc.error = f"{self.name}: {desc}: no COMMAND_ACK after 20 attempts"
             return pc
         pc.result = result
-        if result != 0:
-            names = {1: "TEMPORARILY_REJECTED", 2: "DENIED"}
-            pc.error = f"{self.name}: {desc} refused: {names.get(result, result)}"
+        if result != CommandResult.ACCEPTED:
+            pc.error = f"{self.name}: {desc} refused: {result.name}"
         return pc
 
     def arm(self, arm: bool) -> PendingCommand:
         s = self._s
         if arm:
             if self.faults.refuse_arm:
-                return self._reply("arm", 2)
+                return self._reply("arm", CommandResult.DENIED)
             if self._t < self.faults.ready_at_s:
-                return self._reply("arm", 1)
+                return self._reply("arm", CommandResult.TEMPORARILY_REJECTED)
             if not s.landed:
-                return self._reply("arm", 2)
+                return self._reply("arm", CommandResult.DENIED)
             s.armed = True
             s.hold_pos = s.pos.copy()
-            return self._reply("arm", 0)
+            return self._reply("arm", CommandResult.ACCEPTED)
         if not s.landed:
-            return self._reply("disarm", 2)
+            return self._reply("disarm", CommandResult.DENIED)
         s.armed = False
-        return self._reply("disarm", 0)
+        return self._reply("disarm", CommandResult.ACCEPTED)
 
     def set_mode(self, mode: Mode) -> PendingCommand:
         s = self._s
         if mode == Mode.OFFBOARD:
             if self.faults.refuse_offboard or self._t - s.last_sp_t > 0.5:
-                return self._reply("set mode offboard", 1)
+                return self._reply("set mode offboard", CommandResult.TEMPORARILY_REJECTED)
         if mode == Mode.LAND:
             return self.land()
         if not self._silent():
             s.mode = mode
             s.hold_pos = s.pos.copy()
-        return self._reply(f"set mode {mode.value}", 0)
+        return self._reply(f"set mode {mode.value}", CommandResult.ACCEPTED)
 
     def takeoff(self, alt_rel_m: float) -> PendingCommand:
         s = self._s
         if not s.armed:
-            return self._reply("takeoff", 2)
+            return self._reply("takeoff", CommandResult.DENIED)
         if not self._silent():
             s.mode = Mode.TAKEOFF
             s.target_d = self._home[2] - alt_rel_m + self.faults.takeoff_short_m
-        return self._reply(f"takeoff to {alt_rel_m:.1f} m", 0)
+        return self._reply(f"takeoff to {alt_rel_m:.1f} m", CommandResult.ACCEPTED)
 
     def land(self) -> PendingCommand:
         s = self._s
         if not s.armed:
-            return self._reply("land", 2)
+            return self._reply("land", CommandResult.DENIED)
         if not self._silent():
             s.mode = Mode.LAND
             s.hold_pos = s.pos.copy()
-        return self._reply("land", 0)
+        return self._reply("land", CommandResult.ACCEPTED)
 
     def request_home(self) -> PendingCommand:
-        return self._reply("request HOME_POSITION", 0)
+        return self._reply("request HOME_POSITION", CommandResult.ACCEPTED)
 
     def request_streams(self) -> list[PendingCommand]:
-        return [self._reply("stream telemetry", 0)]
+        return [self._reply("stream telemetry", CommandResult.ACCEPTED)]
 
-    def fall_back_streams(self, refused_msg_ids: Sequence[int]) -> list[str]:
+    def wrong_autopilot(self) -> str | None:
+        return wrong_autopilot(self.autopilot, PX4.autopilot_id, self.faults.autopilot_id)
+
+    def fall_back_streams(self, refused: Sequence[PendingCommand]) -> list[str]:
         return []
 
     def missing_streams(self) -> list[str]:
@@ -269,15 +278,16 @@ class FakeLink:
         tel.last_rx_wall_s = now_wall_s
         if self._t < self.faults.no_heartbeat_after_s:
             tel.heartbeat_wall_s = now_wall_s
-        tel.autopilot_id = self.faults.autopilot_id
         tel.armed = s.armed
         tel.mode = s.mode
         tel.mode_name = f"fake:{s.mode.value}"
         tel.healthy = True
         tel.home_received = True
         tel.landed_source = LANDED_FROM_AUTOPILOT  # it reports its landed state, as PX4
-        tel.landed_state = 1 if s.landed else (3 if s.mode == Mode.TAKEOFF else
-                                               4 if s.mode == Mode.LAND else 2)
+        tel.landed_state = (LandedState.ON_GROUND if s.landed
+                            else LandedState.TAKEOFF if s.mode == Mode.TAKEOFF
+                            else LandedState.LANDING if s.mode == Mode.LAND
+                            else LandedState.IN_AIR)
         tel.time_boot_ms = int(self._t * 1000)
         tel.local_time_boot_ms = tel.time_boot_ms
         tel.pos_local_ned_m = s.pos - self._home

@@ -33,12 +33,14 @@ from offboard.common.mavwire import (
 from offboard.common.signing import Verifier, attach, catch_up
 from offboard.link.base import (
     LANDED_FROM_AUTOPILOT,
+    CommandResult,
     Detection,
+    LandedState,
     Mode,
     PendingCommand,
     Telemetry,
 )
-from offboard.link.flavours import EKF_CONST_POS_MODE, EKF_POSITION_OK, Flavour
+from offboard.link.flavours import EKF_CONST_POS_MODE, EKF_POSITION_OK, Flavour, wrong_autopilot
 from offboard.link.transport import Address, StreamTransport, Transport, UdpTransport
 
 __all__ = ["MavlinkLink", "FrameTap", "RESULT_NAMES"]
@@ -48,6 +50,23 @@ FrameTap = Callable[[str, str, bytes, int], None]  # (vehicle, "rx" | "tx", fram
 
 RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                 4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+# the wire's codes as the service's values (an unknown code: OTHER, UNDEFINED)
+_RESULTS = {
+    MAV.MAV_RESULT_ACCEPTED: CommandResult.ACCEPTED,
+    MAV.MAV_RESULT_TEMPORARILY_REJECTED: CommandResult.TEMPORARILY_REJECTED,
+    MAV.MAV_RESULT_DENIED: CommandResult.DENIED,
+    MAV.MAV_RESULT_UNSUPPORTED: CommandResult.UNSUPPORTED,
+    MAV.MAV_RESULT_FAILED: CommandResult.FAILED,
+    MAV.MAV_RESULT_IN_PROGRESS: CommandResult.IN_PROGRESS,
+    6: CommandResult.CANCELLED,  # MAV_RESULT_CANCELLED, which pymavlink's dialect lacks
+}
+_LANDED_STATES = {
+    MAV.MAV_LANDED_STATE_UNDEFINED: LandedState.UNDEFINED,
+    MAV.MAV_LANDED_STATE_ON_GROUND: LandedState.ON_GROUND,
+    MAV.MAV_LANDED_STATE_IN_AIR: LandedState.IN_AIR,
+    MAV.MAV_LANDED_STATE_TAKEOFF: LandedState.TAKEOFF,
+    MAV.MAV_LANDED_STATE_LANDING: LandedState.LANDING,
+}
 COMMAND_NAMES = {
     MAV.MAV_CMD_COMPONENT_ARM_DISARM: "COMPONENT_ARM_DISARM",
     MAV.MAV_CMD_DO_SET_MODE: "DO_SET_MODE",
@@ -125,6 +144,11 @@ class MavlinkLink:
         self.flavour = flavour
         self.origin = origin
         self.telemetry = Telemetry()
+        # what only the link reads: the HEARTBEAT's MAV_AUTOPILOT, the message ids
+        # received, EKF_STATUS_REPORT's flags (ArduPilot; None until one comes)
+        self._heard_autopilot = -1
+        self._seen: set[int] = set()
+        self._ekf_flags: int | None = None
         self._tap = tap
         self._clock: WallClock = clock if clock is not None else SystemClock()
         self._sink = FrameSink()
@@ -267,6 +291,9 @@ class MavlinkLink:
                              "request HOME_POSITION")
 
     # ------------------------------------------------------------------ negotiation
+    def wrong_autopilot(self) -> str | None:
+        return wrong_autopilot(self.autopilot, self.autopilot_id, self._heard_autopilot)
+
     def request_streams(self) -> list[PendingCommand]:
         """SET_MESSAGE_INTERVAL for every message of the flavour's table, at its rate."""
         return [self._command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -274,9 +301,11 @@ class MavlinkLink:
                               f"stream {st.name} at {st.rate_hz:g} Hz")
                 for st in self.flavour.streams]
 
-    def fall_back_streams(self, refused_msg_ids: Sequence[int]) -> list[str]:
+    def fall_back_streams(self, refused: Sequence[PendingCommand]) -> list[str]:
         """REQUEST_DATA_STREAM for the groups that carry the refused messages (at the
         highest rate any of them needs); the names of those no group carries."""
+        # SET_MESSAGE_INTERVAL's param1 is the message id
+        refused_msg_ids = [int(pc.params[0]) for pc in refused if pc.params]
         groups: dict[int, float] = {}
         alone = []
         for st in self.flavour.streams:
@@ -293,7 +322,7 @@ class MavlinkLink:
         return alone
 
     def missing_streams(self) -> list[str]:
-        seen = self.telemetry.seen
+        seen = self._seen
         return [f"{st.name} (asked at {st.rate_hz:g} Hz)" for st in self.flavour.streams
                 if st.required and st.msg_id not in seen]
 
@@ -308,7 +337,7 @@ class MavlinkLink:
         if tel.prearm_ok is False:
             return f"pre-arm checks failing{said}"
         if self.flavour.needs_ekf_position:
-            flags = tel.ekf_flags
+            flags = self._ekf_flags
             if flags is None:
                 return "no EKF_STATUS_REPORT yet"
             if (flags & EKF_POSITION_OK) != EKF_POSITION_OK or flags & EKF_CONST_POS_MODE:
@@ -368,7 +397,7 @@ class MavlinkLink:
             if self.verifier is not None and not self.verifier.check(frame):
                 continue
             ours = True
-            self.telemetry.seen.add(msgid)
+            self._seen.add(msgid)
             try:
                 fast = _FAST_DECODERS.get(msgid)
                 if fast is not None:
@@ -419,7 +448,7 @@ class MavlinkLink:
             if self.verifier is not None and not self.verifier.check(bytes(msg.get_msgbuf())):
                 continue
             ours = True
-            self.telemetry.seen.add(msg.get_msgId())
+            self._seen.add(msg.get_msgId())
             try:
                 self._update(msg, now)
             except (ValueError, TypeError, OverflowError):
@@ -433,9 +462,8 @@ class MavlinkLink:
         _received(tel, None if tb is None else int(tb), now)
         if mtype == "HEARTBEAT":
             tel.heartbeat_wall_s = now
-            tel.autopilot_id = int(msg.autopilot)
+            self._heard_autopilot = int(msg.autopilot)
             tel.armed = bool(msg.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
-            tel.custom_mode = msg.custom_mode
             tel.mode, tel.mode_name = self.flavour.decode_mode(msg.custom_mode)
             _derive_landed(tel)
         elif mtype == "SYS_STATUS":
@@ -445,7 +473,7 @@ class MavlinkLink:
             tel.prearm_ok = (None if not present & _PREARM
                              else bool(msg.onboard_control_sensors_health & _PREARM))
         elif mtype == "EKF_STATUS_REPORT":
-            tel.ekf_flags = int(msg.flags)
+            self._ekf_flags = int(msg.flags)
         elif mtype == "LOCAL_POSITION_NED":
             _set_local_position(tel, int(msg.time_boot_ms), msg.x, msg.y, msg.z,
                                 msg.vx, msg.vy, msg.vz)
@@ -460,7 +488,7 @@ class MavlinkLink:
             tel.home_local_ned_m = (float(msg.x), float(msg.y), float(msg.z))
             tel.home_received = True
         elif mtype == "EXTENDED_SYS_STATE":
-            tel.landed_state = int(msg.landed_state)
+            tel.landed_state = _LANDED_STATES.get(int(msg.landed_state), LandedState.UNDEFINED)
             tel.landed_source = LANDED_FROM_AUTOPILOT
         elif mtype == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
@@ -482,7 +510,7 @@ class MavlinkLink:
                 if pc.command == msg.command and not pc.done and pc.attempts > 0:
                     if msg.result == MAV.MAV_RESULT_IN_PROGRESS:
                         continue
-                    pc.result = int(msg.result)
+                    pc.result = _RESULTS.get(int(msg.result), CommandResult.OTHER)
                     if msg.result != MAV.MAV_RESULT_ACCEPTED:
                         name = COMMAND_NAMES.get(pc.command, str(pc.command))
                         said = tel.texts_since(pc.first_sent_wall_s)
@@ -530,13 +558,13 @@ def _derive_landed(tel: Telemetry, z: float | None = None, vz: float | None = No
     if tel.landed_reported:
         return
     if not tel.armed:
-        tel.landed_state = 1  # ON_GROUND
+        tel.landed_state = LandedState.ON_GROUND
         return
     z = float(tel.pos_local_ned_m[2]) if z is None else z
     vz = float(tel.vel_ned_m_s[2]) if vz is None else vz
     height = tel.home_local_ned_m[2] - z
     in_air = height > DERIVED_IN_AIR_HEIGHT_M or abs(vz) > DERIVED_IN_AIR_SPEED_M_S
-    tel.landed_state = 2 if in_air else 0  # IN_AIR | UNDEFINED
+    tel.landed_state = LandedState.IN_AIR if in_air else LandedState.UNDEFINED
 
 
 def _set_attitude(tel: Telemetry, roll: float, pitch: float, yaw: float,

@@ -403,7 +403,7 @@ def test_a_heartbeat_from_another_autopilot_is_refused_before_any_command() -> N
 
 
 def test_the_landed_state_is_derived_where_no_extended_sys_state_comes() -> None:
-    from offboard.link.base import LANDED_FROM_AUTOPILOT, Telemetry
+    from offboard.link.base import LANDED_FROM_AUTOPILOT, LandedState, Telemetry
     from offboard.link.mavlink_link import _derive_landed, _set_local_position
 
     tel = Telemetry()
@@ -411,12 +411,12 @@ def test_the_landed_state_is_derived_where_no_extended_sys_state_comes() -> None
     assert tel.on_ground  # disarmed: on the ground
     tel.armed = True
     _set_local_position(tel, 0, 0.0, 0.0, -0.2, 0.0, 0.0, 0.0)
-    assert tel.landed_state == 0 and not tel.on_ground and not tel.in_air  # unknown
+    assert tel.landed_state == LandedState.UNDEFINED and not tel.on_ground and not tel.in_air
     _set_local_position(tel, 10, 0.0, 0.0, -0.3, 0.0, 0.0, -0.8)
     assert tel.in_air  # climbing
     _set_local_position(tel, 20, 0.0, 0.0, -3.0, 0.0, 0.0, 0.0)
     assert tel.in_air  # above home
-    tel.landed_state, tel.landed_source = 1, LANDED_FROM_AUTOPILOT
+    tel.landed_state, tel.landed_source = LandedState.ON_GROUND, LANDED_FROM_AUTOPILOT
     _set_local_position(tel, 30, 0.0, 0.0, -3.0, 0.0, 0.0, 0.0)
     assert tel.on_ground  # the autopilot's own word wins once it comes
 

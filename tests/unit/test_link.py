@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from offboard.link.base import Mode
+from offboard.link.base import LandedState, Mode
 from offboard.link.fake import FakeClock
 from offboard.link.flavours import ARDUPILOT, PX4
 from offboard.link.mavlink_link import MavlinkLink
@@ -277,7 +277,7 @@ def test_fast_frame_path_matches_pymavlink_parser(monkeypatch) -> None:  # type:
     slow, slow_taps = run(True)
     assert fast == slow
     assert fast_taps == slow_taps
-    assert fast[-1]["bad"] > 0 and fast[-1]["armed"] and fast[-1]["landed"] == 2
+    assert fast[-1]["bad"] > 0 and fast[-1]["armed"] and fast[-1]["landed"] == LandedState.IN_AIR
 
 
 def test_split_frames_accepts_only_whole_clean_mavlink2() -> None:
@@ -372,7 +372,7 @@ def test_a_stream_link_reassembles_frames_split_across_reads_and_skips_garbage()
     for _ in range(4):
         link.poll(0.0)
     tel = link.telemetry
-    assert tel.armed and tel.autopilot_id == 3 and tel.mode == Mode.OFFBOARD  # GUIDED
+    assert tel.armed and link.wrong_autopilot() is None and tel.mode == Mode.OFFBOARD  # GUIDED
     np.testing.assert_allclose(tel.pos_local_ned_m, [1.0, 2.0, -3.0], rtol=1e-6)
     assert tel.time_boot_ms == 1234
     assert link.bad_frames >= 1 and hb in recorded and lpn in recorded
@@ -399,7 +399,7 @@ def test_streams_are_asked_for_and_refused_ones_asked_again_by_data_stream(ardup
     assert all(m.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL for m in asked)
     assert all(pc.done and not pc.ok for pc in pcs)
     assert "refused: UNSUPPORTED" in (pcs[0].error or "")
-    assert link.fall_back_streams([int(pc.params[0]) for pc in pcs]) == []
+    assert link.fall_back_streams(pcs) == []
     reqs = [m for m in peer.recv_until(lambda m: len(m) >= 5, "five requests")
             if m.get_type() == "REQUEST_DATA_STREAM"]
     assert {(m.req_stream_id, m.req_message_rate) for m in reqs} == {
