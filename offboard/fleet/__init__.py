@@ -1,6 +1,7 @@
 """The fleet: sequencing, the tick pipeline, the guard, the metrics and the live view's data.
 
-See :mod:`offboard.fleet.core` for the loop and the sequence.
+:mod:`offboard.fleet.core` composes the loop (:mod:`~offboard.fleet.loop`), the sequence
+(:mod:`~offboard.fleet.sequencer`) and the safe stop (:mod:`~offboard.fleet.safe_stop`).
 """
 
 from offboard.fleet.core import (
