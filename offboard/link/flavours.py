@@ -21,15 +21,6 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 # MAV_AUTOPILOT values a HEARTBEAT may carry, for messages
 AUTOPILOT_NAMES = {0: "generic", 3: "ArduPilot", 8: "invalid (not an autopilot)", 12: "PX4"}
 
-
-def wrong_autopilot(flavour_name: str, flavour_id: int, heard_id: int) -> str | None:
-    """None when a HEARTBEAT's MAV_AUTOPILOT ``heard_id`` is the flavour's ``flavour_id``;
-    else both, named, for the message that refuses the vehicle."""
-    if heard_id == flavour_id:
-        return None
-    return (f"its HEARTBEAT says autopilot {AUTOPILOT_NAMES.get(heard_id, heard_id)} "
-            f"({heard_id}), the mission says {flavour_name} ({flavour_id})")
-
 # EKF_STATUS_REPORT flags (ArduPilot): attitude, horizontal and vertical velocity,
 # absolute horizontal and vertical position; and the constant-position mode, which it
 # is in until it uses GPS
@@ -162,3 +153,12 @@ ARDUPILOT = Flavour(
 
 def flavour(name: str) -> Flavour:
     return {"px4": PX4, "ardupilot": ARDUPILOT}[name]
+
+
+def wrong_autopilot(flavour_name: str, flavour_id: int, heard_id: int) -> str | None:
+    """None when a HEARTBEAT's MAV_AUTOPILOT ``heard_id`` is the flavour's ``flavour_id``;
+    else both, named, for the message that refuses the vehicle."""
+    if heard_id == flavour_id:
+        return None
+    return (f"its HEARTBEAT says autopilot {AUTOPILOT_NAMES.get(heard_id, heard_id)} "
+            f"({heard_id}), the mission says {flavour_name} ({flavour_id})")

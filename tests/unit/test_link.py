@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from offboard.link.base import LandedState, Mode
+from offboard.link.base import CommandResult, LandedState, Mode
 from offboard.link.fake import FakeClock
 from offboard.link.flavours import ARDUPILOT, PX4
 from offboard.link.mavlink_link import MavlinkLink
@@ -159,6 +159,48 @@ def test_a_refused_command_is_an_error_naming_vehicle_command_and_result(ardupil
     pump_until(link, lambda: pc.done, "the COMMAND_ACK")
     assert pc.done and not pc.ok
     assert pc.error == "ap: arm (COMPONENT_ARM_DISARM) refused: DENIED"
+
+
+@pytest.mark.parametrize(("code", "result", "error"), [
+    (MAV.MAV_RESULT_TEMPORARILY_REJECTED, CommandResult.TEMPORARILY_REJECTED,
+     "refused: TEMPORARILY_REJECTED"),
+    (MAV.MAV_RESULT_FAILED, CommandResult.FAILED, "refused: FAILED"),
+    (6, CommandResult.CANCELLED, "refused: CANCELLED"),
+    (42, CommandResult.OTHER, "refused: 42"),  # a code the service does not know
+])
+def test_command_results_reach_the_fleet_as_the_services_own_values(  # type: ignore[no-untyped-def]
+        ardupilot, code, result, error) -> None:
+    peer, link = ardupilot
+    pc = link.arm(True)
+    peer.recv_all(0.05)
+    peer.send(MAV.MAVLink_command_ack_message(MAV.MAV_CMD_COMPONENT_ARM_DISARM, code, 0, 0,
+                                              255, 191))
+    pump(link, 0.1)
+    assert pc.result is result and not pc.ok
+    assert (pc.error or "").endswith(error)
+
+
+def test_landed_states_and_the_autopilot_reach_the_fleet_as_the_services_own_values(  # type: ignore[no-untyped-def]
+        ardupilot) -> None:
+    peer, link = ardupilot
+    tel = link.telemetry
+    for code, state in ((MAV.MAV_LANDED_STATE_ON_GROUND, LandedState.ON_GROUND),
+                        (MAV.MAV_LANDED_STATE_TAKEOFF, LandedState.TAKEOFF),
+                        (MAV.MAV_LANDED_STATE_IN_AIR, LandedState.IN_AIR),
+                        (MAV.MAV_LANDED_STATE_LANDING, LandedState.LANDING),
+                        (9, LandedState.UNDEFINED)):  # a state the service does not know
+        peer.send(MAV.MAVLink_extended_sys_state_message(0, code))
+        pump(link, 0.05)
+        assert tel.landed_state is state and tel.landed_reported
+    assert tel.in_air is (state in (LandedState.TAKEOFF, LandedState.IN_AIR,
+                                    LandedState.LANDING))
+    peer.send(MAV.MAVLink_heartbeat_message(2, 12, 0x81, 4, 4, 3))  # PX4's, not ArduPilot's
+    pump(link, 0.05)
+    assert link.wrong_autopilot() == ("its HEARTBEAT says autopilot PX4 (12), the mission says "
+                                      "ardupilot (3)")
+    peer.send(MAV.MAVLink_heartbeat_message(2, 3, 0x81, 4, 4, 3))
+    pump(link, 0.05)
+    assert link.wrong_autopilot() is None
 
 
 def test_a_command_never_acked_is_retried_then_times_out_with_a_clear_error() -> None:
