@@ -170,19 +170,19 @@ def test_a_refused_command_is_an_error_naming_vehicle_command_and_result(ardupil
 ])
 def test_command_results_reach_the_fleet_as_the_services_own_values(  # type: ignore[no-untyped-def]
         ardupilot, code, result, error) -> None:
-    peer, link = ardupilot
+    peer, link, _clock = ardupilot
     pc = link.arm(True)
-    peer.recv_all(0.05)
+    peer.recv_until(lambda m: any(x.get_type() == "COMMAND_LONG" for x in m), "the command")
     peer.send(MAV.MAVLink_command_ack_message(MAV.MAV_CMD_COMPONENT_ARM_DISARM, code, 0, 0,
                                               255, 191))
-    pump(link, 0.1)
+    pump_until(link, lambda: pc.done, "the COMMAND_ACK")
     assert pc.result is result and not pc.ok
     assert (pc.error or "").endswith(error)
 
 
 def test_landed_states_and_the_autopilot_reach_the_fleet_as_the_services_own_values(  # type: ignore[no-untyped-def]
         ardupilot) -> None:
-    peer, link = ardupilot
+    peer, link, _clock = ardupilot
     tel = link.telemetry
     for code, state in ((MAV.MAV_LANDED_STATE_ON_GROUND, LandedState.ON_GROUND),
                         (MAV.MAV_LANDED_STATE_TAKEOFF, LandedState.TAKEOFF),
@@ -190,17 +190,16 @@ def test_landed_states_and_the_autopilot_reach_the_fleet_as_the_services_own_val
                         (MAV.MAV_LANDED_STATE_LANDING, LandedState.LANDING),
                         (9, LandedState.UNDEFINED)):  # a state the service does not know
         peer.send(MAV.MAVLink_extended_sys_state_message(0, code))
-        pump(link, 0.05)
+        pump_until(link, lambda s=state: tel.landed_state is s, f"landed state {code}")
         assert tel.landed_state is state and tel.landed_reported
     assert tel.in_air is (state in (LandedState.TAKEOFF, LandedState.IN_AIR,
                                     LandedState.LANDING))
     peer.send(MAV.MAVLink_heartbeat_message(2, 12, 0x81, 4, 4, 3))  # PX4's, not ArduPilot's
-    pump(link, 0.05)
+    pump_until(link, lambda: link.wrong_autopilot() is not None, "PX4's HEARTBEAT")
     assert link.wrong_autopilot() == ("its HEARTBEAT says autopilot PX4 (12), the mission says "
                                       "ardupilot (3)")
     peer.send(MAV.MAVLink_heartbeat_message(2, 3, 0x81, 4, 4, 3))
-    pump(link, 0.05)
-    assert link.wrong_autopilot() is None
+    pump_until(link, lambda: link.wrong_autopilot() is None, "ArduPilot's HEARTBEAT")
 
 
 def test_a_command_never_acked_is_retried_then_times_out_with_a_clear_error() -> None:
