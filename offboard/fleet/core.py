@@ -81,16 +81,24 @@ class Fleet:
     lockstep harness passes one that steps the simulation). ``speed`` is how fast the
     vehicles' time runs against it (a simulator's ``--speed``); it scales the wall-time
     timeouts. ``world_estimator`` replaces the declared-obstacle world.
+
+    On a clock that stands still while the service works (lockstep) the planner's budget
+    is judged in vehicle time, in which a call takes none: a call longer than the budget
+    on the machine's clock is used, and counted in the result's ``ticks_over_budget``
+    (:class:`~offboard.safety.runner.InlineRunner`). ``enforce_budget`` judges it on the
+    machine's clock there too, as in real time: such a call is the guard's fallback.
     """
 
     def __init__(self, mission: Mission, links: Sequence[VehicleLink], planner: Planner,
                  recorder: Recorder | None = None, speed: float = 1.0,
                  clock: WallClock | None = None,
                  on_update: Callable[[FleetSnapshot], None] | None = None,
-                 world_estimator: WorldEstimator | None = None) -> None:
+                 world_estimator: WorldEstimator | None = None,
+                 enforce_budget: bool = False) -> None:
         if len(links) != len(mission.vehicles):
             raise ValueError("one link per mission vehicle")
         self.planner = planner
+        self.enforce_budget = enforce_budget
         self.safety = SafetyLayer.for_mission(mission)
         self.guard = self.safety.guard
         self.metrics = FlightMetrics(mission)
@@ -145,9 +153,11 @@ class Fleet:
                     opened.append(link)
             except OSError as exc:
                 raise FleetError(str(exc)) from exc
-            runner = PlannerRunner if loop.wall.real_time else InlineRunner
-            loop.tick.runner = runner(self.planner, loop.mission.planner.budget_s,
-                                      loop.wall.perf_s)
+            budget_s = loop.mission.planner.budget_s
+            loop.tick.runner = (
+                PlannerRunner(self.planner, budget_s, loop.wall.perf_s) if loop.wall.real_time
+                else InlineRunner(self.planner, budget_s, loop.wall.perf_s,
+                                  enforce=self.enforce_budget))
             self.sequencer.run()
             if loop.result.success:
                 loop.result.reason = "mission complete: every vehicle reached the goal and landed"
@@ -168,6 +178,7 @@ class Fleet:
         finally:
             loop.streaming = False
             if loop.tick.runner is not None:
+                loop.result.ticks_over_budget = getattr(loop.tick.runner, "over_budget", 0)
                 left = loop.tick.runner.close()
                 if left is not None:
                     loop.result.planner_left_running = left

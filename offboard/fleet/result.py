@@ -42,6 +42,9 @@ class FlightResult:
     mission_phase_s: float = math.nan  # vehicle time in the mission phase, however it ended
     fallbacks: int = 0
     first_fallback: str = ""
+    # in lockstep: the planner calls longer than the budget on the machine's clock, used
+    # (the budget is judged in vehicle time there); over a real link they are fallbacks
+    ticks_over_budget: int = 0
     limited_ticks: int = 0
     # what the safety layer did (SafetyStats.summary()): active_share, per vehicle, ...
     safety: dict[str, Any] = field(default_factory=dict)

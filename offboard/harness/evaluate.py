@@ -190,9 +190,9 @@ def _mission_for(job: Job) -> tuple[Mission, Any, float]:
     data.setdefault("planner", {})["kind"] = job.planner
     base = Path(job.source).parent
     mission = parse_mission(data, job.source, job.text, base)
+    # the budget is measured, not enforced: in lockstep it is judged in vehicle time, in
+    # which a call takes none (an overrun on the machine's clock would depend on its load)
     budget = mission.planner.budget_s
-    # the budget is measured, not enforced: an overrun would depend on the machine
-    mission = replace(mission, planner=replace(mission.planner, budget_s=3600.0))
     if job.time_limit_s is not None:
         mission = replace(mission, time_limit_s=min(mission.time_limit_s, job.time_limit_s))
     scenario = parse_scenario(tomllib.loads(job.text), job.source, base)

@@ -173,13 +173,15 @@ def fly_lockstep(mission: Mission, log_path: Path | None, *, seed: int = 0,
                  truth_path: Path | None = None,
                  on_update: Callable[[FleetSnapshot], None] | None = None,
                  fleet_hook: Callable[[Fleet], None] | None = None,
-                 live_port: int | None = None) -> LockstepFlight:
+                 live_port: int | None = None, enforce_budget: bool = False) -> LockstepFlight:
     """Fly ``mission`` in lockstep with the bundled simulator, judged on its truth.
 
     ``log_path`` None records nothing (``live_port``: the recorder serves the Foxglove
     views live on it too). ``planner`` defaults to the mission's;
     ``scenario`` to the simulator's reading of the mission file. ``fleet_hook`` sees the
-    fleet before it flies (tests use it to ask for a stop).
+    fleet before it flies (tests use it to ask for a stop). ``enforce_budget`` judges the
+    planner's budget on the machine's clock, as in real time (:class:`Fleet`); by
+    default a lockstep flight does not depend on the machine's load.
     """
     scenario = scenario if scenario is not None else load_sim_scenario(mission)
     harness = Lockstep(mission, scenario, seed=seed, truth_path=truth_path)
@@ -190,7 +192,8 @@ def fly_lockstep(mission: Mission, log_path: Path | None, *, seed: int = 0,
         harness.open()
         links = harness.links(tap=recorder.frame if recorder is not None else None)
         fleet = Fleet(mission, links, planner if planner is not None else build_planner(mission),
-                      recorder=recorder, clock=harness.clock, on_update=on_update)
+                      recorder=recorder, clock=harness.clock, on_update=on_update,
+                      enforce_budget=enforce_budget)
         if fleet_hook is not None:
             fleet_hook(fleet)
         result = fleet.run()
