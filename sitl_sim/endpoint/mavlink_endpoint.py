@@ -2,29 +2,19 @@
 
 from __future__ import annotations
 
-import heapq
 import math
-import select
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from struct import error as struct_error
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from offboard.common.geodesy import ned_to_geodetic
-from offboard.common.mavwire import (
-    FrameSink,
-    MessageEncoder,
-    new_parser,
-    parse_datagram,
-    split_frames,
-)
-from offboard.common.signing import RejectCounts, Verifier, attach, catch_up
+from offboard.common.mavwire import MessageEncoder
 from sitl_sim.autopilot import Autopilot, CommandResult, FlightMode, MainMode
 from sitl_sim.core import Simulation
-from sitl_sim.transport import Address, DatagramPort, PortFactory, udp_port
+from sitl_sim.endpoint.links import Link, LinkLayer, LinkStats, PortConfig, Tap
+from sitl_sim.transport import Address, PortFactory, udp_port
 
 __all__ = ["PortConfig", "LinkStats", "MavlinkEndpoint", "DEFAULT_RATES_HZ", "run"]
 
@@ -93,53 +83,7 @@ _MODE_FLAGS: dict[int, int] = {
     MainMode.OFFBOARD: MAV.MAV_MODE_FLAG_STABILIZE_ENABLED,  # as PX4 reports it: 17 / 145
 }
 
-@dataclass(frozen=True)
-class PortConfig:
-    host: str = "127.0.0.1"
-    base_port: int = 14580
-    client_base_port: int = 14540
-    gcs_port: int | None = 14550
-    gcs_bind_port: int = 18570
-
-
-@dataclass
-class LinkStats:
-    """Counters of one link. ``bad_frames`` counts garbage and CRC failures."""
-
-    rx_datagrams: int = 0
-    rx_messages: int = 0
-    bad_frames: int = 0
-    unknown_messages: int = 0
-    foreign_target: int = 0
-    rejected_setpoints: int = 0
-    dropped_by_fault: int = 0
-    tx_frames: int = 0
-    refused: RejectCounts = field(default_factory=RejectCounts)  # MAVLink 2 signing
-
-
-@dataclass
-class _Link:
-    """One bound port and its peers. ``vehicle`` is None for the GCS link."""
-
-    sock: DatagramPort
-    remote: Address
-    vehicle: int | None
-    parser: mavlink.MAVLink
-    stats: LinkStats = field(default_factory=LinkStats)
-    peers: set[Address] = field(default_factory=set)
-    loss: float = 0.0
-    latency_s: float = 0.0
-    outage_after_s: float = math.inf  # vehicle time from which the link carries nothing
-
-
-@dataclass(order=True)
-class _Delayed:
-    due_t_s: float
-    order: int
-    link_index: int = field(compare=False)
-    data: bytes = field(compare=False)
-    addr: Address = field(compare=False)
-    incoming: bool = field(compare=False)
+_DEFAULT_PORTS = PortConfig()  # PX4 SITL's (frozen, so one instance serves every default)
 
 
 class MavlinkEndpoint:
@@ -152,72 +96,32 @@ class MavlinkEndpoint:
     passes the simulated time, so that its signed frames repeat for a seed.
     """
 
-    def __init__(self, sim: Simulation, ports: PortConfig = PortConfig(), seed: int = 0,
-                 tap: Callable[[int | None, str, bytes], None] | None = None,
-                 port_factory: PortFactory = udp_port,
+    def __init__(self, sim: Simulation, ports: PortConfig = _DEFAULT_PORTS, seed: int = 0,
+                 tap: Tap | None = None, port_factory: PortFactory = udp_port,
                  wall_s: Callable[[], float] = time.time) -> None:
         self.sim = sim
-        self._wall_s = wall_s
         self.ports = ports
-        self._port_factory = port_factory
-        self.links: list[_Link] = []
-        self._rng = np.random.default_rng(seed)
-        self._delayed: list[_Delayed] = []
-        self._order = 0
-        self._sinks = [FrameSink() for _ in range(sim.n)]
-        self.sysids = [v.sysid or i + 1 for i, v in enumerate(sim.scenario.vehicles)]
-        self._enc = [mavlink.MAVLink(self._sinks[i], srcSystem=self.sysids[i], srcComponent=1)
-                     for i in range(sim.n)]
-        # MAVLink 2 signing, per vehicle: it signs all it sends, and its port accepts only
-        # frames signed with its key; the GCS port accepts frames signed with any of them
-        self._keys = [v.signing_key for v in sim.scenario.vehicles]
-        for enc, key in zip(self._enc, self._keys):
-            if key is not None:
-                attach(enc, key, 0, wall_s())
-        # one verifier per key for the whole endpoint: a frame accepted on one port is
-        # as old on every other (no replay from port to port)
-        self._verifiers = {k: Verifier(k, wall_s) for k in self._keys if k is not None}
+        self.wire = LinkLayer(sim, ports, self._dispatch, seed=seed, tap=tap,
+                              port_factory=port_factory, wall_s=wall_s)
+        self.sysids = self.wire.sysids
         self._interval_s = [
             {mid: (1.0 / hz if hz > 0 else math.inf) for mid, hz in DEFAULT_RATES_HZ.items()}
             for _ in range(sim.n)
         ]
         self._next_due = [{mid: 0.0 for mid in DEFAULT_RATES_HZ} for _ in range(sim.n)]
-        self._sent_statustext = [0 for _ in range(sim.n)]
-        self._tap = tap
-        self._gcs: _Link | None = None
         self._last_collision = 0
+
+    @property
+    def links(self) -> list[Link]:
+        return self.wire.links
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
         """Bind every socket. Raises OSError naming the port if one is taken."""
-        host = self.ports.host
-        try:
-            for i, spawn in enumerate(self.sim.scenario.vehicles):
-                sock = self._bind(host, self.ports.base_port + i)
-                remote = (host, self.ports.client_base_port + i)
-                self.links.append(_Link(sock, remote, i, self._parser(), loss=spawn.link.loss,
-                                        latency_s=spawn.link.latency_ms / 1000.0,
-                                        outage_after_s=spawn.link.outage_after_s))
-            if self.ports.gcs_port is not None:
-                sock = self._bind(host, self.ports.gcs_bind_port)
-                self._gcs = _Link(sock, (host, self.ports.gcs_port), None, self._parser())
-                self.links.append(self._gcs)
-        except OSError:
-            self.close()
-            raise
-
-    def _bind(self, host: str, port: int) -> DatagramPort:
-        return self._port_factory(host, port)
-
-    @staticmethod
-    def _parser() -> mavlink.MAVLink:
-        return new_parser()
+        self.wire.open()
 
     def close(self) -> None:
-        for link in self.links:
-            link.sock.close()
-        self.links = []
-        self._gcs = None
+        self.wire.close()
 
     def __enter__(self) -> "MavlinkEndpoint":
         self.open()
@@ -228,126 +132,14 @@ class MavlinkEndpoint:
 
     def stats(self) -> LinkStats:
         """Sum of every link's counters."""
-        total = LinkStats()
-        for link in self.links:
-            for k, v in vars(link.stats).items():
-                setattr(total, k, getattr(total, k) + v)
-        return total
+        return self.wire.stats()
 
-    # ------------------------------------------------------------------ receive
     def poll(self, timeout_s: float = 0.0) -> int:
         """Read every pending datagram (waiting up to ``timeout_s``); returns how many."""
-        if not self.links:
-            return 0
-        fds = [lk.sock.fileno() for lk in self.links]
-        real = [fd for fd in fds if fd is not None]
-        if len(real) == len(fds):
-            readable_fds, _, _ = select.select(real, [], [], timeout_s)
-            ready = set(readable_fds)
-            readable = [i for i, fd in enumerate(fds) if fd in ready]
-        else:  # injected ports without descriptors: read them all, do not wait
-            readable = list(range(len(self.links)))
-        count = 0
-        for idx in readable:
-            link = self.links[idx]
-            for _ in range(256):
-                got = link.sock.recv()
-                if got is None:
-                    break
-                data, addr = got
-                count += 1
-                link.stats.rx_datagrams += 1
-                if self._faulted(link):
-                    continue
-                if link.latency_s > 0.0:
-                    self._push(idx, data, addr, incoming=True, delay=link.latency_s)
-                else:
-                    self._handle_datagram(idx, data, addr)
-        self._release_delayed()
-        return count
+        return self.wire.poll(timeout_s)
 
-    def _push(self, idx: int, data: bytes, addr: Address, incoming: bool, delay: float) -> None:
-        self._order += 1
-        heapq.heappush(self._delayed, _Delayed(self.sim.t_s + delay, self._order, idx, data,
-                                               addr, incoming))
-
-    def _release_delayed(self) -> None:
-        t = self.sim.t_s
-        while self._delayed and self._delayed[0].due_t_s <= t:
-            d = heapq.heappop(self._delayed)
-            if d.link_index >= len(self.links):
-                continue
-            if d.incoming:
-                self._handle_datagram(d.link_index, d.data, d.addr)
-            else:
-                self._sendto(self.links[d.link_index], d.data, d.addr)
-
-    def _handle_datagram(self, idx: int, data: bytes, addr: Address) -> None:
-        link = self.links[idx]
-        frames = split_frames(data)
-        if frames is not None:  # clean MAVLink 2 frames with valid checksums: decode each whole
-            for _msgid, _sysid, _compid, frame in frames:
-                try:
-                    msg = link.parser.decode(bytearray(frame))
-                except Exception:  # pymavlink refuses a field it cannot unpack
-                    link.stats.bad_frames += 1
-                    continue
-                self._handle_message(link, msg, frame, addr)
-            return
-        try:
-            msgs, tail = parse_datagram(link.parser, data)
-        except Exception:  # pymavlink raises on some malformed input despite robust mode
-            link.stats.bad_frames += 1
-            return
-        if tail:  # a truncated frame at the end of the datagram
-            link.stats.bad_frames += 1
-        for msg in msgs:
-            if msg.get_type() == "BAD_DATA" or msg.get_msgId() < 0:
-                link.stats.bad_frames += 1
-                continue
-            self._handle_message(link, msg, bytes(msg.get_msgbuf()), addr)
-
-    def _signed_ok(self, link: _Link, msg: mavlink.MAVLink_message, frame: bytes) -> bool:
-        """With signing on: is ``frame`` signed with the key of the vehicle it is for, and
-        newer than the last of its stream? On a vehicle's port that is the vehicle's key;
-        on the GCS port, the key of the vehicle the message targets, and for a message
-        that targets none (a GCS heartbeat), any vehicle's. A refusal is counted by cause."""
-        if link.vehicle is not None:
-            key = self._keys[link.vehicle]
-            keys = [] if key is None else [key]
-        else:
-            target = getattr(msg, "target_system", 0)
-            if target and target in self.sysids:
-                key = self._keys[self.sysids.index(target)]
-                keys = [] if key is None else [key]
-            else:
-                keys = [] if None in self._keys else list(self._verifiers)
-        if not keys:
-            return True  # that vehicle does not sign
-        why = ""
-        for k in keys:
-            why = self._verifiers[k].verdict(frame)
-            if not why:
-                return True
-        refused = link.stats.refused
-        setattr(refused, why, getattr(refused, why) + 1)
-        return False
-
-    def _handle_message(self, link: _Link, msg: mavlink.MAVLink_message, frame: bytes,
-                        addr: Address) -> None:
-        if self._verifiers and not self._signed_ok(link, msg, frame):
-            return
-        if addr != link.remote:  # telemetry goes to whoever speaks validly on the port
-            link.peers.add(addr)
-        link.stats.rx_messages += 1
-        if self._tap is not None:
-            self._tap(link.vehicle, "rx", frame)
-        try:
-            self._dispatch(link, msg, addr)
-        except (ValueError, TypeError, OverflowError, struct_error):
-            link.stats.bad_frames += 1  # a malformed field never stops the simulator
-
-    def _targets(self, link: _Link, target_system: int) -> list[int]:
+    # ------------------------------------------------------------------ dispatch
+    def _targets(self, link: Link, target_system: int) -> list[int]:
         """Vehicles a message addressed to ``target_system`` reaches on this link."""
         if link.vehicle is not None:
             if target_system in (0, self.sysids[link.vehicle]):
@@ -357,20 +149,20 @@ class MavlinkEndpoint:
             return [self.sysids.index(target_system)]
         return []
 
-    def _dispatch(self, link: _Link, msg: mavlink.MAVLink_message, addr: Address) -> None:
+    def _dispatch(self, link: Link, msg: mavlink.MAVLink_message, addr: Address) -> None:
         mtype = msg.get_type()
         if mtype == "PING" and msg.target_system == 0 and link.vehicle is not None:
             reply = MAV.MAVLink_ping_message(
                 time_usec=msg.time_usec, seq=msg.seq, target_system=msg.get_srcSystem(),
                 target_component=msg.get_srcComponent())
-            self._reply(link, link.vehicle, reply, addr)
+            self.wire.reply(link, link.vehicle, reply, addr)
             return
         if mtype in ("HEARTBEAT", "TIMESYNC", "PING") or mtype.startswith("RADIO"):
             if mtype == "TIMESYNC" and msg.tc1 == 0 and link.vehicle is not None:
                 # tc1 is never 0 in an answer (0 marks a request)
                 reply = MAV.MAVLink_timesync_message(tc1=max(int(self.sim.t_s * 1e9), 1),
                                                      ts1=msg.ts1)
-                self._reply(link, link.vehicle, reply, addr)
+                self.wire.reply(link, link.vehicle, reply, addr)
             return
         handler = _HANDLERS.get(mtype)
         if handler is None:
@@ -389,7 +181,7 @@ class MavlinkEndpoint:
             handler(self, link, v, msg, addr)
 
     # ------------------------------------------------------------------ handlers
-    def _on_command(self, link: _Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
+    def _on_command(self, link: Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
         if msg.get_type() == "COMMAND_INT":
             params = [msg.param1, msg.param2, msg.param3, msg.param4,
                       msg.x * 1e-7, msg.y * 1e-7, msg.z]
@@ -400,7 +192,7 @@ class MavlinkEndpoint:
         ack = MAV.MAVLink_command_ack_message(
             command=msg.command, result=int(result), progress=0, result_param2=0,
             target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent())
-        self._reply(link, v, ack, addr)
+        self.wire.reply(link, v, ack, addr)
         if result == CommandResult.ACCEPTED and msg.command == MAV.MAV_CMD_REQUEST_MESSAGE:
             self._send_requested(link, v, int(params[0]), addr)
         elif (result == CommandResult.ACCEPTED
@@ -409,10 +201,10 @@ class MavlinkEndpoint:
         elif result == CommandResult.ACCEPTED and msg.command == MAV.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(params[0])
             iv = self._interval_s[v][mid]
-            self._reply(link, v, MAV.MAVLink_message_interval_message(
+            self.wire.reply(link, v, MAV.MAVLink_message_interval_message(
                 message_id=mid, interval_us=-1 if iv == math.inf else round(iv * 1e6)), addr)
 
-    def _command(self, link: _Link, v: int, command: int, p: list[float],
+    def _command(self, link: Link, v: int, command: int, p: list[float],
                  addr: Address) -> CommandResult:
         ap = self.sim.autopilots[v]
         nan = [not math.isfinite(x) for x in p]
@@ -463,7 +255,7 @@ class MavlinkEndpoint:
                     else CommandResult.ACCEPTED)
         return CommandResult.UNSUPPORTED
 
-    def _on_position_target(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+    def _on_position_target(self, link: Link, v: int, msg: mavlink.MAVLink_message,
                             addr: Address) -> None:
         if msg.coordinate_frame != MAV.MAV_FRAME_LOCAL_NED:
             link.stats.rejected_setpoints += 1
@@ -488,13 +280,13 @@ class MavlinkEndpoint:
             param_id=name.encode(), param_value=fval, param_type=ptype,
             param_count=len(names), param_index=names.index(name))
 
-    def _on_param_request_list(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+    def _on_param_request_list(self, link: Link, v: int, msg: mavlink.MAVLink_message,
                                addr: Address) -> None:
         ap = self.sim.autopilots[v]
         for name in sorted(ap.params):
-            self._reply(link, v, self._param_value(ap, name), addr)
+            self.wire.reply(link, v, self._param_value(ap, name), addr)
 
-    def _on_param_request_read(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+    def _on_param_request_read(self, link: Link, v: int, msg: mavlink.MAVLink_message,
                                addr: Address) -> None:
         ap = self.sim.autopilots[v]
         names = sorted(ap.params)
@@ -504,9 +296,9 @@ class MavlinkEndpoint:
                 return
             name = names[msg.param_index]
         if name in ap.params:
-            self._reply(link, v, self._param_value(ap, name), addr)
+            self.wire.reply(link, v, self._param_value(ap, name), addr)
 
-    def _on_param_set(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+    def _on_param_set(self, link: Link, v: int, msg: mavlink.MAVLink_message,
                       addr: Address) -> None:
         ap = self.sim.autopilots[v]
         name = _param_name(msg.param_id)
@@ -516,21 +308,21 @@ class MavlinkEndpoint:
         if ap.param_is_int(name) and msg.param_type == MAV.MAV_PARAM_TYPE_INT32:
             value = float(np.frombuffer(np.float32(msg.param_value).tobytes(), dtype=np.int32)[0])
         ap.set_param(name, value)
-        self._reply(link, v, self._param_value(ap, name), addr)
+        self.wire.reply(link, v, self._param_value(ap, name), addr)
 
-    def _on_mission_request_list(self, link: _Link, v: int, msg: mavlink.MAVLink_message,
+    def _on_mission_request_list(self, link: Link, v: int, msg: mavlink.MAVLink_message,
                                  addr: Address) -> None:
         reply = MAV.MAVLink_mission_count_message(
             target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent(),
             count=0, mission_type=getattr(msg, "mission_type", 0))
-        self._reply(link, v, reply, addr)
+        self.wire.reply(link, v, reply, addr)
 
     # MAVLink FTP opcodes and error codes (the FTP microservice's tables)
     _FTP_SESSION_OPS = frozenset({1, 5, 7, 15})  # Terminate, Read, Write, BurstRead
     _FTP_PATH_OPS = frozenset({3, 4, 8, 10, 12, 13, 14})  # List, OpenRO, Remove, ..., CRC32
     _FTP_WRITE_OPS = frozenset({6, 9, 11})  # CreateFile, CreateDirectory, OpenFileWO
 
-    def _on_ftp(self, link: _Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
+    def _on_ftp(self, link: Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
         """MAVLink FTP, answered at once as PX4 answers for a path it does not have: this
         simulator has no file system. ResetSessions is ACKed; a path (ListDirectory,
         OpenFileRO of ``@PARAM/param.pck``, ...) gets NAK FileNotFound (10); an operation
@@ -552,65 +344,15 @@ class MavlinkEndpoint:
             out[4] = 1
             out[12] = (4 if op in self._FTP_SESSION_OPS else 10 if op in self._FTP_PATH_OPS
                        else 1 if op in self._FTP_WRITE_OPS else 7)
-        self._reply(link, v, MAV.MAVLink_file_transfer_protocol_message(
+        self.wire.reply(link, v, MAV.MAVLink_file_transfer_protocol_message(
             target_network=0, target_system=msg.get_srcSystem(),
             target_component=msg.get_srcComponent(), payload=list(out)), addr)
 
     # ------------------------------------------------------------------ send
-    def _encode(self, v: int, msg: mavlink.MAVLink_message) -> bytes:
-        if self._keys[v] is not None:
-            catch_up(self._enc[v], self._wall_s())
-        self._enc[v].send(msg)
-        return self._sinks[v].frame
-
-    def _sendto(self, link: _Link, frame: bytes, addr: Address) -> None:
-        if link.sock.send(frame, addr):
-            link.stats.tx_frames += 1
-
-    def _faulted(self, link: _Link) -> bool:
-        """True if the link's faults drop this frame (an outage, or random loss)."""
-        if self.sim.t_s >= link.outage_after_s or (
-                link.loss > 0.0 and self._rng.random() < link.loss):
-            link.stats.dropped_by_fault += 1
-            return True
-        return False
-
-    def _send_link(self, link: _Link, frame: bytes) -> None:
-        if self._faulted(link):
-            return
-        if self._tap is not None:
-            self._tap(link.vehicle, "tx", frame)
-        idx = self.links.index(link) if link.latency_s > 0.0 else -1
-        for addr in (link.remote, *link.peers):
-            if link.latency_s > 0.0:
-                self._push(idx, frame, addr, incoming=False, delay=link.latency_s)
-            else:
-                self._sendto(link, frame, addr)
-
-    def _broadcast(self, v: int, msg: mavlink.MAVLink_message) -> None:
-        """Telemetry of vehicle ``v``: its own link and the GCS link."""
-        self._broadcast_frame(v, self._encode(v, msg))
-
-    def _reply(self, link: _Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
-        frame = self._encode(v, msg)
-        if self._tap is not None:
-            self._tap(link.vehicle, "tx", frame)
-        if self._faulted(link):
-            return
-        if link.latency_s > 0.0:
-            self._push(self.links.index(link), frame, addr, incoming=False, delay=link.latency_s)
-        else:
-            self._sendto(link, frame, addr)
-
-    def _send_requested(self, link: _Link, v: int, msg_id: int, addr: Address) -> None:
+    def _send_requested(self, link: Link, v: int, msg_id: int, addr: Address) -> None:
         msg = self._build(v, msg_id)
         if msg is not None:
-            self._reply(link, v, msg, addr)
-
-    def _broadcast_frame(self, v: int, frame: bytes) -> None:
-        self._send_link(self.links[v], frame)
-        if self._gcs is not None:
-            self._send_link(self._gcs, frame)
+            self.wire.reply(link, v, msg, addr)
 
     def _fast_frame(self, v: int, mid: int) -> bytes | None:
         """The streams that are most of the traffic, encoded without message objects (the
@@ -618,28 +360,26 @@ class MavlinkEndpoint:
         sim = self.sim
         x = sim.x[v]
         tb = sim.time_boot_ms
-        enc = self._enc[v]
-        now_s = self._wall_s() if self._keys[v] is not None else None
+        wire = self.wire
         if mid == MAV.MAVLINK_MSG_ID_ATTITUDE:
-            return _ENC_ATTITUDE.encode(enc, tb, x[6], x[7], x[8], x[9], x[10], x[11],
-                                        now_s=now_s)
+            return wire.encode_fields(v, _ENC_ATTITUDE, tb, x[6], x[7], x[8], x[9], x[10], x[11])
         if mid == MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             home = sim.home_ned_m[v]
-            return _ENC_LPN.encode(enc, tb, x[0] - home[0], x[1] - home[1], x[2] - home[2],
-                                   x[3], x[4], x[5], now_s=now_s)
+            return wire.encode_fields(v, _ENC_LPN, tb, x[0] - home[0], x[1] - home[1],
+                                      x[2] - home[2], x[3], x[4], x[5])
         if mid == MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             o, home = sim.origin, sim.home_ned_m[v]
             lat, lon, alt = ned_to_geodetic(o.lat_deg, o.lon_deg, o.alt_m, x[0], x[1], x[2])
-            return _ENC_GPI.encode(enc, tb, round(lat * 1e7), round(lon * 1e7),
-                                   round(alt * 1000), round((home[2] - x[2]) * 1000),
-                                   _i16(x[3] * 100), _i16(x[4] * 100), _i16(x[5] * 100),
-                                   _cdeg(x[8]), now_s=now_s)
+            return wire.encode_fields(v, _ENC_GPI, tb, round(lat * 1e7), round(lon * 1e7),
+                                      round(alt * 1000), round((home[2] - x[2]) * 1000),
+                                      _i16(x[3] * 100), _i16(x[4] * 100), _i16(x[5] * 100),
+                                      _cdeg(x[8]))
         return None
 
     def emit_due(self) -> None:
         """Send every telemetry message whose interval has elapsed at the current sim time."""
         t = self.sim.t_s
-        self._release_delayed()
+        self.wire.release_delayed()
         for v in range(self.sim.n):
             due = self._next_due[v]
             intervals = self._interval_s[v]
@@ -651,16 +391,16 @@ class MavlinkEndpoint:
                         continue
                     frame = self._fast_frame(v, mid)
                     if frame is not None:
-                        self._broadcast_frame(v, frame)
+                        self.wire.broadcast_frame(v, frame)
                     else:
                         msg = self._build(v, mid)
                         if msg is not None:
-                            self._broadcast(v, msg)
+                            self.wire.broadcast(v, msg)
                     due[mid] = t_next + iv if t_next + iv > t else t + iv
             ap = self.sim.autopilots[v]
             while ap.messages:
                 severity, text = ap.messages.popleft()
-                self._broadcast(v, MAV.MAVLink_statustext_message(
+                self.wire.broadcast(v, MAV.MAVLink_statustext_message(
                     severity=severity, text=text.encode()[:50], id=0, chunk_seq=0))
         self._emit_detections()
         self._emit_collisions()
@@ -673,7 +413,7 @@ class MavlinkEndpoint:
         tb = self.sim.time_boot_ms
         rng = self.sim.scenario.sensor.range_m
         for d in dets:
-            self._broadcast(d.vehicle, MAV.MAVLink_obstacle_distance_3d_message(
+            self.wire.broadcast(d.vehicle, MAV.MAVLink_obstacle_distance_3d_message(
                 time_boot_ms=tb, sensor_type=MAV.MAV_DISTANCE_SENSOR_LASER,
                 frame=MAV.MAV_FRAME_BODY_FRD, obstacle_id=d.obstacle_id,
                 x=d.rel_frd_m[0], y=d.rel_frd_m[1], z=d.rel_frd_m[2],
@@ -686,7 +426,7 @@ class MavlinkEndpoint:
             self._last_collision += 1
             what = {"vehicle": f"vehicle {ev.other + 1}", "obstacle": f"obstacle {ev.other}",
                     "terrain": "terrain"}[ev.kind]
-            self._broadcast(ev.vehicle, MAV.MAVLink_statustext_message(
+            self.wire.broadcast(ev.vehicle, MAV.MAVLink_statustext_message(
                 severity=MAV.MAV_SEVERITY_CRITICAL, text=f"Collision with {what}".encode(),
                 id=0, chunk_seq=0))
 
