@@ -6,12 +6,12 @@ import math
 import time
 from collections.abc import Callable
 
-import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl_sim.autopilot import Autopilot, CommandResult, FlightMode, MainMode
+from sitl_sim.autopilot import CommandResult, FlightMode, MainMode
 from sitl_sim.core import Simulation
 from sitl_sim.endpoint.links import Link, LinkLayer, LinkStats, PortConfig, Tap
+from sitl_sim.endpoint.param_service import ParamService
 from sitl_sim.endpoint.telemetry import DEFAULT_RATES_HZ, TelemetryScheduler
 from sitl_sim.transport import Address, PortFactory, udp_port
 
@@ -41,6 +41,19 @@ class MavlinkEndpoint:
                               port_factory=port_factory, wall_s=wall_s)
         self.sysids = self.wire.sysids
         self.telemetry = TelemetryScheduler(sim, self.wire)
+        self.param_service = ParamService(sim, self.wire)
+        # message type -> its service's handler of (link, vehicle, message, sender)
+        self._handlers: dict[str, Callable[[Link, int, mavlink.MAVLink_message, Address],
+                                           None]] = {
+            "COMMAND_LONG": self._on_command,
+            "COMMAND_INT": self._on_command,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target,
+            "PARAM_REQUEST_LIST": self.param_service.on_request_list,
+            "PARAM_REQUEST_READ": self.param_service.on_request_read,
+            "PARAM_SET": self.param_service.on_set,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+        }
 
     @property
     def links(self) -> list[Link]:
@@ -95,7 +108,7 @@ class MavlinkEndpoint:
                                                      ts1=msg.ts1)
                 self.wire.reply(link, link.vehicle, reply, addr)
             return
-        handler = _HANDLERS.get(mtype)
+        handler = self._handlers.get(mtype)
         if handler is None:
             link.stats.unknown_messages += 1
             return
@@ -109,7 +122,7 @@ class MavlinkEndpoint:
             if comp not in (0, 1):
                 link.stats.foreign_target += 1
                 continue
-            handler(self, link, v, msg, addr)
+            handler(link, v, msg, addr)
 
     # ------------------------------------------------------------------ handlers
     def _on_command(self, link: Link, v: int, msg: mavlink.MAVLink_message, addr: Address) -> None:
@@ -184,49 +197,6 @@ class MavlinkEndpoint:
             self.sim.t_s, msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
             (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate)
 
-    def _param_value(self, ap: Autopilot, name: str) -> mavlink.MAVLink_message:
-        names = sorted(ap.params)
-        value = ap.params[name]
-        if ap.param_is_int(name):
-            # PX4 sends integers bytewise in the float field
-            fval = float(np.frombuffer(np.int32(int(value)).tobytes(), dtype=np.float32)[0])
-            ptype = MAV.MAV_PARAM_TYPE_INT32
-        else:
-            fval, ptype = float(value), MAV.MAV_PARAM_TYPE_REAL32
-        return MAV.MAVLink_param_value_message(
-            param_id=name.encode(), param_value=fval, param_type=ptype,
-            param_count=len(names), param_index=names.index(name))
-
-    def _on_param_request_list(self, link: Link, v: int, msg: mavlink.MAVLink_message,
-                               addr: Address) -> None:
-        ap = self.sim.autopilots[v]
-        for name in sorted(ap.params):
-            self.wire.reply(link, v, self._param_value(ap, name), addr)
-
-    def _on_param_request_read(self, link: Link, v: int, msg: mavlink.MAVLink_message,
-                               addr: Address) -> None:
-        ap = self.sim.autopilots[v]
-        names = sorted(ap.params)
-        name = _param_name(msg.param_id)
-        if msg.param_index >= 0:
-            if msg.param_index >= len(names):
-                return
-            name = names[msg.param_index]
-        if name in ap.params:
-            self.wire.reply(link, v, self._param_value(ap, name), addr)
-
-    def _on_param_set(self, link: Link, v: int, msg: mavlink.MAVLink_message,
-                      addr: Address) -> None:
-        ap = self.sim.autopilots[v]
-        name = _param_name(msg.param_id)
-        if name not in ap.params:
-            return  # PX4 stays silent on unknown parameters; the client times out
-        value = float(msg.param_value)
-        if ap.param_is_int(name) and msg.param_type == MAV.MAV_PARAM_TYPE_INT32:
-            value = float(np.frombuffer(np.float32(msg.param_value).tobytes(), dtype=np.int32)[0])
-        ap.set_param(name, value)
-        self.wire.reply(link, v, self._param_value(ap, name), addr)
-
     def _on_mission_request_list(self, link: Link, v: int, msg: mavlink.MAVLink_message,
                                  addr: Address) -> None:
         reply = MAV.MAVLink_mission_count_message(
@@ -269,24 +239,6 @@ class MavlinkEndpoint:
         """Send every telemetry message whose interval has elapsed at the current sim time."""
         self.wire.release_delayed()
         self.telemetry.emit_due()
-
-
-def _param_name(raw: str | bytes) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", errors="replace")
-    return raw.split("\x00", 1)[0]
-
-
-_HANDLERS: dict[str, Callable[..., None]] = {
-    "COMMAND_LONG": MavlinkEndpoint._on_command,
-    "COMMAND_INT": MavlinkEndpoint._on_command,
-    "SET_POSITION_TARGET_LOCAL_NED": MavlinkEndpoint._on_position_target,
-    "PARAM_REQUEST_LIST": MavlinkEndpoint._on_param_request_list,
-    "PARAM_REQUEST_READ": MavlinkEndpoint._on_param_request_read,
-    "PARAM_SET": MavlinkEndpoint._on_param_set,
-    "MISSION_REQUEST_LIST": MavlinkEndpoint._on_mission_request_list,
-    "FILE_TRANSFER_PROTOCOL": MavlinkEndpoint._on_ftp,
-}
 
 
 def run(endpoint: MavlinkEndpoint, speed: float | None, duration_s: float | None = None,
