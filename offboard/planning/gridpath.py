@@ -8,7 +8,8 @@ lies in that are within the clearance (the vehicle is already close) are passabl
 high cost, so a path leaves them by the shortest way. A goal cell within the clearance
 is replaced by the nearest free cell if that is within ``goal_slack_m``. The path is
 smoothed by shortcuts (from each point, the farthest later one in straight sight
-through free cells). The search is :func:`offboard.planning.reactive.astar.astar_search`.
+through free cells). The search is
+:func:`offboard.planning.reactive.grid_search.astar_search`.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.domain import ObstacleEstimate
-from offboard.planning.reactive.astar import Grid, _load_kernel, astar_search, clearance_field
 from offboard.planning.reactive.common import obstacle_arrays
+from offboard.planning.reactive.grid_search import Grid, astar_search, clearance_field, load_kernel
 
 __all__ = ["level_path", "carrot", "load_search", "MAX_CELLS"]
 
@@ -34,7 +35,7 @@ _ESCAPE_COST = 100.0
 def load_search() -> None:
     """Load the compiled search (compiling it the first time on a machine): a planner
     calls this when it is built, so that no tick pays for it."""
-    _load_kernel()
+    load_kernel()
 
 
 def level_path(start: Array, goal: Array, obstacles: Sequence[ObstacleEstimate],
