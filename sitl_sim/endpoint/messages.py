@@ -155,8 +155,9 @@ def build(sim: Simulation, v: int, mid: int, sysid: int) -> mavlink.MAVLink_mess
         lat, lon, alt = ned_to_geodetic(o.lat_deg, o.lon_deg, o.alt_m, *home)
         return MAV.MAVLink_home_position_message(
             latitude=round(lat * 1e7), longitude=round(lon * 1e7), altitude=round(alt * 1000),
-            x=0.0, y=0.0, z=0.0, q=list(_quaternion(0.0, 0.0, sim.scenario.vehicles[v].spawn_yaw_rad)), approach_x=0.0, approach_y=0.0,
-            approach_z=0.0, time_usec=int(sim.t_s * 1e6))
+            x=0.0, y=0.0, z=0.0,
+            q=list(_quaternion(0.0, 0.0, sim.scenario.vehicles[v].spawn_yaw_rad)),
+            approach_x=0.0, approach_y=0.0, approach_z=0.0, time_usec=int(sim.t_s * 1e6))
     if mid == MAV.MAVLINK_MSG_ID_VFR_HUD:
         return MAV.MAVLink_vfr_hud_message(
             airspeed=float(math.hypot(x[3], x[4])), groundspeed=float(math.hypot(x[3], x[4])),
