@@ -66,6 +66,7 @@ class MavlinkEndpoint:
 
     @property
     def links(self) -> list[Link]:
+        """The open links: one per vehicle, then the GCS link's (none when closed)."""
         return self.wire.links
 
     # ------------------------------------------------------------------ lifecycle
