@@ -291,7 +291,8 @@ class LinkLayer:
         self._enc[v].send(msg)
         return self._sinks[v].frame
 
-    def encode_fields(self, v: int, encoder: MessageEncoder, *values: float | int) -> bytes:
+    def encode_fields(self, v: int, encoder: MessageEncoder,
+                      values: tuple[float | int, ...]) -> bytes:
         """As :meth:`encode`, from the field values (the same bytes, without a message object)."""
         now_s = self._wall_s() if self._keys[v] is not None else None
         return encoder.encode(self._enc[v], *values, now_s=now_s)

@@ -18,7 +18,7 @@ from sitl_sim.autopilot import MainMode
 from sitl_sim.core import Simulation
 from sitl_sim.world import CollisionEvent, Detection
 
-__all__ = ["build", "fast_fields", "statustext", "collision_statustext", "obstacle_distance"]
+__all__ = ["FAST_IDS", "build", "fast_fields", "statustext", "collision_statustext", "obstacle_distance"]
 
 MAV = mavlink
 
@@ -61,6 +61,8 @@ _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
 _ENC_ATTITUDE = MessageEncoder(MAV.MAVLink_attitude_message)
 _ENC_LPN = MessageEncoder(MAV.MAVLink_local_position_ned_message)
 _ENC_GPI = MessageEncoder(MAV.MAVLink_global_position_int_message)
+# the messages :func:`fast_fields` encodes
+FAST_IDS = frozenset({_ENC_ATTITUDE.msgid, _ENC_LPN.msgid, _ENC_GPI.msgid})
 
 _MODE_FLAGS: dict[int, int] = {
     MainMode.POSCTL: MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED,

@@ -90,18 +90,12 @@ class TelemetryScheduler:
         if msg is not None:
             self.wire.reply(link, v, msg, addr)
 
-    def _fast_frame(self, v: int, mid: int) -> bytes | None:
-        fast = messages.fast_fields(self.sim, v, mid)
-        if fast is None:
-            return None
-        encoder, values = fast
-        return self.wire.encode_fields(v, encoder, *values)
-
     def emit_due(self) -> None:
         """Send every telemetry message whose interval has elapsed at the current sim time,
         then the autopilots' STATUSTEXTs, the sensor's detections and the collisions."""
-        t = self.sim.t_s
-        for v in range(self.sim.n):
+        sim, wire = self.sim, self.wire
+        t = sim.t_s
+        for v in range(sim.n):
             due = self._next_due[v]
             intervals = self._interval_s[v]
             for mid, t_next in due.items():
@@ -110,13 +104,14 @@ class TelemetryScheduler:
                     if iv == math.inf:
                         due[mid] = math.inf
                         continue
-                    frame = self._fast_frame(v, mid)
-                    if frame is not None:
-                        self.wire.broadcast_frame(v, frame)
+                    # most of the traffic: encoded from its fields, without a message object
+                    fast = messages.fast_fields(sim, v, mid) if mid in messages.FAST_IDS else None
+                    if fast is not None:
+                        wire.broadcast_frame(v, wire.encode_fields(v, *fast))
                     else:
-                        msg = messages.build(self.sim, v, mid, self.wire.sysids[v])
+                        msg = messages.build(sim, v, mid, wire.sysids[v])
                         if msg is not None:
-                            self.wire.broadcast(v, msg)
+                            wire.broadcast(v, msg)
                     due[mid] = t_next + iv if t_next + iv > t else t + iv
             ap = self.sim.autopilots[v]
             while ap.messages:

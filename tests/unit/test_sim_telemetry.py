@@ -49,5 +49,5 @@ def test_the_fast_telemetry_path_sends_the_bytes_of_the_built_message(signed: bo
                 encoder, values = got
                 msg = messages.build(sim, v, mid, built.sysids[v])
                 assert msg is not None
-                assert fast.encode_fields(v, encoder, *values) == built.encode(v, msg)
+                assert fast.encode_fields(v, encoder, values) == built.encode(v, msg)
 
