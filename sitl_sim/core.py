@@ -1,8 +1,8 @@
 """The simulation core: vehicles, autopilots, controller, world and clock, with no sockets.
 
-:class:`Simulation` advances in fixed physics steps of vehicle time. The UDP endpoint
-(``endpoint.py``) is one adapter around it; an evaluation harness can drive the same
-object in-process through the same autopilot and sensor code.
+:class:`Simulation` advances in fixed physics steps of vehicle time. The MAVLink
+endpoint (the ``sitl_sim.endpoint`` package) is one adapter around it; an evaluation
+harness can drive the same object in-process through the same autopilot and sensor code.
 """
 
 from __future__ import annotations
