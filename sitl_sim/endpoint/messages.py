@@ -182,8 +182,11 @@ def statustext(severity: int, text: bytes) -> mavlink.MAVLink_message:
 
 
 def collision_statustext(ev: CollisionEvent) -> mavlink.MAVLink_message:
-    """The CRITICAL STATUSTEXT that reports a collision: with a vehicle (its index + 1),
-    an obstacle (its id) or the terrain."""
+    """The CRITICAL STATUSTEXT that reports a contact: a collision with a vehicle (its
+    index + 1), an obstacle (its id) or the terrain, or an entry into a no-fly zone (its
+    id)."""
+    if ev.kind == "no_fly_zone":
+        return statustext(MAV.MAV_SEVERITY_CRITICAL, f"Entered no-fly zone {ev.other}".encode())
     what = {"vehicle": f"vehicle {ev.other + 1}", "obstacle": f"obstacle {ev.other}",
             "terrain": "terrain"}[ev.kind]
     return statustext(MAV.MAV_SEVERITY_CRITICAL, f"Collision with {what}".encode())
