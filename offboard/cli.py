@@ -44,6 +44,7 @@ from offboard.common.cliargs import (
     OneLineParser,
     check_output_file,
     check_ports_free,
+    check_tcp_port_free,
     ensure_fd_budget,
     fail,
     finite,
@@ -522,20 +523,6 @@ def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | Non
         print(f"  flight log              {log_path}")
     if truth_path is not None:
         print(f"  truth log               {truth_path}")
-
-
-def check_tcp_port_free(port: int, what: str, host: str = "127.0.0.1") -> None:
-    """A TCP server can listen on ``host:port`` now (exit 1 naming it otherwise)."""
-    import socket
-
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    try:
-        sock.bind((host, port))
-    except OSError as exc:
-        raise CliError(f"TCP {host}:{port} ({what})", exc.strerror or str(exc),
-                       EXIT_FAILURE) from None
-    finally:
-        sock.close()
 
 
 def without_safety_filter(text: str) -> str:

@@ -31,6 +31,7 @@ __all__ = [
     "check_port",
     "check_port_range",
     "check_ports_free",
+    "check_tcp_port_free",
     "ensure_fd_budget",
     "fail",
     "finite",
@@ -165,6 +166,18 @@ def check_ports_free(ports: Iterable[tuple[str, int, str]]) -> None:
             raise CliError(f"UDP {host or '*'}:{port} ({whose})", reason, EXIT_FAILURE) from exc
         finally:
             sock.close()
+
+
+def check_tcp_port_free(port: int, what: str, host: str = "127.0.0.1") -> None:
+    """A TCP server can listen on ``host:port`` now (exit 1 naming it otherwise)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        raise CliError(f"TCP {host}:{port} ({what})", exc.strerror or str(exc),
+                       EXIT_FAILURE) from None
+    finally:
+        sock.close()
 
 
 def ensure_fd_budget(sockets: int, what: str) -> None:
