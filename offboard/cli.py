@@ -27,7 +27,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse
 import math
 import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -402,66 +401,6 @@ def evaluate_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def sitl_ports(mission: Mission) -> tuple[int, int, int]:
-    """(vehicle bind base, GCS port, GCS bind port) for the bundled simulator.
-
-    Up to 10 vehicles this is PX4 SITL's layout about ``client_base_port`` (14580+i,
-    14550, 18570). Larger fleets would overlap it, so the simulator's ports move past
-    the links' range.
-    """
-    c, n = mission.client_base_port, len(mission.vehicles)
-    if n <= 10:
-        return c + 40, c + 10, c + 4030
-    return c + n + 100, c + n + 50, c + 2 * n + 200
-
-
-def _sitl_problem(mission: Mission) -> str | None:
-    """Why ``--sitl`` cannot fly this mission (its connections must be the defaults)."""
-    c = mission.client_base_port
-    for v in mission.vehicles:
-        want = f"udpin:127.0.0.1:{c + v.index}"
-        if v.connection != want:
-            return (f"{mission.source}: vehicles[{v.index}].connection: with --sitl it must be "
-                    f"{want!r} (the simulator sends vehicle i to client_base_port + i)")
-    if max(sitl_ports(mission)) + len(mission.vehicles) > 65535:
-        return f"{mission.source}: mission.client_base_port: too high for {len(mission.vehicles)} vehicles"
-    return None
-
-
-def _start_sitl(mission: Mission, args: argparse.Namespace,
-                truth_log: Path) -> subprocess.Popen[str]:
-    base = mission.client_base_port
-    bind, gcs, gcs_bind = sitl_ports(mission)
-    cmd = [sys.executable, "-m", "sitl_sim", "--mission", mission.source,
-           "--speed", str(args.speed), "--seed", str(args.seed),
-           "--client-base-port", str(base), "--base-port", str(bind),
-           "--gcs-port", str(gcs), "--gcs-bind-port", str(gcs_bind),
-           "--truth-log", str(truth_log), "--exit-with-parent"]
-    if args.loss is not None:
-        cmd += ["--loss", str(args.loss)]
-    if args.latency_ms is not None:
-        cmd += ["--latency-ms", str(args.latency_ms)]
-    # its own session: a Ctrl-C in the terminal reaches only this service, which then
-    # lands the fleet before it stops the simulator. Its standard input is a pipe this
-    # process holds open and never writes: when this process ends, however it ends, the
-    # pipe closes and the simulator lets the vehicles land by their failsafes, then exits.
-    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=None,
-                            text=True, start_new_session=True)
-    assert proc.stdout is not None
-    deadline = time.monotonic() + 60.0
-    line = proc.stdout.readline()
-    while "sitl-sim ready" not in line:
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            proc.wait(timeout=10)
-            for pipe in (proc.stdin, proc.stdout):
-                if pipe is not None:
-                    pipe.close()
-            raise RuntimeError(f"the simulator did not start ({line.strip() or 'no output'})")
-        line = proc.stdout.readline()
-    return proc
-
-
 def _fmt(x: float, unit: str = " m") -> str:
     return "n/a" if not math.isfinite(x) else f"{x:.2f}{unit}"
 
@@ -552,8 +491,11 @@ def fly(args: argparse.Namespace) -> int:
     for name, value in (("--loss", args.loss), ("--latency-ms", args.latency_ms)):
         if value is not None and not (args.sitl or args.lockstep):
             raise CliError(name, "needs --sitl or --lockstep (it sets the simulator's links)")
-    if args.sitl and (problem := _sitl_problem(mission)) is not None:
-        raise CliError("", problem)
+    if args.sitl:
+        from offboard.harness.sitl_child import sitl_problem
+
+        if (problem := sitl_problem(mission)) is not None:
+            raise CliError("", problem)
     simulated = args.sitl or args.lockstep
     scenario: Any = None  # the simulator's reading of the mission (offboard.harness)
     if simulated:
@@ -627,6 +569,8 @@ def _bound_ports(mission: Mission, sitl: bool) -> list[tuple[str, int, str]]:
             ports.append((str(host), int(port),
                           f"{v.name}'s link, vehicles[{v.index}].connection"))
     if sitl:
+        from offboard.harness.sitl_child import sitl_ports
+
         bind, _gcs, gcs_bind = sitl_ports(mission)
         ports += [("127.0.0.1", bind + v.index, f"the simulator's {v.name}")
                   for v in mission.vehicles]
@@ -709,12 +653,15 @@ def _fly_links(args: argparse.Namespace, mission: Mission, log_path: Path,
                stopper: _Stopper) -> tuple[FlightResult, list[str]]:
     """Fly over the vehicles' own links (UDP), against the bundled simulator with --sitl."""
     from offboard.fleet import Fleet
-    from offboard.service import build_links, build_planner, open_recorder, stop_sitl
+    from offboard.service import build_links, build_planner, open_recorder
 
     sim = None
     if args.sitl:  # first: a simulator that cannot start leaves no flight log behind
+        from offboard.harness.sitl_child import start_sitl, stop_sitl
+
         assert truth_path is not None
-        sim = _start_sitl(mission, args, truth_path)
+        sim = start_sitl(mission, truth_path, args.speed, args.seed, args.loss,
+                         args.latency_ms)
     recorder = None
     try:
         recorder = open_recorder(mission, log_path,

@@ -4,8 +4,6 @@ the lockstep harness and the tools."""
 from __future__ import annotations
 
 import gc
-import signal
-import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -20,7 +18,7 @@ from offboard.planning.base import Planner, PlannerContext
 from offboard.planning.registry import get_spec
 from offboard.recording.background import BackgroundRecorder
 
-__all__ = ["open_recorder", "build_links", "build_planner", "tune_for_latency", "stop_sitl"]
+__all__ = ["open_recorder", "build_links", "build_planner", "tune_for_latency"]
 
 
 def build_planner(mission: Mission) -> Planner:
@@ -79,17 +77,3 @@ def tune_for_latency(switch_interval_s: float = 0.0005) -> None:
     gc.freeze()
     gc.set_threshold(20_000, 50, 100)
     sys.setswitchinterval(switch_interval_s)
-
-
-def stop_sitl(proc: subprocess.Popen[str]) -> None:
-    """Stop a simulator child: SIGTERM (it closes its truth log), then kill after 15 s."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-    for pipe in (proc.stdin, proc.stdout):
-        if pipe is not None:
-            pipe.close()

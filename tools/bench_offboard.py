@@ -435,14 +435,9 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
     check_ports(args, n)
     check_ports_free(args, n)
     from offboard.fleet import Fleet
+    from offboard.harness.sitl_child import stop_sitl
     from offboard.mission import load_mission
-    from offboard.service import (
-        build_links,
-        build_planner,
-        open_recorder,
-        stop_sitl,
-        tune_for_latency,
-    )
+    from offboard.service import build_links, build_planner, open_recorder, tune_for_latency
 
     speed = speed_for(n, args)
     limit = time_limit_for(n, args)
