@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from offboard.cli import without_safety_filter
+from offboard.commands.fly import without_safety_filter
 from offboard.harness.evaluate import Job, run_job
 from sitl_sim.scenario import parse_scenario
 from sitl_sim.world import obstacle_clearance_m
