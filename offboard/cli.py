@@ -11,6 +11,10 @@
 Exit codes: 0 the mission succeeded; 1 it failed or was stopped (the reason is
 printed, every vehicle was landed and disarmed); 2 the mission file is malformed
 (no vehicle was touched).
+
+This module is the entry point only: it assembles the parser from the commands' modules
+in :mod:`offboard.commands` (each adds its own subcommand) and runs the one asked for,
+reporting a :class:`~offboard.common.cliargs.CliError` as one line with its exit code.
 """
 
 from __future__ import annotations
@@ -26,23 +30,23 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import sys
-import time
-from pathlib import Path
+from collections.abc import Callable
 
 from offboard import __version__
-from offboard.commands import fly, plan, replay, report
-from offboard.commands.fly import without_safety_filter
-from offboard.common.cliargs import (
-    EXIT_BAD_INPUT,
-    EXIT_FAILURE,
-    CliError,
-    OneLineParser,
-    check_output_file,
-    fail,
-    natural,
-)
+from offboard.commands import evaluate, fly, plan, replay, report
+from offboard.common.cliargs import EXIT_BAD_INPUT, CliError, OneLineParser, fail
 
 __all__ = ["main", "build_parser"]
+
+# each command's parser and what runs it, in the order of the help's list
+_COMMANDS: dict[str, tuple[Callable[[argparse._SubParsersAction], None],
+                           Callable[[argparse.Namespace], int]]] = {
+    "fly": (fly.add_parser, fly.fly_command),
+    "evaluate": (evaluate.add_parser, evaluate.evaluate_command),
+    "replay": (replay.add_parser, replay.replay_command),
+    "report": (report.add_parser, report.report_command),
+    "plan": (plan.add_parser, plan.plan_command),
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,135 +56,20 @@ def build_parser() -> argparse.ArgumentParser:
                       "was touched).")
     p.add_argument("--version", action="version", version=f"offboard {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
-    fly.add_parser(sub)
-    ev = sub.add_parser("evaluate", help="fly every mission of a suite with every planner "
-                                         "(lockstep) and score them on the simulator's truth")
-    ev.add_argument("suite", type=Path, help="a directory of mission files (and suite.toml)")
-    ev.add_argument("--planners", default=None,
-                    help="comma-separated planner kinds (default: the suite's, else nsb)")
-    ev.add_argument("--repeat", type=natural, default=1,
-                    help="repeats per mission and planner, each with another sensor-noise seed")
-    ev.add_argument("--out", type=Path, default=Path("eval"),
-                    help="where results.json and results.png go (default: eval/)")
-    ev.add_argument("--workers", type=natural, default=1,
-                    help="parallel processes on this machine (default 1)")
-    ev.add_argument("--dask", default=None, metavar="ADDRESS",
-                    help="run the jobs on this Dask distributed scheduler instead")
-    ev.add_argument("--no-safety-filter", action="store_true",
-                    help="every flight without the safety filter")
-    ev.add_argument("--summary", action="store_true",
-                    help="also print the per-planner table of the truth scores")
-    ev.add_argument("--fast", action="store_true",
-                    help="the suite's fast form (suite.toml [fast]), as CI runs it")
-    replay.add_parser(sub)
-    report.add_parser(sub)
-    plan.add_parser(sub)
+    for add_parser, _run in _COMMANDS.values():
+        add_parser(sub)
     return p
-
-
-
-
-
-
-
-def evaluate_command(args: argparse.Namespace) -> int:
-    from offboard.common.config import ConfigError
-    from offboard.planning import registry
-
-    if args.repeat < 1:
-        raise CliError("--repeat", "must be >= 1")
-    if args.workers < 1:
-        raise CliError("--workers", "must be >= 1")
-    if args.dask is not None and args.workers != 1:
-        raise CliError("--workers", "goes with a local run, not with --dask")
-    check_output_file(args.out / "results.json", "--out")
-    from offboard.harness import evaluate as ev  # loads the simulator: only this command
-
-    try:
-        suite = ev.load_suite(args.suite)
-    except ConfigError as exc:
-        raise CliError("", str(exc)) from None
-    if args.no_safety_filter:
-        import dataclasses
-
-        suite = dataclasses.replace(suite, missions=tuple(
-            (name, src, without_safety_filter(text)) for name, src, text in suite.missions))
-    planners = (tuple(p.strip() for p in args.planners.split(",") if p.strip())
-                if args.planners else suite.planners)
-    known = set(registry.kinds())
-    for p in planners:
-        if p not in known:
-            raise CliError("--planners", f"unknown planner {p!r} (known: {', '.join(sorted(known))})")
-    if not planners:
-        raise CliError("--planners", "names no planner")
-    n_jobs = len(ev.jobs_for(suite, planners, args.repeat, args.fast))
-    for _name, src, text in suite.missions:  # every mission parses, before anything flies
-        try:
-            ev.check_mission(src, text)
-        except ConfigError as exc:
-            raise CliError("", str(exc)) from None
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-    from rich.table import Table
-
-    console = Console(stderr=True)
-    t0 = time.monotonic()
-    with Progress(TextColumn("[bold]evaluate[/] {task.description}"), BarColumn(),
-                  MofNCompleteColumn(), TimeElapsedColumn(), console=console,
-                  transient=False) as bar:
-        task = bar.add_task(f"{suite.name}: {n_jobs} flights", total=n_jobs)
-
-        def progress(k: int, total: int, row: dict[str, object]) -> None:
-            bar.update(task, completed=k,
-                       description=f"{suite.name}: {row['mission']} / {row['planner']}")
-
-        try:
-            rows = ev.evaluate(suite, planners, args.repeat, args.workers, args.dask,
-                               args.fast, progress)
-        except OSError as exc:
-            raise CliError("--dask" if args.dask else "", str(exc), EXIT_FAILURE) from None
-    wall = time.monotonic() - t0
-    table = Table(title=f"{suite.name}: {len({r['mission'] for r in rows})} missions, "
-                        f"{args.repeat} repeat(s), {wall:.0f} s")
-    table.add_column("criterion", no_wrap=True)
-    for p in planners:
-        table.add_column(p, justify="right")
-    for label, cells in ev.table_rows(rows, planners):
-        table.add_row(label, *cells)
-    # wide enough for one column per planner when stdout is a file or a pipe
-    Console(width=None if sys.stdout.isatty() else 48 + 13 * len(planners)).print(table)
-    vehicle_s = sum(r["vehicle_time_s"] for r in rows)
-    meta = {"suite": suite.name, "planners": list(planners), "repeats": args.repeat,
-            "fast": args.fast, "workers": args.workers, "dask": args.dask,
-            "wall_s": round(wall, 2), "vehicle_s": round(vehicle_s, 1)}
-    if args.no_safety_filter:
-        meta["safety_filter"] = False
-    res, png = ev.write_results(rows, args.out, planners, meta)
-    if args.summary:
-        print(ev.summary_table(rows, planners), end="")
-    print(f"offboard: {len(rows)} flights, {vehicle_s:.0f} vehicle-s in {wall:.0f} s "
-          f"({vehicle_s / max(wall, 1e-9):.0f} vehicle-s per s); {res}, {png}")
-    return 0
-
-
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    command = _COMMANDS.get(args.command)
+    if command is None:
+        return EXIT_BAD_INPUT
     try:
-        if args.command == "fly":
-            return fly.fly_command(args)
-        if args.command == "evaluate":
-            return evaluate_command(args)
-        if args.command == "replay":
-            return replay.replay_command(args)
-        if args.command == "report":
-            return report.report_command(args)
-        if args.command == "plan":
-            return plan.plan_command(args)
+        return command[1](args)
     except CliError as exc:
         return fail("offboard", exc, exc.code)
-    return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":
