@@ -452,7 +452,7 @@ def measure_flight(n: int, args: argparse.Namespace) -> FlightRun:
         mpath.write_text(text)
         mission = load_mission(mpath)
 
-        # as offboard.cli.fly does it
+        # as offboard fly does it (offboard.commands.fly)
         log_path = tmpd / f"bench_{n}.mcap"
         recorder = open_recorder(mission, log_path) if record else None
         links = build_links(mission, recorder)
