@@ -123,6 +123,9 @@ def _summary(result: FlightResult, log_path: Path | None, truth_path: Path | Non
     print(f"  planner tick p99        {_fmt(p99, ' ms')}")
     print(f"  guard fallbacks         {result.fallbacks}"
           + (f" (first: {result.first_fallback})" if result.fallbacks else ""))
+    if result.ticks_over_budget:  # lockstep: used, the budget being in vehicle time there
+        print(f"  ticks over budget       {result.ticks_over_budget} (on this machine's clock; "
+              f"used in lockstep, fallbacks in real time)")
     print(f"  safety filter           {_filter_line(result.safety)}")
     for line in extra:
         print(f"  {line}")
