@@ -5,6 +5,7 @@ numba's first compilation."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import pytest
 
@@ -26,13 +27,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.xdist_group(FIXED_PORTS_GROUP))
 
 
-def pytest_collection_finish(session: pytest.Session) -> None:
-    if not any(part in ("integration", "conformance") for item in session.items
-               for part in item.path.parts):
-        return
-    t0 = time.perf_counter()
-    from pathlib import Path
+def _flies(paths: list[Path]) -> bool:
+    """Whether tests under ``paths`` include flights (integration, conformance)."""
+    return any(part in ("integration", "conformance") for p in paths for part in p.parts)
 
+
+def _warm_up() -> float:
+    """Load the compiled kernels (compile and cache them on a fresh clone); seconds."""
+    t0 = time.perf_counter()
     from offboard.harness.lockstep import Lockstep, load_sim_scenario
     from offboard.mission import load_mission
     from offboard.planning.nsb import NsbPlanner
@@ -47,6 +49,27 @@ def pytest_collection_finish(session: pytest.Session) -> None:
     harness = Lockstep(mission, load_sim_scenario(mission))  # the simulator's
     harness.open()
     harness.close()
+    return time.perf_counter() - t0
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """With xdist, the controller compiles the kernels once before its workers start:
+    on a fresh clone each worker would otherwise compile them all at once."""
+    if hasattr(config, "workerinput") or not config.getoption("numprocesses", None):
+        return
+    if config.getoption("collectonly"):
+        return
+    root = Path(str(config.rootpath))
+    paths = [root / a.split("::")[0] for a in config.args] or [root / "tests"]
+    if _flies(paths) or any(p == root / "tests" or p == root for p in paths):
+        took = _warm_up()
+        print(f"compiled kernels loaded before the workers started, in {took:.1f} s")
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    if not _flies([item.path for item in session.items]):
+        return
+    took = _warm_up()
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
     if reporter is not None:
-        reporter.write_line(f"compiled kernels loaded in {time.perf_counter() - t0:.1f} s")
+        reporter.write_line(f"compiled kernels loaded in {took:.1f} s")

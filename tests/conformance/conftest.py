@@ -25,6 +25,31 @@ def _need(reason: str | None) -> None:
     pytest.skip(reason)
 
 
+#: the real autopilots' tests run ahead of the other tests beside them (xdist workers)
+AHEAD_NICE = -5
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _ahead_of_the_other_workers() -> Iterator[None]:
+    """The real autopilots run in real time (PX4 SIH cannot run faster), and the service
+    and the scripts against them measure in it: the other xdist workers' tests beside
+    them would load the machine past what each test models (test_px4_dmpc's two CPU
+    burners; the differential's response times). So each module's tests and fixtures,
+    and the autopilots, the service and the burners they start, run at a niceness of
+    AHEAD_NICE, restored after the module; where that is not allowed (no
+    CAP_SYS_NICE) they run at the workers' own."""
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, AHEAD_NICE)
+    except OSError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.setpriority(os.PRIO_PROCESS, 0, before)
+
+
 @pytest.fixture(scope="session")
 def px4_peer() -> None:
     _need(px4_missing(PEER_CACHE))

@@ -23,7 +23,8 @@ def _pytest(args: list[str], peers: Path, require: bool) -> subprocess.Completed
     env.pop("OFFBOARD_REQUIRE_PEERS", None)
     if require:
         env["OFFBOARD_REQUIRE_PEERS"] = "1"
-    return subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider",
+    # one process (-n 0): the inner run's few tests need no workers of their own
+    return subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-n", "0",
                            "-q", "-rfEs", *args], capture_output=True, text=True,
                           timeout=240, cwd=REPO, env=env)
 
