@@ -41,6 +41,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     help="also print the per-planner table of the truth scores")
     ev.add_argument("--fast", action="store_true",
                     help="the suite's fast form (suite.toml [fast]), as CI runs it")
+    ev.add_argument("--truth-logs", type=Path, default=None, metavar="DIR",
+                    help="also write each flight's simulator truth log into DIR, as "
+                         "MISSION.PLANNER.REPEAT.truth.mcap")
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
@@ -96,7 +99,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
         try:
             rows = ev.evaluate(suite, planners, args.repeat, args.workers, args.dask,
-                               args.fast, progress)
+                               args.fast, progress, args.truth_logs)
         except OSError as exc:
             raise CliError("--dask" if args.dask else "", str(exc), EXIT_FAILURE) from None
     wall = time.monotonic() - t0

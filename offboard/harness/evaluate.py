@@ -176,12 +176,21 @@ def check_mission(source: str, text: str) -> None:
     parse_scenario(tomllib.loads(text), source, Path(source).parent)
 
 
-def jobs_for(suite: Suite, planners: Sequence[str], repeats: int, fast: bool) -> list[Job]:
+def jobs_for(suite: Suite, planners: Sequence[str], repeats: int, fast: bool,
+             truth_dir: Path | None = None) -> list[Job]:
+    """The suite's jobs; with ``truth_dir``, each writes the simulator's truth log there
+    as ``<mission>.<planner>.<repeat>.truth.mcap``."""
     missions = [m for m in suite.missions if not fast or not suite.fast_missions
                 or m[0] in suite.fast_missions]
     return [Job(name, text, src, planner, r, suite.rs_m, suite.collision_m,
-                suite.fast_time_limit_s if fast else None)
+                suite.fast_time_limit_s if fast else None,
+                None if truth_dir is None else str(truth_path_of(truth_dir, name, planner, r)))
             for name, src, text in missions for planner in planners for r in range(repeats)]
+
+
+def truth_path_of(truth_dir: Path, mission: str, planner: str, repeat: int) -> Path:
+    """Where a job's truth log goes under ``evaluate --truth-logs DIR``."""
+    return Path(truth_dir) / f"{mission}.{planner}.{repeat}.truth.mcap"
 
 
 def _mission_for(job: Job) -> tuple[Mission, Any, float]:
@@ -471,10 +480,13 @@ def _run_dask(jobs: Sequence[Job], address: str) -> Iterator[dict[str, Any]]:
 
 def evaluate(suite: Suite, planners: Sequence[str], repeats: int = 1, workers: int = 1,
              dask: str | None = None, fast: bool = False,
-             progress: Callable[[int, int, dict[str, Any]], None] | None = None
-             ) -> list[dict[str, Any]]:
-    """Every job's row, sorted by (mission, planner, repeat)."""
-    jobs = jobs_for(suite, planners, repeats, fast)
+             progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+             truth_dir: Path | None = None) -> list[dict[str, Any]]:
+    """Every job's row, sorted by (mission, planner, repeat); with ``truth_dir`` each
+    job's truth log too (:func:`truth_path_of`)."""
+    if truth_dir is not None:
+        Path(truth_dir).mkdir(parents=True, exist_ok=True)
+    jobs = jobs_for(suite, planners, repeats, fast, truth_dir)
     rows = []
     source = _run_dask(jobs, dask) if dask else _run_local(jobs, workers)
     for k, row in enumerate(source, 1):

@@ -28,10 +28,12 @@ RUN_HERE = {  # this module runs them, from the repository root, and checks what
     # the demo's summary: every one of its three vehicles landed, disarmed and ok
     "python -m sitl_sim.demo": ("summary:",) + tuple(
         s for i in (1, 2, 3) for s in (f"uav{i}: landed and disarmed", f"uav{i}: ok, max altitude")),
-    "offboard evaluate config/suites/seed004 --fast": ("r_s violations (static obstacles)",),
 }
 # a named test: "FILE::FUNCTION", which must exist, in a module that names what it runs
 ELSEWHERE = {
+    # seed 004's fast suite: run as written once, and its rows and truth logs judged
+    "offboard evaluate config/suites/seed004 --fast":
+        "tests/integration/test_seed004.py::test_the_fast_suite_runs_as_the_documentation_gives_it",
     # the quickstart's two lines: .ci/run installs with pip install -e '.[test,docs]'
     # (which installs -e . and more) and runs python -m pytest; its flight is RUN_HERE's
     "python -m pip install -e . && offboard fly config/missions/demo_triangle.toml --sitl --speed 4":
@@ -226,27 +228,10 @@ def test_the_shown_command_runs_as_written(cmd: str, tmp_path: Path) -> None:
         # as written, but the logs go to this test's directory (the mission's log_path
         # would write logs/ into the checkout)
         argv += ["--log", str(tmp_path / "demo.mcap"), "--no-live"]
-    elif argv[:2] == ["offboard", "evaluate"]:  # and its results (default: eval/)
-        argv += ["--out", str(tmp_path / "eval")]
     r = subprocess.run(exe + argv[1:], cwd=REPO, capture_output=True, text=True, timeout=280)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     for expected in RUN_HERE[cmd]:
         assert expected in r.stdout, (expected, r.stdout[-3000:])
-    if argv[:2] == ["offboard", "evaluate"]:  # every row of the fast form, every field
-        import json
-        import tomllib
-
-        from offboard.harness.evaluate import ROW_FIELDS
-
-        data = json.loads((tmp_path / "eval" / "results.json").read_text())
-        suite = tomllib.loads((REPO / argv[2] / "suite.toml").read_text())
-        missions = suite["fast"]["missions"]
-        assert len(data["rows"]) == len(missions) * len(suite["suite"]["planners"])
-        for row in data["rows"]:
-            assert set(ROW_FIELDS) <= set(row) and row["mission"] in missions
-        for planner in suite["suite"]["planners"]:
-            assert planner in r.stdout
-        assert (tmp_path / "eval" / "results.png").stat().st_size > 1000
     if argv[:2] == ["offboard", "fly"]:  # the flight, judged on the simulator's truth
         import numpy as np
 
