@@ -40,6 +40,7 @@ def tracked_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return log
 
 
+@pytest.mark.slow
 def test_the_views_decode_into_foxglove_types_with_its_schema_package(
         tracked_log: Path) -> None:
     log = read_log(tracked_log)
@@ -110,6 +111,7 @@ def _subscribe_and_get_scene(port: int, deadline_s: float) -> SceneUpdate:
     raise AssertionError(f"no scene within {deadline_s} s (channels: {channels})")
 
 
+@pytest.mark.slow
 def test_replay_live_serves_a_recorded_flight_to_a_websocket_client(tracked_log: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "offboard", "replay", str(tracked_log),
                              "--live", "--port", "0", "--wait", "1.0", "--rate", "5"],
@@ -129,6 +131,7 @@ def test_replay_live_serves_a_recorded_flight_to_a_websocket_client(tracked_log:
             proc.wait()
 
 
+@pytest.mark.slow
 def test_fly_live_serves_the_flight_while_it_flies(tmp_path: Path) -> None:
     """``offboard fly --live`` in lockstep: a client that connects while the fleet flies
     gets a scene with the vehicles in it."""
@@ -153,6 +156,7 @@ def test_fly_live_serves_the_flight_while_it_flies(tmp_path: Path) -> None:
             proc.wait()
 
 
+@pytest.mark.slow
 def test_the_shipped_layout_is_the_generators_and_names_recorded_topics(
         tracked_log: Path) -> None:
     sys.path.insert(0, str(REPO / "tools"))

@@ -198,6 +198,7 @@ def test_the_readme_is_short_and_links_into_the_docs() -> None:
         assert (REPO / target).is_file(), target
 
 
+@pytest.mark.slow
 def test_the_docs_build_strict(tmp_path: Path) -> None:
     """``mkdocs build --strict``: every page in the navigation, every link and anchor
     between the pages found, every API page's docstrings rendered, without a warning."""

@@ -122,6 +122,7 @@ def _replay_json(log: Path) -> tuple[int, dict, str]:
     return r.returncode, json.loads(r.stdout), r.stderr
 
 
+@pytest.mark.slow
 def test_the_summary_counts_what_the_frames_hold(flight_log: Path) -> None:
     rc, s, err = _replay_json(flight_log)
     assert rc == 0, err
@@ -137,6 +138,7 @@ def test_the_summary_counts_what_the_frames_hold(flight_log: Path) -> None:
         assert v["gaps"] == 0 and v["longest_gap_s"] < 0.1
 
 
+@pytest.mark.slow
 def test_a_log_cut_at_a_random_byte_is_reported_and_read_up_to_the_cut(
         flight_log: Path, tmp_path: Path) -> None:
     data = flight_log.read_bytes()
@@ -154,6 +156,7 @@ def test_a_log_cut_at_a_random_byte_is_reported_and_read_up_to_the_cut(
         _check_against(s, ref[:len(got)])
 
 
+@pytest.mark.slow
 def test_a_corrupt_chunk_costs_its_own_messages_and_no_others(
         flight_log: Path, tmp_path: Path) -> None:
     data = bytearray(flight_log.read_bytes())
@@ -189,6 +192,7 @@ def test_a_corrupt_chunk_costs_its_own_messages_and_no_others(
     assert got == ref[:a] + ref[a + lost:] and a + lost < len(ref)
 
 
+@pytest.mark.slow
 def test_a_file_that_is_not_a_log_is_refused_in_one_line(tmp_path: Path) -> None:
     path = tmp_path / "not.mcap"
     path.write_bytes(b"hello")
@@ -203,12 +207,14 @@ def _replay(*args: str) -> subprocess.CompletedProcess[str]:
                           capture_output=True, text=True, timeout=300, cwd=REPO)
 
 
+@pytest.mark.slow
 def test_check_passes_on_a_lockstep_nsb_flight(flight_log: Path) -> None:
     r = _replay(str(flight_log), "--check")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "identical to the recording" in r.stdout
 
 
+@pytest.mark.slow
 def test_check_names_the_first_divergence_when_a_parameter_changes(flight_log: Path) -> None:
     r = _replay(str(flight_log), "--check", "--set", "lambda_f=3.0")
     assert r.returncode == 1, r.stdout + r.stderr
@@ -229,6 +235,7 @@ def test_check_names_the_first_divergence_when_a_parameter_changes(flight_log: P
     assert t_s > 0.0
 
 
+@pytest.mark.slow
 def test_a_bad_set_is_bad_input(flight_log: Path) -> None:
     r = _replay(str(flight_log), "--check", "--set", "no_such_gain=1")
     assert r.returncode == 2 and "no_such_gain: unknown parameter" in r.stderr
@@ -236,6 +243,7 @@ def test_a_bad_set_is_bad_input(flight_log: Path) -> None:
     assert r.returncode == 2 and "--json: goes with the summary only" in r.stderr
 
 
+@pytest.mark.slow
 def test_check_passes_on_a_seed004_flight_with_tracks(tmp_path: Path) -> None:
     """seed 004's head-on mission with the geometric method: the obstacle is known only
     by its Kalman track, so the replay runs the tracker as the flight did."""
@@ -252,6 +260,7 @@ def test_check_passes_on_a_seed004_flight_with_tracks(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+@pytest.mark.slow
 def test_another_planner_runs_open_loop_beside_the_recorded_one(
         flight_log: Path, tmp_path: Path) -> None:
     out = tmp_path / "dmpc.mcap"
@@ -271,6 +280,7 @@ def test_another_planner_runs_open_loop_beside_the_recorded_one(
     assert text is not None and 'kind = "dmpc"' in text and "horizon_s = 6.0" in text
 
 
+@pytest.mark.slow
 def test_to_restreams_the_vehicle_frames_in_order_at_the_rate(flight_log: Path) -> None:
     """A pymavlink listener on loopback gets every frame the vehicles sent, in the
     recorded order, over the recorded span divided by --rate (timed by the kernel as
@@ -354,6 +364,7 @@ def _png(path: Path) -> tuple[int, int]:
     return w, h
 
 
+@pytest.mark.slow
 def test_report_writes_every_figure_and_a_summary_the_frames_agree_with(
         flight_log: Path, tmp_path: Path) -> None:
     out = tmp_path / "report"
@@ -412,6 +423,7 @@ def test_report_writes_every_figure_and_a_summary_the_frames_agree_with(
         np.linalg.norm(tp[:, 0] - tp[:, 1], axis=1).min(), abs=1e-9)
 
 
+@pytest.mark.slow
 def test_report_overlays_a_planner_replay_on_the_recorded_one(
         flight_log: Path, tmp_path: Path) -> None:
     """``replay --planner dmpc`` on the NSB flight, then ``report`` on its output: the
@@ -431,6 +443,7 @@ def test_report_overlays_a_planner_replay_on_the_recorded_one(
         _png(out / f)
 
 
+@pytest.mark.slow
 def test_every_mode_reads_a_cut_log_up_to_the_cut(flight_log: Path, tmp_path: Path) -> None:
     """A log cut at a random byte of its second half: each mode names the cut (stderr,
     exit 1) and does its work on what was written before it."""

@@ -17,6 +17,7 @@ OFFSETS = np.array([[-20.0, 20.0, 0.0], [-20.0, -20.0, 0.0], [0.0, 0.0, 0.0]])
 J_SEED = 11773.5  # seed 000, figure 5
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("variant", [[], ["--centralised"], ["--nlp"]],
                          ids=["distributed", "centralised", "nlp"])

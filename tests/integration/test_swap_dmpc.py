@@ -21,6 +21,7 @@ REPO = Path(__file__).resolve().parents[2]
 MISSIONS = REPO / "config" / "missions"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [10, 25, 50])
 def test_the_swap_missions_are_the_exchange_the_generator_writes(n: int) -> None:
     path = MISSIONS / f"swap_{n}.toml"

@@ -118,6 +118,7 @@ def test_bad_mission_raises_an_error_naming_the_key(tmp_path: Path, old: str, ne
     assert words in str(info.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("old,new,key,words", BAD[:6], ids=[b[2] for b in BAD[:6]])
 def test_offboard_fly_exits_2_with_one_line_and_touches_no_vehicle(
     tmp_path: Path, old: str, new: str, key: str, words: str
@@ -227,6 +228,7 @@ def test_a_world_for_the_simulator_alone_has_no_goal_but_every_key_is_checked(
     assert info.value.key == "mission.speed"
 
 
+@pytest.mark.slow
 def test_reading_a_mission_file_loads_no_compiler_and_no_filter_library(
         tmp_path: Path) -> None:
     """``offboard --help``, a mistyped path or a malformed table answer in a fraction of a

@@ -77,6 +77,7 @@ def test_bad_mission_raises_one_error_naming_the_key(tmp_path: Path, key: str, e
     assert str(f) in str(info.value)
 
 
+@pytest.mark.slow
 def test_cli_exits_2_with_one_line_naming_the_key(tmp_path: Path) -> None:
     f = tmp_path / "m.toml"
     f.write_text(GOOD.replace("radius_m = 2.0", 'radius_m = "big"'))
@@ -89,6 +90,7 @@ def test_cli_exits_2_with_one_line_naming_the_key(tmp_path: Path) -> None:
     assert "sitl-sim ready" not in r.stdout
 
 
+@pytest.mark.slow
 def test_cli_rejects_a_missing_file_and_bad_speed(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "sitl_sim", "--mission", str(tmp_path / "none.toml")],
                        capture_output=True, text=True, timeout=60, cwd=REPO)
@@ -105,6 +107,7 @@ def test_every_shipped_mission_loads_in_the_simulator(path: Path) -> None:
     assert len(scenario.vehicles) >= 1
 
 
+@pytest.mark.slow
 def test_the_simulators_arguments_and_mission_are_checked_without_its_compiled_code(
         tmp_path: Path) -> None:
     """``sitl-sim --help``, a bad argument or a malformed mission are answered before
