@@ -5,11 +5,13 @@ numba's first compilation."""
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from tests.ports import ARDUPILOT_GROUP, FIXED_PORTS_GROUP
+from tests.realtime import ahead_of_the_other_workers
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -25,6 +27,29 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.xdist_group(ARDUPILOT_GROUP))
         elif "conformance" in item.path.parts or item.get_closest_marker("fixed_ports"):
             item.add_marker(pytest.mark.xdist_group(FIXED_PORTS_GROUP))
+        elif _shares_a_module_fixture(item):
+            # a fixture the module's tests share (a flight, a build) is made once per
+            # worker: its tests go to one worker, so that it is made once
+            item.add_marker(pytest.mark.xdist_group(f"module:{item.path.name}"))
+
+
+@pytest.fixture(autouse=True)
+def _realtime_ahead(request: pytest.FixtureRequest) -> Iterator[None]:
+    if request.node.get_closest_marker("realtime") is None:
+        yield
+        return
+    with ahead_of_the_other_workers():
+        yield
+
+
+def _shares_a_module_fixture(item: pytest.Item) -> bool:
+    """Whether ``item`` uses a module- or session-scoped fixture its own module defines."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    module_id = item.nodeid.split("::")[0]
+    return any(d.scope in ("module", "package", "session") and d.baseid == module_id
+               for defs in info.name2fixturedefs.values() for d in defs)
 
 
 def _flies(paths: list[Path]) -> bool:

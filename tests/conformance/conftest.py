@@ -13,6 +13,7 @@ from collections.abc import Iterator
 import pytest
 
 from tests.conformance.peers import PEER_CACHE, ardupilot_missing, px4_missing
+from tests.realtime import ahead_of_the_other_workers
 
 REQUIRE_PEERS = os.environ.get("OFFBOARD_REQUIRE_PEERS", "") not in ("", "0")
 
@@ -25,29 +26,12 @@ def _need(reason: str | None) -> None:
     pytest.skip(reason)
 
 
-#: the real autopilots' tests run ahead of the other tests beside them (xdist workers)
-AHEAD_NICE = -5
-
-
 @pytest.fixture(scope="module", autouse=True)
 def _ahead_of_the_other_workers() -> Iterator[None]:
-    """The real autopilots run in real time (PX4 SIH cannot run faster), and the service
-    and the scripts against them measure in it: the other xdist workers' tests beside
-    them would load the machine past what each test models (test_px4_dmpc's two CPU
-    burners; the differential's response times). So each module's tests and fixtures,
-    and the autopilots, the service and the burners they start, run at a niceness of
-    AHEAD_NICE, restored after the module; where that is not allowed (no
-    CAP_SYS_NICE) they run at the workers' own."""
-    before = os.getpriority(os.PRIO_PROCESS, 0)
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, AHEAD_NICE)
-    except OSError:
+    """Each module's tests and fixtures, and the autopilots, the service and the burners
+    they start, ahead of the other workers' tests (tests/conftest.py)."""
+    with ahead_of_the_other_workers():
         yield
-        return
-    try:
-        yield
-    finally:
-        os.setpriority(os.PRIO_PROCESS, 0, before)
 
 
 @pytest.fixture(scope="session")

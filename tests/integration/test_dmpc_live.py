@@ -90,6 +90,7 @@ def test_dmpc_flies_seed000_in_lockstep_keeping_R(tmp_path: Path) -> None:
     replay_check(log)
 
 
+@pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_dmpc_flies_seed000_over_udp_at_speed_10_keeping_R(tmp_path: Path) -> None:

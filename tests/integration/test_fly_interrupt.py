@@ -20,6 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 MISSION = REPO / "config" / "missions" / "demo_triangle.toml"
 
 
+@pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_ctrl_c_mid_mission_lands_and_disarms_every_vehicle(tmp_path: Path) -> None:

@@ -109,6 +109,7 @@ def test_seed002_flies_in_lockstep(lockstep_figures: Figures) -> None:
     assert lockstep_figures.offboard_s > 30.0
 
 
+@pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_seed002_flies_over_udp_and_reaches_the_lockstep_outcome(

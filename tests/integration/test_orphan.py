@@ -24,6 +24,7 @@ BASE = next_ports().client_base  # this worker's block (tests/ports.py)
 COM_OF_LOSS_T = 1.0  # PX4's default, the simulator's too
 
 
+@pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("action, failsafe_mode", [

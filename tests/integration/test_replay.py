@@ -492,6 +492,7 @@ def test_every_mode_reads_a_cut_log_up_to_the_cut(flight_log: Path, tmp_path: Pa
     assert sent == sum(e.topic.endswith("/rx") for e in kept.entries)
 
 
+@pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_check_passes_on_a_udp_flight_of_a_seed004_planner_with_tracks(tmp_path: Path) -> None:

@@ -81,6 +81,7 @@ def test_seed003_plan_flies_in_lockstep(planned: tuple[Path, Path], tmp_path: Pa
     assert worst < 2.0, worst  # 1.61 m in lockstep, 1.65 m over UDP (seed 003 at full tilt)
 
 
+@pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
 @pytest.mark.timeout(300)
 def test_seed003_plan_flies_over_udp_at_speed_10(planned: tuple[Path, Path],
                                                  tmp_path: Path) -> None:
