@@ -31,16 +31,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             # a fixture the module's tests share (a flight, a build) is made once per
             # worker: its tests go to one worker, so that it is made once
             item.add_marker(pytest.mark.xdist_group(f"module:{item.path.name}"))
-    # the longest first, so that the workers end together: the real autopilots' modules
-    # (minutes of real time, one test at a time), then those with slow tests, then the
-    # fast ones to fill in; each module's tests stay together and in order (a fixture of
-    # the module's is made once)
-    rank: dict[Path, int] = {}
-    for it in items:
-        r = (0 if "conformance" in it.path.parts
-             else 1 if it.get_closest_marker("slow") else 2)
-        rank[it.path] = min(rank.get(it.path, 2), r)
-    items.sort(key=lambda it: rank[it.path])
 
 
 @pytest.fixture(autouse=True)
