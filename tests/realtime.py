@@ -10,7 +10,7 @@ __all__ = ["AHEAD_NICE", "ahead_of_the_other_workers"]
 
 #: the niceness of the tests that run against the wall clock (the real autopilots', the
 #: flights over UDP at a high --speed), ahead of the other workers' tests beside them
-AHEAD_NICE = -5
+AHEAD_NICE = -10
 
 
 @contextmanager

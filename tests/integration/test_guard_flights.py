@@ -82,10 +82,11 @@ def test_a_broken_planner_gets_the_fallback_and_the_fleet_lands(
     mission = load_mission(MISSION)
     log, truth_path = tmp_path / "flight.mcap", tmp_path / "truth.mcap"
     planner = Breaks(build_planner(mission), bad)
-    # the budget judged on the machine's clock, as in real time: the sleeping planner's
-    # 0.3 s against its 20 ms (in lockstep's own vehicle time a call takes none)
+    # the sleeping planner: the budget judged on the machine's clock, as in real time (its
+    # 0.3 s against 20 ms; in lockstep's own vehicle time a call takes none); the others
+    # on vehicle time, so that a loaded machine adds no fallback of its own
     flight = fly_lockstep(mission, log, planner=planner, truth_path=truth_path,
-                          enforce_budget=True)
+                          enforce_budget=name == "sleeps")
     r = flight.result
     assert not r.success
     assert r.reason.startswith(f"planner fault: {mission.safety.max_fallbacks} fallbacks in a row")

@@ -3,7 +3,9 @@ vehicles have landed by their own failsafes, then exits and frees every port."""
 
 from __future__ import annotations
 
+import json
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -13,7 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offboard.recording.reader import read_flight
 from tests.integration.sitl import port_free
 from tests.integration.truthlog import read_truth
 from tests.ports import next_ports
@@ -39,20 +40,24 @@ def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
     mission = tmp_path / "demo.toml"
     mission.write_text(text[:start] + text[end:] + f"\n[sim.params]\nCOM_OBL_RC_ACT = {action}\n")
     log = tmp_path / "flight.mcap"
+    # the phases as the service reaches them (--json lines on stdout), not from the log,
+    # whose recorder runs at SCHED_IDLE and writes late on a busy machine
     proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mission), "--sitl",
-                             "--speed", "4", "--log", str(log), "--no-live"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                             "--speed", "4", "--log", str(log), "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=REPO)
-    assert proc.stderr is not None
+    assert proc.stderr is not None and proc.stdout is not None
     try:
         deadline = time.monotonic() + 90
         in_mission = False
         while time.monotonic() < deadline and not in_mission:
-            time.sleep(0.5)
-            try:
-                in_mission = any(p.phase == "mission" for p in read_flight(log).phases)
-            except Exception:  # not there yet, or not a whole record yet
+            ready, _, _ = select.select([proc.stdout], [], [], 1.0)
+            if not ready:
                 continue
+            line = proc.stdout.readline()
+            if not line:
+                break
+            in_mission = json.loads(line).get("phase") == "mission"
         assert in_mission, "the flight never reached the mission phase"
         time.sleep(1.0)
         proc.send_signal(signal.SIGKILL)  # no handler runs: the service just ends
@@ -65,6 +70,7 @@ def test_sigkill_of_the_service_leaves_no_simulator_and_every_vehicle_lands(
         if proc.poll() is None:
             proc.kill()
         proc.stderr.close()
+        proc.stdout.close()
     gone = re.search(r"sitl-sim: t=([\d.]+)s: the process that started the simulator ended", err)
     assert gone, err
     t_orphan = float(gone.group(1))
