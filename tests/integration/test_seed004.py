@@ -90,7 +90,8 @@ def test_a_astar_finds_no_path_and_ends_the_mission(fast_suite: Any) -> None:
     assert row["reason"].startswith("goal unreachable"), row["reason"]
     assert row["time_to_goal_s"] == "unreachable"
     assert truth.collisions == [] and truth.landed_and_disarmed()
-    # ended when it knew, not at the time limit: landed 20 s into the flight
+    # ended when it knew, not at the 70 s time limit: disarmed within 35 s of the
+    # simulation's start (take-off, under 20 s of mission, the landing)
     assert truth.t_s[np.nonzero(truth.armed[:, 0])[0][-1]] < 20.0 + 15.0
     pos = truth.pos_ned_m[-1, 0]
     assert np.linalg.norm(pos - c) > 3.0 and pos[2] > -0.2  # landed short of it
