@@ -23,13 +23,14 @@ needs each rotor's speed, which the seeds' input bounds do not keep real; the si
 keeps it, and its controller absorbs it. Seed 003 neglects drag (``drag=False``).
 
 The same expression serves the NLP (CasADi SX, exact derivatives) and the verification
-(the compiled function, evaluated numerically).
+(evaluated by numpy on many points at once).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -42,6 +43,10 @@ __all__ = ["NX", "NU", "QuadModel", "POS", "VEL", "ATT", "RATES"]
 Array = NDArray[np.float64]
 NX, NU = 12, 4
 POS, VEL, ATT, RATES = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+
+
+def _rows(*rows: Array) -> tuple[Array, ...]:
+    return rows
 
 
 @dataclass(frozen=True)
@@ -68,7 +73,12 @@ class QuadModel:
         return self.mass_kg * GRAVITY_M_S2
 
     def xdot(self, x: ca.SX, u: ca.SX) -> ca.SX:
-        """dx/dt (12,) of state ``x`` (12,) and input ``u`` (4,), symbolic or numeric."""
+        """dx/dt (12,) of state ``x`` (12,) and input ``u`` (4,), symbolic."""
+        return self._xdot(x, u, ca.cos, ca.sin, ca.vertcat)
+
+    def _xdot(self, x: Any, u: Any, cos: Any, sin: Any, stack: Any) -> Any:
+        """The equations, on CasADi's or numpy's functions: ``x[i]`` is state i (a
+        scalar, or a row of many points)."""
         m = self.mass_kg
         ix, iy, iz = self.inertia_kg_m2
         kx, ky, kz = self.drag_lin_N_s_m
@@ -76,12 +86,12 @@ class QuadModel:
         vx, vy, vz = x[3], x[4], x[5]
         phi, theta, psi = x[6], x[7], x[8]
         p, q, r = x[9], x[10], x[11]
-        cf, sf = ca.cos(phi), ca.sin(phi)
-        ct, st = ca.cos(theta), ca.sin(theta)
-        cp, sp = ca.cos(psi), ca.sin(psi)
+        cf, sf = cos(phi), sin(phi)
+        ct, st = cos(theta), sin(theta)
+        cp, sp = cos(psi), sin(psi)
         a = -u[0] / m  # thrust along body -z
         qs_rc = q * sf + r * cf
-        return ca.vertcat(
+        return stack(
             vx, vy, vz,
             a * (cf * st * cp + sf * sp) - kx / m * vx,  # R(Theta)[:, 2] (-U1 / m) ...
             a * (cf * st * sp - sf * cp) - ky / m * vy,
@@ -107,5 +117,4 @@ class QuadModel:
         u = np.atleast_2d(np.asarray(u, dtype=float))
         if x.shape[0] == 0:
             return np.zeros((0, NX))
-        out = self.function.map(x.shape[0])(x.T, u.T)
-        return np.asarray(out, dtype=float).T
+        return np.stack(self._xdot(x.T, u.T, np.cos, np.sin, _rows), axis=1)
