@@ -40,10 +40,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from filterpy.kalman import IMMEstimator, KalmanFilter
 from numpy.typing import NDArray
-from scipy.optimize import linear_sum_assignment
-from scipy.stats import chi2
 
 from offboard.domain import FleetState, ObstacleEstimate, SensedObstacle
 from offboard.estimation.tracker_config import TrackerConfig
@@ -204,7 +201,7 @@ class Tracker:
         self.config = c = config or TrackerConfig()
         self.tracks: list[Track] = []
         self._next_id = TRACK_ID_BASE
-        self._gate = float(chi2.ppf(c.gate_probability, 3))
+        self._gate_d2: float | None = None  # the gate, on first use (see _gate)
         # the motion models, shared by every track (and their matrices cached by dt)
         self._models: tuple[Any, ...] = (
             (_Model("cv", 6, c.process_noise_m_s2),) if c.model == "cv"
@@ -220,7 +217,21 @@ class Tracker:
         self.no_pose = 0  # ... for want of the vehicle's pose
 
     # ------------------------------------------------------------------ filters
+    # filterpy and scipy's optimize and stats are imported on first use (most of a second
+    # at start-up): a flight in which nothing is sensed never needs them
+
+    @property
+    def _gate(self) -> float:
+        """The association gate on the squared Mahalanobis distance (3 degrees of freedom)."""
+        if self._gate_d2 is None:
+            from scipy.stats import chi2
+
+            self._gate_d2 = float(chi2.ppf(self.config.gate_probability, 3))
+        return self._gate_d2
+
     def _new_filter(self, z: Array) -> tuple[Any, tuple[Any, ...]]:
+        from filterpy.kalman import IMMEstimator, KalmanFilter
+
         c = self.config
         dim = 6 if c.model == "cv" else 9
         P0 = np.zeros((dim, dim))
@@ -385,6 +396,8 @@ class Tracker:
                 nu = Z[None, :, :] - p_pred[:, None, :]  # (T, D, 3)
                 d2 = np.einsum("tdi,tij,tdj->td", nu, S_inv, nu)
                 cost = np.where(d2 <= self._gate, d2, _NO_MATCH)
+                from scipy.optimize import linear_sum_assignment
+
                 rows, cols = linear_sum_assignment(cost)
                 for i, j in zip(rows.tolist(), cols.tolist()):
                     if cost[i, j] >= _NO_MATCH:
@@ -477,7 +490,7 @@ class Tracker:
                 "radius_m": self.config.obstacle_radius_m,
                 "hits": tr.hits, "age_s": t_s - tr.created_s,
                 "since_hit_s": t_s - tr.last_hit_s}
-            if isinstance(tr.filt, IMMEstimator):
+            if len(self._models) > 1:  # an IMMEstimator
                 row["model_probabilities"] = np.asarray(tr.filt.mu).tolist()
             rows.append(row)
         return {"vehicle_time_s": t_s, "model": self.config.model, "tracks": rows,
