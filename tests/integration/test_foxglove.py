@@ -22,9 +22,11 @@ from websockets.sync.client import connect
 from offboard.harness.lockstep import fly_lockstep
 from offboard.mission import load_mission
 from offboard.recording.reader import read_log
+from tests.ports import next_ports
 
 REPO = Path(__file__).resolve().parents[2]
 SEED004 = REPO / "config" / "suites" / "seed004" / "b_head_on.toml"
+DEMO = REPO / "config" / "missions" / "demo_triangle.toml"
 
 
 @pytest.fixture(scope="module")
@@ -123,37 +125,47 @@ def test_replay_live_serves_a_recorded_flight_to_a_websocket_client(tracked_log:
         assert m is not None, line + (proc.stderr.read() if proc.stderr else "")
         scene = _subscribe_and_get_scene(int(m.group(1)), 30.0)
         assert "vehicle/uav1" in {e.id for e in scene.entities}
-        out, err = proc.communicate(timeout=120)
-        assert proc.returncode == 0, out + err
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        try:
+            out, err = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    assert proc.returncode == 0, out + err
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(180)
 def test_fly_live_serves_the_flight_while_it_flies(tmp_path: Path) -> None:
-    """``offboard fly --live`` in lockstep: a client that connects while the fleet flies
-    gets a scene with the vehicles in it."""
+    """``offboard fly --live`` against the bundled simulator: a client that connects while
+    the fleet flies gets a scene with the vehicles in it. (Over UDP at twice real time:
+    in lockstep the demo is flown in about a second, which a loaded machine can spend
+    before the client has subscribed.)"""
     import socket
 
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(SEED004),
-                             "--lockstep", "--no-live", "--live", "--live-port", str(port),
-                             "--log", str(tmp_path / "f.mcap")],
+    mission = tmp_path / "demo.toml"
+    mission.write_text(DEMO.read_text().replace(
+        "[mission]\n", f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1))
+    proc = subprocess.Popen([sys.executable, "-m", "offboard", "fly", str(mission),
+                             "--sitl", "--speed", "2", "--no-live", "--live",
+                             "--live-port", str(port), "--log", str(tmp_path / "f.mcap")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     try:
         scene = _subscribe_and_get_scene(port, 60.0)
         assert "vehicle/uav1" in {e.id for e in scene.entities}
-        out, err = proc.communicate(timeout=120)
-        assert proc.returncode == 0, out + err
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        try:
+            out, err = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    assert proc.returncode == 0, out + err
 
 
 @pytest.mark.slow
