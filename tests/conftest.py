@@ -13,15 +13,28 @@ import pytest
 from tests.ports import ARDUPILOT_GROUP, FIXED_PORTS_GROUP
 from tests.realtime import ahead_of_the_other_workers
 
+# The longest work units, started first (``--no-loadscope-reorder`` keeps this order):
+# PX4's group (its differential test alone takes 1.5-3.5 minutes at real time), then
+# ArduPilot's, then seed 001's solve and the standalone wheel's flight (1.5-2.5 minutes
+# each). Started last, any of them would run on alone after the others had finished.
+FIRST = ("conformance/test_differential.py", "conformance/test_ardupilot.py",
+         "unit/test_trajopt_seed001.py", "integration/test_standalone.py")
+
+
+def _first(item: pytest.Item) -> int:
+    path = item.path.as_posix()
+    return next((k for k, tail in enumerate(FIRST) if path.endswith(tail)), len(FIRST))
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Tests on ports that cannot move are put in xdist groups, each of which
+    """The longest tests first (:data:`FIRST`; the rest keep their order). Tests on ports that cannot move are put in xdist groups, each of which
     ``--dist loadgroup`` runs one test at a time on one worker: PX4's tests (its instance
     ports are fixed, and its GCS link sends to 14550) with those marked ``fixed_ports``
     (the README's commands as a user types them, on the default ports, which PX4's
     instances send to), and ArduPilot's (its instances' TCP and simulator ports are
     fixed, apart from PX4's). Every other test that binds a port takes a block of its
     worker's own (tests/ports.py)."""
+    items.sort(key=_first)  # stable
     for item in items:
         if "conformance" in item.path.parts and item.path.name == "test_ardupilot.py":
             item.add_marker(pytest.mark.xdist_group(ARDUPILOT_GROUP))
