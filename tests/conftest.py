@@ -10,15 +10,15 @@ from pathlib import Path
 
 import pytest
 
-from tests.ports import ARDUPILOT_GROUP, FIXED_PORTS_GROUP
+from tests.ports import FIXED_PORTS_GROUP
 from tests.realtime import ahead_of_the_other_workers
 
 # The longest work units, started first (``--no-loadscope-reorder`` keeps this order):
-# PX4's group (its differential test alone takes 1.5-3.5 minutes at real time), then
-# ArduPilot's, then seed 001's solve and the standalone wheel's flight (1.5-2.5 minutes
+# the real autopilots' group (6-8 minutes, PX4's differential test alone 1.5-3.5 at
+# real time), then seed 001's solve and the standalone wheel's flight (1.5-2.5 minutes
 # each). Started last, any of them would run on alone after the others had finished.
-FIRST = ("conformance/test_differential.py", "conformance/test_ardupilot.py",
-         "unit/test_trajopt_seed001.py", "integration/test_standalone.py")
+FIRST = ("conformance/test_differential.py", "unit/test_trajopt_seed001.py",
+         "integration/test_standalone.py")
 
 
 def _first(item: pytest.Item) -> int:
@@ -27,18 +27,21 @@ def _first(item: pytest.Item) -> int:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The longest tests first (:data:`FIRST`; the rest keep their order). Tests on ports that cannot move are put in xdist groups, each of which
-    ``--dist loadgroup`` runs one test at a time on one worker: PX4's tests (its instance
-    ports are fixed, and its GCS link sends to 14550) with those marked ``fixed_ports``
-    (the README's commands as a user types them, on the default ports, which PX4's
-    instances send to), and ArduPilot's (its instances' TCP and simulator ports are
-    fixed, apart from PX4's). Every other test that binds a port takes a block of its
-    worker's own (tests/ports.py)."""
+    """The longest tests first (:data:`FIXED_PORTS_GROUP`'s, then :data:`FIRST`; the rest
+    keep their order).
+
+    The tests on ports that cannot move share one xdist group, which ``--dist
+    loadgroup`` runs one test at a time on one worker: the real autopilots' (PX4's
+    instance ports are fixed and its GCS link sends to 14550; ArduPilot's TCP and
+    simulator ports are fixed) and those marked ``fixed_ports`` (the README's commands as
+    a user types them, on the default ports, which PX4's instances send to). One group,
+    not one per autopilot: three PX4 instances and three ArduPilot ones at once, each
+    with a service at real time, leave 2 cores too little, and PX4 then fails its own
+    checks (an instance went to CRITICAL and landed during its take-off). Every other
+    test that binds a port takes a block of its worker's own (tests/ports.py)."""
     items.sort(key=_first)  # stable
     for item in items:
-        if "conformance" in item.path.parts and item.path.name == "test_ardupilot.py":
-            item.add_marker(pytest.mark.xdist_group(ARDUPILOT_GROUP))
-        elif "conformance" in item.path.parts or item.get_closest_marker("fixed_ports"):
+        if "conformance" in item.path.parts or item.get_closest_marker("fixed_ports"):
             item.add_marker(pytest.mark.xdist_group(FIXED_PORTS_GROUP))
         elif _shares_a_module_fixture(item):
             # a fixture the module's tests share (a flight, a build) is made once per

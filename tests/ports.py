@@ -15,9 +15,8 @@ region in turn:
   :data:`MAX_WORKERS` workers.
 
 Tests whose ports cannot move (the real autopilots' fixed instance ports, the README's
-commands as a user types them) are in xdist groups instead, each run one test at a time
-on one worker (``--dist loadgroup``; tests/conftest.py): PX4's with the default ports'
-(``FIXED_PORTS_GROUP``), and ArduPilot's (``ARDUPILOT_GROUP``).
+commands as a user types them) are in one xdist group instead, ``FIXED_PORTS_GROUP``,
+run one test at a time on one worker (``--dist loadgroup``; tests/conftest.py).
 """
 
 from __future__ import annotations
@@ -26,16 +25,14 @@ import itertools
 import os
 from dataclasses import dataclass
 
-__all__ = ["Ports", "next_ports", "worker_index", "MAX_WORKERS", "FIXED_PORTS_GROUP",
-           "ARDUPILOT_GROUP"]
+__all__ = ["Ports", "next_ports", "worker_index", "MAX_WORKERS", "FIXED_PORTS_GROUP"]
 
 FIRST = 20000
 REGION = 1000
 BLOCK = 250  # sitl()'s GCS bind port is client_base + 240; a 12-vehicle --sitl run's + 224
 BLOCKS = 4
 MAX_WORKERS = 4  # the regions' --sitl GCS bind ports (+4030) start above the 4th region
-FIXED_PORTS_GROUP = "px4_and_default_ports"
-ARDUPILOT_GROUP = "ardupilot_ports"
+FIXED_PORTS_GROUP = "real_autopilots_and_default_ports"
 
 _counter = itertools.count()
 

@@ -75,16 +75,19 @@ min_separation_m = {0.9 * D_SAFE_M}
 """
 
 
-BURN = "import os\nos.nice(5)\nwhile True:\n    pass\n"
+BURN = "import os\nos.setpriority(os.PRIO_PROCESS, 0, 19)\nwhile True:\n    pass\n"
 
 
 def _burn() -> list[subprocess.Popen[bytes]]:
-    """Processes that spin on every core until they are killed, at nice 5: they take
-    every cycle the flight leaves, as other work on a companion computer would, without
-    outranking the three PX4 instances (each simulates its vehicle in real time: starved,
-    the autopilots themselves would lag, which is not what is tested) or the service.
-    At nice 0, on a machine with other work besides, the service's tick once waited
-    100-140 ms for a core, three times in a flight."""
+    """Processes that spin on every core until they are killed, at nice 19: every core is
+    busy for the whole flight, so each time the service or an autopilot wakes it must
+    take a core from a burner, as on a companion computer with other work, without the
+    burners outranking anything (the three PX4 instances each simulate their vehicle in
+    real time: starved, the autopilots themselves would lag, which is not what is
+    tested). The niceness is absolute: 5 more than this test's own (which runs ahead, at
+    -10) put them ahead of the other workers' tests, which they starved. At nice 0, on a
+    machine with other work besides, the service's tick once waited 100-140 ms for a
+    core, three times in a flight."""
     return [subprocess.Popen([sys.executable, "-c", BURN],
                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL) for _ in range(BURNERS)]

@@ -25,6 +25,7 @@ MISSION = REPO / "config" / "missions" / "undeclared_crossing.toml"
 BASE = next_ports().client_base  # this worker's block (tests/ports.py)
 
 
+@pytest.mark.realtime  # over UDP against the wall clock
 @pytest.mark.slow
 @pytest.mark.timeout(200)
 def test_nsb_flies_round_undeclared_moving_spheres_over_udp(tmp_path: Path) -> None:
