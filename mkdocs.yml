@@ -59,6 +59,7 @@ nav:
       - Flavours: reference/flavours.md
       - Airframes: reference/airframes.md
       - Truth log: reference/truth-log.md
+      - The agents' network: reference/agent-network.md
   - Design:
       - Architecture: design/architecture.md
   - Benchmarks: benchmarks.md

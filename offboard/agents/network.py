@@ -1,0 +1,162 @@
+"""One agent's view of the network: what it sends, stamped and numbered, and the latest
+of what each neighbour sent, with its age.
+
+:class:`AgentNetwork` wraps a :class:`~offboard.agents.bus.Bus`. Sending stamps each
+message with the agent's clock (nanoseconds since the Unix epoch: in lockstep the
+simulation's, on a companion computer the system's, which must be synchronised, as
+PX4 and ArduPilot's own clocks are by GPS) and numbers it per topic. Receiving keeps,
+per neighbour and topic, the newest message by sequence number: a late one that arrives
+after a newer one is counted and dropped, never used. A message that cannot be read, or
+whose sender differs from its key's, is counted with its cause and dropped.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from offboard.agents.bus import Bus
+from offboard.agents.messages import (
+    AutopilotLost,
+    Body,
+    Header,
+    Kind,
+    MessageError,
+    Phase,
+    State,
+    Trajectory,
+    decode,
+    encode,
+)
+
+__all__ = ["Received", "Neighbour", "AgentNetwork", "TOPIC_OF"]
+
+TOPIC_OF = {Kind.STATE: "state", Kind.PREDICTION: "prediction", Kind.PLAN: "plan",
+            Kind.PHASE: "phase", Kind.AUTOPILOT_LOST: "lost"}
+
+
+@dataclass(frozen=True)
+class Received:
+    header: Header
+    body: Body
+    received_ns: int
+
+
+@dataclass
+class Neighbour:
+    """What is known of one other agent."""
+
+    name: str
+    alive: bool = False  # its liveliness token is present
+    seen_alive: bool = False  # it has been present at some time
+    latest: dict[Kind, Received] = field(default_factory=dict)
+    lost_autopilot: str | None = None  # its announced reason, once it has lost its own
+
+    def get(self, kind: Kind) -> Received | None:
+        return self.latest.get(kind)
+
+
+class AgentNetwork:
+    """An agent's sending and receiving (see the module's text)."""
+
+    def __init__(self, bus: Bus, now_ns: Callable[[], int],
+                 expected: tuple[str, ...] = ()) -> None:
+        self.bus = bus
+        self.vehicle = bus.vehicle
+        self.now_ns = now_ns
+        self._seq: Counter[Kind] = Counter()
+        self.neighbours: dict[str, Neighbour] = {n: Neighbour(n) for n in expected
+                                                 if n != bus.vehicle}
+        self.sent: Counter[str] = Counter()  # messages per topic
+        self.sent_bytes = 0
+        self.received: Counter[str] = Counter()
+        self.received_bytes = 0
+        self.dropped: Counter[str] = Counter()  # by cause
+        self.last_error: str | None = None
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, body: Body, stamp_ns: int | None, plan: bool = False) -> int:
+        kind = (Kind.PLAN if plan else Kind.PREDICTION) if isinstance(body, Trajectory) \
+            else {State: Kind.STATE, Phase: Kind.PHASE,
+                  AutopilotLost: Kind.AUTOPILOT_LOST}[type(body)]
+        self._seq[kind] += 1
+        seq = self._seq[kind]
+        data = encode(self.vehicle, seq, self.now_ns() if stamp_ns is None else stamp_ns,
+                      body, plan=plan)
+        topic = TOPIC_OF[kind]
+        self.bus.publish(topic, data)
+        self.sent[topic] += 1
+        self.sent_bytes += len(data)
+        return seq
+
+    def send_state(self, state: State, stamp_ns: int | None = None) -> int:
+        return self._send(state, stamp_ns)
+
+    def send_prediction(self, traj: Trajectory, stamp_ns: int | None = None) -> int:
+        return self._send(traj, stamp_ns)
+
+    def send_plan(self, traj: Trajectory, stamp_ns: int | None = None) -> int:
+        return self._send(traj, stamp_ns, plan=True)
+
+    def send_phase(self, phase: Phase, stamp_ns: int | None = None) -> int:
+        return self._send(phase, stamp_ns)
+
+    def send_autopilot_lost(self, reason: str) -> int:
+        return self._send(AutopilotLost(reason), None)
+
+    # ------------------------------------------------------------------ receiving
+    def _neighbour(self, name: str) -> Neighbour:
+        n = self.neighbours.get(name)
+        if n is None:
+            n = self.neighbours[name] = Neighbour(name)
+        return n
+
+    def poll(self) -> list[Received]:
+        """Take in what has arrived; the messages kept (newest of their kind)."""
+        now = self.now_ns()
+        for ev in self.bus.liveliness():
+            if ev.vehicle == self.vehicle:
+                continue
+            n = self._neighbour(ev.vehicle)
+            n.alive = ev.alive
+            n.seen_alive = n.seen_alive or ev.alive
+        kept = []
+        for d in self.bus.receive():
+            self.received[d.topic] += 1
+            self.received_bytes += len(d.data)
+            try:
+                msg = decode(d.data)
+            except MessageError as exc:
+                self.dropped["malformed"] += 1
+                self.last_error = f"from {d.vehicle}/{d.topic}: {exc}"
+                continue
+            h = msg.header
+            if h.vehicle != d.vehicle or TOPIC_OF[h.kind] != d.topic:
+                self.dropped["wrong key"] += 1
+                self.last_error = (f"a {TOPIC_OF[h.kind]} message from {h.vehicle} under "
+                                   f"{d.vehicle}/{d.topic}")
+                continue
+            if h.vehicle == self.vehicle:
+                continue
+            n = self._neighbour(h.vehicle)
+            old = n.latest.get(h.kind)
+            if old is not None and h.seq <= old.header.seq:
+                self.dropped["out of order"] += 1
+                continue
+            r = Received(h, msg.body, now)
+            n.latest[h.kind] = r
+            if isinstance(msg.body, AutopilotLost):
+                n.lost_autopilot = msg.body.reason
+            kept.append(r)
+        return kept
+
+    def age_s(self, vehicle: str, kind: Kind) -> float | None:
+        """Seconds since the newest ``kind`` from ``vehicle`` was stamped, on this agent's
+        clock; None if nothing has come."""
+        n = self.neighbours.get(vehicle)
+        r = None if n is None else n.latest.get(kind)
+        return None if r is None else (self.now_ns() - r.header.stamp_ns) * 1e-9
+
+    def close(self) -> None:
+        self.bus.close()
