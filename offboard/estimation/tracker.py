@@ -201,7 +201,17 @@ class Tracker:
         self.config = c = config or TrackerConfig()
         self.tracks: list[Track] = []
         self._next_id = TRACK_ID_BASE
-        self._gate_d2: float | None = None  # the gate, on first use (see _gate)
+        # filterpy and scipy's optimize and stats take most of a second to import: here,
+        # when the fleet is made, before any tick (inside one, at the first detection, it
+        # would stall the setpoint stream past an autopilot's offboard timeout), and not
+        # at all for a command that only imports the fleet
+        from filterpy.kalman import IMMEstimator, KalmanFilter
+        from scipy.optimize import linear_sum_assignment
+        from scipy.stats import chi2
+
+        self._kalman, self._imm, self._assign = KalmanFilter, IMMEstimator, \
+            linear_sum_assignment
+        self._gate = float(chi2.ppf(c.gate_probability, 3))
         # the motion models, shared by every track (and their matrices cached by dt)
         self._models: tuple[Any, ...] = (
             (_Model("cv", 6, c.process_noise_m_s2),) if c.model == "cv"
@@ -217,21 +227,7 @@ class Tracker:
         self.no_pose = 0  # ... for want of the vehicle's pose
 
     # ------------------------------------------------------------------ filters
-    # filterpy and scipy's optimize and stats are imported on first use (most of a second
-    # at start-up): a flight in which nothing is sensed never needs them
-
-    @property
-    def _gate(self) -> float:
-        """The association gate on the squared Mahalanobis distance (3 degrees of freedom)."""
-        if self._gate_d2 is None:
-            from scipy.stats import chi2
-
-            self._gate_d2 = float(chi2.ppf(self.config.gate_probability, 3))
-        return self._gate_d2
-
     def _new_filter(self, z: Array) -> tuple[Any, tuple[Any, ...]]:
-        from filterpy.kalman import IMMEstimator, KalmanFilter
-
         c = self.config
         dim = 6 if c.model == "cv" else 9
         P0 = np.zeros((dim, dim))
@@ -244,7 +240,7 @@ class Tracker:
         models = self._models
         filters = []
         for m in models:
-            kf = KalmanFilter(dim_x=dim, dim_z=3)
+            kf = self._kalman(dim_x=dim, dim_z=3)
             kf.x = np.zeros((dim, 1))
             kf.x[:3, 0] = z
             kf.P = P0.copy()
@@ -256,7 +252,7 @@ class Tracker:
             return filters[0], models
         p = c.imm_switch_probability
         M = np.array([[1.0 - p, p], [p, 1.0 - p]])
-        return IMMEstimator(filters, np.array([0.9, 0.1]), M), models
+        return self._imm(filters, np.array([0.9, 0.1]), M), models
 
     # ------------------------------------------------------------------ input
     def _in_view_many(self, p: Array, pos: Array, yaw: float) -> NDArray[np.bool_]:
@@ -396,9 +392,7 @@ class Tracker:
                 nu = Z[None, :, :] - p_pred[:, None, :]  # (T, D, 3)
                 d2 = np.einsum("tdi,tij,tdj->td", nu, S_inv, nu)
                 cost = np.where(d2 <= self._gate, d2, _NO_MATCH)
-                from scipy.optimize import linear_sum_assignment
-
-                rows, cols = linear_sum_assignment(cost)
+                rows, cols = self._assign(cost)
                 for i, j in zip(rows.tolist(), cols.tolist()):
                     if cost[i, j] >= _NO_MATCH:
                         continue
@@ -490,7 +484,7 @@ class Tracker:
                 "radius_m": self.config.obstacle_radius_m,
                 "hits": tr.hits, "age_s": t_s - tr.created_s,
                 "since_hit_s": t_s - tr.last_hit_s}
-            if len(self._models) > 1:  # an IMMEstimator
+            if isinstance(tr.filt, self._imm):
                 row["model_probabilities"] = np.asarray(tr.filt.mu).tolist()
             rows.append(row)
         return {"vehicle_time_s": t_s, "model": self.config.model, "tracks": rows,

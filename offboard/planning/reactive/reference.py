@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.interpolate import CubicSpline
 
 __all__ = ["SplineReference", "cruise_speed"]
 
@@ -70,8 +71,6 @@ class SplineReference:
             if len(pts) == 2 or linear:  # a polyline (an A* path): straight legs
                 xyz = pts
             else:
-                from scipy.interpolate import CubicSpline  # on first use: 0.2 s to import
-
                 spline = CubicSpline(chord, pts, bc_type="natural")
                 u = np.linspace(0.0, chord[-1], max(2, int(chord[-1] * self.SAMPLES_PER_M * 2)))
                 xyz = spline(u)
