@@ -302,3 +302,42 @@ def test_one_hit_of_m_confirms_at_the_first_detection() -> None:
             (e,) = first.estimates(0.0)
             sigma_v = float(np.sqrt(np.linalg.eigvalsh(e.velocity_cov_m2_s2)[-1]))
             assert abs(sigma_v - TrackerConfig().initial_speed_m_s) < 1e-6
+
+
+FIRST_DETECTIONS = """
+import sys
+import numpy as np
+from offboard.domain import FleetState, SensedObstacle
+from offboard.estimation.tracker import Tracker, TrackerConfig
+for model in ("cv", "imm"):
+    tracker = Tracker(TrackerConfig(model=model))
+    before = set(sys.modules)
+    fleet = FleetState(0.0, ("uav1",), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1),
+                       np.ones(1, dtype=bool))
+    for k in range(5):  # a first detection, then associations to its track
+        t = 0.1 * k
+        hit = SensedObstacle(0, t, 65535, (5.0 + 0.1 * k, 0.0, 0.0), 10.0, (0.0, 0.0, -5.0),
+                             (0.0, 0.0, 0.0))
+        tracker.step(t, [hit, hit], fleet)
+        tracker.estimates(t)
+        tracker.to_json(t)
+    assert tracker.tracks, "no track"
+    print(model, sorted(set(sys.modules) - before))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_the_first_detections_import_nothing() -> None:
+    """Everything the tracker needs is imported when it is made, before the flight: an
+    import inside a tick (filterpy and scipy.stats take most of a second) would stall the
+    setpoint stream past an autopilot's offboard timeout. In a fresh interpreter, since
+    this one has imported everything already."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    r = subprocess.run([sys.executable, "-c", FIRST_DETECTIONS], capture_output=True,
+                       text=True, timeout=100, cwd=Path(__file__).resolve().parents[2])
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split("\n")[:2] == ["cv []", "imm []"], r.stdout
