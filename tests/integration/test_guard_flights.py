@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -61,8 +62,11 @@ def _too_fast(sp: Setpoints) -> Setpoints:
     return Setpoints(np.tile([6.0, 0.0, 0.0], (len(sp.yaw_rad), 1)), sp.yaw_rad)  # v_max is 4
 
 
+SLEEP_BUDGET_S = 0.1  # the sleeping case's budget (the mission's is 20 ms) ...
+
+
 def _sleep(sp: Setpoints) -> Setpoints:
-    time.sleep(0.3)  # the budget is 20 ms
+    time.sleep(3 * SLEEP_BUDGET_S)  # ... which each call overruns three times over
     return sp
 
 
@@ -80,11 +84,15 @@ CASES = [
 def test_a_broken_planner_gets_the_fallback_and_the_fleet_lands(
         tmp_path: Path, name: str, bad: Callable[[Setpoints], Setpoints], words: str) -> None:
     mission = load_mission(MISSION)
+    if name == "sleeps":
+        # the sleeping planner: the budget judged on the machine's clock, as in real time
+        # (in lockstep's own vehicle time a call takes none), and 100 ms, not the mission's
+        # 20 ms: the good planner's calls before it (about 1 ms) stay within it however
+        # loaded the machine, so that every fallback is the sleeper's. The others are
+        # judged on vehicle time, where a loaded machine adds no fallback of its own
+        mission = replace(mission, planner=replace(mission.planner, budget_s=SLEEP_BUDGET_S))
     log, truth_path = tmp_path / "flight.mcap", tmp_path / "truth.mcap"
     planner = Breaks(build_planner(mission), bad)
-    # the sleeping planner: the budget judged on the machine's clock, as in real time (its
-    # 0.3 s against 20 ms; in lockstep's own vehicle time a call takes none); the others
-    # on vehicle time, so that a loaded machine adds no fallback of its own
     flight = fly_lockstep(mission, log, planner=planner, truth_path=truth_path,
                           enforce_budget=name == "sleeps")
     r = flight.result
