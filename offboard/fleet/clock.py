@@ -12,6 +12,11 @@ has counted since it was first heard (``t0_i``), on the clock of the first vehic
 heard (``epoch``). The median keeps it steady when a vehicle is lost or its clock
 stalls. In a simulation all vehicles share one clock and this is the simulator's time,
 on which the mission's moving obstacles are declared.
+
+A link may count on another link's clock (``clock_of``): an agent's neighbours, whose
+states it hears over the network, are stamped on its own vehicle's clock
+(:class:`~offboard.agents.peer.PeerLink`), so they take that vehicle's first stamp and do
+not count in the fleet's time.
 """
 
 from __future__ import annotations
@@ -29,11 +34,19 @@ __all__ = ["FleetClock"]
 
 
 class FleetClock:
-    def __init__(self, wall: WallClock, links: Sequence[VehicleLink]) -> None:
+    def __init__(self, wall: WallClock, links: Sequence[VehicleLink],
+                 clock_of: Sequence[int] | None = None) -> None:
         self.wall = wall
         self._links = list(links)
         self._boot0_ms = np.full(len(self._links), np.nan)
         self._epoch_s = float("nan")
+        n = len(self._links)
+        self._clock_of = list(range(n)) if clock_of is None else list(clock_of)
+        if len(self._clock_of) != n or any(
+                not 0 <= c < n or self._clock_of[c] != c for c in self._clock_of):
+            raise ValueError(f"clock_of {self._clock_of}: each link counts on its own clock "
+                             f"or on one that does")
+        self._own = np.array([c == i for i, c in enumerate(self._clock_of)], dtype=bool)
 
     @property
     def started(self) -> bool:
@@ -43,22 +56,27 @@ class FleetClock:
     def observe(self) -> None:
         """Note the first stamp of every vehicle heard for the first time."""
         for i, link in enumerate(self._links):
-            if self._boot0_ms[i] != self._boot0_ms[i] and link.telemetry.time_boot_ms > 0:
+            if not self._own[i] or self._boot0_ms[i] == self._boot0_ms[i]:
+                continue
+            if link.telemetry.time_boot_ms > 0:
                 tb = float(link.telemetry.time_boot_ms)
                 self._boot0_ms[i] = tb
                 if not self.started:
                     self._epoch_s = tb / 1000.0
+        for i, c in enumerate(self._clock_of):
+            if c != i:
+                self._boot0_ms[i] = self._boot0_ms[c]
 
     def vehicle_s(self, reachable: NDArray[np.bool_] | None = None) -> float:
         """Fleet vehicle time (s); 0 before any vehicle has reported its time."""
         if not self.started:
             return 0.0
-        b0 = self._boot0_ms
+        b0, own = self._boot0_ms, self._own
         since = [lk.telemetry.time_boot_ms - b0[i] for i, lk in enumerate(self._links)
-                 if b0[i] == b0[i] and (reachable is None or reachable[i])]
+                 if own[i] and b0[i] == b0[i] and (reachable is None or reachable[i])]
         if not since:  # every vehicle heard is lost: the last word of any of them
             since = [lk.telemetry.time_boot_ms - b0[i] for i, lk in enumerate(self._links)
-                     if b0[i] == b0[i]]
+                     if own[i] and b0[i] == b0[i]]
         since.sort()
         k = len(since)
         mid = since[k // 2] if k % 2 else 0.5 * (since[k // 2 - 1] + since[k // 2])

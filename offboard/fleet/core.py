@@ -87,6 +87,11 @@ class Fleet:
     on the machine's clock is used, and counted in the result's ``ticks_over_budget``
     (:class:`~offboard.safety.runner.InlineRunner`). ``enforce_budget`` judges it on the
     machine's clock there too, as in real time: such a call is the guard's fallback.
+
+    ``commanded`` (all by default), ``clock_of`` and ``sequencer`` are an agent's
+    (:mod:`offboard.agents`): the vehicles this fleet commands, the links whose stamps
+    are on another link's clock (:class:`~offboard.fleet.clock.FleetClock`), and the
+    sequence (made from the loop and the safe stop).
     """
 
     def __init__(self, mission: Mission, links: Sequence[VehicleLink], planner: Planner,
@@ -94,21 +99,24 @@ class Fleet:
                  clock: WallClock | None = None,
                  on_update: Callable[[FleetSnapshot], None] | None = None,
                  world_estimator: WorldEstimator | None = None,
-                 enforce_budget: bool = False) -> None:
+                 enforce_budget: bool = False, commanded: Sequence[bool] | None = None,
+                 clock_of: Sequence[int] | None = None,
+                 sequencer: Callable[[FleetLoop, SafeStop], Sequencer] | None = None,
+                 safety: SafetyLayer | None = None) -> None:
         if len(links) != len(mission.vehicles):
             raise ValueError("one link per mission vehicle")
         self.planner = planner
         self.enforce_budget = enforce_budget
-        self.safety = SafetyLayer.for_mission(mission)
+        self.safety = safety if safety is not None else SafetyLayer.for_mission(mission)
         self.guard = self.safety.guard
         self.metrics = FlightMetrics(mission)
         self.loop = FleetLoop(
             mission, links, clock if clock is not None else SystemClock(), speed, recorder,
             self.safety, self.metrics,
             world_estimator if world_estimator is not None else world_estimator_for(mission),
-            planner.name, on_update)
+            planner.name, on_update, commanded=commanded, clock_of=clock_of)
         self.stopper = SafeStop(self.loop)
-        self.sequencer = Sequencer(self.loop, self.stopper)
+        self.sequencer = (sequencer or Sequencer)(self.loop, self.stopper)
         loop = self.loop
         self.links, self.n, self.names = loop.links, loop.n, loop.names
         self.recorder, self.speed, self.wall, self.clock = (loop.recorder, loop.speed,

@@ -11,6 +11,12 @@ fed separately, four times a second of wall time, in every phase.
 the sequencer (:mod:`offboard.fleet.sequencer`) and the safe stop
 (:mod:`offboard.fleet.safe_stop`) drive the flight through it and through the state kept
 here: the phase, the result, the lost and released vehicles, what the tick streams.
+
+The loop commands the vehicles of ``commanded`` (all of them, unless told otherwise). An
+agent (:mod:`offboard.agents`) commands its own vehicle only; its other links are its
+neighbours, heard over the network: their states go into every tick, they are sent
+nothing, and one lost in the mission (its agent gone) is flown round as a vehicle no one
+commands, while before the mission it ends the flight as a lost vehicle does.
 """
 
 from __future__ import annotations
@@ -57,17 +63,22 @@ class FleetLoop:
 
     HEARTBEAT_PERIOD_S = 1.0
     VIEW_PERIOD_S = 0.25
+    # the phases in which a neighbour lost (not commanded here) does not end the flight
+    FLY_ROUND_LOST_IN = ("mission", "spread", "unreachable", "hold", "land", "abort",
+                         "aborted", "done")
 
     def __init__(self, mission: Mission, links: Sequence[VehicleLink], wall: WallClock,
                  speed: float, recorder: Recorder | None, safety: SafetyLayer,
                  metrics: FlightMetrics, world_estimator: WorldEstimator, planner_name: str,
-                 on_update: Callable[[FleetSnapshot], None] | None = None) -> None:
+                 on_update: Callable[[FleetSnapshot], None] | None = None,
+                 commanded: Sequence[bool] | None = None,
+                 clock_of: Sequence[int] | None = None) -> None:
         self.mission = mission
         self.links = list(links)
         self.recorder = recorder
         self.speed = speed
         self.wall = wall
-        self.clock = FleetClock(self.wall, self.links)
+        self.clock = FleetClock(self.wall, self.links, clock_of)
         self._on_update = on_update
         self.view_error = ""  # why the view was turned off, if it failed
         self.n = len(self.links)
@@ -79,6 +90,12 @@ class FleetLoop:
         self.slots = mission.final_slots_ned_m()
         self.stop_requested = False
         self.lost = np.zeros(self.n, dtype=bool)
+        self.commanded = (np.ones(self.n, dtype=bool) if commanded is None
+                          else np.array(commanded, dtype=bool))
+        if self.commanded.shape != (self.n,) or not self.commanded.any():
+            raise ValueError("the loop must command at least one of its vehicles")
+        # after every pass (an agent announces its state to its neighbours here)
+        self.on_pass: Callable[[], None] | None = None
         # vehicles that left offboard in the mission: sent nothing more (but heartbeats)
         self.released = np.zeros(self.n, dtype=bool)
         self.last_state: list[str] = [""] * self.n  # a lost vehicle's last known state
@@ -151,6 +168,8 @@ class FleetLoop:
             self._next_tick_t = max(self._next_tick_t + period, t + 0.5 * period)
             self.tick.run(t, self.stream_mode == "plan", self._poll_started,
                           spread=self.stream_mode == "spread")
+        if self.on_pass is not None:
+            self.on_pass()
         if now - self._last_view >= self.VIEW_PERIOD_S:
             self.update_view()
         if self.stop_requested:
@@ -181,13 +200,21 @@ class FleetLoop:
             last = link.telemetry.last_rx_wall_s
             if self.lost[i] or last == -math.inf:
                 continue
-            if now - last > timeout:
-                self.lost[i] = True
-                self._t_cache = None
-                self.last_state[i] = self.describe(i)
-                self.result.lost_vehicles.append(link.name)
-                raise LinkLost(f"{link.name}: link lost (no valid frame for {timeout:.1f} s; "
-                               f"last known: {self.last_state[i]})")
+            gone: str | None = getattr(link, "gone", None)  # a neighbour's agent left
+            if gone is None and now - last <= timeout:
+                continue
+            self.lost[i] = True
+            self._t_cache = None
+            self.last_state[i] = self.describe(i)
+            self.result.lost_vehicles.append(link.name)
+            why = (f"{link.name}: link lost (no valid frame for {timeout:.1f} s; last known: "
+                   f"{self.last_state[i]})" if gone is None
+                   else f"{link.name}: {gone} (last known: {self.last_state[i]})")
+            if self.commanded[i] or self.phase not in self.FLY_ROUND_LOST_IN:
+                raise LinkLost(why)
+            if self.recorder is not None:
+                self.recorder.phase(self.wall.time_ns(), self.phase,
+                                    why + "; flown round as a vehicle no one commands")
 
     def _check_offboard(self) -> None:
         """A vehicle that leaves offboard in the mission (or, before it, the mode its
@@ -196,7 +223,7 @@ class FleetLoop:
         no mode, no landing) and lands the rest; it is reported, and counted as left
         armed while it is."""
         for i, lk in enumerate(self.links):
-            if self.lost[i] or self.released[i]:
+            if self.lost[i] or self.released[i] or not self.commanded[i]:
                 continue
             if not lk.telemetry.armed:  # a kill switch, or the autopilot's own disarm
                 self.released[i] = True
@@ -237,7 +264,7 @@ class FleetLoop:
 
     def command_all(self, what: str, send: Callable[[VehicleLink], PendingCommand]) -> None:
         """Send to every reachable vehicle and wait for every ACK; raise on any refusal."""
-        idx = [i for i in range(self.n) if not self.lost[i]]
+        idx = [i for i in range(self.n) if not self.lost[i] and self.commanded[i]]
         pending = [(i, send(self.links[i])) for i in idx]
         self.wait(what, lambda: all(pc.done for _, pc in pending), 10.0, wall_floor_s=5.0)
         errors = [pc.error for _, pc in pending if pc.error]

@@ -69,7 +69,7 @@ class SafeStop:
         if in_mission:
             loop.mission_end_t = loop.vehicle_time_s()
         loop.set_phase("abort", loop.result.reason)
-        if (in_mission and loop.streaming and not loop.lost.any()
+        if (in_mission and loop.streaming and not (loop.lost & loop.commanded).any()
                 and not loop.released.any()):
             loop.stop_requested = False
             try:
@@ -79,7 +79,8 @@ class SafeStop:
                 loop.set_phase("abort", f"spacing for landing stopped: {exc}")
         loop.streaming = False
         loop.stop_requested = False
-        ok = [i for i in range(loop.n) if not loop.lost[i] and not loop.released[i]]
+        ok = [i for i in range(loop.n)
+              if loop.commanded[i] and not loop.lost[i] and not loop.released[i]]
         for i in ok:
             lk = loop.links[i]
             try:
@@ -131,6 +132,8 @@ class SafeStop:
         the result with why. ``touched``: whether the service sent the fleet anything."""
         loop = self.loop
         for i, lk in enumerate(loop.links):
+            if not loop.commanded[i]:  # a neighbour: its own agent's account
+                continue
             if loop.lost[i]:
                 if "armed," in loop.last_state[i] and "disarmed" not in loop.last_state[i]:
                     loop.result.left_armed.append(ArmedReport(

@@ -8,6 +8,12 @@ setpoints, enters offboard, runs the mission to its goal, spaces the vehicles fo
 holds and lands. Each step waits on :meth:`~offboard.fleet.loop.FleetLoop.wait` and
 raises when it fails; what then happens to the vehicles is the safe stop's
 (:mod:`offboard.fleet.safe_stop`).
+
+The steps act on the vehicles the loop commands (all of them in ``offboard fly``). After
+each of the steps that the fleet takes together (every vehicle ready, armed, airborne,
+in offboard, at the goal) the sequence calls :meth:`Sequencer.reached`, which does
+nothing here; an agent's sequence (:class:`~offboard.agents.sequence.AgentSequencer`)
+announces the step there and waits until every neighbour has announced it too.
 """
 
 from __future__ import annotations
@@ -43,17 +49,28 @@ class Sequencer:
         self.landing = landing
         self._refused_streams: dict[str, list[str]] = {}
 
+    @property
+    def own(self) -> list[int]:
+        """The vehicles this sequence commands (indices into the loop's links)."""
+        return [i for i in range(self.loop.n) if self.loop.commanded[i]]
+
+    def reached(self, step: str) -> None:
+        """The commanded vehicles have done ``step`` (one of ``ready``, ``armed``,
+        ``airborne``, ``offboard``, ``goal``, ``landing``). A sequence of one fleet
+        goes on; an agent's waits for its neighbours here."""
+
     def _check_identity(self) -> None:
         """Refuse, before any command, a vehicle whose HEARTBEAT names another autopilot
         than its mission flavour, and a fleet with a vehicle already armed or flying."""
         wrong = []
-        for lk in self.loop.links:
+        mine = [self.loop.links[i] for i in self.own]
+        for lk in mine:
             why = lk.wrong_autopilot()
             if why is not None:
                 wrong.append(f"{lk.name} (system id {lk.sysid}): {why}")
         if wrong:
             raise TakeoverRefused("; ".join(wrong) + "; refusing to fly (no command was sent)")
-        busy = [lk.name for lk in self.loop.links if lk.telemetry.armed or lk.telemetry.in_air]
+        busy = [lk.name for lk in mine if lk.telemetry.armed or lk.telemetry.in_air]
         if busy:
             raise TakeoverRefused(f"{', '.join(busy)}: already armed or flying; refusing to "
                                   f"take over (no command was sent)")
@@ -63,7 +80,7 @@ class Sequencer:
         REQUEST_DATA_STREAM where that is refused). That each required message comes is
         part of readiness (an autopilot may hold some back until its estimator has an
         origin, as ArduPilot does LOCAL_POSITION_NED)."""
-        pending = [(lk, lk.request_streams()) for lk in self.loop.links]
+        pending = [(lk, lk.request_streams()) for lk in (self.loop.links[i] for i in self.own)]
         # one request at a time per link (an ACK names only the command), each done when
         # ACKed or after its last retry (MavlinkLink: 20 x 0.3 s): on a lossy link that
         # can take a while, and it always ends
@@ -87,7 +104,7 @@ class Sequencer:
     def _wait_ready(self) -> None:
         """Wait until every vehicle streams what the fleet reads and reports it can arm,
         up to ``ready_timeout_s``; the error names what each vehicle still lacks."""
-        links = self.loop.links
+        links = [self.loop.links[i] for i in self.own]
         timeout = self.loop.mission.ready_timeout_s
         try:
             self.loop.wait("every vehicle ready to arm",
@@ -137,7 +154,8 @@ class Sequencer:
         loop = self.loop
         links = loop.links
         t0 = loop.vehicle_time_s()
-        pending = {i: links[i].arm(True) for i in range(loop.n)}
+        own = self.own
+        pending = {i: links[i].arm(True) for i in own}
         again_at: dict[int, float] = {}
         last_error: dict[int, str] = {}
         timeout = loop.mission.ready_timeout_s
@@ -157,7 +175,7 @@ class Sequencer:
                         del again_at[i]
                         pending[i] = links[i].arm(True)
             return all(pc.ok for pc in pending.values()) and all(
-                lk.telemetry.armed for lk in links)
+                links[i].telemetry.armed for i in own)
 
         try:
             loop.wait("every vehicle armed", armed, timeout + 5.0)
@@ -168,19 +186,22 @@ class Sequencer:
         """The sequence, from the first HEARTBEAT to every vehicle landed and disarmed."""
         loop = self.loop
         m, links, n, tick = loop.mission, loop.links, loop.n, loop.tick
+        own = self.own
+        mine = [links[i] for i in own]
         loop.set_phase("connect")
         loop.wait("a HEARTBEAT from every vehicle",
-                  lambda: all(lk.telemetry.heartbeat_wall_s > -math.inf for lk in links),
+                  lambda: all(links[i].telemetry.heartbeat_wall_s > -math.inf for i in own),
                   15.0, wall_floor_s=15.0,
-                  behind=lambda: [i for i, lk in enumerate(links)
-                                  if lk.telemetry.heartbeat_wall_s == -math.inf])
+                  behind=lambda: [i for i in own
+                                  if links[i].telemetry.heartbeat_wall_s == -math.inf])
         self._check_identity()
         loop.set_phase("streams")
         self._negotiate_streams()
         loop.set_phase("health")
         self._wait_ready()
+        self.reached("ready")
         self._resolve_frame()
-        before = [(lk, lk.set_mode_before_arm()) for lk in links]
+        before = [(lk, lk.set_mode_before_arm()) for lk in mine]
         pcs = [(lk, pc) for lk, pc in before if pc is not None]
         if pcs:
             loop.set_phase("mode")
@@ -190,6 +211,7 @@ class Sequencer:
                 raise CommandError("; ".join(errors))
         loop.set_phase("arm")
         self._arm_all()
+        self.reached("armed")
         loop.set_phase("takeoff")
         alt = m.takeoff_alt_m
         loop.command_all("takeoff", lambda lk: lk.takeoff(alt))
@@ -217,8 +239,9 @@ class Sequencer:
 
         # every vehicle is looked at each pass (a list, not a short-circuit), so that each
         # one's TAKEOFF is seen
-        loop.wait(f"takeoff to {alt:.1f} m", lambda: all([is_up(i) for i in range(n)]),
-                  30.0 + 3.0 * alt, behind=lambda: [i for i in range(n) if not is_up(i)])
+        loop.wait(f"takeoff to {alt:.1f} m", lambda: all([is_up(i) for i in own]),
+                  30.0 + 3.0 * alt, behind=lambda: [i for i in own if not is_up(i)])
+        self.reached("airborne")
         loop.set_phase("prestream")
         loop.streaming = True
         loop.stream_mode = "zero"
@@ -227,9 +250,9 @@ class Sequencer:
         loop.set_phase("offboard")
         loop.command_all("offboard", lambda lk: lk.set_mode(Mode.OFFBOARD))
         loop.wait("every vehicle in offboard",
-                  lambda: all(lk.telemetry.mode == Mode.OFFBOARD for lk in links), 5.0,
-                  behind=lambda: [i for i, lk in enumerate(links)
-                                  if lk.telemetry.mode != Mode.OFFBOARD])
+                  lambda: all(lk.telemetry.mode == Mode.OFFBOARD for lk in mine), 5.0,
+                  behind=lambda: [i for i in own if links[i].telemetry.mode != Mode.OFFBOARD])
+        self.reached("offboard")
         loop.set_phase("mission")
         loop.mission_t0 = loop.vehicle_time_s()
         loop.metrics.start(loop.mission_t0)
@@ -247,6 +270,7 @@ class Sequencer:
             loop.set_phase("unreachable", tick.unreachable)
         loop.result.mission_time_s = loop.vehicle_time_s() - loop.mission_t0
         loop.mission_end_t = loop.vehicle_time_s()
+        self.reached("goal")
         self.landing.spread_before_landing()
         loop.set_phase("hold")
         loop.stream_mode = "zero"
@@ -254,7 +278,8 @@ class Sequencer:
         loop.streaming = False
         loop.set_phase("land")
         loop.command_all("landing", lambda lk: lk.land())
+        self.reached("landing")
         loop.wait("every vehicle landed and disarmed",
-                  lambda: all(not lk.telemetry.armed for lk in links), 60.0 + 3.0 * alt,
-                  behind=lambda: [i for i, lk in enumerate(links) if lk.telemetry.armed])
+                  lambda: all(not lk.telemetry.armed for lk in mine), 60.0 + 3.0 * alt,
+                  behind=lambda: [i for i in own if links[i].telemetry.armed])
         loop.set_phase("done")
