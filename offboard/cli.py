@@ -2,6 +2,9 @@
 
     offboard fly MISSION.toml [--sitl | --lockstep] [--speed S] [--log PATH] [--no-live]
                  [--seed K] [--loss P] [--latency-ms L]
+                 [--agents [--net-delay-ms D] [--net-jitter-ms J] [--net-loss P]]
+    offboard agent MISSION.toml --vehicle NAME [--log PATH] [--speed S]
+                   [--zenoh-config FILE | --listen PORT --peer PORT ...] [--json]
     offboard evaluate SUITE [--planners a,b] [--repeat K] [--out DIR] [--workers N]
     offboard replay LOG.mcap [--json | --check | --planner KIND [-o OUT] | --to URL [--rate R]
                     | --live [--port P] [--rate R]] [--set K=V ...]
@@ -33,7 +36,7 @@ import sys
 from collections.abc import Callable
 
 from offboard import __version__
-from offboard.commands import evaluate, fly, plan, replay, report
+from offboard.commands import agent, evaluate, fly, plan, replay, report
 from offboard.common.cliargs import EXIT_BAD_INPUT, CliError, OneLineParser, fail
 
 __all__ = ["main", "build_parser"]
@@ -42,6 +45,7 @@ __all__ = ["main", "build_parser"]
 _COMMANDS: dict[str, tuple[Callable[[argparse._SubParsersAction], None],
                            Callable[[argparse.Namespace], int]]] = {
     "fly": (fly.add_parser, fly.fly_command),
+    "agent": (agent.add_parser, agent.agent_command),
     "evaluate": (evaluate.add_parser, evaluate.evaluate_command),
     "replay": (replay.add_parser, replay.replay_command),
     "report": (report.add_parser, report.report_command),

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 __all__ = ["TOPICS", "Delivery", "LivelinessEvent", "Bus", "LinkModel", "MemoryNetwork",
-           "MemoryBus", "FaultyBus", "key_of", "liveliness_key", "check_key_chunk"]
+           "MemoryBus", "FaultyBus", "key_of", "liveliness_key", "check_key_chunk",
+           "mission_key"]
 
 #: the topics an agent publishes, one key each
 TOPICS = ("state", "prediction", "plan", "phase", "lost")
@@ -34,6 +35,11 @@ def check_key_chunk(what: str, name: str) -> str:
         raise ValueError(f"{what} {name!r} cannot name a network key: use letters, digits, "
                          f"'_', '.' and '-' only")
     return name
+
+
+def mission_key(name: str) -> str:
+    """A mission's name as a key chunk: each character a key cannot hold becomes ``_``."""
+    return re.sub(r"[^A-Za-z0-9_.\-]", "_", name) or "mission"
 
 
 def key_of(mission: str, vehicle: str, topic: str) -> str:

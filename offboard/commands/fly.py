@@ -1,5 +1,6 @@
 """``offboard fly MISSION.toml [--sitl | --lockstep] [--speed S] [--log PATH] [--no-live]
-[--seed K] [--loss P] [--latency-ms L]``.
+[--seed K] [--loss P] [--latency-ms L] [--agents [--net-delay-ms D] [--net-jitter-ms J]
+[--net-loss P] [--agent-base-port PORT]]``.
 
 Checks every input first (the mission, the log paths, the ports, the file descriptors),
 then flies: over the vehicles' own links, against the bundled simulator started as a
@@ -9,6 +10,12 @@ loaded only for those two: a machine without the simulator flies real vehicles. 
 and SIGTERM ask for a safe stop. Exit codes: 0 the mission succeeded; 1 it failed or was
 stopped (every vehicle was landed and disarmed) or could not start; 2 bad input (no
 vehicle was touched).
+
+With ``--agents`` each vehicle is flown by an agent of its own (:mod:`offboard.agents`):
+with ``--sitl`` one ``offboard agent`` process per vehicle, over Zenoh on 127.0.0.1
+(:mod:`offboard.harness.agent_procs`); with ``--lockstep`` every agent in this process,
+over an in-memory network that delays and loses messages as ``--net-*`` say
+(:mod:`offboard.harness.agents`). Their logs go in ``<log>.agents/<vehicle>.mcap``.
 """
 
 from __future__ import annotations
@@ -77,6 +84,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                           "safety filter (to reproduce a seed as published; the log records it)")
     fly.add_argument("--latency-ms", type=finite(0.0, 1e4), default=None,
                      help="one-way latency on every simulated link (--sitl, --lockstep)")
+    fly.add_argument("--agents", action="store_true",
+                     help="one agent per vehicle, exchanging states over the agents' network "
+                          "(--sitl: a process each, over Zenoh; --lockstep: in this process)")
+    fly.add_argument("--net-delay-ms", type=finite(0.0, 5000.0), default=0.0,
+                     help="--agents --lockstep: the agents' network's delay")
+    fly.add_argument("--net-jitter-ms", type=finite(0.0, 5000.0), default=0.0,
+                     help="--agents --lockstep: a uniform 0..J ms more on each message")
+    fly.add_argument("--net-loss", type=finite(0.0, 0.99), default=0.0,
+                     help="--agents --lockstep: the share of messages lost")
+    fly.add_argument("--agent-base-port", type=natural, default=None,
+                     help="--agents --sitl: agent i's Zenoh port is this + i (default 17447)")
 
 
 def _fmt(x: float, unit: str = " m") -> str:
@@ -172,6 +190,17 @@ def fly_command(args: argparse.Namespace) -> int:
     for name, value in (("--loss", args.loss), ("--latency-ms", args.latency_ms)):
         if value is not None and not (args.sitl or args.lockstep):
             raise CliError(name, "needs --sitl or --lockstep (it sets the simulator's links)")
+    if args.agents and not (args.sitl or args.lockstep):
+        raise CliError("--agents", "needs --sitl or --lockstep (on real vehicles, start "
+                                   "'offboard agent' on each companion computer)")
+    for name, value, zero in (("--net-delay-ms", args.net_delay_ms, 0.0),
+                              ("--net-jitter-ms", args.net_jitter_ms, 0.0),
+                              ("--net-loss", args.net_loss, 0.0)):
+        if value != zero and not (args.agents and args.lockstep):
+            raise CliError(name, "needs --agents --lockstep (it sets the in-memory network "
+                                 "between the agents)")
+    if args.agent_base_port is not None and not (args.agents and args.sitl):
+        raise CliError("--agent-base-port", "needs --agents --sitl")
     if args.sitl:
         from offboard.harness.sitl_child import sitl_problem
 
@@ -220,7 +249,14 @@ def fly_command(args: argparse.Namespace) -> int:
             if live is not None:
                 live.start()
             try:
-                if args.lockstep:
+                if args.agents:
+                    from offboard.harness.agents import agents_log_dir
+
+                    log_dir = agents_log_dir(log_path)
+                    make_parent(log_dir / "x.mcap", "--log (the agents' logs)")
+                    result, extra = _fly_agents(args, mission, scenario, log_dir,
+                                                truth_path)
+                elif args.lockstep:
                     result, extra = _fly_lockstep(args, mission, scenario, log_path,
                                                   truth_path, live, stopper)
                 else:
@@ -231,10 +267,11 @@ def fly_command(args: argparse.Namespace) -> int:
                     live.stop()
     except RuntimeError as exc:
         raise CliError("", str(exc), EXIT_FAILURE) from exc
+    flight_log = None if args.agents else log_path  # (the agents': in extra)
     if args.json:
-        live_json.result(result, log_path, truth_path, _p99_ms(result))
+        live_json.result(result, flight_log, truth_path, _p99_ms(result))
     else:
-        _summary(result, log_path, truth_path, extra)
+        _summary(result, flight_log, truth_path, extra)
     return 0 if result.success else EXIT_FAILURE
 
 
@@ -327,6 +364,37 @@ def _fly_lockstep(args: argparse.Namespace, mission: Mission, scenario: Any,
     return flight.result, [f"lockstep                {flight.vehicle_time_s:.1f} s of vehicle "
                            f"time in {flight.wall_s:.1f} s "
                            f"({flight.real_time_factor:.1f}x real time)"]
+
+
+def _fly_agents(args: argparse.Namespace, mission: Mission, scenario: Any, log_dir: Path,
+                truth_path: Path | None) -> tuple[FlightResult, list[str]]:
+    """One agent per vehicle: in this process (--lockstep) or a process each (--sitl)."""
+    from offboard.agents.bus import LinkModel
+    from offboard.harness import agents as harness_agents
+
+    if args.lockstep:
+        model = LinkModel(args.net_delay_ms / 1000.0, args.net_jitter_ms / 1000.0,
+                          args.net_loss, seed=args.seed)
+        flight = harness_agents.fly_agents_lockstep(mission, log_dir, seed=args.seed,
+                                                    network=model, scenario=scenario,
+                                                    truth_path=truth_path)
+        extra = [f"agents                  {len(flight.results)}, logs in {log_dir}/",
+                 f"lockstep                {flight.vehicle_time_s:.1f} s of vehicle time in "
+                 f"{flight.wall_s:.1f} s"]
+        return flight.result, extra
+    from offboard.harness.agent_procs import DEFAULT_AGENT_BASE_PORT
+    from offboard.harness.sitl_child import start_sitl, stop_sitl
+    from offboard.harness.truth import judge, read_truth_collisions
+
+    assert truth_path is not None
+    base = args.agent_base_port or DEFAULT_AGENT_BASE_PORT
+    sim = start_sitl(mission, truth_path, args.speed, args.seed, args.loss, args.latency_ms)
+    try:
+        result, procs = harness_agents.fly_agent_processes(mission, log_dir, args.speed, base)
+    finally:
+        stop_sitl(sim)
+    judge(result, read_truth_collisions(truth_path), mission)
+    return result, [f"agents                  {len(procs)} processes, logs in {log_dir}/"]
 
 
 def _fly_links(args: argparse.Namespace, mission: Mission, log_path: Path,

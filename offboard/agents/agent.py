@@ -1,0 +1,246 @@
+"""One vehicle's agent: the service's fleet, commanding one vehicle, its neighbours heard.
+
+:class:`Agent` flies vehicle ``name`` of a mission as ``offboard fly`` flies the whole
+fleet, with the same loop, tick, planner, safety layer and recording
+(:class:`~offboard.fleet.Fleet`), over a link to that vehicle's autopilot only. Every
+other vehicle is a :class:`~offboard.agents.peer.PeerLink`: its state as its agent
+announces it over the network (:class:`~offboard.agents.network.AgentNetwork`). The
+agent sends its own vehicle's state at the planner's rate and its phase when it changes
+(and twice a second, for a message lost).
+
+**The sequence without a centre** (:class:`AgentSequencer`). Each agent takes its own
+vehicle through the service's sequence and, at each step the fleet takes together,
+announces it and waits until every neighbour has announced it too:
+
+========== ================================= =============================================
+step       announced when its vehicle is      waits for every neighbour to have announced
+========== ================================= =============================================
+ready      streaming and able to arm          ``ready`` (up to ``ready_timeout_s``)
+armed      armed                              ``armed`` (30 s)
+airborne   at the takeoff altitude             ``airborne`` (30 s)
+mission    in offboard                        ``mission`` (10 s): the mission starts
+holding    at the goal (the whole fleet's)    nothing: each agent lands its own
+landing    landing                            nothing
+========== ================================= =============================================
+
+A neighbour that announces ``failed``, or is lost (no state for the mission's
+``link_timeout_s``, its liveliness token gone, its autopilot lost) before the mission
+starts ends the agent's flight: its own vehicle holds and lands, as the service's safe
+stop does (the rule: no fleet flies a mission that not every vehicle started). One lost
+in the mission is flown round as a vehicle no one commands, at its last known state,
+and the goal is judged on the others.
+
+**The start.** The mission starts at one instant for every agent: each proposes a start
+``START_LEAD_S`` (plus twice the delay budget) ahead when its vehicle is in offboard,
+and all start at the latest proposal, which each knows once every neighbour has
+announced the mission (phases are sent again every 0.1 s, so a lost one costs little).
+Vehicles that started apart would meet one another hovering, at the start, where the
+pair rule expects both to give way.
+
+**Delay.** A neighbour's state is ``age`` old when it is used; the tick carries it
+forward by its velocity for up to ``delay_budget_s`` and two lost states more (a
+vehicle's own telemetry, 0.1 s), and the safety filter's response time is
+``delay_budget_s`` longer: every stopping distance it keeps allows for a neighbour that
+reacts that much later.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from offboard.agents.messages import PHASES, Phase, State
+from offboard.agents.network import AgentNetwork
+from offboard.agents.peer import PeerHub, PeerLink
+from offboard.clock import WallClock
+from offboard.fleet import Fleet, FleetError, FlightResult
+from offboard.fleet.loop import FleetLoop
+from offboard.fleet.safe_stop import SafeStop
+from offboard.fleet.sequencer import Sequencer
+from offboard.fleet.tick import Recorder
+from offboard.link.base import Mode, VehicleLink
+from offboard.mission import Mission
+from offboard.planning.base import Planner
+from offboard.safety.layer import SafetyLayer
+
+__all__ = ["Agent", "AgentSequencer", "ANNOUNCED", "BARRIERS"]
+
+#: the phase an agent announces at each step of the sequence
+ANNOUNCED = {"ready": "ready", "armed": "armed", "airborne": "airborne",
+             "offboard": "mission", "goal": "holding", "landing": "landing"}
+#: the steps at which an agent waits for its neighbours, with the wait's vehicle time
+BARRIERS = {"armed": 30.0, "airborne": 30.0, "offboard": 10.0}
+DEFAULT_DELAY_BUDGET_S = 0.1
+PHASE_RESEND_S = 0.1  # the phase again, for one lost (a few dozen bytes)
+START_LEAD_S = 1.0  # a proposed mission start is this far ahead (and twice the delay budget)
+
+
+class AgentSequencer(Sequencer):
+    """The service's sequence for the agent's own vehicle, met with the neighbours' at
+    each step (see :mod:`offboard.agents.agent`)."""
+
+    def __init__(self, loop: FleetLoop, landing: SafeStop, agent: Agent) -> None:
+        super().__init__(loop, landing)
+        self.agent = agent
+
+    def reached(self, step: str) -> None:
+        phase = ANNOUNCED[step]
+        agent = self.agent
+        start = 0
+        if step == "offboard":  # the mission's start, proposed ahead
+            lead_s = START_LEAD_S + 2.0 * agent.delay_budget_s
+            start = agent.network.now_ns() + int(round(lead_s / self.loop.speed * 1e9))
+        agent.announce(phase, start)
+        if step == "ready":
+            timeout = self.loop.mission.ready_timeout_s
+        elif step in BARRIERS:
+            timeout = BARRIERS[step]
+        else:
+            return
+        rank = PHASES.index(phase)
+        loop = self.loop
+
+        def behind() -> list[int]:
+            out = []
+            for i, peer in self.agent.peers.items():
+                if peer.phase == "failed":
+                    raise FleetError(f"{peer.name}: its agent failed; this agent does not "
+                                     f"go on without it")
+                if loop.lost[i]:
+                    continue  # (a loss before the mission has ended the flight already)
+                if not peer.phase or PHASES.index(peer.phase) < rank:
+                    out.append(i)
+            return out
+
+        loop.wait(f"every neighbour {phase}", lambda: not behind(), timeout,
+                  wall_floor_s=max(5.0, timeout),
+                  behind=lambda: [i for i in behind()])
+        if step == "offboard":
+            self._start_together(start)
+
+    def _start_together(self, own_ns: int) -> None:
+        """Wait for the agreed start: the latest of every agent's proposal, which each
+        agent knows once every neighbour has announced the mission (each proposes a
+        start ahead by more than the phase takes to arrive, so that all start at once)."""
+        agent, loop = self.agent, self.loop
+        peers = [p for i, p in agent.peers.items() if not loop.lost[i]]
+        loop.wait("every neighbour's proposed start",
+                  lambda: all(p.phase != "mission" or p.t_start_ns > 0 for p in peers), 10.0)
+        agreed = max([own_ns] + [p.t_start_ns for p in peers if p.phase == "mission"])
+        agent.start_ns = agreed
+        late_s = (agent.network.now_ns() - agreed) * 1e-9
+        if late_s > 0.0 and loop.recorder is not None:
+            loop.recorder.phase(loop.wall.time_ns(), "offboard",
+                                f"the agreed mission start was {late_s:.2f} s ago: starting now")
+        loop.wait("the agreed mission start", lambda: agent.network.now_ns() >= agreed,
+                  START_LEAD_S + 10.0)
+
+
+class Agent:
+    """The agent of vehicle ``name`` of ``mission`` (see the module's text): ``link`` is
+    its autopilot's, ``network`` its end of the agents' network; ``clock``, ``speed``,
+    ``recorder`` and ``planner`` as :class:`~offboard.fleet.Fleet`'s."""
+
+    def __init__(self, mission: Mission, name: str, link: VehicleLink, network: AgentNetwork,
+                 planner: Planner, recorder: Recorder | None = None,
+                 clock: WallClock | None = None, speed: float = 1.0,
+                 delay_budget_s: float = DEFAULT_DELAY_BUDGET_S,
+                 enforce_budget: bool = False) -> None:
+        names = [v.name for v in mission.vehicles]
+        if name not in names:
+            raise ValueError(f"no vehicle {name!r} in the mission (it has {', '.join(names)})")
+        if delay_budget_s < 0.0:
+            raise ValueError("the delay budget cannot be negative")
+        self.mission = mission
+        self.name = name
+        self.index = me = names.index(name)
+        self.network = network
+        self.delay_budget_s = float(delay_budget_s)
+        self.hub = PeerHub(network, link)
+        self.peers: dict[int, PeerLink] = {}
+        links: list[VehicleLink] = []
+        for v in mission.vehicles:
+            if v.index == me:
+                links.append(link)
+                continue
+            origin = v.spawn_ned_m if mission.frame == "spawn" else (0.0, 0.0, 0.0)
+            peer = PeerLink(v.name, v.sysid, v.autopilot, self.hub, origin)
+            self.peers[v.index] = peer
+            links.append(peer)
+        base = SafetyLayer.for_mission(mission)
+        fp = replace(base.filter_params,
+                     response_s=base.filter_params.response_s + self.delay_budget_s)
+        s = mission.safety
+        safety = SafetyLayer(tuple(names), s.v_max_m_s, s.max_setpoint_step_m_s,
+                             s.max_fallbacks, s.d_safe_obstacle_m, s.d_safe_vehicle_m, fp,
+                             s.evasion, s.liveness)
+        self.fleet = Fleet(mission, links, planner, recorder=recorder, speed=speed, clock=clock,
+                           enforce_budget=enforce_budget,
+                           commanded=[i == me for i in range(len(names))],
+                           clock_of=[i if i == me else me for i in range(len(names))],
+                           sequencer=lambda loop, stop: AgentSequencer(loop, stop, self),
+                           safety=safety)
+        loop = self.fleet.loop
+        # a neighbour's state is carried forward up to the budget and two lost states more
+        loop.tick.fleet_estimator.max_extrapolation_s = max(
+            loop.tick.fleet_estimator.max_extrapolation_s,
+            self.delay_budget_s + 2.0 / mission.planner.rate_hz)
+        loop.on_pass = self._on_pass
+        self.phase = "connecting"
+        self.t_start_ns = 0  # the mission start this agent proposes (0: none yet)
+        self.start_ns = 0  # ... and the one agreed
+        self._phase_sent_at = -np.inf
+        self._state_due = -np.inf
+        self.on_pass: Callable[[Agent], None] | None = None  # tests: after each pass
+
+    @property
+    def link(self) -> VehicleLink:
+        return self.fleet.links[self.index]
+
+    def announce(self, phase: str, t_start_ns: int | None = None) -> None:
+        """Say ``phase`` to the neighbours now, and again every :data:`PHASE_RESEND_S`
+        (with the mission start this agent proposes, if it has given one)."""
+        if phase not in PHASES:
+            raise ValueError(f"unknown phase {phase!r}")
+        self.phase = phase
+        if t_start_ns is not None:
+            self.t_start_ns = t_start_ns
+        self._phase_sent_at = self.fleet.loop.wall.monotonic_s()
+        self.network.send_phase(Phase(phase, self.t_start_ns))
+
+    def _on_pass(self) -> None:
+        loop = self.fleet.loop
+        now = loop.wall.monotonic_s()
+        self.hub.pump(now)  # (the peers' polls pump it; a gone one is not polled)
+        if loop.phase in ("abort", "aborted", "refused") and self.phase != "failed":
+            self.announce("failed")
+        elif now - self._phase_sent_at >= PHASE_RESEND_S / max(loop.speed, 1e-9):
+            self.announce(self.phase)
+        t = loop.vehicle_time_s()
+        origin = loop.tick.origins_ned_m[self.index]
+        if t >= self._state_due and np.all(np.isfinite(origin)):
+            period = 1.0 / loop.mission.planner.rate_hz
+            self._state_due = max(self._state_due + period, t + 0.5 * period)
+            tel = self.link.telemetry
+            pos = origin + tel.pos_local_ned_m
+            if np.all(np.isfinite(pos)):
+                vel = np.nan_to_num(tel.vel_ned_m_s)
+                yaw = tel.yaw_rad if np.isfinite(tel.yaw_rad) else 0.0
+                self.network.send_state(State(
+                    (float(pos[0]), float(pos[1]), float(pos[2])),
+                    (float(vel[0]), float(vel[1]), float(vel[2])), float(yaw),
+                    armed=tel.armed, in_air=tel.in_air, offboard=tel.mode == Mode.OFFBOARD))
+        if self.on_pass is not None:
+            self.on_pass(self)
+
+    def run(self) -> FlightResult:
+        """Fly this agent's share of the mission; its vehicle is never left armed on
+        purpose. The network is left (the liveliness token withdrawn) at the end."""
+        try:
+            result = self.fleet.run()
+            self.announce("landed" if result.success else "failed")
+            return result
+        finally:
+            self.network.close()

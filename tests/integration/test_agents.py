@@ -1,0 +1,166 @@
+"""One agent per vehicle (``fly --agents``), judged on the simulator's truth log.
+
+In lockstep, every agent in one process over the in-memory network with its seeded delay
+and loss: the swap flown by agents matches the centralised service's; with 300 ms of
+delay and 30 % loss nothing comes closer than 0.9 d_safe_vehicle_m; an agent killed in
+the mission leaves its vehicle to its autopilot's failsafe and the others keep clear of
+it. Over UDP, one ``offboard agent`` process per vehicle over Zenoh.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offboard.agents.bus import LinkModel
+from offboard.harness.agents import fly_agents_lockstep
+from offboard.harness.lockstep import fly_lockstep
+from offboard.mission import Mission, load_mission
+from tests.integration.truthlog import Truth, read_truth
+from tests.ports import next_ports
+
+REPO = Path(__file__).resolve().parents[2]
+SWAP6 = REPO / "config" / "missions" / "swap_6.toml"
+SWAP12 = REPO / "config" / "missions" / "swap_12.toml"
+
+pytestmark = pytest.mark.slow
+
+
+def at_goals(truth: Truth, mission: Mission, skip: tuple[str, ...] = ()) -> list[str]:
+    """The vehicles that did not land under their goal (horizontally within its radius):
+    judged on the truth's last sample, where every vehicle has landed straight down."""
+    goals = mission.final_slots_ned_m()
+    last = truth.pos_ned_m[-1]
+    out = []
+    for i, name in enumerate(truth.names):
+        if name in skip:
+            continue
+        miss = float(np.linalg.norm(last[i, :2] - goals[i, :2]))
+        if miss > mission.goal.radius_m:
+            out.append(f"{name} {miss:.2f} m off")
+    return out
+
+
+def with_planner(mission: Path, kind: str, tmp_path: Path) -> Path:
+    """The mission file with another planner (its defaults: no table of its own)."""
+    text = mission.read_text()
+    rate = {"nsb": 25, "dmpc": 20}[kind]
+    text = text.replace('[planner]\nkind = "nsb"\nrate_hz = 25\n',
+                        f'[planner]\nkind = "{kind}"\nrate_hz = {rate}\n')
+    assert f'kind = "{kind}"' in text
+    out = tmp_path / f"{mission.stem}_{kind}.toml"
+    out.write_text(text)
+    return out
+
+
+@pytest.mark.timeout(240)
+def test_six_agents_swap_as_the_centralised_service_does(tmp_path: Path) -> None:
+    mission = load_mission(SWAP6)
+    d_safe = mission.safety.d_safe_vehicle_m
+    central = fly_lockstep(mission, None, seed=1, truth_path=tmp_path / "central.mcap")
+    agents = fly_agents_lockstep(mission, tmp_path / "logs", seed=1,
+                                 truth_path=tmp_path / "agents.mcap")
+    assert central.result.success, central.result.reason
+    assert agents.result.success, agents.result.reason
+    tc, ta = read_truth(tmp_path / "central.mcap"), read_truth(tmp_path / "agents.mcap")
+    for truth in (tc, ta):
+        assert truth.collisions == []
+        assert truth.min_separation_m() >= 0.9 * d_safe
+        assert truth.landed_and_disarmed()
+        assert at_goals(truth, mission) == []
+    # with no delay, the agents fly what the service flies: the same crossing, to within
+    # the few ticks by which their starts and the neighbours' states differ
+    assert abs(tc.min_separation_m() - ta.min_separation_m()) <= 0.1 * tc.min_separation_m()
+    assert abs(agents.result.mission_time_s - central.result.mission_time_s) <= 0.5
+    # each agent wrote its own log, with its own vehicle's frames
+    assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == sorted(
+        f"{v.name}.mcap" for v in mission.vehicles)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("mission_path,kind", [(SWAP6, "nsb"), (SWAP12, "nsb")],
+                         ids=["6-nsb", "12-nsb"])
+def test_agents_keep_separation_under_300_ms_delay_and_30_percent_loss(
+        tmp_path: Path, mission_path: Path, kind: str) -> None:
+    mission = load_mission(with_planner(mission_path, kind, tmp_path))
+    flight = fly_agents_lockstep(mission, None, seed=3,
+                                 network=LinkModel(delay_s=0.3, loss=0.3, seed=3),
+                                 truth_path=tmp_path / "truth.mcap")
+    truth = read_truth(tmp_path / "truth.mcap")
+    assert truth.collisions == []
+    assert truth.min_separation_m() >= 0.9 * mission.safety.d_safe_vehicle_m
+    assert flight.result.success, flight.result.reason
+    assert truth.landed_and_disarmed()
+    assert at_goals(truth, mission) == []
+    # the network did lose about 30 % of what was sent
+    sent = sum(m["sent"] for m in flight.messages.values()) * (len(mission.vehicles) - 1)
+    received = sum(m["received"] for m in flight.messages.values())
+    assert 0.6 < received / sent < 0.8
+
+
+@pytest.mark.timeout(240)
+def test_a_killed_agent_leaves_its_vehicle_to_the_failsafe_and_the_others_keep_clear(
+        tmp_path: Path) -> None:
+    mission = load_mission(SWAP6)
+    flight = fly_agents_lockstep(mission, None, seed=1, truth_path=tmp_path / "truth.mcap",
+                                 kill=("uav1", 2.0))
+    assert flight.killed == ["uav1"]
+    truth = read_truth(tmp_path / "truth.mcap")
+    assert truth.collisions == []
+    # its vehicle: offboard until its watchdog fired, then PX4's failsafe (POSCTL descent)
+    modes = [row[0] for row in truth.modes]
+    changes = [m for k, m in enumerate(modes) if k == 0 or m != modes[k - 1]]
+    assert changes[-2:] == ["OFFBOARD", "POSCTL"], changes
+    # the others: each saw uav1 go (its liveliness token), flew round where it was left
+    # and finished the mission
+    for name, r in flight.results.items():
+        if name == "uav1":
+            continue
+        assert r.success, (name, r.reason)
+        assert "uav1" in r.lost_vehicles
+    p = truth.pos_ned_m
+    to_uav1 = float(np.linalg.norm(p[:, :1] - p[:, 1:], axis=2).min())
+    assert to_uav1 >= 0.9 * mission.safety.d_safe_vehicle_m
+    assert truth.min_separation_m() >= 0.9 * mission.safety.d_safe_vehicle_m
+    assert at_goals(truth, mission, skip=("uav1",)) == []
+    assert truth.landed_and_disarmed()
+
+
+@pytest.mark.timeout(240)
+def test_agents_in_lockstep_repeat_for_a_seed(tmp_path: Path) -> None:
+    mission = load_mission(REPO / "config" / "missions" / "demo_triangle.toml")
+    runs = []
+    for k in range(2):
+        fly_agents_lockstep(mission, None, seed=5, network=LinkModel(0.05, 0.05, 0.2, seed=5),
+                            truth_path=tmp_path / f"truth{k}.mcap")
+        runs.append((tmp_path / f"truth{k}.mcap").read_bytes())
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.realtime
+@pytest.mark.timeout(240)
+def test_six_agent_processes_fly_the_swap_over_udp_and_zenoh(tmp_path: Path) -> None:
+    ports = next_ports()
+    text = SWAP6.read_text().replace('log_path = "logs/swap_6.mcap"',
+                                     f'log_path = "{tmp_path / "swap.mcap"}"\n'
+                                     f"client_base_port = {ports.client_base}")
+    mission_path = tmp_path / "swap_6.toml"
+    mission_path.write_text(text)
+    mission = load_mission(mission_path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "offboard", "fly", str(mission_path), "--agents", "--sitl",
+         "--speed", "2", "--agent-base-port", str(ports.port(200)), "--no-live"],
+        capture_output=True, text=True, timeout=200, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    truth = read_truth(tmp_path / "swap.truth.mcap")
+    assert truth.collisions == []
+    assert truth.min_separation_m() >= 0.9 * mission.safety.d_safe_vehicle_m
+    assert truth.landed_and_disarmed()
+    assert at_goals(truth, mission) == []
+    logs = tmp_path / "swap.agents"
+    assert sorted(p.name for p in logs.iterdir()) == sorted(
+        f"{v.name}.mcap" for v in mission.vehicles)
