@@ -36,7 +36,6 @@ def mission(n: int, spacing_m: float, planner: str, altitude_m: float) -> str:
         f"#   python tools/swap_mission.py {n} --planner {planner}",
         "#",
         f"#   offboard fly config/missions/swap_{n}.toml --lockstep",
-        f"#   offboard fly config/missions/swap_{n}.toml --agents --lockstep   # an agent each",
         "",
         "[mission]",
         f'name = "swap_{n}"',

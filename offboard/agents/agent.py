@@ -6,29 +6,27 @@ fleet, with the same loop, tick, planner, safety layer and recording
 other vehicle is a :class:`~offboard.agents.peer.PeerLink`: its state as its agent
 announces it over the network (:class:`~offboard.agents.network.AgentNetwork`). The
 agent sends its own vehicle's state at the planner's rate and its phase when it changes
-(and twice a second, for a message lost).
+(and every 0.1 s again, for a message lost).
 
 **The sequence without a centre** (:class:`AgentSequencer`). Each agent takes its own
 vehicle through the service's sequence and, at each step the fleet takes together,
 announces it and waits until every neighbour has announced it too:
 
-========== ================================= =============================================
-step       announced when its vehicle is      waits for every neighbour to have announced
-========== ================================= =============================================
-ready      streaming and able to arm          ``ready`` (up to ``ready_timeout_s``)
-armed      armed                              ``armed`` (30 s)
-airborne   at the takeoff altitude             ``airborne`` (30 s)
-mission    in offboard                        ``mission`` (10 s): the mission starts
-holding    at the goal (the whole fleet's)    nothing: each agent lands its own
-landing    landing                            nothing
-========== ================================= =============================================
+| step | announced when its vehicle is | waits for every neighbour to have announced |
+|---|---|---|
+| ready | streaming and able to arm | ``ready`` (up to ``ready_timeout_s``) |
+| armed | armed | ``armed`` (30 s) |
+| airborne | at the takeoff altitude | ``airborne`` (30 s) |
+| mission | in offboard | ``mission`` (10 s), then the agreed start |
+| holding | at the goal (the whole fleet's) | nothing: each agent lands its own |
+| landing | landing | nothing |
 
 A neighbour that announces ``failed``, or is lost (no state for the mission's
 ``link_timeout_s``, its liveliness token gone, its autopilot lost) before the mission
 starts ends the agent's flight: its own vehicle holds and lands, as the service's safe
 stop does (the rule: no fleet flies a mission that not every vehicle started). One lost
-in the mission is flown round as a vehicle no one commands, at its last known state,
-and the goal is judged on the others.
+in the mission is flown round as a vehicle no one commands, on its last plan
+(:mod:`offboard.agents.peer`), and the goal is judged on the others.
 
 **The start.** The mission starts at one instant for every agent: each proposes a start
 ``START_LEAD_S`` (plus twice the delay budget) ahead when its vehicle is in offboard,
@@ -36,6 +34,15 @@ and all start at the latest proposal, which each knows once every neighbour has
 announced the mission (phases are sent again every 0.1 s, so a lost one costs little).
 Vehicles that started apart would meet one another hovering, at the start, where the
 pair rule expects both to give way.
+
+**Plans.** A planner that can decide for one vehicle (``dmpc``: ``bind_agent``) does:
+its own vehicle's QP against the neighbours' plans as they sent them
+(:class:`~offboard.agents.messages.Trajectory`, ``prediction``), each sampled at the
+decision's instants on the agents' shared clock and at rest past its end; a neighbour
+that has sent no plan yet is carried at its state's velocity for up to
+:data:`STATE_REACH_S`, then at rest. Each plan it commits is sent on. The reactive
+planners (``nsb`` and the others) compute the whole fleet's velocities from the
+neighbours' states and the agent flies its own.
 
 **Delay.** A neighbour's state is ``age`` old when it is used; the tick carries it
 forward by its velocity for up to ``delay_budget_s`` and two lost states more (a
@@ -47,11 +54,12 @@ reacts that much later.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
-from offboard.agents.messages import PHASES, Phase, State
+from offboard.agents.messages import PHASES, Kind, Phase, State, Trajectory
 from offboard.agents.network import AgentNetwork
 from offboard.agents.peer import PeerHub, PeerLink
 from offboard.clock import WallClock
@@ -65,7 +73,9 @@ from offboard.mission import Mission
 from offboard.planning.base import Planner
 from offboard.safety.layer import SafetyLayer
 
-__all__ = ["Agent", "AgentSequencer", "ANNOUNCED", "BARRIERS"]
+__all__ = ["Agent", "AgentSequencer", "ANNOUNCED", "BARRIERS", "Picture", "sample"]
+
+Array = NDArray[np.float64]
 
 #: the phase an agent announces at each step of the sequence
 ANNOUNCED = {"ready": "ready", "armed": "armed", "airborne": "airborne",
@@ -75,6 +85,34 @@ BARRIERS = {"armed": 30.0, "airborne": 30.0, "offboard": 10.0}
 DEFAULT_DELAY_BUDGET_S = 0.1
 PHASE_RESEND_S = 0.1  # the phase again, for one lost (a few dozen bytes)
 START_LEAD_S = 1.0  # a proposed mission start is this far ahead (and twice the delay budget)
+STATE_REACH_S = 1.0  # a neighbour with no plan yet: its state carried this long at most
+
+
+@dataclass(frozen=True)
+class Picture:
+    """What the agent knew of its neighbours at its last pass, for a planner that may
+    read it from another thread: the pass's vehicle time and network time, and each
+    neighbour's plan (stamp, trajectory) and state (stamp, position, velocity)."""
+
+    t_s: float
+    now_ns: int
+    speed: float
+    plans: dict[int, tuple[int, Trajectory]] = field(default_factory=dict)
+    states: dict[int, tuple[int, Array, Array]] = field(default_factory=dict)
+
+
+def sample(traj: Trajectory, since_s: Array) -> Array:
+    """(K, 6) a plan's position and velocity ``since_s`` seconds after its first sample
+    (linear between samples; its first before it, at rest at its last past its end)."""
+    n = len(traj.pos_ned_m)
+    u = np.clip(np.asarray(since_s, dtype=float) / traj.dt_s, 0.0, None)
+    k = np.minimum(np.floor(u).astype(int), n - 1)
+    k1 = np.minimum(k + 1, n - 1)
+    f = (u - k)[:, None]
+    pos = traj.pos_ned_m[k] * (1.0 - f) + traj.pos_ned_m[k1] * f
+    vel = traj.vel_ned_m_s[k] * (1.0 - f) + traj.vel_ned_m_s[k1] * f
+    vel[u >= n - 1] = 0.0
+    return np.concatenate([pos, vel], axis=1)
 
 
 class AgentSequencer(Sequencer):
@@ -194,6 +232,15 @@ class Agent:
         self._phase_sent_at = -np.inf
         self._state_due = -np.inf
         self.on_pass: Callable[[Agent], None] | None = None  # tests: after each pass
+        self.picture = Picture(0.0, 0, speed)
+        self._lost_said = False
+        self._plans_out: list[tuple[float, float, Array]] = []
+        self._last_plan: tuple[int, Trajectory] | None = None  # (stamp, plan) sent last
+        self._plan_sent_at = -np.inf
+        bind = getattr(planner, "bind_agent", None)
+        if bind is not None:  # its neighbours' plans read once they have come
+            bind(me, self.others_plans, self._plan_out,
+                 lag_s=self.delay_budget_s + 2.0 / mission.planner.rate_hz)
 
     @property
     def link(self) -> VehicleLink:
@@ -210,10 +257,83 @@ class Agent:
         self._phase_sent_at = self.fleet.loop.wall.monotonic_s()
         self.network.send_phase(Phase(phase, self.t_start_ns))
 
+    # ------------------------------------------------------------------ plans
+    def others_plans(self, t_s: float, times_s: Array) -> Array:
+        """Every vehicle's plan at vehicle times ``times_s`` as last known (see the
+        module's text): (V, K, 6) NED position and velocity, NaN where nothing is
+        known and in the agent's own row. (May run on the planner's thread: it reads
+        the last pass's :class:`Picture` only.)"""
+        pic = self.picture
+        times = np.asarray(times_s, dtype=float)
+        out = np.full((len(self.mission.vehicles), len(times), 6), np.nan)
+        # each instant on the network's clock, seconds after the picture was taken
+        after_s = (times - pic.t_s) / pic.speed
+        for j in self.peers:
+            if j in pic.plans:
+                stamp, traj = pic.plans[j]
+                out[j] = sample(traj, (pic.now_ns - stamp) * 1e-9 + after_s)
+            elif j in pic.states:
+                stamp, pos, vel = pic.states[j]
+                ahead = np.clip((pic.now_ns - stamp) * 1e-9 + after_s, 0.0, STATE_REACH_S)
+                out[j, :, :3] = pos[None] + vel[None] * ahead[:, None]
+                out[j, :, 3:] = np.where((ahead < STATE_REACH_S)[:, None], vel[None], 0.0)
+        return out
+
+    def _plan_out(self, t0_s: float, dt_s: float, track: Array) -> None:
+        self._plans_out.append((t0_s, dt_s, track))  # sent at the next pass
+
+    def _take_picture(self, t_s: float) -> None:
+        net = self.network
+        plans: dict[int, tuple[int, Trajectory]] = {}
+        states: dict[int, tuple[int, Array, Array]] = {}
+        for j, peer in self.peers.items():
+            nb = net.neighbours.get(peer.name)
+            if nb is None:
+                continue
+            if peer.gone is None:
+                r = nb.get(Kind.PREDICTION)
+                if r is not None and isinstance(r.body, Trajectory):
+                    plans[j] = (r.header.stamp_ns, r.body)
+            tel = peer.telemetry
+            if tel.last_rx_wall_s > -np.inf:
+                states[j] = (net.now_ns() - int(round((tel.time_boot_ms
+                                                        - tel.local_time_boot_ms) * 1e6)),
+                             peer.origin_ned_m + tel.pos_local_ned_m,
+                             np.nan_to_num(tel.vel_ned_m_s))
+        self.picture = Picture(t_s, net.now_ns(), self.fleet.loop.speed, plans, states)
+
+    def _send_plans(self, t_s: float) -> None:
+        """The plans the planner committed since the last pass; the newest again every
+        :data:`PHASE_RESEND_S` while the mission lasts (a plan lost costs its neighbours
+        a decision against an older one)."""
+        loop = self.fleet.loop
+        speed = loop.speed
+        out, self._plans_out = self._plans_out, []  # (appended by the planner's thread)
+        now = loop.wall.monotonic_s()
+        for t0_s, dt_s, track in out:
+            stamp = self.network.now_ns() + int(round((t0_s - t_s) / speed * 1e9))
+            self._last_plan = (stamp, Trajectory(dt_s / speed, track[:, :3], track[:, 3:]))
+            self.network.send_prediction(self._last_plan[1], stamp)
+            self._plan_sent_at = now
+        if (not out and self._last_plan is not None and loop.phase == "mission"
+                and now - self._plan_sent_at >= PHASE_RESEND_S / max(speed, 1e-9)):
+            self.network.send_prediction(self._last_plan[1], self._last_plan[0])
+            self._plan_sent_at = now
+
+    # ------------------------------------------------------------------ each pass
     def _on_pass(self) -> None:
         loop = self.fleet.loop
         now = loop.wall.monotonic_s()
         self.hub.pump(now)  # (the peers' polls pump it; a gone one is not polled)
+        if loop.clock.started:
+            t_v = loop.vehicle_time_s()
+            self._take_picture(t_v)
+            if self._plans_out or self._last_plan is not None:
+                self._send_plans(t_v)
+        if loop.lost[self.index] and not self._lost_said:  # its own autopilot's link
+            self._lost_said = True
+            self.network.send_autopilot_lost(
+                f"no frame from {self.name} for {loop.mission.link_timeout_s:g} s")
         if loop.phase in ("abort", "aborted", "refused") and self.phase != "failed":
             self.announce("failed")
         elif now - self._phase_sent_at >= PHASE_RESEND_S / max(loop.speed, 1e-9):

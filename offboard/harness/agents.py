@@ -157,6 +157,8 @@ class AgentsFlight:
     truth_path: Path | None = None
     messages: dict[str, dict[str, int]] = field(default_factory=dict)  # per agent
     killed: list[str] = field(default_factory=list)
+    # every agent's planner's decisions' compute (ms), where it decides off the tick (dmpc)
+    decision_ms: list[float] = field(default_factory=list)
 
 
 def combine_results(results: dict[str, FlightResult],
@@ -267,7 +269,10 @@ def fly_agents_lockstep(mission: Mission, log_dir: Path | None, *, seed: int = 0
     judge(result, harness.collisions(), mission)
     msgs = {a.name: {"sent": sum(a.network.sent.values()), "sent_bytes": a.network.sent_bytes,
                      "received": sum(a.network.received.values())} for a in agents.values()}
-    return AgentsFlight(results, result, harness.sim.t_s, wall, logs, truth_path, msgs, killed)
+    decisions = [float(x) for a in agents.values()
+                 for x in getattr(a.fleet.planner, "decision_ms", [])]
+    return AgentsFlight(results, result, harness.sim.t_s, wall, logs, truth_path, msgs, killed,
+                        decisions)
 
 
 def _from_json(d: dict[str, Any] | None, proc: AgentProcess) -> FlightResult:

@@ -46,10 +46,10 @@ def at_goals(truth: Truth, mission: Mission, skip: tuple[str, ...] = ()) -> list
 
 
 def with_planner(mission: Path, kind: str, tmp_path: Path) -> Path:
-    """The mission file with another planner (its defaults: no table of its own)."""
+    """The mission file (a dmpc swap) with another planner (its defaults: no table)."""
     text = mission.read_text()
     rate = {"nsb": 25, "dmpc": 20}[kind]
-    text = text.replace('[planner]\nkind = "nsb"\nrate_hz = 25\n',
+    text = text.replace('[planner]\nkind = "dmpc"\nrate_hz = 20\n',
                         f'[planner]\nkind = "{kind}"\nrate_hz = {rate}\n')
     assert f'kind = "{kind}"' in text
     out = tmp_path / f"{mission.stem}_{kind}.toml"
@@ -57,9 +57,19 @@ def with_planner(mission: Path, kind: str, tmp_path: Path) -> Path:
     return out
 
 
+# with no delay, the agents fly what the service flies, to within: the least separation
+# (a share of the service's) and the mission time (s). NSB: the same crossing, but for the
+# few ticks by which the neighbours' states are older than the vehicles' own telemetry.
+# dmpc: each agent's decision is one best response to its neighbours' plans of the
+# decision before, where the service iterates to a Nash point within each decision
+# (measured: 3.9 against 4.3 m, 12.7 against 12.0 s)
+AS_CENTRAL = {"nsb": (0.1, 0.5), "dmpc": (0.2, 2.0)}
+
+
 @pytest.mark.timeout(240)
-def test_six_agents_swap_as_the_centralised_service_does(tmp_path: Path) -> None:
-    mission = load_mission(SWAP6)
+@pytest.mark.parametrize("kind", ["nsb", "dmpc"])
+def test_six_agents_swap_as_the_centralised_service_does(tmp_path: Path, kind: str) -> None:
+    mission = load_mission(with_planner(SWAP6, kind, tmp_path))
     d_safe = mission.safety.d_safe_vehicle_m
     central = fly_lockstep(mission, None, seed=1, truth_path=tmp_path / "central.mcap")
     agents = fly_agents_lockstep(mission, tmp_path / "logs", seed=1,
@@ -72,18 +82,17 @@ def test_six_agents_swap_as_the_centralised_service_does(tmp_path: Path) -> None
         assert truth.min_separation_m() >= 0.9 * d_safe
         assert truth.landed_and_disarmed()
         assert at_goals(truth, mission) == []
-    # with no delay, the agents fly what the service flies: the same crossing, to within
-    # the few ticks by which their starts and the neighbours' states differ
-    assert abs(tc.min_separation_m() - ta.min_separation_m()) <= 0.1 * tc.min_separation_m()
-    assert abs(agents.result.mission_time_s - central.result.mission_time_s) <= 0.5
+    share, seconds = AS_CENTRAL[kind]
+    assert abs(tc.min_separation_m() - ta.min_separation_m()) <= share * tc.min_separation_m()
+    assert abs(agents.result.mission_time_s - central.result.mission_time_s) <= seconds
     # each agent wrote its own log, with its own vehicle's frames
     assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == sorted(
         f"{v.name}.mcap" for v in mission.vehicles)
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("mission_path,kind", [(SWAP6, "nsb"), (SWAP12, "nsb")],
-                         ids=["6-nsb", "12-nsb"])
+@pytest.mark.parametrize("mission_path,kind", [(SWAP6, "dmpc"), (SWAP12, "nsb")],
+                         ids=["6-dmpc", "12-nsb"])
 def test_agents_keep_separation_under_300_ms_delay_and_30_percent_loss(
         tmp_path: Path, mission_path: Path, kind: str) -> None:
     mission = load_mission(with_planner(mission_path, kind, tmp_path))
@@ -105,7 +114,7 @@ def test_agents_keep_separation_under_300_ms_delay_and_30_percent_loss(
 @pytest.mark.timeout(240)
 def test_a_killed_agent_leaves_its_vehicle_to_the_failsafe_and_the_others_keep_clear(
         tmp_path: Path) -> None:
-    mission = load_mission(SWAP6)
+    mission = load_mission(with_planner(SWAP6, "nsb", tmp_path))
     flight = fly_agents_lockstep(mission, None, seed=1, truth_path=tmp_path / "truth.mcap",
                                  kill=("uav1", 2.0))
     assert flight.killed == ["uav1"]
@@ -145,9 +154,9 @@ def test_agents_in_lockstep_repeat_for_a_seed(tmp_path: Path) -> None:
 @pytest.mark.timeout(240)
 def test_six_agent_processes_fly_the_swap_over_udp_and_zenoh(tmp_path: Path) -> None:
     ports = next_ports()
-    text = SWAP6.read_text().replace('log_path = "logs/swap_6.mcap"',
-                                     f'log_path = "{tmp_path / "swap.mcap"}"\n'
-                                     f"client_base_port = {ports.client_base}")
+    text = with_planner(SWAP6, "nsb", tmp_path).read_text().replace(
+        'log_path = "logs/swap_6.mcap"',
+        f'log_path = "{tmp_path / "swap.mcap"}"\nclient_base_port = {ports.client_base}')
     mission_path = tmp_path / "swap_6.toml"
     mission_path.write_text(text)
     mission = load_mission(mission_path)

@@ -22,7 +22,7 @@ MISSIONS = REPO / "config" / "missions"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n", [10, 25, 50])
+@pytest.mark.parametrize("n", [6, 10, 12, 25, 50])
 def test_the_swap_missions_are_the_exchange_the_generator_writes(n: int) -> None:
     path = MISSIONS / f"swap_{n}.toml"
     out = subprocess.run([sys.executable, str(REPO / "tools" / "swap_mission.py"), str(n)],

@@ -157,6 +157,11 @@ class Request:
     # when the planner flies the last plan from: its t0, or, for a fresh plan that came
     # late, when it came (NaN: no plan)
     plan_t0_s: float = math.nan
+    # an agent's decision: the one vehicle solved (-1: the whole fleet) and the others'
+    # plans as their agents last gave them, (V, N, 6) NED position and velocity at this
+    # decision's steps t0 + (k + 1) dt (NaN: none known; that vehicle is left out)
+    only: int = -1
+    others_ned: Array | None = None
 
 
 @dataclass
@@ -342,9 +347,23 @@ class DecisionEngine:
             initial[:, :, POS] += (states[:, POS] - self.plan_state(t0)[:, POS])[:, None]
         # the warm start moved on by the time since the last decision took over
         since = (t0 - self.decided_at) if self.dec is not None else prm.decision_s
+        solve = fixed = None
+        if req.only >= 0:  # an agent's: its own vehicle against the others' given plans
+            if req.others_ned is None or req.others_ned.shape != (V, n, 6):
+                raise ValueError(f"an agent's request needs the others' plans, (V, N, 6) = "
+                                 f"{(V, n, 6)}")
+            solve = np.zeros(V, dtype=bool)
+            solve[req.only] = True
+            others = np.asarray(req.others_ned, dtype=float)
+            known = np.all(np.isfinite(others.reshape(V, -1)), axis=1)
+            act = act & (known | solve)
+            fixed = np.zeros((V, n, NX))
+            fixed[:, :, POS] = ned_to_model(np.nan_to_num(others[..., :3]))
+            fixed[:, :, VEL] = ned_to_model(np.nan_to_num(others[..., 3:]))
         gen = mpc.decide_steps(states, k_term, tgt_p, tgt_v, act,
                                t_shift_steps=max(1, int(round(since / dt))),
-                               reference=(ref_p, ref_v), initial=initial)
+                               reference=(ref_p, ref_v), initial=initial, solve=solve,
+                               fixed=fixed)
         while True:
             try:
                 next(gen)

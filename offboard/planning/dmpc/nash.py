@@ -15,6 +15,12 @@ plan moves by more than ``tol_m`` or no vehicle's cost by more than ``tol_cost_r
 A vehicle whose QP fails (infeasible, or the solver's iteration cap) falls back: to its
 last valid plan, shifted to the present, if there is one, else to braking at the limit
 of its inputs. The fallback is counted and named in the statistics.
+
+**One vehicle's share** (an agent, :mod:`offboard.agents`): ``solve`` names the vehicles
+solved here and ``fixed`` gives the others' plans, as their own agents last
+communicated them. Each decision is then one vehicle's best response to its
+neighbours' latest plans; the agents' successive decisions, exchanged over the network,
+are the Jacobi iteration of equation 20 spread over the decisions.
 """
 
 from __future__ import annotations
@@ -228,18 +234,26 @@ class DistributedMPC:
     def decide_steps(self, states: Array, k_term: int | Array, target_pos: Array,
                      target_vel: Array, active: NDArray[np.bool_] | None = None,
                      t_shift_steps: int = 2, reference: tuple[Array, Array] | None = None,
-                     initial: Array | None = None) -> Generator[None, None, Decision]:
+                     initial: Array | None = None, solve: NDArray[np.bool_] | None = None,
+                     fixed: Array | None = None) -> Generator[None, None, Decision]:
         """:meth:`decide` one QP solve at a time: the generator yields after each solve
         and returns the :class:`Decision` (so that a decision can be spread over ticks).
 
         ``initial`` (V, N, 12): the plans the first iteration linearises about (with
         ``start_from_last``), in place of the last decision's shifted by
-        ``t_shift_steps``: the caller's, resampled at this decision's steps."""
+        ``t_shift_steps``: the caller's, resampled at this decision's steps.
+
+        ``solve`` (V,): the vehicles solved (default: every active one); an active vehicle
+        not solved flies ``fixed[i]`` (V, N, 12; its positions are what its rows use)."""
         st = self.settings
         w0 = time.perf_counter()
         busy = 0.0
         V = len(self.qps)
         act = np.ones(V, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        mine = act.copy() if solve is None else (act & np.asarray(solve, dtype=bool))
+        given = act & ~mine
+        if given.any() and fixed is None:
+            raise ValueError("a vehicle is active and not solved, but no plan of it is given")
         kt = np.broadcast_to(np.asarray(k_term, dtype=int), (V,))
         plans = np.full((V, self.n, NX), np.nan)
         inputs = np.full((V, self.n, NU), np.nan)
@@ -259,6 +273,8 @@ class DistributedMPC:
             return res
 
         for i in range(V):
+            if not mine[i]:
+                continue
             qp = self.qps[i]
             qp.set_state(states[i], shift_steps=t_shift_steps)
             if self.floors is not None:
@@ -267,9 +283,14 @@ class DistributedMPC:
             if reference is not None:
                 qp.set_reference(reference[0][i], reference[1][i])
         prev = self.last
+        if fixed is not None:
+            plans[given] = fixed[given]
+            ok[given] = True
         if (st.start_from_last and prev is not None and prev.plans.shape == plans.shape
-                and bool(np.all(np.isfinite(prev.plans[act]))) and 0 < t_shift_steps < self.n):
+                and bool(np.all(np.isfinite(prev.plans[mine]))) and 0 < t_shift_steps < self.n):
             for i in range(V):
+                if given[i]:
+                    continue
                 if act[i]:
                     plans[i], inputs[i], _how = self._fallback(i, states[i], t_shift_steps)
                     if initial is not None:
@@ -283,6 +304,8 @@ class DistributedMPC:
         for i in range(V):
             if skip0:
                 break
+            if given[i]:
+                continue
             if not act[i]:
                 plans[i] = np.repeat(states[i][None], self.n, axis=0)
                 continue
@@ -294,14 +317,14 @@ class DistributedMPC:
             status[i] = res.status
             if res.ok:
                 plans[i], inputs[i], costs[i], ok[i] = res.states, res.inputs, res.cost, True
-        dec.cost_history.append(float(costs[act].sum()))
+        dec.cost_history.append(float(costs[mine].sum()))
         for it in range(1, st.max_iterations + 1):
             base = plans.copy()
             base_costs = costs.copy()
             moved = 0.0
             slack = 0.0
             for i in range(V):
-                if not act[i]:
+                if not mine[i]:
                     continue
                 src = plans if (st.scheme == "gauss_seidel" and not st.split) else base
                 own = src[i][:, POS] if np.all(np.isfinite(src[i])) else None
@@ -328,16 +351,17 @@ class DistributedMPC:
                 else:
                     ok[i] = False
             dec.iterations = it
-            dec.cost_history.append(float(costs[act].sum()))
+            dec.cost_history.append(float(costs[mine].sum()))
             # Nash (equation 20): no vehicle's cost moves, given the others' plans
-            d_cost = float(np.max(np.abs(costs[act] - base_costs[act])
-                                  / np.maximum(np.abs(base_costs[act]), 1e-9))) if act.any() else 0.0
-            if ((moved <= st.tol_m or d_cost <= st.tol_cost_rel) and ok[act].all()
-                    and slack <= 1e-2 and self._separated(plans, act)):
+            d_cost = float(np.max(np.abs(costs[mine] - base_costs[mine])
+                                  / np.maximum(np.abs(base_costs[mine]), 1e-9))) \
+                if mine.any() else 0.0
+            if ((moved <= st.tol_m or d_cost <= st.tol_cost_rel) and ok[mine].all()
+                    and slack <= 1e-2 and self._separated(plans, act, mine)):
                 dec.converged = True
                 break
         for i in range(V):
-            if act[i] and not ok[i]:
+            if mine[i] and not ok[i]:
                 plans[i], inputs[i], how = self._fallback(i, states[i], t_shift_steps)
                 costs[i] = math.nan
                 dec.fallbacks.append(f"vehicle {i + 1}: {status[i]}; {how}")
@@ -347,12 +371,18 @@ class DistributedMPC:
         self.last = dec
         return dec
 
-    def _separated(self, plans: Array, act: NDArray[np.bool_]) -> bool:
+    def _separated(self, plans: Array, act: NDArray[np.bool_],
+                   mine: NDArray[np.bool_] | None = None) -> bool:
+        """Every pair of active plans ``R`` apart (with ``mine``: every pair one of whose
+        vehicles is solved here; the others' among themselves are theirs)."""
         R = self.settings.separation_m
         idx = np.flatnonzero(act)
         p = plans[idx][:, :, POS]  # (V, N, 3)
+        solved = np.ones(len(idx), dtype=bool) if mine is None else np.asarray(mine)[idx]
         for a in range(len(idx)):
             d = np.linalg.norm(p[a + 1:] - p[a][None], axis=2)
+            if not solved[a]:
+                d = d[solved[a + 1:]]
             if d.size and float(d.min()) < R - 1e-3:
                 return False
         return True

@@ -41,6 +41,17 @@ reached), about its centre predicted at constant velocity;
 a column (cylinder, no-fly zone) is kept from its axis. The plans keep ``floor_m`` above
 the ground. The safety layer (:mod:`offboard.safety`) filters what they command.
 
+**An agent's planner** (:meth:`DmpcPlanner.bind_agent`; :mod:`offboard.agents`): each
+decision solves the agent's own vehicle's QP alone, against its neighbours' plans as
+their agents sent them (resampled at the decision's steps), and each committed plan is
+handed to the agent to send on. The agents' decisions fall at the same instants (they
+start the mission at one), and each samples its neighbours' plans ``lag_s`` after it
+asked for the decision, once the plans they committed at that instant have come: every
+pair then splits the same two plans, its own and the neighbour's of the same decision,
+and the new plans keep to the two sides of one plane (the buffered Voronoi cells of the
+split rows hold across the agents as they do in one process). The setpoints of the
+other vehicles are those of their plans, which no one flies from here.
+
 **Diagnostics** (each tick, recorded with the setpoints): ``decisions`` (committed),
 the last decision's ``nash_iterations``, ``converged``, ``solve_ms`` (its compute),
 ``osqp_ms`` (OSQP's own), ``cost``, ``status`` (the worst QP status), ``fallbacks`` (QPs
@@ -58,6 +69,8 @@ another vehicle; the formation bound waits while it does), ``runs``
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -114,6 +127,7 @@ class DmpcPlanner:
         self._decided_at = -math.inf
         self._last: Result | None = None
         self.decisions = 0
+        self.decision_ms: list[float] = []  # each committed decision's compute
         self.fallbacks = 0
         self.resets = 0
         self.late_decisions = 0
@@ -122,6 +136,25 @@ class DmpcPlanner:
         self._last_fallback = ""
         self._avoiding = False  # the committed plan gives way to something
         self._separation_m = 0.0
+        # an agent's: (its vehicle, the others' plans at vehicle times, where a committed
+        # plan goes)
+        self._agent: tuple[int, Callable[[float, Array], Array],
+                           Callable[[float, float, Array], None]] | None = None
+        self._agent_lag_s = 0.0
+        self._submitted = False  # the pending request went to the worker
+
+    def bind_agent(self, index: int, others: Callable[[float, Array], Array],
+                   publish: Callable[[float, float, Array], None],
+                   lag_s: float = 0.0) -> None:
+        """Decide for vehicle ``index`` alone (see the module's text). ``others(t_s,
+        times_s)`` gives every vehicle's plan at the vehicle times ``times_s`` (V, K, 6),
+        NED position and velocity, NaN where none is known (its own row is not read);
+        ``publish(t0_s, dt_s, track)`` takes each committed plan of its own vehicle,
+        (N + 1, 6) from vehicle time ``t0_s`` in steps of ``dt_s``; ``lag_s`` is how long
+        after a decision is asked for the neighbours' plans are read (the network's
+        delay, and some), at most half the decision interval."""
+        self._agent = (int(index), others, publish)
+        self._agent_lag_s = max(0.0, float(lag_s))
 
     # ------------------------------------------------------------------ the clock
     def bind_clock(self, lockstep: bool) -> None:
@@ -175,6 +208,7 @@ class DmpcPlanner:
         self._decided_at = -math.inf
         self._last = None
         self.decisions = self.fallbacks = self.resets = 0
+        self.decision_ms = []
         self.late_decisions = self.dropped = 0
         self.late_s = 0.0
         self._last_fallback = ""
@@ -207,16 +241,36 @@ class DmpcPlanner:
         if fin.any():
             ground_up[fin] = -ground_down_m(world.terrain, pos[fin, 0], pos[fin, 1])
         self._seq += 1
-        req = Request(self._seq, float(t_s), float(t_s) + self.ready_in_s,
+        t0 = float(t_s) + self.ready_in_s
+        only = -1 if self._agent is None else self._agent[0]
+        req = Request(self._seq, float(t_s), t0,
                       pos.copy(), np.asarray(fleet.vel_ned_m_s, dtype=float).copy(),
                       np.asarray(fleet.active, dtype=bool).copy(), tuple(obstacles),
                       ground_up + prm.floor_m, self._fresh,
-                      self._decided_at if self._track is not None else math.nan)
+                      self._decided_at if self._track is not None else math.nan,
+                      only=only)
         self._fresh = False
         self._pending, self._result, self._late_seen = req, None, False
+        self._submitted = False
+        self._complete(float(t_s))
+
+    def _complete(self, t_s: float, now: bool = False) -> None:
+        """An agent's pending request gets its neighbours' plans ``lag_s`` after it was
+        asked for (``now``: at once); then, in real time, it goes to the worker."""
+        req = self._pending
+        if req is None or self._submitted:
+            return
+        if self._agent is not None and req.others_ned is None:
+            lag = min(self._agent_lag_s, 0.5 * self.ready_in_s)
+            if not now and t_s < req.t_s + lag - _EPS_T:
+                return
+            times = req.t0 + (np.arange(self._steps) + 1.0) * self.params.dt_s
+            req = replace(req, others_ned=np.asarray(self._agent[1](t_s, times), dtype=float))
+            self._pending = req
         if not self.lockstep:
             assert self._worker is not None
             self._worker.submit(req)
+        self._submitted = True
 
     def _gather(self) -> None:
         """Real time: the pending decision's result, if it has come."""
@@ -232,9 +286,11 @@ class DmpcPlanner:
         from the worker otherwise. The lockstep runner calls this before each tick,
         outside the tick's budget: the flight waits for the decision at the vehicle
         time it is due, and stays deterministic."""
-        req = self._pending
-        if req is None or self._result is not None or t_s < req.t0 - _EPS_T:
+        if self._pending is None or self._result is not None or t_s < self._pending.t0 - _EPS_T:
             return
+        self._complete(t_s, now=True)
+        req = self._pending
+        assert req is not None
         if self.lockstep:
             assert self._engine is not None
             self._result = self._engine.decide(req)
@@ -269,6 +325,10 @@ class DmpcPlanner:
         # a fresh decision that came late is flown from now: the fleet held meanwhile
         self._decided_at = float(t_s) if (late and req.fresh) else res.t0
         self._last = res
+        self.decision_ms.append(res.solve_ms)
+        if self._agent is not None:
+            i = self._agent[0]
+            self._agent[2](self._decided_at, self.params.dt_s, res.track_ned[i].copy())
         self.decisions += 1
         self.resets += res.resets
         if late:
@@ -332,6 +392,8 @@ class DmpcPlanner:
         self._commit(t_s)
         if self._pending is None:
             self._request(t_s, fleet, world)
+        else:
+            self._complete(t_s)
         n = fleet.n
         out = np.zeros((n, 3))
         active = np.asarray(fleet.active, dtype=bool)
