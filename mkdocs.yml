@@ -45,6 +45,7 @@ nav:
       - Missions: guide/missions.md
       - "sitl-sim": guide/sitl-sim.md
       - "offboard fly": guide/fly.md
+      - "offboard agent": guide/agents.md
       - Planners: guide/planners.md
       - The safety layer: guide/safety.md
       - "offboard plan": guide/plan.md

@@ -25,6 +25,8 @@ SOURCES = {"README.md": README, **DOCS}
 RUN_HERE = {  # this module runs them, from the repository root, and checks what they print
     "offboard fly config/missions/demo_triangle.toml --lockstep": ("SUCCESS",),
     "offboard fly config/missions/demo_triangle.toml --sitl --speed 4": ("SUCCESS",),
+    # one agent per vehicle, in this process (the others: tests/integration/test_agents.py)
+    "offboard fly config/missions/swap_6.toml --agents --lockstep": ("SUCCESS", "agents  "),
     # the demo's summary: every one of its three vehicles landed, disarmed and ok
     "python -m sitl_sim.demo": ("summary:",) + tuple(
         s for i in (1, 2, 3) for s in (f"uav{i}: landed and disarmed", f"uav{i}: ok, max altitude")),
@@ -96,6 +98,9 @@ ELSEWHERE = {
         "tests/integration/test_trajectory_flight.py::test_seed003_plan_flies_over_udp_at_speed_10",
     "offboard plan config/missions/seed001_formation.toml --verify":
         "tests/unit/test_trajopt_seed001.py::test_seed001_converges_and_verifies",
+    # six agent processes over Zenoh, on a copy of the mission on the test's ports
+    "offboard fly config/missions/swap_6.toml --agents --sitl --speed 2":
+        "tests/integration/test_agents.py::test_six_agent_processes_fly_the_swap_over_udp_and_zenoh",
     # the head-on bound's sweep (26 flights, about 10 s), run by hand for its table
     "python tools/headon_bound.py": "by hand",
 }
@@ -105,7 +110,7 @@ def _is_command(cmd: str) -> bool:
     """A whole command line: it names what it runs (a mission file, a module, a tool),
     not a mode mentioned in prose (``offboard fly --sitl``), a synopsis with [options]
     or output (``sitl-sim: error: ...``)."""
-    return (bool(re.match(r"(offboard (fly|evaluate|plan|replay|report)|sitl-sim|python|"
+    return (bool(re.match(r"(offboard (fly|agent|evaluate|plan|replay|report)|sitl-sim|python|"
                           r"mavproxy\.py) ",
                           cmd) or re.fullmatch(r"mkdocs (build|serve)\b.*", cmd))
             and not re.search(r"\[-", cmd) and ": error:" not in cmd
