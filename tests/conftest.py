@@ -4,14 +4,23 @@ numba's first compilation."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Iterator
-from pathlib import Path
+import os
 
-import pytest
+# One BLAS and OpenMP thread per process, as the service runs (offboard/cli.py), before
+# anything loads numpy, for the tests' own process and every process they start: on 2
+# cores shared by three workers a second thread only waits for the first (spinning: the
+# trajectory optimiser's tests spent a third of their CPU time in the kernel doing so).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from tests.ports import FIXED_PORTS_GROUP
-from tests.realtime import ahead_of_the_other_workers
+import time  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from tests.ports import FIXED_PORTS_GROUP  # noqa: E402
+from tests.realtime import ahead_of_the_other_workers  # noqa: E402
 
 # The longest work units, started first (``--no-loadscope-reorder`` keeps this order):
 # the real autopilots' group (6-8 minutes, PX4's differential test alone 1.5-3.5 at
