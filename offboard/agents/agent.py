@@ -196,7 +196,7 @@ class Agent:
         self.index = me = names.index(name)
         self.network = network
         self.delay_budget_s = float(delay_budget_s)
-        self.hub = PeerHub(network, link)
+        self.hub = PeerHub(network, link, speed)
         self.peers: dict[int, PeerLink] = {}
         links: list[VehicleLink] = []
         for v in mission.vehicles:

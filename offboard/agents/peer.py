@@ -63,11 +63,13 @@ def _done(what: str) -> PendingCommand:
 class PeerHub:
     """Takes in the network once per pass of the loop and brings every :class:`PeerLink`
     up to date; ``own`` is the agent's own vehicle's link (the clock the peers' stamps
-    are put on)."""
+    are put on), whose time runs ``speed`` times the network's (a simulator's
+    ``--speed``)."""
 
-    def __init__(self, network: AgentNetwork, own: VehicleLink) -> None:
+    def __init__(self, network: AgentNetwork, own: VehicleLink, speed: float = 1.0) -> None:
         self.network = network
         self.own = own
+        self.speed = float(speed)
         self.peers: dict[str, PeerLink] = {}
         self._last_pump = -math.inf
 
@@ -85,7 +87,8 @@ class PeerHub:
             nb = self.network.neighbours.get(name)
             if nb is None:
                 continue
-            peer.update(nb.get(Kind.STATE), nb.get(Kind.PHASE), now_wall_s, now_ns, own_ms)
+            peer.update(nb.get(Kind.STATE), nb.get(Kind.PHASE), now_wall_s, now_ns, own_ms,
+                        self.speed)
             if peer.gone is None:
                 if nb.lost_autopilot is not None:
                     peer.gone = f"its agent lost its autopilot ({nb.lost_autopilot})"
@@ -93,7 +96,7 @@ class PeerHub:
                     # (one that said it has landed and disarmed has left, not been lost)
                     peer.gone = "its agent left the network (its liveliness token is gone)"
             if peer.gone is not None:
-                peer.fly_last_plan(now_ns, own_ms)
+                peer.fly_last_plan(now_ns, own_ms, self.speed)
 
 
 class PeerLink:
@@ -123,7 +126,7 @@ class PeerLink:
 
     # --------------------------------------------------------------- the network's word
     def update(self, state: object, phase: object, now_wall_s: float, now_ns: int,
-               own_ms: int) -> None:
+               own_ms: int, speed: float = 1.0) -> None:
         tel = self.telemetry
         if phase is not None:
             body = phase.body  # type: ignore[attr-defined]
@@ -146,12 +149,13 @@ class PeerLink:
             tel.yaw_rad = body.yaw_rad
             tel.healthy = True
             self._stamp_ns = header.stamp_ns
-        # the state's stamp on the own vehicle's clock: its age now, back from own_ms
-        age_ms = max(0.0, (now_ns - self._stamp_ns) * 1e-6)
+        # the state's stamp on the own vehicle's clock: its age now (in vehicle time),
+        # back from own_ms
+        age_ms = max(0.0, (now_ns - self._stamp_ns) * 1e-6) * speed
         tel.time_boot_ms = own_ms
         tel.local_time_boot_ms = int(round(own_ms - age_ms))
 
-    def fly_last_plan(self, now_ns: int, own_ms: int) -> None:
+    def fly_last_plan(self, now_ns: int, own_ms: int, speed: float = 1.0) -> None:
         """The telemetry of a gone neighbour: where its last plan has it now (see the
         module's text), stamped now."""
         tel = self.telemetry
@@ -161,7 +165,7 @@ class PeerLink:
             self._last = (tel.pos_local_ned_m.copy(), np.nan_to_num(tel.vel_ned_m_s),
                           self._stamp_ns)
         p0, v0, t0 = self._last
-        t = max(0.0, (now_ns - t0) * 1e-9)
+        t = max(0.0, (now_ns - t0) * 1e-9) * speed  # vehicle seconds since its last state
         speed = float(np.linalg.norm(v0))
         if t <= LOST_COAST_S or speed == 0.0:
             pos, vel = p0 + v0 * min(t, LOST_COAST_S), v0 if t <= LOST_COAST_S else 0.0 * v0

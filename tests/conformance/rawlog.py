@@ -56,17 +56,20 @@ def _is_land_command(m: Any) -> bool:
 
 
 def assert_landed_at_goal(log: Path, mission: Any, autopilot_id: int,
-                          landing_drift_m: float) -> None:
+                          landing_drift_m: float, only: str | None = None) -> None:
     """Every vehicle of ``mission``: heartbeats of the right autopilot and system id; when
     the service sent its land command, its position within the goal radius of its slot
     (horizontally: the goal the flight claims was reached); its last position within
     ``landing_drift_m`` of that one (it landed where it was told to); on the ground (its
     last EXTENDED_SYS_STATE) and its last heartbeat disarmed; from the raw frames alone.
-    (The estimated altitude of a landed PX4 SIH wanders by more than half a metre.)"""
+    (The estimated altitude of a landed PX4 SIH wanders by more than half a metre.)
+    ``only``: that vehicle alone (an agent's log holds its own vehicle's frames)."""
     frames = raw_frames(log)
     slots = goal_slots_ned_m(mission.text)
     origin = mission.origin.lat_lon_alt
     for v in mission.vehicles:
+        if only is not None and v.name != only:
+            continue
         rx = frames[f"/mavlink/{v.name}/rx"]
         hb = [m for m in of_type(rx, "HEARTBEAT") if m.get_srcComponent() == v.compid]
         assert hb and all(m.autopilot == autopilot_id and m.get_srcSystem() == v.sysid
