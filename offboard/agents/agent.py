@@ -40,7 +40,10 @@ its own vehicle's QP against the neighbours' plans as they sent them
 (:class:`~offboard.agents.messages.Trajectory`, ``prediction``), each sampled at the
 decision's instants on the agents' shared clock and at rest past its end; a neighbour
 that has sent no plan yet is carried at its state's velocity for up to
-:data:`STATE_REACH_S`, then at rest. Each plan it commits is sent on. The reactive
+:data:`STATE_REACH_S`, then at rest. A neighbour's plan of the same decision round as
+the agent's own (stamped within :data:`SAME_ROUND_S` of it) is split about the pair's
+midpoint; one of another round (lost, late) or a state alone is kept ``R`` off whole,
+since its agent split another pair of plans. Each plan it commits is sent on. The reactive
 planners (``nsb`` and the others) compute the whole fleet's velocities from the
 neighbours' states and the agent flies its own.
 
@@ -86,6 +89,7 @@ DEFAULT_DELAY_BUDGET_S = 0.1
 PHASE_RESEND_S = 0.1  # the phase again, for one lost (a few dozen bytes)
 START_LEAD_S = 1.0  # a proposed mission start is this far ahead (and twice the delay budget)
 STATE_REACH_S = 1.0  # a neighbour with no plan yet: its state carried this long at most
+SAME_ROUND_S = 0.25  # two plans stamped this close took over at one decision instant
 
 
 @dataclass(frozen=True)
@@ -258,26 +262,34 @@ class Agent:
         self.network.send_phase(Phase(phase, self.t_start_ns))
 
     # ------------------------------------------------------------------ plans
-    def others_plans(self, t_s: float, times_s: Array) -> Array:
+    def others_plans(self, t_s: float, times_s: Array,
+                     round_t0_s: float = np.nan) -> tuple[Array, NDArray[np.bool_]]:
         """Every vehicle's plan at vehicle times ``times_s`` as last known (see the
         module's text): (V, K, 6) NED position and velocity, NaN where nothing is
-        known and in the agent's own row. (May run on the planner's thread: it reads
-        the last pass's :class:`Picture` only.)"""
+        known and in the agent's own row; and which are not of the round whose plans
+        took over at vehicle time ``round_t0_s`` (V,): a plan stamped more than
+        :data:`SAME_ROUND_S` from it, or none but a state. (May run on the planner's
+        thread: it reads the last pass's :class:`Picture` only.)"""
         pic = self.picture
         times = np.asarray(times_s, dtype=float)
-        out = np.full((len(self.mission.vehicles), len(times), 6), np.nan)
+        n = len(self.mission.vehicles)
+        out = np.full((n, len(times), 6), np.nan)
+        stale = np.zeros(n, dtype=bool)
         # each instant on the network's clock, seconds after the picture was taken
         after_s = (times - pic.t_s) / pic.speed
+        round_ns = pic.now_ns + (round_t0_s - pic.t_s) / pic.speed * 1e9
         for j in self.peers:
+            stale[j] = True
             if j in pic.plans:
                 stamp, traj = pic.plans[j]
                 out[j] = sample(traj, (pic.now_ns - stamp) * 1e-9 + after_s)
+                stale[j] = not abs(stamp - round_ns) <= SAME_ROUND_S * 1e9
             elif j in pic.states:
                 stamp, pos, vel = pic.states[j]
                 ahead = np.clip((pic.now_ns - stamp) * 1e-9 + after_s, 0.0, STATE_REACH_S)
                 out[j, :, :3] = pos[None] + vel[None] * ahead[:, None]
                 out[j, :, 3:] = np.where((ahead < STATE_REACH_S)[:, None], vel[None], 0.0)
-        return out
+        return out, stale
 
     def _plan_out(self, t0_s: float, dt_s: float, track: Array) -> None:
         self._plans_out.append((t0_s, dt_s, track))  # sent at the next pass

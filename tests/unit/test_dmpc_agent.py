@@ -95,3 +95,21 @@ def test_a_plan_is_sampled_on_the_shared_clock_and_rests_past_its_end() -> None:
     np.testing.assert_allclose(out[:, 0], [0.0, 0.0, 0.5, 1.5, 2.0, 2.0])
     np.testing.assert_allclose(out[:, 3], [2.0, 2.0, 2.0, 2.0, 0.0, 0.0])
     assert math.isclose(float(out[2, 0]), 0.5)
+
+
+def test_a_plan_of_another_round_is_kept_R_off_not_split() -> None:
+    """A neighbour whose given plan is not of this decision's round (its agent split
+    another pair of plans) shares no plane: its row is R about its plan, not R / 2
+    about the pair's midpoint."""
+    mpc = _mpc()
+    plans = np.zeros((2, N, NX))
+    plans[0][:, POS] = [0.0, 0.0, 10.0]
+    plans[1][:, POS] = [6.0, 0.0, 10.0]
+    active = np.ones(2, dtype=bool)
+    (split,) = mpc._others(0, plans, active)
+    np.testing.assert_allclose(split[0], 0.5 * (plans[0][:, POS] + plans[1][:, POS]))
+    assert split[1] == R / 2
+    mpc.stale = np.array([False, True])
+    (whole,) = mpc._others(0, plans, active)
+    np.testing.assert_allclose(whole[0], plans[1][:, POS])
+    assert whole[1] == R and len(whole) == 2

@@ -162,6 +162,7 @@ class Request:
     # decision's steps t0 + (k + 1) dt (NaN: none known; that vehicle is left out)
     only: int = -1
     others_ned: Array | None = None
+    others_stale: NDArray[np.bool_] | None = None  # (V,) a plan not of this round's
 
 
 @dataclass
@@ -360,6 +361,8 @@ class DecisionEngine:
             fixed = np.zeros((V, n, NX))
             fixed[:, :, POS] = ned_to_model(np.nan_to_num(others[..., :3]))
             fixed[:, :, VEL] = ned_to_model(np.nan_to_num(others[..., 3:]))
+        mpc.stale = (None if req.others_stale is None
+                     else np.asarray(req.others_stale, dtype=bool))
         gen = mpc.decide_steps(states, k_term, tgt_p, tgt_v, act,
                                t_shift_steps=max(1, int(round(since / dt))),
                                reference=(ref_p, ref_v), initial=initial, solve=solve,

@@ -127,6 +127,9 @@ class DistributedMPC:
         self.obstacles: list[tuple[Array, float, bool]] = []
         # each vehicle's altitude floor (m, up), or None: none
         self.floors: Array | None = None
+        # an agent's: the others whose given plan is not of this decision's round (an
+        # older one, or none but their state): kept R off, not split (see _others)
+        self.stale: NDArray[np.bool_] | None = None
 
     def _qps(self, model: LinearModel, n: int, n_vehicles: int, limits: QpLimits,
              nb: int) -> list[Any]:
@@ -162,8 +165,12 @@ class DistributedMPC:
             theirs = plans[mates][:, :, POS]  # (M, N, 3)
             mids = 0.5 * (mine[None] + theirs)
             turned = self._turned(mine[None], theirs)
-            out = [(mids[m], 0.5 * st.separation_m, None if turned is None else turned[m])
-                   for m in range(len(mates))]
+            # a plan of another round than this one's own: the other agent split another
+            # pair of plans, so no plane is shared; kept R off it whole instead
+            stale = self.stale
+            out = [(theirs[m], st.separation_m) if stale is not None and stale[j] else
+                   (mids[m], 0.5 * st.separation_m, None if turned is None else turned[m])
+                   for m, j in enumerate(mates)]
         else:
             out = [(plans[j][:, POS], st.separation_m) for j in mates]
         if self.obstacles and st.max_obstacles:

@@ -49,7 +49,8 @@ start the mission at one), and each samples its neighbours' plans ``lag_s`` afte
 asked for the decision, once the plans they committed at that instant have come: every
 pair then splits the same two plans, its own and the neighbour's of the same decision,
 and the new plans keep to the two sides of one plane (the buffered Voronoi cells of the
-split rows hold across the agents as they do in one process). The setpoints of the
+split rows hold across the agents as they do in one process). A neighbour's plan of
+another round (its latest of this one lost or late) is kept R off whole instead. The setpoints of the
 other vehicles are those of their plans, which no one flies from here.
 
 **Diagnostics** (each tick, recorded with the setpoints): ``decisions`` (committed),
@@ -138,17 +139,20 @@ class DmpcPlanner:
         self._separation_m = 0.0
         # an agent's: (its vehicle, the others' plans at vehicle times, where a committed
         # plan goes)
-        self._agent: tuple[int, Callable[[float, Array], Array],
+        self._agent: tuple[int, Callable[[float, Array, float], tuple[Array, Array]],
                            Callable[[float, float, Array], None]] | None = None
         self._agent_lag_s = 0.0
         self._submitted = False  # the pending request went to the worker
 
-    def bind_agent(self, index: int, others: Callable[[float, Array], Array],
+    def bind_agent(self, index: int,
+                   others: Callable[[float, Array, float], tuple[Array, Array]],
                    publish: Callable[[float, float, Array], None],
                    lag_s: float = 0.0) -> None:
         """Decide for vehicle ``index`` alone (see the module's text). ``others(t_s,
-        times_s)`` gives every vehicle's plan at the vehicle times ``times_s`` (V, K, 6),
-        NED position and velocity, NaN where none is known (its own row is not read);
+        times_s, round_t0_s)`` gives every vehicle's plan at the vehicle times ``times_s``
+        (V, K, 6), NED position and velocity, NaN where none is known (its own row is not
+        read), and which of them are not of the round whose plans took over at
+        ``round_t0_s`` (V,): those are kept R off, not split;
         ``publish(t0_s, dt_s, track)`` takes each committed plan of its own vehicle,
         (N + 1, 6) from vehicle time ``t0_s`` in steps of ``dt_s``; ``lag_s`` is how long
         after a decision is asked for the neighbours' plans are read (the network's
@@ -265,7 +269,9 @@ class DmpcPlanner:
             if not now and t_s < req.t_s + lag - _EPS_T:
                 return
             times = req.t0 + (np.arange(self._steps) + 1.0) * self.params.dt_s
-            req = replace(req, others_ned=np.asarray(self._agent[1](t_s, times), dtype=float))
+            plans, stale = self._agent[1](t_s, times, self._decided_at)
+            req = replace(req, others_ned=np.asarray(plans, dtype=float),
+                          others_stale=np.asarray(stale, dtype=bool))
             self._pending = req
         if not self.lockstep:
             assert self._worker is not None
