@@ -142,22 +142,23 @@ def main() -> None:
                       f"{100.0 * safe / len(sel):.0f} % | {100.0 * done / len(sel):.0f} % | "
                       f"{min(seps):.2f} m |" if seps else "| - |")
     print(f"\nanchor: {RMADER_ANCHOR}; target: 100 % collision-free, complete >= 95 %")
-    # messages per agent per second of vehicle time
-    rates, byte_rates = [], []
-    for r in rows:
-        if "messages" in r and r["vehicle_s"] > 0:
-            for m in r["messages"].values():
-                rates.append(m["sent"] / r["vehicle_s"])
-                byte_rates.append(m["sent_bytes"] / r["vehicle_s"])
-    if rates:
-        print(f"\nsent per agent: median {statistics.median(rates):.0f} messages/s, "
-              f"{statistics.median(byte_rates) / 1e3:.1f} kB/s (over the flight, "
-              "take-off to landing)")
+    # messages per agent per second of vehicle time, per planner
+    for p in planners:
+        rates, byte_rates = [], []
+        for r in rows:
+            if r["planner"] == p and "messages" in r and r["vehicle_s"] > 0:
+                for m in r["messages"].values():
+                    rates.append(m["sent"] / r["vehicle_s"])
+                    byte_rates.append(m["sent_bytes"] / r["vehicle_s"])
+        if rates:
+            print(f"\n{p}: sent per agent, median {statistics.median(rates):.0f} messages/s, "
+                  f"{statistics.median(byte_rates) / 1e3:.1f} kB/s (over the flight, "
+                  "take-off to landing)")
     for n in sorted({r["n"] for r in rows}):
         dec = [x for r in rows if r.get("planner") == "dmpc" and r["n"] == n
                for x in r.get("decision_ms", [])]
         if dec:
-            print(f"dmpc agent decision, {n} vehicles ({min(n - 1, 6)} neighbours in its QP "
+            print(f"dmpc agent decision, {n} vehicles ({min(n - 1, 8)} neighbours in its QP "
                   f"at most): median {statistics.median(dec):.2f} ms, "
                   f"p99 {float(np.percentile(dec, 99)):.2f} ms over {len(dec)} decisions "
                   "(target: median 5 ms at six neighbours)")
