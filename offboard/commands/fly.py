@@ -201,6 +201,9 @@ def fly_command(args: argparse.Namespace) -> int:
                                  "between the agents)")
     if args.agent_base_port is not None and not (args.agents and args.sitl):
         raise CliError("--agent-base-port", "needs --agents --sitl")
+    if args.agents and args.live:
+        raise CliError("--live", "not with --agents: each agent has a log of its own, which "
+                                 "offboard replay LOG --live serves")
     if args.sitl:
         from offboard.harness.sitl_child import sitl_problem
 
@@ -239,7 +242,8 @@ def fly_command(args: argparse.Namespace) -> int:
         from offboard.report.jsonlines import JsonLines
 
         live = live_json = JsonLines()
-    elif not args.no_live and sys.stdout.isatty():
+    elif not args.no_live and not args.agents and sys.stdout.isatty():
+        # (with --agents no one process sees the fleet: the summary comes at the end)
         from offboard.report.live import LiveView
 
         live = LiveView(mission)
@@ -255,7 +259,7 @@ def fly_command(args: argparse.Namespace) -> int:
                     log_dir = agents_log_dir(log_path)
                     make_parent(log_dir / "x.mcap", "--log (the agents' logs)")
                     result, extra = _fly_agents(args, mission, scenario, log_dir,
-                                                truth_path)
+                                                truth_path, stopper)
                 elif args.lockstep:
                     result, extra = _fly_lockstep(args, mission, scenario, log_path,
                                                   truth_path, live, stopper)
@@ -297,19 +301,20 @@ def _bound_ports(mission: Mission, sitl: bool) -> list[tuple[str, int, str]]:
 
 
 class _Stopper:
-    """Where a signal's stop request goes: the fleet, once there is one."""
+    """Where a signal's stop request goes: the fleet once there is one (with --agents,
+    every agent's fleet, or every agent process)."""
 
     def __init__(self) -> None:
-        self.fleet: Fleet | None = None
+        self.fleets: list[Any] = []  # anything with request_stop()
         self.requested = False
 
     def __call__(self) -> None:
         self.requested = True
-        if self.fleet is not None:
-            self.fleet.request_stop()
+        for fleet in self.fleets:
+            fleet.request_stop()
 
-    def attach(self, fleet: Fleet) -> None:
-        self.fleet = fleet
+    def attach(self, fleet: Fleet | Any) -> None:
+        self.fleets.append(fleet)
         if self.requested:
             fleet.request_stop()
 
@@ -367,7 +372,7 @@ def _fly_lockstep(args: argparse.Namespace, mission: Mission, scenario: Any,
 
 
 def _fly_agents(args: argparse.Namespace, mission: Mission, scenario: Any, log_dir: Path,
-                truth_path: Path | None) -> tuple[FlightResult, list[str]]:
+                truth_path: Path | None, stopper: _Stopper) -> tuple[FlightResult, list[str]]:
     """One agent per vehicle: in this process (--lockstep) or a process each (--sitl)."""
     from offboard.agents.bus import LinkModel
     from offboard.harness import agents as harness_agents
@@ -377,7 +382,8 @@ def _fly_agents(args: argparse.Namespace, mission: Mission, scenario: Any, log_d
                           args.net_loss, seed=args.seed)
         flight = harness_agents.fly_agents_lockstep(mission, log_dir, seed=args.seed,
                                                     network=model, scenario=scenario,
-                                                    truth_path=truth_path)
+                                                    truth_path=truth_path,
+                                                    fleet_hook=stopper.attach)
         extra = [f"agents                  {len(flight.results)}, logs in {log_dir}/",
                  f"lockstep                {flight.vehicle_time_s:.1f} s of vehicle time in "
                  f"{flight.wall_s:.1f} s"]
@@ -390,7 +396,8 @@ def _fly_agents(args: argparse.Namespace, mission: Mission, scenario: Any, log_d
     base = args.agent_base_port or DEFAULT_AGENT_BASE_PORT
     sim = start_sitl(mission, truth_path, args.speed, args.seed, args.loss, args.latency_ms)
     try:
-        result, procs = harness_agents.fly_agent_processes(mission, log_dir, args.speed, base)
+        result, procs = harness_agents.fly_agent_processes(mission, log_dir, args.speed, base,
+                                                           on_start=stopper.attach)
     finally:
         stop_sitl(sim)
     judge(result, read_truth_collisions(truth_path), mission)

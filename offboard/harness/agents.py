@@ -16,6 +16,7 @@ for a seed, as a lockstep flight of the service is.
 from __future__ import annotations
 
 import math
+import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -191,14 +192,16 @@ def fly_agents_lockstep(mission: Mission, log_dir: Path | None, *, seed: int = 0
                         delay_budget_s: float | None = None,
                         scenario: Scenario | None = None, truth_path: Path | None = None,
                         kill: tuple[str, float] | None = None,
-                        timeout_s: float = 1800.0) -> AgentsFlight:
+                        timeout_s: float = 1800.0,
+                        fleet_hook: Callable[[Any], None] | None = None) -> AgentsFlight:
     """Fly ``mission`` with one agent per vehicle, in lockstep, judged on the truth.
 
     ``network`` is the agents' network's delay, jitter and loss (perfect by default);
     ``delay_budget_s`` what the agents allow for it (default: its delay and jitter, and
     at least :data:`~offboard.agents.agent.DEFAULT_DELAY_BUDGET_S`). ``log_dir`` gets one
     log per agent, ``<vehicle>.mcap``. ``kill`` = (vehicle, mission seconds) ends that
-    agent then, as a killed process ends.
+    agent then, as a killed process ends. ``fleet_hook`` sees each agent's fleet before
+    it flies (a signal's stop request goes to all of them).
     """
     model = network if network is not None else LinkModel(seed=seed)
     if delay_budget_s is None:
@@ -234,6 +237,8 @@ def fly_agents_lockstep(mission: Mission, log_dir: Path | None, *, seed: int = 0
                               expected=tuple(u.name for u in mission.vehicles))
             agents[v.index] = Agent(mission, v.name, link, an, build_planner(mission),
                                     recorder=rec, clock=clock, delay_budget_s=delay_budget_s)
+            if fleet_hook is not None:
+                fleet_hook(agents[v.index].fleet)
         if kill is not None:
             victim_name, kill_at_s = kill
             victim = next((a for a in agents.values() if a.name == victim_name), None)
@@ -291,12 +296,29 @@ def _from_json(d: dict[str, Any] | None, proc: AgentProcess) -> FlightResult:
     return r
 
 
+class _StopAll:
+    """A stop request to every agent process: SIGTERM, which each takes as a safe stop."""
+
+    def __init__(self, procs: list[AgentProcess]) -> None:
+        self.procs = procs
+
+    def request_stop(self) -> None:
+        for a in self.procs:
+            if a.proc.poll() is None:
+                a.proc.send_signal(signal.SIGTERM)
+
+
 def fly_agent_processes(mission: Mission, log_dir: Path, speed: float, base_port: int,
-                        delay_budget_ms: float | None = None
+                        delay_budget_ms: float | None = None,
+                        on_start: Callable[[Any], None] | None = None
                         ) -> tuple[FlightResult, list[AgentProcess]]:
     """Every vehicle's agent as a process (:mod:`offboard.harness.agent_procs`), against
-    vehicles already up (``--sitl``'s simulator, or real ones); their combined result."""
+    vehicles already up (``--sitl``'s simulator, or real ones); their combined result.
+    ``on_start`` gets an object whose ``request_stop()`` asks every agent for its safe
+    stop."""
     procs = start_agents(mission, log_dir, speed, base_port, delay_budget_ms)
+    if on_start is not None:
+        on_start(_StopAll(procs))
     try:
         wait_agents(procs, timeout_s=(mission.time_limit_s + 180.0) / speed + 120.0)
     finally:
