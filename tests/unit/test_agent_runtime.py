@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -167,3 +168,41 @@ def test_a_link_on_another_links_clock_counts_nothing_of_its_own() -> None:
     assert math.isclose(float(clock.to_fleet_s(np.array([3_000.0, 2_800.0]))[1]), 2.8)
     with pytest.raises(ValueError, match="clock_of"):
         FleetClock(SystemClock(), [own, peer], clock_of=[1, 0])  # type: ignore[list-item]
+
+
+def test_a_stop_request_reaches_every_agent() -> None:
+    """fly --agents: a signal's stop goes to every agent's fleet (lockstep), and to every
+    agent process as SIGTERM (--sitl), including those attached after it came."""
+    import signal
+    import subprocess
+    import sys
+
+    from offboard.commands.fly import _Stopper
+    from offboard.harness.agent_procs import AgentProcess
+    from offboard.harness.agents import _StopAll
+
+    class Fleet:
+        stopped = 0
+
+        def request_stop(self) -> None:
+            self.stopped += 1
+
+    stopper = _Stopper()
+    a, b, c = Fleet(), Fleet(), Fleet()
+    stopper.attach(a)
+    stopper.attach(b)
+    stopper()
+    stopper.attach(c)
+    assert (a.stopped, b.stopped, c.stopped) == (1, 1, 1)
+    procs = [AgentProcess(f"uav{i}", subprocess.Popen([sys.executable, "-c",
+                                                       "import time; time.sleep(30)"]),
+                          Path("x.mcap")) for i in range(2)]
+    try:
+        _StopAll(procs).request_stop()
+        for p in procs:
+            assert p.proc.wait(timeout=10) == -signal.SIGTERM
+    finally:
+        for p in procs:
+            if p.proc.poll() is None:
+                p.proc.kill()
+                p.proc.wait(timeout=10)
