@@ -316,13 +316,16 @@ def probe(connection: str, sysid: int, home_amsl_m: float) -> dict[str, Any]:
         seq = []
         landed = v.wait(lambda: (note(), track_loss())[1], 40.0)
         out["offboard_loss_profile"] = loss_profile
-        # the failsafe's descent speed: vz once the descent is under way (from 2 s, a
-        # second after COM_OF_LOSS_T) up to the touchdown, where vz falls below 60 % of
-        # the fastest before it. Judged on vz alone: on the ground SIH's height estimate
-        # reads up to 1.5 m below zero, and its vz stays up to 0.6 m/s for seconds
+        # the failsafe's descent speed: vz once the descent is under way (a second after
+        # it begins, where vz first passes 0.2 m/s: about COM_OF_LOSS_T, and later on a
+        # loaded machine, where PX4's failsafe acts late in its own time) up to the
+        # touchdown, where vz falls below 60 % of the fastest before it. Judged on vz
+        # alone: on the ground SIH's height estimate reads up to 1.5 m below zero, and
+        # its vz stays up to 0.6 m/s for seconds
+        onset = next((t for t, _, vz, _ in loss_profile if vz >= 0.2), math.inf)
         descent = []
         for t, _, vz, _ in loss_profile:
-            if t < 2.0:
+            if t < onset + 1.0:
                 continue
             if descent and vz < 0.6 * max(descent):
                 break

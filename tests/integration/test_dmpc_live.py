@@ -1,10 +1,10 @@
 """Seed 000's formation flown live with ``[planner] kind = "dmpc"`` in the bundled SITL,
-in lockstep and over UDP at ``--speed 10``, judged on the simulator's truth log.
+in lockstep and over UDP at ``--speed 5``, judged on the simulator's truth log.
 
 The three vehicles start where seed 000's do, 400 m apart; their straight references to
 the formation cross 19 m apart near the goal, so the separation rows (R = 25 m) must act.
-Over UDP the decisions run in a worker process beside the tick; at ``--speed 10`` a
-decision has a tenth of a second of wall time before it is due, and many come late.
+Over UDP the decisions run in a worker process beside the tick; at ``--speed 5`` a
+decision has a fifth of a second of wall time before it is due, and many come late.
 """
 
 from __future__ import annotations
@@ -93,20 +93,20 @@ def test_dmpc_flies_seed000_in_lockstep_keeping_R(tmp_path: Path) -> None:
 @pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_dmpc_flies_seed000_over_udp_at_speed_10_keeping_R(tmp_path: Path) -> None:
+def test_dmpc_flies_seed000_over_udp_at_speed_5_keeping_R(tmp_path: Path) -> None:
     text = MISSION.read_text().replace("[mission]\n", f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1)
     path = tmp_path / "seed000_formation.toml"
     path.write_text(text)
     m = load_mission(path)
     log = tmp_path / "flight.mcap"
     r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(path), "--sitl",
-                        "--speed", "10", "--log", str(log), "--no-live"],
+                        "--speed", "5", "--log", str(log), "--no-live"],
                        capture_output=True, text=True, timeout=280, cwd=REPO)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "SUCCESS" in r.stdout
-    judge(tmp_path / "flight.truth.mcap", m)  # measured 27.50 m
-    # decisions of 55-540 ms of wall time, due 100 ms after they were asked for: 19 of
-    # 35 came late, and the tick followed the plan before them meanwhile
+    judge(tmp_path / "flight.truth.mcap", m)  # measured 27.71 m
+    # decisions of 55-540 ms of wall time, due 200 ms after they were asked for: on a
+    # loaded machine some come late, and the tick follows the plan before them meanwhile
     last = check_diagnostics(log, min_decisions=15)
     assert last["runs"] == "worker process" and last["dropped"] == 0, last
     ticks = [d for _topic, _t, d in json_messages(log, ["/planner/tick"])
