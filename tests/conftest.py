@@ -13,6 +13,8 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Iterator  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -82,23 +84,53 @@ def _flies(paths: list[Path]) -> bool:
     return any(part in ("integration", "conformance") for p in paths for part in p.parts)
 
 
-def _warm_up() -> float:
-    """Load the compiled kernels (compile and cache them on a fresh clone); seconds."""
-    t0 = time.perf_counter()
-    from offboard.harness.lockstep import Lockstep, load_sim_scenario
-    from offboard.mission import load_mission
+def _warm_up_planners() -> None:
     from offboard.planning.nsb import NsbPlanner
     from offboard.planning.reactive.astar import AstarPlanner
-    from offboard.safety.filter import warm_up
 
     NsbPlanner()  # its kernels and the leader's path search
     AstarPlanner()
+
+
+def _warm_up_vehicles() -> None:
+    from offboard.harness.lockstep import Lockstep, load_sim_scenario
+    from offboard.mission import load_mission
+    from offboard.safety.filter import warm_up
+
     warm_up()  # the safety filter's
     mission = load_mission(Path(__file__).resolve().parents[1] / "config" / "missions"
                            / "demo_triangle.toml")
     harness = Lockstep(mission, load_sim_scenario(mission))  # the simulator's
     harness.open()
     harness.close()
+
+
+def _warm_up() -> float:
+    """Load the compiled kernels (compile and cache them on a fresh clone); seconds."""
+    t0 = time.perf_counter()
+    _warm_up_planners()
+    _warm_up_vehicles()
+    return time.perf_counter() - t0
+
+
+def _warm_up_in_two_processes() -> float:
+    """:func:`_warm_up`'s two halves (about 25 s and 30 s of compilation on a fresh
+    clone) in two processes at once, one per core; seconds. numba writes each kernel's
+    cache file whole, so a kernel both compile is cached once, by either."""
+    t0 = time.perf_counter()
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(root), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    procs = [subprocess.Popen([sys.executable, "-c", f"import tests.conftest as c; c.{name}()"],
+                              cwd=root, env=env)
+             for name in ("_warm_up_planners", "_warm_up_vehicles")]
+    try:
+        codes = [p.wait(timeout=600) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    if any(codes):
+        raise RuntimeError(f"compiling the kernels failed (exit codes {codes})")
     return time.perf_counter() - t0
 
 
@@ -112,7 +144,7 @@ def pytest_configure(config: pytest.Config) -> None:
     root = Path(str(config.rootpath))
     paths = [root / a.split("::")[0] for a in config.args] or [root / "tests"]
     if _flies(paths) or any(p == root / "tests" or p == root for p in paths):
-        took = _warm_up()
+        took = _warm_up_in_two_processes()
         print(f"compiled kernels loaded before the workers started, in {took:.1f} s")
 
 
