@@ -8,6 +8,10 @@ PX4 and ArduPilot's own clocks are by GPS) and numbers it per topic. Receiving k
 per neighbour and topic, the newest message by sequence number: a late one that arrives
 after a newer one is counted and dropped, never used. A message that cannot be read, or
 whose sender differs from its key's, is counted with its cause and dropped.
+
+With a ``recorder`` (the agent's flight log), every message sent and every one taken
+in, readable or not, is recorded with its exact bytes, and each change of a neighbour's
+liveliness token, so that the log holds everything the agent heard.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 from offboard.agents.bus import Bus
 from offboard.agents.messages import (
@@ -30,7 +35,20 @@ from offboard.agents.messages import (
     encode,
 )
 
-__all__ = ["Received", "Neighbour", "AgentNetwork", "TOPIC_OF"]
+__all__ = ["Received", "Neighbour", "AgentNetwork", "NetworkRecorder", "TOPIC_OF",
+           "TOPIC_LIVELINESS"]
+
+#: the log's topic of the neighbours' liveliness changes (JSON: vehicle, alive)
+TOPIC_LIVELINESS = "/agents/liveliness"
+
+
+class NetworkRecorder(Protocol):
+    """Where an agent's network traffic is recorded (its flight log's recorder)."""
+
+    def agent_message(self, sender: str, topic: str, direction: str, data: bytes,
+                      t_ns: int) -> None: ...
+    def json(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None: ...
+
 
 TOPIC_OF = {Kind.STATE: "state", Kind.PREDICTION: "prediction", Kind.PLAN: "plan",
             Kind.PHASE: "phase", Kind.AUTOPILOT_LOST: "lost"}
@@ -61,8 +79,10 @@ class AgentNetwork:
     """An agent's sending and receiving (see the module's text)."""
 
     def __init__(self, bus: Bus, now_ns: Callable[[], int],
-                 expected: tuple[str, ...] = ()) -> None:
+                 expected: tuple[str, ...] = (), recorder: NetworkRecorder | None = None
+                 ) -> None:
         self.bus = bus
+        self.recorder = recorder
         self.vehicle = bus.vehicle
         self.now_ns = now_ns
         self._seq: Counter[Kind] = Counter()
@@ -86,6 +106,8 @@ class AgentNetwork:
                       body, plan=plan)
         topic = TOPIC_OF[kind]
         self.bus.publish(topic, data)
+        if self.recorder is not None:
+            self.recorder.agent_message(self.vehicle, topic, "tx", data, self.now_ns())
         self.sent[topic] += 1
         self.sent_bytes += len(data)
         return seq
@@ -121,10 +143,16 @@ class AgentNetwork:
             n = self._neighbour(ev.vehicle)
             n.alive = ev.alive
             n.seen_alive = n.seen_alive or ev.alive
+            if self.recorder is not None:
+                self.recorder.json(TOPIC_LIVELINESS, now,
+                                   {"vehicle": ev.vehicle, "alive": bool(ev.alive)})
         kept = []
         for d in self.bus.receive():
             self.received[d.topic] += 1
             self.received_bytes += len(d.data)
+            if self.recorder is not None and d.vehicle and "/" not in d.vehicle \
+                    and d.topic and "/" not in d.topic:
+                self.recorder.agent_message(d.vehicle, d.topic, "rx", d.data, now)
             try:
                 msg = decode(d.data)
             except MessageError as exc:

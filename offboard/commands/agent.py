@@ -122,7 +122,7 @@ def agent_command(args: argparse.Namespace) -> int:
                            mission.origin.lat_lon_alt, tap=recorder.frame, clock=clock,
                            compid=v.compid, signing_key=v.signing_key,
                            signing_link_id=v.index)
-        network = AgentNetwork(bus, clock.time_ns, expected=tuple(names))
+        network = AgentNetwork(bus, clock.time_ns, expected=tuple(names), recorder=recorder)
         agent = Agent(mission, v.name, link, network, build_planner(mission),
                       recorder=recorder, clock=clock, speed=args.speed,
                       delay_budget_s=args.delay_budget_ms / 1000.0)

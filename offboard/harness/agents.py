@@ -234,7 +234,7 @@ def fly_agents_lockstep(mission: Mission, log_dir: Path | None, *, seed: int = 0
                                signing_key=v.signing_key, signing_link_id=v.index,
                                transport=harness.net.port(HOST, port))
             an = AgentNetwork(net.join(v.name), clock.time_ns,
-                              expected=tuple(u.name for u in mission.vehicles))
+                              expected=tuple(u.name for u in mission.vehicles), recorder=rec)
             agents[v.index] = Agent(mission, v.name, link, an, build_planner(mission),
                                     recorder=rec, clock=clock, delay_budget_s=delay_budget_s)
             if fleet_hook is not None:

@@ -299,5 +299,9 @@ class BackgroundRecorder:
     def json(self, topic: str, t_ns: int, payload: Any) -> None:
         self._put("json", topic, t_ns, payload)
 
+    def agent_message(self, sender: str, topic: str, direction: str, data: bytes,
+                      t_ns: int) -> None:
+        self._put("agent_message", sender, topic, direction, bytes(data), t_ns)
+
     def scene(self, *args: Any, **kwargs: Any) -> None:
         self._put("scene", *args, **kwargs)

@@ -15,6 +15,12 @@ against it). Topics, all ``log_time`` = ``publish_time`` = wall time in ns
   strings; a frame pymavlink rejects gets ``type`` ``BAD_DATA`` and ``fields.reason``.
 * ``/planner/setpoints``, ``/planner/phase``, ``/planner/tick``: JSON with schemas;
   any other planner topic through :meth:`FlightRecorder.json` (permissive schema).
+* ``/agents/<sender>/<topic>`` (an agent's log, ``offboard agent``): every message of
+  the agents' network it sent (``tx``) or took in (``rx``, malformed ones too), its
+  exact bytes, message encoding ``offboard-agent``, schema id 0 (the wire format of
+  ``offboard.agents.messages``, versioned in its header); channel metadata
+  ``direction``, ``sender``. ``/agents/liveliness`` (JSON): each change of a
+  neighbour's liveliness token, ``vehicle`` and ``alive``.
 * ``/scene`` (``foxglove.SceneUpdate``), ``/tf`` (``foxglove.FrameTransforms``,
   ``world`` -> ``ned``) and ``/location/<vehicle>`` (``foxglove.LocationFix``):
   protobuf, with the Foxglove SDK's own schemas (``foxglove_views.py``), so Foxglove
@@ -79,11 +85,17 @@ __all__ = [
     "TOPIC_INPUTS",
     "TOPIC_TRACKS",
     "TOPIC_CLOCK",
+    "TOPIC_AGENTS",
+    "AGENT_ENCODING",
     "mavlink_topic",
     "force_chunk_boundary",
 ]
 
 LOG_CONTRACT_VERSION = "1"
+
+#: the agents' network messages (:meth:`FlightRecorder.agent_message`)
+TOPIC_AGENTS = "/agents"
+AGENT_ENCODING = "offboard-agent"
 
 TOPIC_SETPOINTS = "/planner/setpoints"
 TOPIC_PHASE = "/planner/phase"
@@ -485,6 +497,34 @@ class FlightRecorder:
                 self._register_json_locked(topic, topic.strip("/").replace("/", "."),
                                            SCHEMA_GENERIC)
         self._write_json(topic, t_ns, dict(payload))
+
+    # -- the agents' network ---------------------------------------------------------------
+
+    def agent_message(self, sender: str, topic: str, direction: str, data: bytes,
+                      t_ns: int) -> None:
+        """Record one message of the agents' network (``offboard agent``), its exact bytes,
+        on ``/agents/<sender>/<topic>``: message encoding ``offboard-agent``, schema id 0
+        (the wire format of :mod:`offboard.agents.messages`, whose version its first
+        bytes carry). ``direction`` is ``"tx"`` (this agent sent it) or ``"rx"``
+        (received, with ``t_ns`` the time it was taken in: malformed ones too)."""
+        if direction not in DIRECTIONS:
+            raise ValueError(f"direction must be 'rx' or 'tx', got {direction!r}")
+        if not sender or "/" in sender or not topic or "/" in topic:
+            raise ValueError(f"sender and topic must be non-empty names with no '/': "
+                             f"{sender!r}, {topic!r}")
+        name = f"{TOPIC_AGENTS}/{sender}/{topic}"
+        t_ns = int(t_ns)
+        with self._lock:
+            w = self._require_open()
+            cid = self._channels.get(name)
+            if cid is None:
+                cid = w.register_channel(topic=name, message_encoding=AGENT_ENCODING,
+                                         schema_id=0, metadata={"direction": direction,
+                                                                "sender": sender})
+                self._channels[name] = cid
+            self._before_write_locked(w, t_ns)
+            w.add_message(cid, log_time=t_ns, data=bytes(data), publish_time=t_ns)
+            self._after_write_locked(t_ns)
 
     # -- Foxglove views --------------------------------------------------------------------
 

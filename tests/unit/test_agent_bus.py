@@ -4,6 +4,7 @@ agent's view of it (offboard/agents/network.py), on a fake clock."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -126,3 +127,54 @@ def test_names_that_cannot_be_keys_are_refused() -> None:
         MemoryNetwork("m", Clock()).join("uav/1")
     with pytest.raises(ValueError, match="network loss"):
         LinkModel(loss=1.0)
+
+
+def test_the_agents_log_holds_every_message_sent_and_taken_in(tmp_path: Path) -> None:
+    """With a recorder, the agent's log holds each message it sent and each it took in
+    (an unreadable one too), its exact bytes, and each liveliness change: read back with
+    the plain mcap reader and decoded with the schema's own decoder."""
+    from mcap.reader import make_reader
+
+    from offboard.agents.messages import decode
+    from offboard.recording.writer import FlightRecorder
+
+    clock = Clock()
+    net = MemoryNetwork("m", clock, LinkModel(delay_s=0.1))
+    path = tmp_path / "b.mcap"
+    rec = FlightRecorder(path, mission_text="", software_version="t", mission_name="m")
+    rec.open()
+    a = AgentNetwork(net.join("a"), clock)
+    b = AgentNetwork(net.join("b"), clock, recorder=rec)
+    a.send_state(_state(1.0))
+    a.send_phase(Phase("ready", T0))
+    a.bus.publish("state", b"not a message")
+    b.send_state(_state(2.0))
+    clock.advance(0.1)
+    kept = b.poll()
+    assert len(kept) == 2 and b.dropped == {"malformed": 1}
+    a.close()
+    clock.advance(0.1)
+    b.poll()
+    rec.close()
+
+    got: list[tuple[str, str, int, bytes]] = []
+    live: list[str] = []
+    with open(path, "rb") as f:
+        for _schema, ch, msg in make_reader(f).iter_messages():
+            if ch.topic == "/agents/liveliness":
+                live.append(msg.data.decode())
+            elif ch.topic.startswith("/agents/"):
+                assert ch.message_encoding == "offboard-agent"
+                got.append((ch.topic, ch.metadata["direction"], msg.log_time, msg.data))
+    rx = [(t, d) for t, direction, _lt, d in got if direction == "rx"]
+    tx = [(t, d) for t, direction, _lt, d in got if direction == "tx"]
+    assert [t for t, _d in tx] == ["/agents/b/state"]
+    assert decode(tx[0][1]).body == _state(2.0)
+    assert sorted(t for t, _d in rx) == ["/agents/a/phase", "/agents/a/state",
+                                          "/agents/a/state"]
+    assert {decode(d).body for t, d in rx if d != b"not a message"} == {
+        _state(1.0), Phase("ready", T0)}
+    assert b"not a message" in [d for _t, d in rx]
+    assert all(lt == T0 + 100_000_000 for _t, direction, lt, _d in got if direction == "rx")
+    assert ['"vehicle":"a"' in x for x in live] == [True, True]
+    assert ['"alive":false' in x for x in live] == [False, True]
