@@ -51,7 +51,7 @@ from offboard.replay.check import mission_from_log
 from offboard.replay.openloop import TOPIC_RECORDED_SETPOINTS
 from offboard.replay.summary import summarise
 
-__all__ = ["FlightData", "load_flight", "make_report", "FIGURES"]
+__all__ = ["FlightData", "load_flight", "load_agent_flights", "make_report", "FIGURES"]
 
 Array = NDArray[np.float64]
 
@@ -102,6 +102,11 @@ class FlightData:
     tick_pos_t: Array
     tick_pos: Array
     log: RecordedLog
+    #: a flight of agents (:func:`load_agent_flights`): each agent's log, in the order of
+    #: the vehicles (``log`` is the first); empty for one service's log
+    agent_logs: tuple[RecordedLog, ...] = ()
+    #: and what each agent's log alone holds
+    agents: tuple[FlightData, ...] = ()
 
 
 def _t(log_time: int, t0: int) -> float:
@@ -170,7 +175,7 @@ def load_flight(log: RecordedLog) -> FlightData:
             phases.append((t, d.get("phase", ""), d.get("detail", "")))
             if d.get("phase") == "mission":
                 in_mission = True
-            elif d.get("phase") in ("spread", "hold", "unreachable", "abort", "aborted"):
+            elif d.get("phase") in MISSION_ENDS:
                 in_mission = False
         elif e.topic in (TOPIC_SETPOINTS, TOPIC_RECORDED_SETPOINTS):
             d = json.loads(e.data)
@@ -200,6 +205,102 @@ def load_flight(log: RecordedLog) -> FlightData:
                       np.asarray(tp, dtype=float).reshape(len(tp), len(names), 3), log)
 
 
+#: the phases that end the mission phase
+MISSION_ENDS = ("spread", "hold", "unreachable", "abort", "aborted")
+
+#: in a flight of agents, the key each tick's diagnostics gets for its agent's vehicle
+AGENT_KEY = "agent"
+
+
+def _held(t: Array, series_t: Array, values: Array) -> Array:
+    """``values`` (K, ...) at each ``t``: the latest at or before it (NaN before the
+    first)."""
+    k = np.searchsorted(series_t, t, side="right") - 1
+    out = np.full((len(t), *values.shape[1:]), np.nan)
+    ok = k >= 0
+    if len(values):
+        out[ok] = values[k[ok]]
+    return out
+
+
+def load_agent_flights(logs: list[RecordedLog]) -> FlightData:
+    """One flight from its agents' logs (``offboard fly --agents``: one log per vehicle,
+    each with its own vehicle's frames, setpoints and ticks, and the same mission).
+
+    Each vehicle's telemetry comes from the log that holds its frames; times are on the
+    logs' common clock (log time, from the earliest first message). The setpoints are
+    each vehicle's own agent's, held at every setpoint time of any agent; the positions
+    at a tick, each vehicle's latest before it, at the mission-phase setpoints of the
+    first vehicle's agent (the mission phase is its); the ticks' latencies are every
+    agent's; the phases, tracks and diagnostics are the first vehicle's agent's."""
+    if not logs:
+        raise ValueError("no agent logs")
+    fds = [load_flight(log) for log in logs]
+    first = fds[0]
+    names = first.names
+    for log, fd in zip(logs, fds):
+        if fd.mission.name != first.mission.name or fd.names != names:
+            raise ValueError(f"{log.path}: the log of another flight (mission "
+                             f"{fd.mission.name!r}, vehicles {', '.join(fd.names)}; "
+                             f"{logs[0].path}: {first.mission.name!r}, {', '.join(names)})")
+    owner: dict[str, int] = {}
+    for k, fd in enumerate(fds):
+        for name in names:
+            if fd.pos[name].t_s:
+                if name in owner:
+                    raise ValueError(f"{logs[owner[name]].path} and {logs[k].path} both "
+                                     f"hold {name}'s frames: not one log per agent")
+                owner[name] = k
+    missing = [n for n in names if n not in owner]
+    if missing:
+        raise ValueError(f"no log holds the frames of {', '.join(missing)} (an agent's "
+                         f"log is missing)")
+    idle = [str(logs[k].path) for k in range(len(fds)) if k not in owner.values()]
+    if idle:
+        raise ValueError(f"{', '.join(idle)}: no vehicle's frames (not an agent's log)")
+    # in the order of the vehicles
+    order = [owner[n] for n in names]
+    logs, fds = [logs[k] for k in order], [fds[k] for k in order]
+    owner = {n: i for i, n in enumerate(names)}
+    first = fds[0]
+    t0 = min(fd.t0_ns for fd in fds)
+    shift = [(fd.t0_ns - t0) / 1e9 for fd in fds]
+
+    def moved(series: Series, k: int) -> Series:
+        return Series([t + shift[k] for t in series.t_s], list(series.v))
+
+    pos = {n: moved(fds[owner[n]].pos[n], owner[n]) for n in names}
+    vel = {n: moved(fds[owner[n]].vel[n], owner[n]) for n in names}
+    att = {n: moved(fds[owner[n]].att[n], owner[n]) for n in names}
+    thr = {n: moved(fds[owner[n]].throttle[n], owner[n]) for n in names}
+    own_sp = []
+    for i, n in enumerate(names):
+        k = owner[n]
+        t = np.asarray(fds[k].setpoint_t, dtype=float) + shift[k]
+        v = (np.stack(fds[k].setpoints)[:, i] if fds[k].setpoints else np.zeros((0, 3)))
+        own_sp.append((t, v))
+    grid = np.unique(np.concatenate([t for t, _v in own_sp])) if own_sp else np.zeros(0)
+    sp = np.stack([_held(grid, t, v) for t, v in own_sp], axis=1) if len(grid) else None
+    setpoints = [] if sp is None else list(sp)
+    # every agent's ticks, in time order, each diagnostics naming its agent's vehicle
+    ticks = sorted(((t + shift[k], c, {**d, AGENT_KEY: names[k]})
+                    for k, fd in enumerate(fds)
+                    for t, c, d in zip(fd.tick_t, fd.tick_compute_s, fd.tick_diag)),
+                   key=lambda x: x[0])
+    # positions at the first agent's mission-phase ticks (its own log cannot give them:
+    # it holds no other vehicle's positions)
+    tp_t = _mission_times(first) + shift[0]
+    tp = np.stack([_held(tp_t, *pos[n].arrays()) if pos[n].t_s else
+                   np.full((len(tp_t), 3), np.nan) for n in names], axis=1) \
+        if len(tp_t) else np.zeros((0, len(names), 3))
+    return FlightData(first.mission, names, t0, pos, vel, att, thr, list(grid), setpoints,
+                      [], [], [t for t, _c, _d in ticks], [c for _t, c, _d in ticks],
+                      [d for _t, _c, d in ticks],
+                      [(t + shift[0], p, d) for t, p, d in first.phases],
+                      [(t + shift[0], tr) for t, tr in first.tracks],
+                      np.asarray(tp_t, dtype=float), tp, logs[0], tuple(logs), tuple(fds))
+
+
 def separation(fd: FlightData) -> tuple[Array, Array, list[tuple[int, int]]]:
     """(T,) times, (T, P) distances of each pair, the pairs."""
     n = len(fd.names)
@@ -221,7 +322,24 @@ def formation_error(fd: FlightData) -> Array | None:
     return np.asarray(np.linalg.norm(rel - want[None], axis=2).max(axis=1), dtype=float)
 
 
+def _mission_times(fd: FlightData) -> Array:
+    """The times of ``fd``'s setpoints in its mission phase (see the module's text)."""
+    spans: list[list[float]] = []
+    for t, phase, _d in fd.phases:
+        if phase == "mission" and not (spans and math.isinf(spans[-1][1])):
+            spans.append([t, math.inf])
+        elif phase in MISSION_ENDS and spans and math.isinf(spans[-1][1]):
+            spans[-1][1] = t
+    t = np.asarray(fd.setpoint_t, dtype=float)
+    keep = np.zeros(len(t), dtype=bool)
+    for a, b in spans:
+        keep |= (t >= a) & (t < b)
+    return t[keep]
+
+
 def _result(fd: FlightData) -> dict[str, Any]:
+    if fd.agents:
+        return _agents_result(fd)
     names = [p for _t, p, _d in fd.phases]
     t_mission = next((t for t, p, _d in fd.phases if p == "mission"), math.nan)
     t_end = next((t for t, p, _d in fd.phases if p in ("spread", "hold", "unreachable", "abort")
@@ -236,6 +354,25 @@ def _result(fd: FlightData) -> dict[str, Any]:
     return {"name": fd.mission.name, "planner": fd.mission.planner.kind, "result": result,
             "reason": reason, "phases": names,
             "mission_time_s": t_end - t_mission}
+
+
+def _agents_result(fd: FlightData) -> dict[str, Any]:
+    """A flight of agents' result: "completed" if every agent's is, else the first
+    vehicle's agent's that is not, with its reason; the mission time is the longest."""
+    each = {_own(a): _result(a) for a in fd.agents}
+    out = dict(next(iter(each.values())))
+    worse = next(((n, r) for n, r in each.items() if r["result"] != "completed"), None)
+    if worse is not None:
+        out["result"] = worse[1]["result"]
+        out["reason"] = f"{worse[0]}'s agent: {worse[1]['reason'] or worse[1]['result']}"
+    out["mission_time_s"] = max((r["mission_time_s"] for r in each.values()), default=math.nan)
+    out["agents"] = {n: r["result"] for n, r in each.items()}
+    return out
+
+
+def _own(fd: FlightData) -> str:
+    """The vehicle whose frames one agent's log holds."""
+    return next(n for n in fd.names if fd.pos[n].t_s)
 
 
 def _truth_summary(path: Path, mission: Mission) -> dict[str, Any]:
@@ -292,9 +429,17 @@ def summary(fd: FlightData, truth: Path | None = None) -> dict[str, Any]:
         sep = {"value": float(d[k, p]), "pair": [fd.names[i], fd.names[j]],
                "t_s": float(t[k])}
     fe = formation_error(fd)
-    link = summarise(fd.log)
+    logs = fd.agent_logs or (fd.log,)
+    # a flight of agents: each vehicle's link from its own agent's log (each registers
+    # every vehicle, and hears only its own)
+    links = ([v for a, log in zip(fd.agents, logs) for v in summarise(log).vehicles
+              if v.name == _own(a)] if fd.agent_logs
+             else list(summarise(fd.log).vehicles))
+    damage = ([f"{log.path}: {d}" for log in logs for d in log.damage] if fd.agent_logs
+              else list(fd.log.damage))
     out: dict[str, Any] = {
-        "log": fd.log.path, "complete": fd.log.complete, "damage": list(fd.log.damage),
+        "log": [log.path for log in logs] if fd.agent_logs else fd.log.path,
+        "complete": all(log.complete for log in logs), "damage": damage,
         "mission": _result(fd),
         "min_separation_m": sep,
         "safety": {"d_safe_vehicle_m": fd.mission.safety.d_safe_vehicle_m,
@@ -305,7 +450,7 @@ def summary(fd: FlightData, truth: Path | None = None) -> dict[str, Any]:
         "link": {v.name: {"rx_frames": v.rx_frames, "rx_rate_hz": v.rx_rate_hz,
                           "tx_frames": v.tx_frames, "bad_frames": v.bad_frames,
                           "gaps": v.gaps, "longest_gap_s": v.longest_gap_s}
-                 for v in link.vehicles},
+                 for v in links},
     }
     if truth is not None:
         out["truth"] = _truth_summary(truth, fd.mission)
@@ -527,14 +672,19 @@ def _fig_latency(fd: FlightData, plt: Any) -> Any:
 
 def _fig_dmpc(fd: FlightData, plt: Any) -> Any:
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    it = [(t, d.get("nash_iterations"), d.get("cost")) for t, d in zip(fd.tick_t, fd.tick_diag)
-          if "nash_iterations" in d]
-    if it:
-        t = [x[0] for x in it]
-        a1.step(t, [x[1] for x in it], where="post")
-        a2.plot(t, [math.nan if x[2] is None else x[2] for x in it])
+    by: dict[str, list[tuple[float, Any, Any]]] = {}
+    for t, d in zip(fd.tick_t, fd.tick_diag):
+        if "nash_iterations" in d:
+            by.setdefault(str(d.get(AGENT_KEY, "")), []).append(
+                (t, d.get("nash_iterations"), d.get("cost")))
+    for agent, it in by.items():
+        ts = [x[0] for x in it]
+        a1.step(ts, [x[1] for x in it], where="post", label=agent or None)
+        a2.plot(ts, [math.nan if x[2] is None else x[2] for x in it], label=agent or None)
+    if len(by) > 1:
+        a1.legend(fontsize=6, ncol=6)
     a1.set_ylabel("Nash iterations")
-    a2.set_ylabel("cost (sum of J_i)")
+    a2.set_ylabel("cost (sum of J_i)" if not fd.agents else "cost (each agent's)")
     a2.set_xlabel("log time (s)")
     a1.set_title("DMPC solver: iterations and cost of the plan flown")
     for a in (a1, a2):
@@ -562,17 +712,21 @@ def _fig_compare(fd: FlightData, plt: Any) -> Any:
     return fig
 
 
-def make_report(log_path: Path, out_dir: Path, truth: Path | None = None) -> dict[str, Any]:
+def make_report(log_path: Path | list[Path], out_dir: Path,
+                truth: Path | None = None) -> dict[str, Any]:
     """Write the figures, ``index.html`` and ``summary.json`` to ``out_dir``; return the
-    summary (with ``figures`` and ``report_s``, the time it took)."""
+    summary (with ``figures`` and ``report_s``, the time it took). ``log_path`` is one
+    service's log, or a list of a flight's agents' logs (:func:`load_agent_flights`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     w0 = time.perf_counter()
-    log = read_log(log_path)
-    fd = load_flight(log)
+    if isinstance(log_path, list):
+        fd = load_agent_flights([read_log(p) for p in log_path])
+    else:
+        fd = load_flight(read_log(log_path))
     out_dir.mkdir(parents=True, exist_ok=True)
     makers = {"trajectory_3d": _fig_trajectory_3d, "top_view": _fig_top_view,
               "separation": _fig_separation, "formation_error": _fig_formation_error,
@@ -614,5 +768,6 @@ def _index(out_dir: Path, fd: FlightData, s: dict[str, Any], figures: list[str])
         "<style>body{font-family:sans-serif;max-width:1000px;margin:auto}"
         "img{max-width:100%}</style></head><body>"
         f"<h1>{html.escape(fd.mission.name)} ({html.escape(fd.mission.planner.kind)})</h1>"
-        f"<p>{html.escape(str(fd.log.path))}</p><ul>{''.join(rows)}</ul>"
+        f"<p>{html.escape(', '.join(str(log.path) for log in fd.agent_logs or (fd.log,)))}</p>"
+        f"<ul>{''.join(rows)}</ul>"
         f"<p><a href=\"summary.json\">summary.json</a></p>{figs}</body></html>\n")

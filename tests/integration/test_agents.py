@@ -9,12 +9,14 @@ it. Over UDP, one ``offboard agent`` process per vehicle over Zenoh.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from offboard.agents.bus import LinkModel
 from offboard.harness.agents import fly_agents_lockstep
@@ -88,6 +90,45 @@ def test_six_agents_swap_as_the_centralised_service_does(tmp_path: Path, kind: s
     # each agent wrote its own log, with its own vehicle's frames
     assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == sorted(
         f"{v.name}.mcap" for v in mission.vehicles)
+    # ... and every network message it sent and took in, read with the plain mcap reader
+    for name, counts in agents.messages.items():
+        with open(tmp_path / "logs" / f"{name}.mcap", "rb") as f:
+            ways = [ch.metadata["direction"] for _s, ch, _m in make_reader(f).iter_messages()
+                    if ch.message_encoding == "offboard-agent"]
+        assert ways.count("tx") == counts["sent"] and ways.count("rx") == counts["received"]
+    if kind == "dmpc":
+        report_of_the_agents(tmp_path, ta, mission)
+
+
+def report_of_the_agents(tmp_path: Path, truth: Truth, mission: Mission) -> None:
+    """``offboard report`` of the agents' logs (their directory) reports one flight: every
+    agent's vehicle, the mission complete, and the least separation, from the frames
+    each agent received from its own vehicle, as the truth has it (within what the
+    telemetry's period leaves: a vehicle's latest position is up to a frame old)."""
+    out = tmp_path / "report"
+    r = subprocess.run([sys.executable, "-m", "offboard", "report", str(tmp_path / "logs"),
+                        "--truth", str(tmp_path / "agents.mcap"), "-o", str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    names = [v.name for v in mission.vehicles]
+    assert s["mission"]["result"] == "completed", s["mission"]
+    assert s["mission"]["agents"] == {n: "completed" for n in names}
+    assert sorted(s["link"]) == sorted(names)
+    assert all(v["rx_frames"] > 0 for v in s["link"].values())
+    assert len(s["log"]) == len(names)
+    assert abs(s["min_separation_m"]["value"] - truth.min_separation_m()) <= 0.1, (
+        s["min_separation_m"], truth.min_separation_m())
+    for fig in ("trajectory_3d", "separation", "velocity", "dmpc"):
+        assert (out / f"{fig}.png").stat().st_size > 0
+    # without one agent's log: refused, naming the vehicle whose frames are missing
+    some = sorted((tmp_path / "logs").glob("*.mcap"))
+    gone = some.pop()
+    r = subprocess.run([sys.executable, "-m", "offboard", "report", *map(str, some),
+                        "-o", str(tmp_path / "report2")],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"no log holds the frames of {gone.stem}" in r.stderr, r.stderr
 
 
 @pytest.mark.timeout(300)
