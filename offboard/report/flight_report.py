@@ -325,16 +325,16 @@ def formation_error(fd: FlightData) -> Array | None:
 def _mission_times(fd: FlightData) -> Array:
     """The times of ``fd``'s setpoints in its mission phase (see the module's text)."""
     spans: list[list[float]] = []
-    for t, phase, _d in fd.phases:
+    for at, phase, _d in fd.phases:
         if phase == "mission" and not (spans and math.isinf(spans[-1][1])):
-            spans.append([t, math.inf])
+            spans.append([at, math.inf])
         elif phase in MISSION_ENDS and spans and math.isinf(spans[-1][1]):
-            spans[-1][1] = t
-    t = np.asarray(fd.setpoint_t, dtype=float)
-    keep = np.zeros(len(t), dtype=bool)
+            spans[-1][1] = at
+    t = np.asarray(fd.setpoint_t, dtype=np.float64)
+    keep = np.zeros(len(t), dtype=np.bool_)
     for a, b in spans:
-        keep |= (t >= a) & (t < b)
-    return t[keep]
+        keep = keep | ((t >= a) & (t < b))
+    return np.asarray(t[keep], dtype=np.float64)
 
 
 def _result(fd: FlightData) -> dict[str, Any]:
