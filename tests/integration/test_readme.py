@@ -62,6 +62,7 @@ ELSEWHERE = {
     "python tools/bench_tracker.py": "benchmark",
     "python tools/bench_evaluate.py": "benchmark",
     "python tools/bench_dmpc.py": "benchmark",
+    "python tools/bench_vehicle_qp.py --repeat 3 --no-osqp-condensed": "benchmark",
     "python tools/bench_agents.py --swaps 6 --sizes 6-12 --delays-ms 0,100,300 --losses 0,0.3":
         "benchmark",
     "python tools/bench_safety.py": "benchmark",

@@ -19,8 +19,8 @@ J_SEED = 11773.5  # seed 000, figure 5
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("variant", [[], ["--centralised"], ["--nlp"]],
-                         ids=["distributed", "centralised", "nlp"])
+@pytest.mark.parametrize("variant", [[], ["--qp", "sparse-osqp"], ["--centralised"], ["--nlp"]],
+                         ids=["distributed", "distributed-sparse", "centralised", "nlp"])
 def test_the_reproduction_keeps_r_reaches_the_formation_and_costs_no_more(
         tmp_path: Path, variant: list[str]) -> None:
     out = tmp_path / "seed000.json"
@@ -35,7 +35,8 @@ def test_the_reproduction_keeps_r_reaches_the_formation_and_costs_no_more(
     assert np.allclose(np.diff(t), 0.5)
     sep = min(float(np.linalg.norm(pos[a] - pos[b], axis=1).min())
               for a in range(3) for b in range(a + 1, 3))
-    assert sep >= 25.0, sep
+    # R, to the rounding of a row an exact (active-set) solution holds binding
+    assert sep >= 25.0 - 1e-9, sep
     assert abs(sep - d["min_separation_m"]) < 1e-9
     # the formation at 20 s: its points and its velocity
     assert np.linalg.norm(pos[:, -1] - (TARGET + OFFSETS), axis=1).max() <= 0.5
@@ -49,3 +50,20 @@ def test_the_reproduction_keeps_r_reaches_the_formation_and_costs_no_more(
     assert 0.95 * J_SEED <= d["J_nash"] <= 1.02 * J_SEED, d["J_nash"]
     assert d["iterations"] >= 1 and d["converged"]
     assert "min separation" in r.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_the_condensed_qp_on_daqp_costs_what_the_sparse_one_on_osqp_does(
+        tmp_path: Path) -> None:
+    """The two formulations of each vehicle's QP are one problem: the first decision's
+    Nash solution costs the same J_nash (within 0.1 %), each to its solver's accuracy."""
+    costs = {}
+    for form in ("condensed-daqp", "sparse-osqp"):
+        out = tmp_path / f"{form}.json"
+        r = subprocess.run([sys.executable, "tools/reproduce_seed000.py", "--qp", form,
+                            "--json", str(out)],
+                           capture_output=True, text=True, timeout=110, cwd=REPO)
+        assert r.returncode == 0, r.stdout + r.stderr
+        costs[form] = json.loads(out.read_text())["J_nash"]
+    assert abs(costs["condensed-daqp"] - costs["sparse-osqp"]) <= 1e-3 * costs["sparse-osqp"], costs

@@ -293,3 +293,21 @@ def test_a_plan_that_passes_at_the_distance_it_keeps_is_giving_way() -> None:
     assert gives_way((), y1=3.0 + GIVE_WAY_BAND_M - 0.1)
     assert not gives_way((), y1=3.0 + GIVE_WAY_BAND_M + 0.1)
     assert not gives_way((), active=(True, False), y1=3.0)
+
+
+def test_the_qp_form_is_chosen_in_the_parameters_and_a_sparse_daqp_is_refused() -> None:
+    from offboard.planning.dmpc.condensed import CondensedVehicleQP
+    from offboard.planning.dmpc.nash import DistributedMPC, NashSettings
+    from offboard.planning.dmpc.params import DmpcParams
+
+    assert (DmpcParams().formulation, DmpcParams().qp_solver) == ("sparse", "osqp")
+    with pytest.raises(ValueError, match="sparse formulation is solved by 'osqp'"):
+        DmpcParams(formulation="sparse", qp_solver="daqp")
+    with pytest.raises(ValueError, match="formulation must be"):
+        DmpcParams(formulation="dense")
+    model = linear_model(seed000.DT_S, seed000.G)
+    for form, kind in (("condensed", CondensedVehicleQP), ("sparse", VehicleQP)):
+        mpc = DistributedMPC(model, 10, 2, seed000.limits(),
+                             NashSettings(separation_m=5.0, formulation=form,
+                                          qp_solver="daqp" if form == "condensed" else "osqp"))
+        assert all(type(q) is kind for q in mpc.qps)

@@ -210,7 +210,8 @@ class DecisionEngine:
             energy_about_hover=prm.energy_about_hover, split=prm.separation == "split",
             give_way_rad=math.radians(prm.give_way_deg), terminal_weight=prm.terminal_weight,
             slack_weight=prm.slack_weight,
-            separation_from_step=prm.separation_from_step)
+            separation_from_step=prm.separation_from_step,
+            formulation=prm.formulation, qp_solver=prm.qp_solver)
         V = len(setup.routes)
         self.mpc = DistributedMPC(linear_model(prm.dt_s, G), self.n, V, limits, settings)
         lengths = [float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum())

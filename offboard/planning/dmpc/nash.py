@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from offboard.planning.dmpc.condensed import CondensedVehicleQP
 from offboard.planning.dmpc.model import NU, NX, POS, LinearModel
 from offboard.planning.dmpc.qp import QpLimits, QpResult, SepRow, VehicleQP
 
@@ -76,6 +77,10 @@ class NashSettings:
     solver: str = "qp"
     give_way_rad: float = 0.0  # split: each pair's plane turned about the vertical by this
     separation_from_step: int = 1  # see VehicleQP: the first step with separation rows
+    # solver "qp": "sparse", the states kept as variables (VehicleQP, on OSQP), or
+    # "condensed", the states eliminated (CondensedVehicleQP, on qp_solver)
+    formulation: str = "sparse"
+    qp_solver: str = "osqp"  # "osqp", or "daqp" (condensed only: a dense solver)
 
 
 @dataclass
@@ -134,6 +139,24 @@ class DistributedMPC:
     def _qps(self, model: LinearModel, n: int, n_vehicles: int, limits: QpLimits,
              nb: int) -> list[Any]:
         settings = self.settings
+        if settings.formulation == "condensed":
+            return [CondensedVehicleQP(model, n, limits, settings.input_weights,
+                                       settings.regularisation, max_neighbours=nb,
+                                       max_obstacles=settings.max_obstacles,
+                                       eps=settings.eps, polish=settings.polish,
+                                       max_iter=settings.osqp_max_iter,
+                                       accept_residual=settings.accept_residual,
+                                       tracking_weights=settings.tracking_weights,
+                                       energy_about_hover=settings.energy_about_hover,
+                                       separation_from_step=settings.separation_from_step,
+                                       terminal_weight=settings.terminal_weight,
+                                       slack_weight=settings.slack_weight,
+                                       solver=settings.qp_solver)
+                    for _ in range(n_vehicles)]
+        if settings.formulation != "sparse" or settings.qp_solver != "osqp":
+            raise ValueError("NashSettings: the sparse formulation is solved by OSQP and the "
+                             "condensed by 'osqp' or 'daqp'; got formulation "
+                             f"{settings.formulation!r}, qp_solver {settings.qp_solver!r}")
         return [VehicleQP(model, n, limits, settings.input_weights,
                           settings.regularisation, max_neighbours=nb,
                           max_obstacles=settings.max_obstacles,

@@ -129,6 +129,16 @@ class DmpcParams:
         True, doc="an obstacle is kept no farther off than the nearest vehicle goal is from "
                   "its surface (false: d_safe_obstacle_m plus separation_margin_m always; a "
                   "goal nearer than that is never reached)")
+    formulation: str = param(
+        "sparse",
+        doc="each vehicle's QP: 'sparse' (the states kept as variables, the dynamics as "
+            "equality rows) or 'condensed' (the states eliminated: its 4N inputs and the "
+            "separation rows' slacks, dense)")
+    qp_solver: str = param(
+        "osqp",
+        doc="the QP solver: 'osqp' (ADMM, to eps, at most osqp_max_iter iterations) or "
+            "'daqp' (dense active set, exact, at most osqp_max_iter active-set changes; "
+            "the condensed form only)")
     eps: float = param(
         1e-2, gt=0.0, le=1.0,
         doc="OSQP's eps_abs and eps_rel: 1e-2 is a few centimetres off the optimum, at a "
@@ -149,6 +159,15 @@ class DmpcParams:
         if self.scheme not in ("gauss_seidel", "jacobi"):
             raise ValueError(f"DmpcParams.scheme must be 'gauss_seidel' or 'jacobi', "
                              f"got {self.scheme!r}")
+        if self.formulation not in ("condensed", "sparse"):
+            raise ValueError(f"DmpcParams.formulation must be 'condensed' or 'sparse', "
+                             f"got {self.formulation!r}")
+        if self.qp_solver not in ("daqp", "osqp"):
+            raise ValueError(f"DmpcParams.qp_solver must be 'daqp' or 'osqp', "
+                             f"got {self.qp_solver!r}")
+        if self.formulation == "sparse" and self.qp_solver != "osqp":
+            raise ValueError("DmpcParams: the sparse formulation is solved by 'osqp' "
+                             f"(DAQP is a dense solver), got qp_solver {self.qp_solver!r}")
 
 
 
