@@ -46,13 +46,13 @@ def report_command(args: argparse.Namespace) -> int:
             read_log(args.truth)
     except (ValueError, OSError) as exc:
         raise CliError("", str(exc)) from None
-    from offboard.report.flight_report import make_report
+    from offboard.report.flight_report import AgentLogsError, make_report
 
     try:
         s = make_report(logs if len(logs) > 1 else logs[0], args.out, args.truth)
     except ReplayError as exc:
         raise CliError("", str(exc), EXIT_FAILURE) from None
-    except ValueError as exc:  # agents' logs that are not one flight's
+    except AgentLogsError as exc:  # agents' logs that are not one flight's
         raise CliError("log", str(exc)) from None
     m = s["mission"]
     sep = s["min_separation_m"]

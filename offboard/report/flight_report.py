@@ -11,8 +11,8 @@ mission stored in the log.
 
 Definitions (``summary.json``):
 
-* the *mission phase* runs from the ``mission`` phase to the next ``hold``,
-  ``unreachable`` or ``abort`` (or the end of the log);
+* the *mission phase* runs from the ``mission`` phase to the next ``spread``, ``hold``,
+  ``unreachable``, ``abort`` or ``aborted`` (or the end of the log), in the log's order;
 * *positions at a tick*: at each ``/planner/setpoints`` message of the mission phase,
   each vehicle's latest ``GLOBAL_POSITION_INT`` received before it, in NED metres about
   the mission's origin (WGS-84 tangent plane);
@@ -51,7 +51,8 @@ from offboard.replay.check import mission_from_log
 from offboard.replay.openloop import TOPIC_RECORDED_SETPOINTS
 from offboard.replay.summary import summarise
 
-__all__ = ["FlightData", "load_flight", "load_agent_flights", "make_report", "FIGURES"]
+__all__ = ["FlightData", "load_flight", "load_agent_flights", "AgentLogsError", "make_report",
+           "FIGURES"]
 
 Array = NDArray[np.float64]
 
@@ -102,6 +103,8 @@ class FlightData:
     tick_pos_t: Array
     tick_pos: Array
     log: RecordedLog
+    #: whether each of ``setpoint_t`` came in the mission phase (as the log's order has it)
+    setpoint_in_mission: list[bool] = field(default_factory=list)
     #: a flight of agents (:func:`load_agent_flights`): each agent's log, in the order of
     #: the vehicles (``log`` is the first); empty for one service's log
     agent_logs: tuple[RecordedLog, ...] = ()
@@ -135,6 +138,7 @@ def load_flight(log: RecordedLog) -> FlightData:
     tp_t: list[float] = []
     tp: list[list[list[float]]] = []
     in_mission = False
+    in_mission_at: list[bool] = []
     sysid = {int(v.sysid): v.name for v in mission.vehicles}
     for e in log.entries:
         t = _t(e.log_time, t0)
@@ -184,6 +188,7 @@ def load_flight(log: RecordedLog) -> FlightData:
             if e.topic == TOPIC_SETPOINTS:
                 setpoint_t.append(t)
                 setpoints.append(v)
+                in_mission_at.append(in_mission)
                 if in_mission and all(n in latest for n in names):
                     tp_t.append(t)
                     tp.append([latest[n] for n in names])
@@ -202,7 +207,8 @@ def load_flight(log: RecordedLog) -> FlightData:
     return FlightData(mission, names, t0, pos, vel, att, thr, setpoint_t, setpoints,
                       recorded_t, recorded, tick_t, compute, diag, phases, tracks,
                       np.asarray(tp_t, dtype=float),
-                      np.asarray(tp, dtype=float).reshape(len(tp), len(names), 3), log)
+                      np.asarray(tp, dtype=float).reshape(len(tp), len(names), 3), log,
+                      in_mission_at)
 
 
 #: the phases that end the mission phase
@@ -223,6 +229,10 @@ def _held(t: Array, series_t: Array, values: Array) -> Array:
     return out
 
 
+class AgentLogsError(ValueError):
+    """Logs that are not one flight's agents' logs: the message says why."""
+
+
 def load_agent_flights(logs: list[RecordedLog]) -> FlightData:
     """One flight from its agents' logs (``offboard fly --agents``: one log per vehicle,
     each with its own vehicle's frames, setpoints and ticks, and the same mission).
@@ -234,13 +244,13 @@ def load_agent_flights(logs: list[RecordedLog]) -> FlightData:
     first vehicle's agent (the mission phase is its); the ticks' latencies are every
     agent's; the phases, tracks and diagnostics are the first vehicle's agent's."""
     if not logs:
-        raise ValueError("no agent logs")
+        raise AgentLogsError("no agent logs")
     fds = [load_flight(log) for log in logs]
     first = fds[0]
     names = first.names
     for log, fd in zip(logs, fds):
         if fd.mission.name != first.mission.name or fd.names != names:
-            raise ValueError(f"{log.path}: the log of another flight (mission "
+            raise AgentLogsError(f"{log.path}: the log of another flight (mission "
                              f"{fd.mission.name!r}, vehicles {', '.join(fd.names)}; "
                              f"{logs[0].path}: {first.mission.name!r}, {', '.join(names)})")
     owner: dict[str, int] = {}
@@ -248,16 +258,16 @@ def load_agent_flights(logs: list[RecordedLog]) -> FlightData:
         for name in names:
             if fd.pos[name].t_s:
                 if name in owner:
-                    raise ValueError(f"{logs[owner[name]].path} and {logs[k].path} both "
+                    raise AgentLogsError(f"{logs[owner[name]].path} and {logs[k].path} both "
                                      f"hold {name}'s frames: not one log per agent")
                 owner[name] = k
     missing = [n for n in names if n not in owner]
     if missing:
-        raise ValueError(f"no log holds the frames of {', '.join(missing)} (an agent's "
+        raise AgentLogsError(f"no log holds the frames of {', '.join(missing)} (an agent's "
                          f"log is missing)")
     idle = [str(logs[k].path) for k in range(len(fds)) if k not in owner.values()]
     if idle:
-        raise ValueError(f"{', '.join(idle)}: no vehicle's frames (not an agent's log)")
+        raise AgentLogsError(f"{', '.join(idle)}: no vehicle's frames (not an agent's log)")
     # in the order of the vehicles
     order = [owner[n] for n in names]
     logs, fds = [logs[k] for k in order], [fds[k] for k in order]
@@ -293,12 +303,20 @@ def load_agent_flights(logs: list[RecordedLog]) -> FlightData:
     tp = np.stack([_held(tp_t, *pos[n].arrays()) if pos[n].t_s else
                    np.full((len(tp_t), 3), np.nan) for n in names], axis=1) \
         if len(tp_t) else np.zeros((0, len(names), 3))
+    # the merged setpoints in the mission phase: within the first agent's mission ticks
+    in_mission = ((grid >= tp_t[0]) & (grid <= tp_t[-1]) if len(tp_t)
+                  else np.zeros(len(grid), dtype=bool))
+    # as load_flight: only the ticks at which every vehicle's position is known
+    known = np.isfinite(tp).all(axis=(1, 2))
+    tp_t, tp = tp_t[known], tp[known]
     return FlightData(first.mission, names, t0, pos, vel, att, thr, list(grid), setpoints,
                       [], [], [t for t, _c, _d in ticks], [c for _t, c, _d in ticks],
                       [d for _t, _c, d in ticks],
                       [(t + shift[0], p, d) for t, p, d in first.phases],
                       [(t + shift[0], tr) for t, tr in first.tracks],
-                      np.asarray(tp_t, dtype=float), tp, logs[0], tuple(logs), tuple(fds))
+                      np.asarray(tp_t, dtype=float), tp, logs[0],
+                      setpoint_in_mission=[bool(x) for x in in_mission],
+                      agent_logs=tuple(logs), agents=tuple(fds))
 
 
 def separation(fd: FlightData) -> tuple[Array, Array, list[tuple[int, int]]]:
@@ -324,16 +342,8 @@ def formation_error(fd: FlightData) -> Array | None:
 
 def _mission_times(fd: FlightData) -> Array:
     """The times of ``fd``'s setpoints in its mission phase (see the module's text)."""
-    spans: list[list[float]] = []
-    for at, phase, _d in fd.phases:
-        if phase == "mission" and not (spans and math.isinf(spans[-1][1])):
-            spans.append([at, math.inf])
-        elif phase in MISSION_ENDS and spans and math.isinf(spans[-1][1]):
-            spans[-1][1] = at
     t = np.asarray(fd.setpoint_t, dtype=np.float64)
-    keep = np.zeros(len(t), dtype=np.bool_)
-    for a, b in spans:
-        keep = keep | ((t >= a) & (t < b))
+    keep = np.asarray(fd.setpoint_in_mission, dtype=np.bool_)
     return np.asarray(t[keep], dtype=np.float64)
 
 
