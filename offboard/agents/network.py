@@ -11,7 +11,9 @@ whose sender differs from its key's, is counted with its cause and dropped.
 
 With a ``recorder`` (the agent's flight log), every message sent and every one taken
 in, readable or not, is recorded with its exact bytes, and each change of a neighbour's
-liveliness token, so that the log holds everything the agent heard.
+liveliness token, so that the log holds everything the agent heard (a key whose sender
+or topic holds a '/', which no log channel can name, is counted in ``unrecorded``). A
+recorder that fails stops the recording and not the agent (``record_error``).
 """
 
 from __future__ import annotations
@@ -94,6 +96,8 @@ class AgentNetwork:
         self.received_bytes = 0
         self.dropped: Counter[str] = Counter()  # by cause
         self.last_error: str | None = None
+        self.record_error: str | None = None  # why the recording stopped, if it did
+        self.unrecorded = 0  # messages taken in under a key no log channel can name
 
     # ------------------------------------------------------------------ sending
     def _send(self, body: Body, stamp_ns: int | None, plan: bool = False) -> int:
@@ -106,8 +110,7 @@ class AgentNetwork:
                       body, plan=plan)
         topic = TOPIC_OF[kind]
         self.bus.publish(topic, data)
-        if self.recorder is not None:
-            self.recorder.agent_message(self.vehicle, topic, "tx", data, self.now_ns())
+        self._record("agent_message", self.vehicle, topic, "tx", data, self.now_ns())
         self.sent[topic] += 1
         self.sent_bytes += len(data)
         return seq
@@ -127,6 +130,18 @@ class AgentNetwork:
     def send_autopilot_lost(self, reason: str) -> int:
         return self._send(AutopilotLost(reason), None)
 
+    def _record(self, method: str, *args: Any) -> None:
+        """Hand one record to the recorder. A recorder that fails (its process gone, its
+        disk full) stops the recording, not the agent: the flight goes on, and
+        ``record_error`` says why the log ends early."""
+        if self.recorder is None:
+            return
+        try:
+            getattr(self.recorder, method)(*args)
+        except Exception as exc:  # noqa: BLE001 - any failure of the recorder alike
+            self.record_error = f"{type(exc).__name__}: {exc}"
+            self.recorder = None
+
     # ------------------------------------------------------------------ receiving
     def _neighbour(self, name: str) -> Neighbour:
         n = self.neighbours.get(name)
@@ -143,16 +158,16 @@ class AgentNetwork:
             n = self._neighbour(ev.vehicle)
             n.alive = ev.alive
             n.seen_alive = n.seen_alive or ev.alive
-            if self.recorder is not None:
-                self.recorder.json(TOPIC_LIVELINESS, now,
-                                   {"vehicle": ev.vehicle, "alive": bool(ev.alive)})
+            self._record("json", TOPIC_LIVELINESS, now,
+                         {"vehicle": ev.vehicle, "alive": bool(ev.alive)})
         kept = []
         for d in self.bus.receive():
             self.received[d.topic] += 1
             self.received_bytes += len(d.data)
-            if self.recorder is not None and d.vehicle and "/" not in d.vehicle \
-                    and d.topic and "/" not in d.topic:
-                self.recorder.agent_message(d.vehicle, d.topic, "rx", d.data, now)
+            if d.vehicle and "/" not in d.vehicle and d.topic and "/" not in d.topic:
+                self._record("agent_message", d.vehicle, d.topic, "rx", d.data, now)
+            else:  # a key that names no sender or topic a log channel can hold
+                self.unrecorded += 1
             try:
                 msg = decode(d.data)
             except MessageError as exc:

@@ -178,3 +178,24 @@ def test_the_agents_log_holds_every_message_sent_and_taken_in(tmp_path: Path) ->
     assert all(lt == T0 + 100_000_000 for _t, direction, lt, _d in got if direction == "rx")
     assert ['"vehicle":"a"' in x for x in live] == [True, True]
     assert ['"alive":false' in x for x in live] == [False, True]
+
+
+def test_a_recorder_that_fails_stops_the_recording_not_the_agent() -> None:
+    class Broken:
+        def agent_message(self, *args: object) -> None:
+            raise RuntimeError("flight recorder failed: BrokenPipeError")
+
+        def json(self, *args: object) -> None:
+            raise AssertionError("not reached: the recording stopped")
+
+    clock = Clock()
+    net = MemoryNetwork("m", clock, LinkModel())
+    a = AgentNetwork(net.join("a"), clock, recorder=Broken())
+    b = AgentNetwork(net.join("b"), clock)
+    a.send_state(_state(1.0))  # the recorder raises: the message still goes
+    assert a.record_error == "RuntimeError: flight recorder failed: BrokenPipeError"
+    assert a.recorder is None
+    (r,) = b.poll()
+    assert r.body == _state(1.0)
+    b.send_state(_state(2.0))
+    assert [x.body for x in a.poll()] == [_state(2.0)]
