@@ -2,7 +2,8 @@
 
     python tools/bench_dmpc.py [--repeat 3] [--sizes 10,12,25,50]
 
-1. Seed 000's flight in its linear model (``tools/reproduce_seed000.py``), distributed,
+1. Seed 000's flight in its linear model (``tools/reproduce_seed000.py``'s, with each
+   vehicle's QP in the sparse form on OSQP, the live planner's), distributed,
    centralised and as NLPs: the total solve time of the whole flight, the seed's figure for it
    (Table 1: about 2.6 s per UAV distributed, 6.532 s centralised), the QP calls against
    OSQP's own solve time (the Python overhead of each QP), medians over ``--repeat``.

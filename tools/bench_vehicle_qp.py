@@ -147,13 +147,13 @@ def per_decision(vehicles: int, kinds: list[str]) -> None:
         gaps = [np.abs(a - b) for a, b in zip(inputs, base[2])]
         both = [g[np.isfinite(g)] for g in gaps]
         diff = max((float(g.max()) for g in both if g.size), default=math.nan)
-        unsolved = sum(1 for g in gaps if not np.isfinite(g).all())
+        unsolved = sum(1 for a in inputs if not np.isfinite(a).all())  # this kind's
         print(f"  {kind:15} a QP with {vehicles - 1} neighbours: median "
               f"{np.median(calls):6.2f} ms, p99 {np.percentile(calls, 99):6.2f} ms "
               f"({len(calls)} QPs); a vehicle's decision: median {np.median(decisions):6.2f} "
               f"ms, p99 {np.percentile(decisions, 99):6.2f} ms; inputs from the "
-              f"baseline's: {diff:.2e} at most ({unsolved} solves not finite in "
-              f"either); median against the baseline "
+              f"baseline's: {diff:.2e} at most where both solved ({unsolved} of "
+              f"{len(inputs)} solves failed); median against the baseline "
               f"{np.median(calls) / np.median(base[0]):.2f}x")
     print(f"  target: at most 5 ms median; condensed DAQP "
           f"{'PASS' if np.median(rows['condensed DAQP'][0]) <= 5.0 else 'FAIL'}")

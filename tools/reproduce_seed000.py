@@ -57,8 +57,9 @@ def main() -> int:
     if args.json is not None:
         args.json.write_text(json.dumps(r, indent=1))
         print(f"wrote {args.json}")
-    # R, to the rounding of a row an exact (active-set) solution holds binding
-    ok = (r["min_separation_m"] >= seed000.R_M - 1e-9 and r["terminal_pos_error_m"] <= 0.5
+    # R, to DAQP's feasibility tolerance (1e-6) on a separation row its solution holds
+    # binding (the condensed QP's)
+    ok = (r["min_separation_m"] >= seed000.R_M - 1e-6 and r["terminal_pos_error_m"] <= 0.5
           and r["terminal_vel_error_m_s"] <= 0.5 and r["J_nash"] <= 1.02 * r["J_seed"])
     return 0 if ok else 1
 

@@ -35,8 +35,9 @@ def test_the_reproduction_keeps_r_reaches_the_formation_and_costs_no_more(
     assert np.allclose(np.diff(t), 0.5)
     sep = min(float(np.linalg.norm(pos[a] - pos[b], axis=1).min())
               for a in range(3) for b in range(a + 1, 3))
-    # R, to the rounding of a row an exact (active-set) solution holds binding
-    assert sep >= 25.0 - 1e-9, sep
+    # R, to DAQP's feasibility tolerance (1e-6) on a separation row its solution holds
+    # binding (the condensed QP's)
+    assert sep >= 25.0 - 1e-6, sep
     assert abs(sep - d["min_separation_m"]) < 1e-9
     # the formation at 20 s: its points and its velocity
     assert np.linalg.norm(pos[:, -1] - (TARGET + OFFSETS), axis=1).max() <= 0.5

@@ -3,11 +3,12 @@
 The problem is :class:`~offboard.planning.dmpc.qp.VehicleQP`'s (read its docstring for
 the cost and the rows), posed in the same frame (about the start's position), with the
 states written as the prediction of equation 8, ``S = E s(0) + F U + G = c + F U``. The
-decision vector is then ``z = [U; slacks]``: the 4N inputs and one slack per separation
+decision vector is then ``z = [U; t; slacks]``: the 4N inputs, a miss ``t`` per priced
+terminal row that is on (none with hard terminal rows), and one slack per separation
 row switched on. Each row on the states becomes a dense row on ``U``: ``a' S`` in
 ``[l, u]`` is ``a' F U`` in ``[l - a' c, u - a' c]``. The cost on the states (the
-regularisation, the tracking, and a priced terminal row's miss) becomes
-``1/2 U' F' W F U + (F' (W c + w))' U``, ``W`` diagonal.
+regularisation and the tracking) becomes ``1/2 U' F' W F U + (F' (W c + w))' U``, ``W``
+diagonal.
 
 Why: a vehicle against six neighbours over seed 000's 40 steps is, in the sparse form,
 880 variables and about 2,000 rows, for OSQP's ADMM to iterate on; condensed it is 160
@@ -17,9 +18,8 @@ against iterations.
 
 What the elimination changes, and why it is the same problem:
 
-* **A priced terminal row's miss** ``t = target - s`` is no variable: minimised over
-  ``t`` alone, ``terminal_weight t^2`` with ``s + t = target`` is the same price on the
-  states' distance from the target, a diagonal term of ``W`` on the rows that are on.
+* **A priced terminal row's miss** ``t`` is a variable, as in the sparse form: priced
+  ``terminal_weight t^2``, on the equality row ``F U + t = target - c``.
 * **Hard terminal rows** (equation 11 as the seed states them) are equality rows on
   ``U``. From the terminal step on, a position row is the last step's position and
   velocity rows, ``x(k+1) = x(k) + dt v(k)``, so only the first step's position rows
@@ -379,13 +379,19 @@ class CondensedVehicleQP:
           no row's multiplier exceeds ``slack_weight``, it meets the slack problem's
           optimality conditions with every slack zero, so it is its optimum (the
           penalty is exact). Otherwise the problem is solved again with its slacks."""
+        # the last solve's binding rows and inputs are moved on in time by set_state's
+        # shift_steps for this solve's first DAQP call; its later calls start from the
+        # call before (already in this solve's time), and so does the next solve until
+        # set_state moves time on again
+        shift, self._shift = self._shift, 0
+        gshift, self._guess_shift = self._guess_shift, 0
         rows_all = p["rows"]
         A_all = self.A_rows[rows_all]
         keys_all = self._row_keys(p, rows_all, 0, True)
-        start = self._warm_sense(keys_all)
+        start = self._warm_sense(keys_all, shift)
         nu = self.nu
         pick = start[nu + p["sep"][0].size:nu + p["sep"][0].size + rows_all.size] != 0
-        guess = self._guess()
+        guess = self._guess(gshift)
         if guess is not None:
             v = A_all @ guess
             pick |= (v < p["lo"] - 1e-6) | (v > p["hi"] + 1e-6)
@@ -394,7 +400,8 @@ class CondensedVehicleQP:
         for slacks in (False, True):
             for _round in range(20):
                 sub = np.flatnonzero(pick)
-                got = self._daqp_once(p, sub, slacks)
+                got = self._daqp_once(p, sub, slacks, shift)
+                shift = 0  # the next call starts from this one's binding rows
                 iters += got[4]
                 own += got[5]
                 U, slack, status, ok, lam_sep = got[0], got[1], got[2], got[3], got[6]
@@ -415,18 +422,18 @@ class CondensedVehicleQP:
             return np.zeros(nu), np.zeros(0), status, False, iters, own
         return U, slack, status, True, iters, own
 
-    def _guess(self) -> Array | None:
-        """The last solution's inputs moved on by ``shift_steps`` (the last repeated)."""
+    def _guess(self, k: int) -> Array | None:
+        """The last solution's inputs moved on by ``k`` steps (the last repeated)."""
         if self._U is None:
             return None
         u = self._U.reshape(self.n, NU)
-        k = self._guess_shift
         return np.vstack([u[k:], np.repeat(u[-1:], k, axis=0)]).reshape(-1)
 
-    def _daqp_once(self, p: dict[str, Any], sub: Index, slacks: bool
+    def _daqp_once(self, p: dict[str, Any], sub: Index, slacks: bool, shift: int = 0
                    ) -> tuple[Array, Array, str, bool, int, float, Array]:
         """DAQP on the state rows ``sub`` (indices into ``p["rows"]``), with or without
-        the separation rows' slacks; also the separation rows' multipliers (>= 0)."""
+        the separation rows' slacks, started from the last call's binding rows moved on
+        by ``shift`` steps; also the separation rows' multipliers (>= 0)."""
         solve = _daqp_solve()
         nu = self.nu
         slot, step = p["sep"]
@@ -457,7 +464,7 @@ class CondensedVehicleQP:
         upper = np.minimum(upper, DAQP_INF)
         eq0 = nz + nr
         keys = self._row_keys(p, rows, nt, slacks)
-        sense = self._warm_sense(keys)
+        sense = self._warm_sense(keys, shift)
         sense[eq0:eq0 + ne] = 5  # equality
         x, _fval, flag, info = solve(H, f, A, upper, lower, sense, iter_limit=self.max_iter)
         if flag < 0 and (np.any(sense[:eq0] != 0) or np.any(sense[eq0 + ne:] != 0)):
@@ -496,12 +503,11 @@ class CondensedVehicleQP:
                           key(3, self.row_sub[rows], self.row_step[rows]),
                           key(4, eq % 6, eq // 6), key(5, slot, step)]).astype(np.int64)
 
-    def _warm_sense(self, keys: Array) -> NDArray[np.int32]:
-        """DAQP's start: each row the last solve held at a bound, moved on by
-        ``shift_steps`` (1: active; 2 more: at its lower bound)."""
+    def _warm_sense(self, keys: Array, shift: int) -> NDArray[np.int32]:
+        """DAQP's start: each row the last call held at a bound, moved on by ``shift``
+        steps (1: active; 2 more: at its lower bound)."""
         out = np.zeros(keys.shape[0], dtype=np.int32)
         codes, flags = self._active
-        shift, self._shift = self._shift, 0
         if codes.size == 0 or keys.size == 0:
             return out
         k = keys.copy()

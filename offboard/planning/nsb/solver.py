@@ -308,9 +308,8 @@ def _daqp_solve() -> Any:
     try:
         import daqp
     except ImportError:
-        raise ImportError("the Daqp least-distance backend needs the daqp package: "
-                          "pip install daqp (or the bench extra: pip install -e '.[bench]')"
-                          ) from None
+        raise ImportError("the Daqp least-distance backend needs the daqp package (a "
+                          "dependency of the project): pip install -e .") from None
     return daqp.solve
 
 
