@@ -2,9 +2,10 @@
 
 The same MAVLink script (:mod:`tests.conformance.probe`) runs against one PX4 SIH
 instance and against one vehicle of ``sitl-sim`` over UDP, both at real time, and their
-reports are compared item by item. Each item either matches PX4 (exactly, or within 20 %
-for response times), or is a difference the documentation lists with its reason (``docs/guide/sitl-sim.md``);
-the test checks that list too, so the documentation cannot claim less or more than is true.
+reports are compared item by item. Each item either matches PX4 (exactly, or within a
+band for response times: 20 %, 30 % for the failsafe's descent speed), or is a
+difference the documentation lists with its reason (``docs/guide/sitl-sim.md``); the
+test checks that list too, so the documentation cannot claim less or more than is true.
 """
 
 from __future__ import annotations
@@ -39,7 +40,11 @@ EXACT = [
 ]
 # (the time to the ground after an offboard loss is not compared: it follows from the
 # height the velocity step before it left, and PX4 sags about 0.9 m in that step)
-WITHIN_20_PERCENT = ["offboard_loss_descent_m_s", "auto_disarm_after_ground_s"]
+# each response time's band, a share of PX4's own figure: 20 %, but 30 % for the failsafe's
+# descent speed, which PX4 itself gave anywhere from 0.58 to 0.77 m/s in eight runs on
+# this 2-core machine (the lower ones with the suite's other workers beside it: PX4's vz
+# estimate rises through the descent, and its median moves with the samples taken)
+WITHIN = {"offboard_loss_descent_m_s": 0.3, "auto_disarm_after_ground_s": 0.2}
 # listed in the "Differences from PX4" table (docs/guide/sitl-sim.md), with the reason
 KNOWN_DIFFERENCES = ["vx_at_1s", "vx_at_2s", "vx_at_4s", "nav_land_to_ground_s"]
 
@@ -78,15 +83,17 @@ def test_the_bundled_simulator_answers_as_px4(reports: tuple[dict[str, Any], dic
 
 
 @pytest.mark.timeout(400)
-@pytest.mark.parametrize("item", WITHIN_20_PERCENT)
-def test_response_times_match_px4_within_20_percent(
+@pytest.mark.parametrize("item", list(WITHIN))
+def test_response_times_match_px4_within_their_band(
         reports: tuple[dict[str, Any], dict[str, Any]], item: str) -> None:
     px4, ours = reports
     assert px4[item] is not None and ours[item] is not None, (item, ours[item], px4[item],
                                                               timelines(px4, ours))
     # the disarm is seen in the HEARTBEAT, which both send at 1 Hz: a period more
     slack = 1.0 if item == "auto_disarm_after_ground_s" else 0.0
-    assert abs(ours[item] - px4[item]) <= 0.2 * px4[item] + slack, (item, ours[item], px4[item])
+    assert abs(ours[item] - px4[item]) <= WITHIN[item] * px4[item] + slack, (
+        item, ours[item], px4[item], "PX4's descent:", px4.get("offboard_loss_profile"),
+        "bundled:", ours.get("offboard_loss_profile"))
 
 
 @pytest.mark.timeout(400)
@@ -133,12 +140,12 @@ def test_every_remaining_difference_is_in_the_docs_with_both_figures(
     page = (REPO_ROOT / "docs" / "guide" / "sitl-sim.md").read_text()
     section = page[page.index("\n## Differences from PX4\n"):]
     section = re.split(r"\n#{1,2} ", section[1:], maxsplit=1)[0]  # to the next section
-    covered = set(EXACT) | set(WITHIN_20_PERCENT) | set(KNOWN_DIFFERENCES) | {
+    covered = set(EXACT) | set(WITHIN) | set(KNOWN_DIFFERENCES) | {
         "takeoff_below_home_alt_m", "takeoff_below_home_text", "offboard_loss_text",
         "step_height_loss_m", "nav_land_profile", "offboard_loss_profile",
         "offboard_loss_to_ground_s", "timeline",
         "obl_hold_height_change_m", "obl_hold_profile",
-        "yaw_flip_min_vn_m_s", "yaw_flip_turned_deg", "loss_start_height_m"}  # shown, not compared (see WITHIN_20_PERCENT)
+        "yaw_flip_min_vn_m_s", "yaw_flip_turned_deg", "loss_start_height_m"}  # shown, not compared (see WITHIN)
     px4, ours = reports
     assert set(px4) <= covered and set(ours) <= covered, set(px4) - covered
     for item in KNOWN_DIFFERENCES:

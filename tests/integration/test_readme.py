@@ -96,9 +96,9 @@ ELSEWHERE = {
     # seed 003's plan solved, verified and flown (on a copy of the mission whose plan is
     # a temporary file), and seed 001's solved and verified by the same code
     "offboard plan config/missions/seed003_reconfiguration.toml --verify":
-        "tests/integration/test_trajectory_flight.py::test_seed003_plan_flies_over_udp_at_speed_10",
-    "offboard fly config/missions/seed003_reconfiguration.toml --sitl --speed 10":
-        "tests/integration/test_trajectory_flight.py::test_seed003_plan_flies_over_udp_at_speed_10",
+        "tests/integration/test_trajectory_flight.py::test_seed003_plan_flies_over_udp_at_speed_5",
+    "offboard fly config/missions/seed003_reconfiguration.toml --sitl --speed 5":
+        "tests/integration/test_trajectory_flight.py::test_seed003_plan_flies_over_udp_at_speed_5",
     "offboard plan config/missions/seed001_formation.toml --verify":
         "tests/unit/test_trajopt_seed001.py::test_seed001_converges_and_verifies",
     # six agent processes over Zenoh, on a copy of the mission on the test's ports
