@@ -231,8 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         import daqp  # noqa: F401
     except ImportError:
-        print("bench_nsb_solver: needs the daqp package (a dependency of the project): "
-              "pip install -e .", file=sys.stderr)
+        print("bench_nsb_solver: needs the daqp package, a dependency of the project: "
+              "pip install daqp", file=sys.stderr)
         return 2
     from importlib.metadata import version
 

@@ -308,8 +308,8 @@ def _daqp_solve() -> Any:
     try:
         import daqp
     except ImportError:
-        raise ImportError("the Daqp least-distance backend needs the daqp package (a "
-                          "dependency of the project): pip install -e .") from None
+        raise ImportError("the Daqp least-distance backend needs the daqp package, a "
+                          "dependency of the project: pip install daqp") from None
     return daqp.solve
 
 
