@@ -50,7 +50,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from offboard.planning.dmpc.model import ATT, NU, NX, POS, VEL, LinearModel, prediction_matrices
-from offboard.planning.dmpc.qp import INF, QpLimits, QpResult, SepRow
+from offboard.planning.dmpc.qp import INF, QpLimits, QpResult, SepRow, separation_normals
 
 __all__ = ["CondensedVehicleQP", "SOLVERS"]
 
@@ -240,14 +240,7 @@ class CondensedVehicleQP:
         on = 0
         for slot, row in enumerate(others[:self.slots]):
             q, dist = row[0], row[1]
-            given = row[2] if len(row) > 2 else None
-            if given is not None:
-                nrm = np.asarray(given, dtype=float)
-            else:
-                d = own_plan - q
-                norm = np.linalg.norm(d, axis=1)
-                nrm = d / np.maximum(norm, 1e-9)[:, None]
-                nrm[norm < 1e-9] = np.array([1.0, 0.0, 0.0])
+            nrm = separation_normals(own_plan, row)
             self.sep_nrm[slot] = nrm
             self.sep_lo[slot] = dist + np.einsum("ij,ij->i", nrm, q - self.origin)
             self.sep_lo[slot, :self.separation_from_step - 1] = -INF

@@ -139,36 +139,23 @@ class DistributedMPC:
     def _qps(self, model: LinearModel, n: int, n_vehicles: int, limits: QpLimits,
              nb: int) -> list[Any]:
         settings = self.settings
+        common: dict[str, Any] = dict(
+            max_neighbours=nb, max_obstacles=settings.max_obstacles, eps=settings.eps,
+            polish=settings.polish, max_iter=settings.osqp_max_iter,
+            accept_residual=settings.accept_residual,
+            tracking_weights=settings.tracking_weights,
+            energy_about_hover=settings.energy_about_hover,
+            separation_from_step=settings.separation_from_step,
+            terminal_weight=settings.terminal_weight, slack_weight=settings.slack_weight)
+        args = (model, n, limits, settings.input_weights, settings.regularisation)
         if settings.formulation == "condensed":
-            return [CondensedVehicleQP(model, n, limits, settings.input_weights,
-                                       settings.regularisation, max_neighbours=nb,
-                                       max_obstacles=settings.max_obstacles,
-                                       eps=settings.eps, polish=settings.polish,
-                                       max_iter=settings.osqp_max_iter,
-                                       accept_residual=settings.accept_residual,
-                                       tracking_weights=settings.tracking_weights,
-                                       energy_about_hover=settings.energy_about_hover,
-                                       separation_from_step=settings.separation_from_step,
-                                       terminal_weight=settings.terminal_weight,
-                                       slack_weight=settings.slack_weight,
-                                       solver=settings.qp_solver)
+            return [CondensedVehicleQP(*args, **common, solver=settings.qp_solver)
                     for _ in range(n_vehicles)]
         if settings.formulation != "sparse" or settings.qp_solver != "osqp":
             raise ValueError("NashSettings: the sparse formulation is solved by OSQP and the "
                              "condensed by 'osqp' or 'daqp'; got formulation "
                              f"{settings.formulation!r}, qp_solver {settings.qp_solver!r}")
-        return [VehicleQP(model, n, limits, settings.input_weights,
-                          settings.regularisation, max_neighbours=nb,
-                          max_obstacles=settings.max_obstacles,
-                          eps=settings.eps, polish=settings.polish,
-                          max_iter=settings.osqp_max_iter,
-                          accept_residual=settings.accept_residual,
-                          tracking_weights=settings.tracking_weights,
-                          energy_about_hover=settings.energy_about_hover,
-                          separation_from_step=settings.separation_from_step,
-                          terminal_weight=settings.terminal_weight,
-                          slack_weight=settings.slack_weight)
-                for _ in range(n_vehicles)]
+        return [VehicleQP(*args, **common) for _ in range(n_vehicles)]
 
     def _others(self, i: int, plans: Array, active: NDArray[np.bool_]) -> list[SepRow]:
         """The neighbours' plans (positions) for vehicle i, the nearest first."""

@@ -55,8 +55,9 @@ other vehicles are those of their plans, which no one flies from here.
 
 **Diagnostics** (each tick, recorded with the setpoints): ``decisions`` (committed),
 the last decision's ``nash_iterations``, ``converged``, ``solve_ms`` (its compute),
-``osqp_ms`` (the QP solver's own: OSQP's, or DAQP's with the condensed form), ``cost``, ``status`` (the worst QP status), ``fallbacks`` (QPs
-that fell back, a running count; ``fallback`` names the last), ``resets``,
+``osqp_ms`` (the QP solver's own: OSQP's, or DAQP's with the condensed form), ``cost``,
+``status`` (the worst QP status), ``fallbacks`` (QPs that fell back, a running count;
+``fallback`` names the last), ``resets``,
 ``deciding``, ``following``, ``late`` (a due decision is not there), ``late_decisions``,
 ``dropped``, ``late_ms``, ``avoiding`` (the committed plan gives way: it comes within
 :data:`GIVE_WAY_BAND_M` of the distance it keeps from an obstacle or of ``R`` from

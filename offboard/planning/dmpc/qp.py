@@ -66,12 +66,26 @@ from numpy.typing import NDArray
 
 from offboard.planning.dmpc.model import ATT, NU, NX, POS, VEL, LinearModel
 
-__all__ = ["QpLimits", "QpResult", "SepRow", "VehicleQP", "shifted"]
+__all__ = ["QpLimits", "QpResult", "SepRow", "VehicleQP", "separation_normals", "shifted"]
 
 Array = NDArray[np.float64]
 INF = np.inf
 # a separation row: the other's positions (N, 3), the distance, [the normals (N, 3)]
 SepRow = tuple[Array, float] | tuple[Array, float, Array | None]
+
+
+def separation_normals(own_plan: Array, row: SepRow) -> Array:
+    """The unit normals (N, 3) of one neighbour's separation rows: the row's own (its
+    split planes), else from the neighbour's plan towards ``own_plan`` at each step
+    (north where the two coincide)."""
+    given = row[2] if len(row) > 2 else None
+    if given is not None:
+        return np.asarray(given, dtype=float)
+    d = own_plan - row[0]
+    norm = np.linalg.norm(d, axis=1)
+    nrm = d / np.maximum(norm, 1e-9)[:, None]
+    nrm[norm < 1e-9] = np.array([1.0, 0.0, 0.0])
+    return nrm
 
 
 def shifted(v: Array, blocks: list[tuple[int, int, int]], steps: int) -> Array:
@@ -358,14 +372,7 @@ class VehicleQP:
         on = 0
         for slot, row in enumerate(others[:self.slots]):
             q, dist = row[0], row[1]
-            given = row[2] if len(row) > 2 else None
-            if given is not None:
-                nrm = np.asarray(given, dtype=float)
-            else:
-                d = own_plan - q
-                norm = np.linalg.norm(d, axis=1)
-                nrm = d / np.maximum(norm, 1e-9)[:, None]
-                nrm[norm < 1e-9] = np.array([1.0, 0.0, 0.0])
+            nrm = separation_normals(own_plan, row)
             i0 = base + 3 * n * slot
             vals[i0:i0 + 3 * n] = nrm.reshape(-1)
             lo[slot] = dist + np.einsum("ij,ij->i", nrm, q - self.origin)
