@@ -30,7 +30,7 @@ from offboard.agents.bus import MemoryNetwork as AgentMemoryNetwork
 from offboard.agents.network import AgentNetwork
 from offboard.fleet import ArmedReport, FlightResult
 from offboard.harness.agent_procs import AgentProcess, start_agents, stop_agent, wait_agents
-from offboard.harness.lockstep import HOST, Lockstep, load_sim_scenario
+from offboard.harness.lockstep import HOST, Lockstep, LockstepClock, load_sim_scenario
 from offboard.harness.truth import judge
 from offboard.link.flavours import flavour
 from offboard.link.mavlink_link import MavlinkLink
@@ -124,28 +124,11 @@ class Turns:
             t.join(1.0)
 
 
-class AgentClock:
+class AgentClock(LockstepClock):
     """One agent's wall clock in lockstep: the simulation's time; waiting is its turn."""
 
-    real_time = False
-
     def __init__(self, turns: Turns, key: int, now_s: Callable[[], float]) -> None:
-        self._turns = turns
-        self._key = key
-        self._now_s = now_s
-
-    def monotonic_s(self) -> float:
-        return self._now_s()
-
-    def time_ns(self) -> int:
-        return int(round(self._now_s() * 1e9))
-
-    def perf_s(self) -> float:
-        return time.perf_counter()
-
-    def wait(self, timeout_s: float, fds: Sequence[int]) -> Sequence[int] | None:
-        self._turns.wait(self._key)
-        return None
+        super().__init__(lambda: turns.wait(key), now_s)
 
 
 @dataclass
