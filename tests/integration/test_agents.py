@@ -201,9 +201,12 @@ def test_six_agent_processes_fly_the_swap_over_udp_and_zenoh(tmp_path: Path) -> 
     mission_path = tmp_path / "swap_6.toml"
     mission_path.write_text(text)
     mission = load_mission(mission_path)
+    # in real time: at --speed 2 the seven processes took 1.6 of the 2 cores of an idle
+    # machine, and beside the suite's other workers the agents overran their budgets and
+    # lost their links; at 1 they take 1.2 beside two busy loops, and succeed
     proc = subprocess.run(
         [sys.executable, "-m", "offboard", "fly", str(mission_path), "--agents", "--sitl",
-         "--speed", "2", "--agent-base-port", str(ports.port(200)), "--no-live"],
+         "--agent-base-port", str(ports.port(200)), "--no-live"],
         capture_output=True, text=True, timeout=200, cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     truth = read_truth(tmp_path / "swap.truth.mcap")

@@ -102,7 +102,7 @@ ELSEWHERE = {
     "offboard plan config/missions/seed001_formation.toml --verify":
         "tests/unit/test_trajopt_seed001.py::test_seed001_converges_and_verifies",
     # six agent processes over Zenoh, on a copy of the mission on the test's ports
-    "offboard fly config/missions/swap_6.toml --agents --sitl --speed 2":
+    "offboard fly config/missions/swap_6.toml --agents --sitl":
         "tests/integration/test_agents.py::test_six_agent_processes_fly_the_swap_over_udp_and_zenoh",
     # the head-on bound's sweep (26 flights, about 10 s), run by hand for its table
     "python tools/headon_bound.py": "by hand",
