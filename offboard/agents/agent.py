@@ -47,15 +47,24 @@ since its agent split another pair of plans. Each plan it commits is sent on. Th
 planners (``nsb`` and the others) compute the whole fleet's velocities from the
 neighbours' states and the agent flies its own.
 
-**Delay.** A neighbour's state is ``age`` old when it is used; the tick carries it
-forward by its velocity for up to ``delay_budget_s`` and two lost states more (a
-vehicle's own telemetry, 0.1 s), and the safety filter's response time is
+**Delay.** A neighbour's state is ``age`` old when it is used (it is stamped at its
+telemetry's sample); the tick carries it forward by its velocity for up to
+``delay_budget_s``, two lost states and a vehicle's own telemetry's 0.1 s more, and
+the safety filter's response time is
 ``delay_budget_s`` longer: every stopping distance it keeps allows for a neighbour that
 reacts that much later.
+
+**The separation bound** is judged on measurements, not on that estimate: each
+neighbour's state as it came, against the agent's own vehicle's position at the state's
+stamp (its own telemetry, kept for :data:`OWN_HISTORY_S`). A state carried 300 ms
+forward is a guess by the neighbour's acceleration times 45 ms²; judged on it, a pair
+2.26 m apart in truth read 2.16 m, under a 2.25 m bound. The flight's least separation
+is so late by the delay, and exact to the telemetry's.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -64,7 +73,7 @@ from numpy.typing import NDArray
 
 from offboard.agents.messages import PHASES, Kind, Phase, State, Trajectory
 from offboard.agents.network import AgentNetwork
-from offboard.agents.peer import PeerHub, PeerLink
+from offboard.agents.peer import PeerHub, PeerLink, vehicle_now_ms
 from offboard.clock import WallClock
 from offboard.fleet import Fleet, FleetError, FlightResult
 from offboard.fleet.loop import FleetLoop
@@ -90,6 +99,8 @@ PHASE_RESEND_S = 0.1  # the phase again, for one lost (a few dozen bytes)
 START_LEAD_S = 1.0  # a proposed mission start is this far ahead (and twice the delay budget)
 STATE_REACH_S = 1.0  # a neighbour with no plan yet: its state carried this long at most
 SAME_ROUND_S = 0.25  # two plans stamped this close took over at one decision instant
+OWN_HISTORY_S = 5.0  # the own vehicle's positions kept, to pair with neighbours' states
+OWN_REACH_S = 0.2  # a neighbour's state newer than the own last: the own carried this far
 
 
 @dataclass(frozen=True)
@@ -225,11 +236,15 @@ class Agent:
                            sequencer=lambda loop, stop: AgentSequencer(loop, stop, self),
                            safety=safety)
         loop = self.fleet.loop
-        # a neighbour's state is carried forward up to the budget and two lost states more
-        loop.tick.fleet_estimator.max_extrapolation_s = max(
-            loop.tick.fleet_estimator.max_extrapolation_s,
-            self.delay_budget_s + 2.0 / mission.planner.rate_hz)
+        # a neighbour's state is carried forward up to the budget and two lost states more,
+        # on top of what its own telemetry's age may be (a vehicle's own, 0.1 s): a state
+        # is stamped at its telemetry's sample
+        est = loop.tick.fleet_estimator
+        est.max_extrapolation_s = (est.max_extrapolation_s + self.delay_budget_s
+                                   + 2.0 / mission.planner.rate_hz)
         loop.on_pass = self._on_pass
+        self._own_track: deque[tuple[float, Array, Array]] = deque()  # (t, pos, vel)
+        self.fleet.metrics.separation_of = self.measured_separation
         self.phase = "connecting"
         self.t_start_ns = 0  # the mission start this agent proposes (0: none yet)
         self.start_ns = 0  # ... and the one agreed
@@ -296,6 +311,9 @@ class Agent:
 
     def _take_picture(self, t_s: float) -> None:
         net = self.network
+        loop = self.fleet.loop
+        speed = loop.speed
+        own_now_ms = vehicle_now_ms(self.link.telemetry, loop.wall.monotonic_s(), speed)
         plans: dict[int, tuple[int, Trajectory]] = {}
         states: dict[int, tuple[int, Array, Array]] = {}
         for j, peer in self.peers.items():
@@ -308,11 +326,12 @@ class Agent:
                     plans[j] = (r.header.stamp_ns, r.body)
             tel = peer.telemetry
             if tel.last_rx_wall_s > -np.inf:
-                states[j] = (net.now_ns() - int(round((tel.time_boot_ms
-                                                        - tel.local_time_boot_ms) * 1e6)),
+                # its position's instant, from its age on the own vehicle's clock
+                age_ms = own_now_ms - tel.local_time_boot_ms
+                states[j] = (net.now_ns() - int(round(age_ms * 1e6 / speed)),
                              peer.origin_ned_m + tel.pos_local_ned_m,
                              np.nan_to_num(tel.vel_ned_m_s))
-        self.picture = Picture(t_s, net.now_ns(), self.fleet.loop.speed, plans, states)
+        self.picture = Picture(t_s, net.now_ns(), speed, plans, states)
 
     def _send_plans(self, t_s: float) -> None:
         """The plans the planner committed since the last pass; the newest again every
@@ -332,12 +351,64 @@ class Agent:
             self.network.send_prediction(self._last_plan[1], self._last_plan[0])
             self._plan_sent_at = now
 
+    # ------------------------------------------------------------------ separation
+    def _keep_own(self) -> None:
+        """The own vehicle's latest position, world NED, on the fleet's clock."""
+        loop = self.fleet.loop
+        tel = self.link.telemetry
+        origin = loop.tick.origins_ned_m[self.index]
+        if tel.local_time_boot_ms <= 0 or not np.all(np.isfinite(origin)):
+            return
+        t = loop.clock.one_to_fleet_s(self.index, tel.local_time_boot_ms)
+        track = self._own_track
+        if t != t or (track and t <= track[-1][0]):
+            return
+        pos = origin + tel.pos_local_ned_m
+        if np.all(np.isfinite(pos)):
+            track.append((t, pos, np.nan_to_num(tel.vel_ned_m_s)))
+        while track and track[0][0] < t - OWN_HISTORY_S:
+            track.popleft()
+
+    def own_position_at(self, t_s: float) -> Array | None:
+        """The own vehicle's position at fleet time ``t_s``: between its telemetry's
+        samples, or carried by its velocity up to :data:`OWN_REACH_S` past the last;
+        None outside that."""
+        track = self._own_track
+        if not track or t_s < track[0][0] or t_s > track[-1][0] + OWN_REACH_S:
+            return None
+        if t_s >= track[-1][0]:
+            t, pos, vel = track[-1]
+            return pos + vel * (t_s - t)
+        ts = np.fromiter((s[0] for s in track), dtype=float, count=len(track))
+        k = int(np.searchsorted(ts, t_s, side="right"))  # ts[k-1] <= t_s < ts[k]
+        (t0, p0, _), (t1, p1, _) = track[k - 1], track[k]
+        return p0 + (p1 - p0) * ((t_s - t0) / (t1 - t0))
+
+    def measured_separation(self, t_s: float, pos: Array, idx: NDArray[np.intp]) -> float:
+        """The least distance from the own vehicle to neighbours ``idx`` (the airborne
+        ones), each as its last state came, paired with the own vehicle's position at
+        that state's stamp (see the module's text); inf where none pairs."""
+        self._keep_own()
+        if self.index not in idx:
+            return np.inf
+        clock = self.fleet.loop.clock
+        best = np.inf
+        for j in idx:
+            peer = self.peers.get(int(j))
+            if peer is None or peer.heard_ms != peer.heard_ms:
+                continue
+            own = self.own_position_at(clock.one_to_fleet_s(self.index, peer.heard_ms))
+            if own is not None:
+                best = min(best, float(np.linalg.norm(peer.heard_pos_ned_m - own)))
+        return best
+
     # ------------------------------------------------------------------ each pass
     def _on_pass(self) -> None:
         loop = self.fleet.loop
         now = loop.wall.monotonic_s()
         self.hub.pump(now)  # (the peers' polls pump it; a gone one is not polled)
         if loop.clock.started:
+            self._keep_own()
             t_v = loop.vehicle_time_s()
             self._take_picture(t_v)
             if self._plans_out or self._last_plan is not None:
@@ -360,10 +431,18 @@ class Agent:
             if np.all(np.isfinite(pos)):
                 vel = np.nan_to_num(tel.vel_ned_m_s)
                 yaw = tel.yaw_rad if np.isfinite(tel.yaw_rad) else 0.0
+                # stamped at the instant the position describes (the schema's stamp):
+                # the telemetry's sample, older than the vehicle's latest frame
+                age_s = 0.0
+                if tel.local_time_boot_ms > 0:
+                    age_s = max(0.0, vehicle_now_ms(tel, now, loop.speed)
+                                - tel.local_time_boot_ms) * 1e-3
+                stamp = self.network.now_ns() - int(round(age_s / loop.speed * 1e9))
                 self.network.send_state(State(
                     (float(pos[0]), float(pos[1]), float(pos[2])),
                     (float(vel[0]), float(vel[1]), float(vel[2])), float(yaw),
-                    armed=tel.armed, in_air=tel.in_air, offboard=tel.mode == Mode.OFFBOARD))
+                    armed=tel.armed, in_air=tel.in_air, offboard=tel.mode == Mode.OFFBOARD),
+                    stamp)
         if self.on_pass is not None:
             self.on_pass(self)
 

@@ -47,11 +47,25 @@ from offboard.link.base import (
     VehicleLink,
 )
 
-__all__ = ["PeerLink", "PeerHub", "LOST_COAST_S", "LOST_BRAKING_M_S2"]
+__all__ = ["PeerLink", "PeerHub", "LOST_COAST_S", "LOST_BRAKING_M_S2", "vehicle_now_ms"]
 
 Array = NDArray[np.float64]
 LOST_COAST_S = 1.0  # PX4's COM_OF_LOSS_T default: the last setpoint is flown this long
 LOST_BRAKING_M_S2 = 2.0  # then a stop no harder than this (PX4's MPC_ACC_HOR is 3)
+
+
+FRAME_LAG_MAX_S = 0.1  # a vehicle's time is carried this far past its last frame at most
+
+
+def vehicle_now_ms(tel: Telemetry, now_wall_s: float, speed: float = 1.0) -> float:
+    """A vehicle's time now (ms on its clock): its last frame's ``time_boot_ms`` plus the
+    wall time since that frame came (at ``speed``; :data:`FRAME_LAG_MAX_S` at most). The
+    last frame's stamp alone is up to a telemetry period old, which at 5 m/s puts a
+    state stamped from it 0.1 m off."""
+    if not math.isfinite(tel.last_rx_wall_s):
+        return float(tel.time_boot_ms)  # (no frame yet)
+    since_s = min(max(0.0, now_wall_s - tel.last_rx_wall_s), FRAME_LAG_MAX_S / speed)
+    return tel.time_boot_ms + since_s * speed * 1000.0
 
 
 def _done(what: str) -> PendingCommand:
@@ -82,7 +96,7 @@ class PeerHub:
         self._last_pump = now_wall_s
         self.network.poll()
         now_ns = self.network.now_ns()
-        own_ms = self.own.telemetry.time_boot_ms
+        own_ms = vehicle_now_ms(self.own.telemetry, now_wall_s, self.speed)
         for name, peer in self.peers.items():
             nb = self.network.neighbours.get(name)
             if nb is None:
@@ -121,12 +135,17 @@ class PeerLink:
         self.gone: str | None = None  # why its agent is gone, once it is
         self._state_seq = -1
         self._stamp_ns = 0
+        #: the last state heard as it came (world NED position, not carried forward) and
+        #: its stamp on the own vehicle's clock (ms; NaN before one came): what a measured
+        #: separation pairs with the own vehicle's position at that instant
+        self.heard_pos_ned_m = np.full(3, np.nan)
+        self.heard_ms = np.nan
         self._last: tuple[Array, Array, int] | None = None  # a gone neighbour's last state
         hub.add(self)
 
     # --------------------------------------------------------------- the network's word
     def update(self, state: object, phase: object, now_wall_s: float, now_ns: int,
-               own_ms: int, speed: float = 1.0) -> None:
+               own_ms: float, speed: float = 1.0) -> None:
         tel = self.telemetry
         if phase is not None:
             body = phase.body  # type: ignore[attr-defined]
@@ -136,7 +155,8 @@ class PeerLink:
             return
         header, body = state.header, state.body  # type: ignore[attr-defined]
         assert isinstance(body, State)
-        if header.seq != self._state_seq:
+        fresh = header.seq != self._state_seq
+        if fresh:
             self._state_seq = header.seq
             tel.heartbeat_wall_s = tel.last_rx_wall_s = now_wall_s
             tel.armed = body.armed
@@ -152,10 +172,13 @@ class PeerLink:
         # the state's stamp on the own vehicle's clock: its age now (in vehicle time),
         # back from own_ms
         age_ms = max(0.0, (now_ns - self._stamp_ns) * 1e-6) * speed
-        tel.time_boot_ms = own_ms
+        tel.time_boot_ms = self.hub.own.telemetry.time_boot_ms
         tel.local_time_boot_ms = int(round(own_ms - age_ms))
+        if fresh:
+            self.heard_pos_ned_m = np.array(body.pos_ned_m, dtype=float)
+            self.heard_ms = own_ms - age_ms
 
-    def fly_last_plan(self, now_ns: int, own_ms: int, speed: float = 1.0) -> None:
+    def fly_last_plan(self, now_ns: int, own_ms: float, speed: float = 1.0) -> None:
         """The telemetry of a gone neighbour: where its last plan has it now (see the
         module's text), stamped now."""
         tel = self.telemetry
@@ -178,8 +201,8 @@ class PeerLink:
             vel = unit * (speed - LOST_BRAKING_M_S2 * tb)
         tel.pos_local_ned_m = pos
         tel.vel_ned_m_s = vel
-        tel.time_boot_ms = own_ms
-        tel.local_time_boot_ms = own_ms
+        tel.time_boot_ms = self.hub.own.telemetry.time_boot_ms
+        tel.local_time_boot_ms = int(round(own_ms))
 
     # --------------------------------------------------------------- VehicleLink
     def open(self) -> None:

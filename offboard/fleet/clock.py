@@ -103,5 +103,5 @@ class FleetClock:
         self._epoch_s = float("nan") if e is None else float(e)
         self._boot0_ms = np.array([np.nan if b is None else float(b) for b in b0])
 
-    def one_to_fleet_s(self, vehicle: int, time_boot_ms: int) -> float:
+    def one_to_fleet_s(self, vehicle: int, time_boot_ms: float) -> float:
         return self._epoch_s + (time_boot_ms - float(self._boot0_ms[vehicle])) / 1000.0

@@ -3,7 +3,9 @@
 Once per planner tick of the mission phase :class:`FlightMetrics` takes the fleet state
 and the world the planner saw, and keeps:
 
-* the minimum separation between airborne vehicles;
+* the minimum separation between airborne vehicles (``separation_of``, when it is set,
+  gives it instead: an agent's, which measures each pair at the instant its neighbour's
+  state was taken, :mod:`offboard.agents.agent`);
 * the minimum clearance to every declared obstacle (the world's obstacles at that tick,
   on the same clock; sensor tracks are estimates, and the truth judges those), and any
   entry into a no-fly zone;
@@ -28,6 +30,7 @@ The simulator's truth, when there is one, is judged elsewhere (``offboard.harnes
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,6 +77,9 @@ class FlightMetrics:
         self._in_goal_since: float | None = None
         self.goal_reached = False
         self._inside: set[tuple[int, int]] = set()
+        #: the least separation of vehicles ``idx`` at tick time ``t_s`` (None: the fleet
+        #: state's, ``pos``, at that tick)
+        self.separation_of: Callable[[float, Array, NDArray[np.intp]], float] | None = None
 
     def start(self, t_s: float) -> None:
         """The mission phase begins at vehicle time ``t_s``."""
@@ -87,7 +93,10 @@ class FlightMetrics:
             self._disturbed_t = t_s
         pos = fleet.pos_ned_m
         idx = np.nonzero(airborne & reachable)[0]
-        if len(idx) > 1:
+        if len(idx) > 1 and self.separation_of is not None:
+            self.min_separation_m = min(self.min_separation_m,
+                                        self.separation_of(t_s, pos, idx))
+        elif len(idx) > 1:
             p = pos[idx]
             d = p[:, None] - p[None]
             d2 = (d * d).sum(axis=2)

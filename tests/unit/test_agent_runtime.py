@@ -11,7 +11,13 @@ import pytest
 from offboard.agents.bus import MemoryNetwork
 from offboard.agents.messages import Phase, State
 from offboard.agents.network import AgentNetwork
-from offboard.agents.peer import LOST_BRAKING_M_S2, LOST_COAST_S, PeerHub, PeerLink
+from offboard.agents.peer import (
+    LOST_BRAKING_M_S2,
+    LOST_COAST_S,
+    PeerHub,
+    PeerLink,
+    vehicle_now_ms,
+)
 from offboard.clock import SystemClock
 from offboard.fleet.clock import FleetClock
 from offboard.harness.agents import Turns
@@ -110,6 +116,29 @@ def test_a_neighbours_state_is_its_telemetry_stamped_by_its_age() -> None:
     # commands are the neighbour's own agent's: done at once, nothing sent
     assert peer.arm(True).ok and peer.land().ok and peer.request_home().ok
     np.testing.assert_allclose(peer.local_origin_ned_m(), [1.0, 2.0, 0.0])
+
+
+def test_a_state_is_put_on_the_own_clock_from_now_not_from_the_last_frame() -> None:
+    """The own vehicle's last frame came 20 ms (wall) before the pump, at --speed 2: its
+    time now is that frame's stamp + 40 ms, and a state heard 0.2 s (network) after its
+    stamp is 400 ms (vehicle) older than that; at most 0.1 s of vehicle time is added
+    for a frame that came long ago."""
+    now = [10_000_000_000]
+    net = MemoryNetwork("m", lambda: now[0])
+    mine = AgentNetwork(net.join("a"), lambda: now[0], expected=("a", "b"))
+    own = Own()
+    own.telemetry.last_rx_wall_s = 0.98
+    hub = PeerHub(mine, own, speed=2.0)  # type: ignore[arg-type]
+    peer = PeerLink("b", 2, "px4", hub)
+    theirs = AgentNetwork(net.join("b"), lambda: now[0])
+    theirs.send_state(State((5.0, 6.0, -3.0), (1.0, 0.0, 0.0), armed=True, in_air=True,
+                            offboard=True))
+    now[0] += 200_000_000
+    hub.pump(1.0)
+    assert peer.heard_ms == pytest.approx(50_000 + 40 - 400)
+    assert peer.telemetry.local_time_boot_ms == 50_000 + 40 - 400
+    np.testing.assert_allclose(peer.heard_pos_ned_m, [5.0, 6.0, -3.0])  # as it came
+    assert vehicle_now_ms(own.telemetry, 3.0, 2.0) == pytest.approx(50_000 + 100)
 
 
 def test_a_gone_neighbour_flies_its_last_plan_coasting_then_braking() -> None:
