@@ -100,7 +100,7 @@ def replay_command(args: argparse.Namespace) -> int:
 
 
 def _replay_check(args: argparse.Namespace, log: Any) -> int:
-    from offboard.replay.check import ReplayError, check, mission_with
+    from offboard.replay.check import AgentLogError, ReplayError, check, mission_with
 
     try:
         mission = mission_with(log, None, args.set) if args.set else None
@@ -108,6 +108,8 @@ def _replay_check(args: argparse.Namespace, log: Any) -> int:
         raise CliError("", str(exc)) from None
     try:
         result = check(log, mission=mission)
+    except AgentLogError as exc:
+        raise CliError("--check", str(exc)) from None  # bad input: exit 2
     except ReplayError as exc:
         raise CliError("", str(exc), EXIT_FAILURE) from None
     for d in log.damage:
@@ -164,7 +166,7 @@ def _replay_to(args: argparse.Namespace, log: Any) -> int:
 
 def _replay_planner(args: argparse.Namespace, log: Any) -> int:
     from offboard.planning import registry
-    from offboard.replay.check import ReplayError, mission_with
+    from offboard.replay.check import AgentLogError, ReplayError, mission_with
     from offboard.replay.openloop import TOPIC_RECORDED_SETPOINTS, open_loop
 
     if args.planner not in registry.kinds():
@@ -181,6 +183,8 @@ def _replay_planner(args: argparse.Namespace, log: Any) -> int:
         raise CliError("", str(exc)) from None
     try:
         result = open_loop(log, mission, out)
+    except AgentLogError as exc:
+        raise CliError("--planner", str(exc)) from None  # bad input: exit 2
     except ReplayError as exc:
         raise CliError("", str(exc), EXIT_FAILURE) from None
     print(f"replay --planner {args.planner}: {result.ticks} ticks "

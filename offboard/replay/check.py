@@ -55,8 +55,8 @@ from offboard.safety.layer import SafetyLayer
 from offboard.safety.runner import PlannerFault, PlanOutcome
 from offboard.service import build_links, build_planner
 
-__all__ = ["Divergence", "CheckResult", "ReplayError", "mission_from_log", "mission_with",
-           "check", "TickSink"]
+__all__ = ["Divergence", "CheckResult", "ReplayError", "AgentLogError", "agent_log_vehicle", "refuse_agent_log",
+           "mission_from_log", "mission_with", "check", "TickSink"]
 
 _ADDR: Address = ("127.0.0.1", 14540)
 
@@ -203,6 +203,31 @@ class _RecordedRunner:
         return PlanOutcome(result, None, 0.0)
 
 
+class AgentLogError(ReplayError):
+    """The log is one agent's (``offboard agent``, ``fly --agents``), whose ticks the
+    replay cannot run again: the message says so."""
+
+
+def agent_log_vehicle(log: RecordedLog) -> str | None:
+    """The vehicle whose agent wrote ``log`` (its frames are the only ones in it, and it
+    holds the agents' network's messages), or None for a log of the service."""
+    if not any(e.topic.startswith("/agents/") for e in log.entries):
+        return None
+    return next((e.topic.split("/")[2] for e in log.entries
+                 if e.encoding == "mavlink" and e.topic.endswith("/rx")), "")
+
+
+def refuse_agent_log(log: RecordedLog) -> None:
+    """Raise :class:`AgentLogError` if ``log`` is an agent's."""
+    name = agent_log_vehicle(log)
+    if name is not None:
+        raise AgentLogError(
+            f"{log.path}: an agent's log (vehicle {name or '?'}): its ticks planned on its "
+            f"neighbours' states and plans as the agents' network brought them, which a "
+            f"replay does not feed back yet, so they cannot be run again and compared; "
+            f"the summary (offboard replay LOG), --to, --live and offboard report read it")
+
+
 def mission_from_log(log: RecordedLog) -> Mission:
     """The mission the log was flown with (its ``mission.toml`` attachment)."""
     text = log.mission_text
@@ -306,6 +331,7 @@ def check(log: RecordedLog, planner: Planner | None = None,
     sink and are not compared (the recorded vehicles flew the recorded planner's), and
     a planner fault does not stop it."""
     w0 = time.perf_counter()
+    refuse_agent_log(log)
     mission = mission if mission is not None else mission_from_log(log)
     planner = planner if planner is not None else build_planner(mission)
     names = tuple(v.name for v in mission.vehicles)

@@ -30,7 +30,7 @@ from offboard.recording.writer import (
     TOPIC_TRACKS,
     FlightRecorder,
 )
-from offboard.replay.check import CheckResult, check
+from offboard.replay.check import CheckResult, check, refuse_agent_log
 from offboard.service import build_planner
 
 __all__ = ["TOPIC_RECORDED_SETPOINTS", "open_loop"]
@@ -57,6 +57,7 @@ def _copy(rec: FlightRecorder, e: LogEntry) -> None:
 
 def open_loop(log: RecordedLog, mission: Mission, out: Path) -> CheckResult:
     """Run ``mission``'s planner open loop on ``log``'s inputs; write ``out``."""
+    refuse_agent_log(log)  # before ``out`` is made
     planner = build_planner(mission)
     names = tuple(v.name for v in mission.vehicles)
     copied = [(i, e) for i, e in enumerate(log.entries) if e.topic in _COPIED or (

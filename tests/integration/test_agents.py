@@ -100,6 +100,24 @@ def test_six_agents_swap_as_the_centralised_service_does(tmp_path: Path, kind: s
         assert ways.count("tx") == counts["sent"] and ways.count("rx") == counts["received"]
     if kind == "dmpc":
         report_of_the_agents(tmp_path, ta, mission)
+    else:
+        replay_check_refuses_an_agents_log(tmp_path / "logs" / "uav2.mcap")
+
+
+def replay_check_refuses_an_agents_log(log: Path) -> None:
+    """``replay --check`` and ``--planner`` cannot run an agent's ticks again (its
+    neighbours' messages are not fed back): bad input, exit 2, the cause named, and no
+    output file; the summary reads the log."""
+    for extra in (["--check"], ["--planner", "nsb", "-o", str(log.with_suffix(".x.mcap"))]):
+        r = subprocess.run([sys.executable, "-m", "offboard", "replay", str(log), *extra],
+                           capture_output=True, text=True, timeout=120, cwd=REPO)
+        assert r.returncode == 2, r.stdout + r.stderr
+        assert "an agent's log (vehicle uav2)" in r.stderr, r.stderr
+        assert "does not feed back" in r.stderr, r.stderr
+    assert not log.with_suffix(".x.mcap").exists()
+    r = subprocess.run([sys.executable, "-m", "offboard", "replay", str(log)],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 0 and "mission 'swap_6', planner nsb" in r.stdout, r.stdout
 
 
 def report_of_the_agents(tmp_path: Path, truth: Truth, mission: Mission) -> None:
