@@ -58,8 +58,8 @@ reacts that much later.
 neighbour's state as it came, against the agent's own vehicle's position at the state's
 stamp (its own telemetry, kept for :data:`OWN_HISTORY_S`). A state carried 300 ms
 forward is a guess by the neighbour's acceleration times 45 ms²; judged on it, a pair
-2.26 m apart in truth read 2.16 m, under a 2.25 m bound. The flight's least separation
-is so late by the delay, and exact to the telemetry's.
+2.26 m apart in truth read 2.16 m, under a 2.25 m bound. Measured, the least
+separation is known as late as the delay, and is as exact as the telemetry.
 """
 
 from __future__ import annotations

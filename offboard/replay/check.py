@@ -18,6 +18,9 @@ flight, and its answer discarded) or was not made because an earlier one was sti
 running, and the links found lost (a recorded input whose vehicle is inactive while its
 telemetry says armed). Frames of a link the flight found lost were not read, so they are
 not in the log either.
+
+An agent's log (:func:`agent_log_vehicle`) is refused (:class:`AgentLogError`): its ticks
+planned on its neighbours' messages, which the replay does not feed back to their links.
 """
 
 from __future__ import annotations
@@ -55,8 +58,8 @@ from offboard.safety.layer import SafetyLayer
 from offboard.safety.runner import PlannerFault, PlanOutcome
 from offboard.service import build_links, build_planner
 
-__all__ = ["Divergence", "CheckResult", "ReplayError", "AgentLogError", "agent_log_vehicle", "refuse_agent_log",
-           "mission_from_log", "mission_with", "check", "TickSink"]
+__all__ = ["Divergence", "CheckResult", "ReplayError", "AgentLogError", "agent_log_vehicle",
+           "refuse_agent_log", "mission_from_log", "mission_with", "check", "TickSink"]
 
 _ADDR: Address = ("127.0.0.1", 14540)
 
