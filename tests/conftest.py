@@ -48,11 +48,15 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     a user types them, on the default ports, which PX4's instances send to). One group,
     not one per autopilot: three PX4 instances and three ArduPilot ones at once, each
     with a service at real time, leave 2 cores too little, and PX4 then fails its own
-    checks (an instance went to CRITICAL and landed during its take-off). Every other
+    checks (an instance went to CRITICAL and landed during its take-off). The tests
+    marked ``alone`` (a real-time flight of many processes: six agents and a simulator)
+    join that group too: beside PX4's instances, whose threads run SCHED_FIFO, the
+    agents starved, overran their budgets and lost their links. Every other
     test that binds a port takes a block of its worker's own (tests/ports.py)."""
     items.sort(key=_first)  # stable
     for item in items:
-        if "conformance" in item.path.parts or item.get_closest_marker("fixed_ports"):
+        if ("conformance" in item.path.parts or item.get_closest_marker("fixed_ports")
+                or item.get_closest_marker("alone")):
             item.add_marker(pytest.mark.xdist_group(FIXED_PORTS_GROUP))
         elif _shares_a_module_fixture(item):
             # a fixture the module's tests share (a flight, a build) is made once per
@@ -136,7 +140,12 @@ def _warm_up_in_two_processes() -> float:
 
 def pytest_configure(config: pytest.Config) -> None:
     """With xdist, the controller compiles the kernels once before its workers start:
-    on a fresh clone each worker would otherwise compile them all at once."""
+    on a fresh clone each worker would otherwise compile them all at once. (And the
+    ``alone`` marker, registered here: a change to pyproject.toml's list makes CI install
+    a fresh environment.)"""
+    config.addinivalue_line(
+        "markers", "alone: a real-time flight of many processes; runs one at a time with "
+                   "the conformance tests, never beside a real autopilot's real-time threads")
     if hasattr(config, "workerinput") or not config.getoption("numprocesses", None):
         return
     if config.getoption("collectonly"):

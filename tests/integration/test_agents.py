@@ -221,6 +221,7 @@ def test_agents_in_lockstep_repeat_for_a_seed(tmp_path: Path) -> None:
 
 
 @pytest.mark.realtime
+@pytest.mark.alone  # with the real autopilots' group, one at a time (tests/conftest.py)
 @pytest.mark.timeout(240)
 def test_six_agent_processes_fly_the_swap_over_udp_and_zenoh(tmp_path: Path) -> None:
     ports = next_ports()
@@ -232,7 +233,8 @@ def test_six_agent_processes_fly_the_swap_over_udp_and_zenoh(tmp_path: Path) -> 
     mission = load_mission(mission_path)
     # in real time: at --speed 2 the seven processes took 1.6 of the 2 cores of an idle
     # machine, and beside the suite's other workers the agents overran their budgets and
-    # lost their links; at 1 they take 1.2 beside two busy loops, and succeed
+    # lost their links; at 1 they take 1.2 beside two busy loops, and succeed (but not
+    # beside a PX4 instance's real-time threads: hence ``alone``)
     proc = subprocess.run(
         [sys.executable, "-m", "offboard", "fly", str(mission_path), "--agents", "--sitl",
          "--agent-base-port", str(ports.port(200)), "--no-live"],
