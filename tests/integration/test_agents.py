@@ -225,9 +225,16 @@ def test_agents_in_lockstep_repeat_for_a_seed(tmp_path: Path) -> None:
 @pytest.mark.timeout(240)
 def test_six_agent_processes_fly_the_swap_over_udp_and_zenoh(tmp_path: Path) -> None:
     ports = next_ports()
+    # six companion computers' work on two cores: the agents tick at the same instants
+    # (the mission's clock is theirs), so each tick waits for the others' on the two
+    # cores, and nsb's p99 tick reached 29 ms in an agent against the 20 ms default
+    # budget; the budget is one tick period here (the most a mission may give), as a
+    # computer per agent would not need
     text = with_planner(SWAP6, "nsb", tmp_path).read_text().replace(
         'log_path = "logs/swap_6.mcap"',
-        f'log_path = "{tmp_path / "swap.mcap"}"\nclient_base_port = {ports.client_base}')
+        f'log_path = "{tmp_path / "swap.mcap"}"\nclient_base_port = {ports.client_base}'
+    ).replace('kind = "nsb"\nrate_hz = 25\n', 'kind = "nsb"\nrate_hz = 25\nbudget_s = 0.04\n')
+    assert "budget_s = 0.04" in text
     mission_path = tmp_path / "swap_6.toml"
     mission_path.write_text(text)
     mission = load_mission(mission_path)
