@@ -67,7 +67,8 @@ def _result_json(r: Any, log: Path, messages: dict[str, Any]) -> dict[str, Any]:
     return json_safe({
         "event": "result", "success": r.success, "reason": r.reason,
         "mission_time_s": r.mission_time_s, "min_separation_m": r.min_separation_m,
-        "fallbacks": r.fallbacks, "lost_vehicles": list(r.lost_vehicles),
+        "fallbacks": r.fallbacks, "first_fallback": r.first_fallback,
+        "lost_vehicles": list(r.lost_vehicles),
         "left_armed": [{"name": a.name, "detail": a.detail} for a in r.left_armed],
         "stop_errors": list(r.stop_errors), "flight_log": str(log),
         "plan_compute_s": list(r.plan_compute_s), "messages": messages})

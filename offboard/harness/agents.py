@@ -167,6 +167,9 @@ def combine_results(results: dict[str, FlightResult],
         out.left_armed.extend(r.left_armed)
         out.lost_vehicles.extend(v for v in r.lost_vehicles if v not in out.lost_vehicles)
         out.fallbacks += r.fallbacks
+    # the first fallback of the first agent, in the mission's order, that fell back, named
+    out.first_fallback = next((f"{n}: {r.first_fallback}" for n, r in alive.items()
+                               if r.fallbacks and r.first_fallback), "")
     return out
 
 
@@ -272,6 +275,7 @@ def _from_json(d: dict[str, Any] | None, proc: AgentProcess) -> FlightResult:
     sep = d["min_separation_m"]
     r.min_separation_m = math.inf if sep is None else float(sep)
     r.fallbacks = int(d["fallbacks"])
+    r.first_fallback = str(d.get("first_fallback", ""))
     r.lost_vehicles = list(d["lost_vehicles"])
     r.left_armed = [ArmedReport(a["name"], False, a["detail"]) for a in d["left_armed"]]
     r.stop_errors = list(d["stop_errors"])

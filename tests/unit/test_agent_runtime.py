@@ -235,3 +235,26 @@ def test_a_stop_request_reaches_every_agent() -> None:
             if p.proc.poll() is None:
                 p.proc.kill()
                 p.proc.wait(timeout=10)
+
+
+def test_the_flights_first_fallback_names_its_agent_through_the_agents_json() -> None:
+    # an agent process hands its result on as one JSON line (offboard agent --json), and
+    # the flight's summary gives its guard's first fallback, named, as the service's does
+    import json
+
+    from offboard.commands.agent import _result_json
+    from offboard.fleet.result import FlightResult
+    from offboard.harness.agent_procs import AgentProcess
+    from offboard.harness.agents import _from_json, combine_results
+
+    quiet = FlightResult(True, "ok")
+    slow = FlightResult(True, "ok")
+    slow.fallbacks, slow.first_fallback = 3, "planner overran its 25 ms budget"
+    back = {}
+    for name, r in (("uav1", quiet), ("uav2", slow)):
+        line = json.dumps(_result_json(r, Path(f"{name}.mcap"), {}))
+        back[name] = _from_json(json.loads(line), AgentProcess(name, None, Path()))  # type: ignore[arg-type]
+    flight = combine_results(back)
+    assert flight.fallbacks == 3
+    assert flight.first_fallback == "uav2: planner overran its 25 ms budget"
+    assert combine_results({"uav1": quiet}).first_fallback == ""
