@@ -129,9 +129,9 @@ def test_a_yaw_turned_round_in_a_sideways_step_takes_no_tilt_on_both(
     # (MC_YAW_WEIGHT): a half turn of yaw while the vehicle brakes from 2 m/s north and
     # speeds up east leaves the north velocity to fall to zero, not through it. (The
     # bundled simulator's Euler-rate law, before it took PX4's, sent it to -0.37 m/s.)
-    for r in reports:
-        assert r["yaw_flip_min_vn_m_s"] > -0.2, r["yaw_flip_min_vn_m_s"]
-        assert r["yaw_flip_turned_deg"] > 150.0, r["yaw_flip_turned_deg"]
+    for name, r in zip(("PX4", "the bundled simulator"), reports, strict=True):
+        assert r["yaw_flip_min_vn_m_s"] > -0.2, (name, r["yaw_flip_min_vn_m_s"])
+        assert r["yaw_flip_turned_deg"] > 150.0, (name, r["yaw_flip_turned_deg"])
 
 
 @pytest.mark.timeout(400)
