@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 
 from offboard.common.geometry import nearest_points
 from offboard.domain import FleetState, ObstacleEstimate, World
-from offboard.planning.gridpath import carrot, level_path
+from offboard.planning.gridpath import carrot, level_path, load_search
 from offboard.safety.params import LivenessParams
 
 __all__ = ["Liveness", "LivenessResult"]
@@ -89,6 +89,11 @@ class Liveness:
         self.params = params
         self.v_max_m_s = float(v_max_m_s)
         self.filter_margin_m = float(filter_margin_m)
+        if params.enabled:
+            # the detour's search, loaded now (compiled the first time on a machine: about
+            # 6 s), not in the tick of the first detour, which took 286 ms with the load
+            # on a loaded machine, past a vehicle's offboard timeout at --speed 5
+            load_search()
         self.reset()
 
     def reset(self) -> None:

@@ -154,3 +154,24 @@ def test_a_detour_goes_through_a_gap_narrower_than_twice_its_margin() -> None:
     # through the opening, not round the wall's ends
     crossing = pts[np.argmin(np.abs(pts[:, 0] - 15.0))]
     assert abs(crossing[1] - mid) < gap / 2, crossing
+
+
+def test_the_detour_search_is_loaded_when_the_layer_is_built_not_in_a_tick() -> None:
+    # a fresh process (the kernel is loaded once per process): building the liveness
+    # watch loads the detour's compiled search, which its first detour would otherwise
+    # load inside a tick; switched off, it loads nothing
+    import subprocess
+    import sys
+
+    code = """
+import offboard.planning.reactive.grid_search as g
+from offboard.safety.liveness import Liveness
+from offboard.safety.params import LivenessParams
+Liveness(("a", "b"), LivenessParams(enabled=ENABLED), 5.0, 1.0)
+print(g._kernel is not None)
+"""
+    for enabled in (False, True):
+        r = subprocess.run([sys.executable, "-c", code.replace("ENABLED", str(enabled))],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == str(enabled), (enabled, r.stdout, r.stderr)
