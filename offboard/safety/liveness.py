@@ -250,6 +250,13 @@ class Liveness:
                 radius: float) -> Array | None:
         """The detour (K, 3) from ``p`` to ``goal`` at ``p``'s height, or None."""
         prm = self.params
+        if not bodies:
+            # nothing to go round: the straight line, which is what the grid would give,
+            # without building one in the tick (a 150 m span took 40 ms on an idle
+            # machine, 400 ms on a loaded one: past a vehicle's offboard timeout at
+            # --speed 5), and at any span (a grid past MAX_CELLS gave none, and after
+            # unreachable_s "no way round the obstacles", where there are none)
+            return np.array([p, [goal[0], goal[1], p[2]]], dtype=float)
         path = level_path(p, goal, bodies, prm.margin_m, prm.resolution_m, prm.grid_margin_m,
                           goal_slack_m=radius)
         if path is None and 0.0 < self.filter_margin_m < prm.margin_m:

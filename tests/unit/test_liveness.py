@@ -175,3 +175,21 @@ print(g._kernel is not None)
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, r.stderr
         assert r.stdout.strip() == str(enabled), (enabled, r.stdout, r.stderr)
+
+
+def test_a_detour_with_nothing_to_go_round_is_the_straight_line_at_any_span() -> None:
+    # free space: the shortest way at the vehicle's height is the segment to the goal
+    # (the grid gives it too, where it fits), built without a grid, also where one would
+    # be past MAX_CELLS (400 m at 0.75 m cells) and gave none
+    prm = LivenessParams()
+    live = Liveness(("a",), prm, 5.0, 1.0)
+    p = np.array([50.0, 50.0, -10.0])
+    for goal in (np.array([200.0, 250.0, -4.0]), np.array([450.0, 450.0, -4.0])):
+        path = live._search(p, goal, (), 1.5)
+        assert path is not None
+        np.testing.assert_array_equal(path, [p, [goal[0], goal[1], p[2]]])
+    short = np.array([200.0, 250.0, -10.0])
+    np.testing.assert_allclose(level_path(p, short, (), prm.margin_m, prm.resolution_m,
+                                          prm.grid_margin_m, goal_slack_m=1.5), [p, short])
+    assert level_path(p, np.array([450.0, 450.0, -10.0]), (), prm.margin_m,
+                      prm.resolution_m, prm.grid_margin_m, goal_slack_m=1.5) is None
