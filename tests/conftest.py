@@ -49,9 +49,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     not one per autopilot: three PX4 instances and three ArduPilot ones at once, each
     with a service at real time, leave 2 cores too little, and PX4 then fails its own
     checks (an instance went to CRITICAL and landed during its take-off). The tests
-    marked ``alone`` (a real-time flight of many processes: six agents and a simulator)
-    join that group too: beside PX4's instances, whose threads run SCHED_FIFO, the
-    agents starved, overran their budgets and lost their links. Every other
+    marked ``alone`` (a real-time flight of many processes: six agents and a simulator;
+    the dmpc and seed 002 flights over UDP at ``--speed 5``) join that group too: beside
+    PX4's instances, whose threads run SCHED_FIFO, the agents starved, overran their
+    budgets and lost their links, and a speed-5 flight's tick stalled past a vehicle's
+    offboard timeout or its planner's budget. Every other
     test that binds a port takes a block of its worker's own (tests/ports.py)."""
     items.sort(key=_first)  # stable
     for item in items:

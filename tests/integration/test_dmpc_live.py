@@ -91,6 +91,11 @@ def test_dmpc_flies_seed000_in_lockstep_keeping_R(tmp_path: Path) -> None:
 
 
 @pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
+# in the real autopilots' group, one at a time (tests/conftest.py): beside PX4's
+# instances, whose threads run SCHED_FIFO ahead of this test's niceness, three
+# clean-clone runs in a row stalled a tick of this or the other speed-5 flight past a
+# vehicle's offboard timeout or the planner's budget
+@pytest.mark.alone
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_dmpc_flies_seed000_over_udp_at_speed_5_keeping_R(tmp_path: Path) -> None:

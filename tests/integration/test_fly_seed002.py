@@ -110,6 +110,11 @@ def test_seed002_flies_in_lockstep(lockstep_figures: Figures) -> None:
 
 
 @pytest.mark.realtime  # over UDP at --speed 4 or more: 50 ms of wall time is 0.5 s
+# in the real autopilots' group, one at a time (tests/conftest.py): beside PX4's
+# instances, whose threads run SCHED_FIFO ahead of this test's niceness, three
+# clean-clone runs in a row stalled a tick of this or the other speed-5 flight past a
+# vehicle's offboard timeout or the planner's budget
+@pytest.mark.alone
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_seed002_flies_over_udp_and_reaches_the_lockstep_outcome(
