@@ -64,6 +64,7 @@ separation is known as late as the delay, and is as exact as the telemetry.
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -114,6 +115,12 @@ class Picture:
     speed: float
     plans: dict[int, tuple[int, Trajectory]] = field(default_factory=dict)
     states: dict[int, tuple[int, Array, Array]] = field(default_factory=dict)
+
+
+def _finite(v: Array) -> Array:
+    """``v`` with NaN (unknown) as 0, as ``np.nan_to_num``; ``v`` itself when it is all
+    finite (the usual case, at a fraction of the cost: this runs at every pass)."""
+    return v if np.isfinite(v).all() else np.nan_to_num(v)
 
 
 def sample(traj: Trajectory, since_s: Array) -> Array:
@@ -244,6 +251,7 @@ class Agent:
                                    + 2.0 / mission.planner.rate_hz)
         loop.on_pass = self._on_pass
         self._own_track: deque[tuple[float, Array, Array]] = deque()  # (t, pos, vel)
+        self._own_t: deque[float] = deque()  # ... and its instants alone, for a search
         self.fleet.metrics.separation_of = self.measured_separation
         self.phase = "connecting"
         self.t_start_ns = 0  # the mission start this agent proposes (0: none yet)
@@ -257,6 +265,8 @@ class Agent:
         self._last_plan: tuple[int, Trajectory] | None = None  # (stamp, plan) sent last
         self._plan_sent_at = -np.inf
         bind = getattr(planner, "bind_agent", None)
+        # the neighbours' picture is taken at each pass for a planner that reads it
+        self._pictured = bind is not None
         if bind is not None:  # its neighbours' plans read once they have come
             bind(me, self.others_plans, self._plan_out,
                  lag_s=self.delay_budget_s + 2.0 / mission.planner.rate_hz)
@@ -330,7 +340,7 @@ class Agent:
                 age_ms = own_now_ms - tel.local_time_boot_ms
                 states[j] = (net.now_ns() - int(round(age_ms * 1e6 / speed)),
                              peer.origin_ned_m + tel.pos_local_ned_m,
-                             np.nan_to_num(tel.vel_ned_m_s))
+                             _finite(tel.vel_ned_m_s))
         self.picture = Picture(t_s, net.now_ns(), speed, plans, states)
 
     def _send_plans(self, t_s: float) -> None:
@@ -364,10 +374,12 @@ class Agent:
         if t != t or (track and t <= track[-1][0]):
             return
         pos = origin + tel.pos_local_ned_m
-        if np.all(np.isfinite(pos)):
-            track.append((t, pos, np.nan_to_num(tel.vel_ned_m_s)))
+        if np.isfinite(pos).all():
+            track.append((t, pos, _finite(tel.vel_ned_m_s)))
+            self._own_t.append(t)
         while track and track[0][0] < t - OWN_HISTORY_S:
             track.popleft()
+            self._own_t.popleft()
 
     def own_position_at(self, t_s: float) -> Array | None:
         """The own vehicle's position at fleet time ``t_s``: between its telemetry's
@@ -379,8 +391,7 @@ class Agent:
         if t_s >= track[-1][0]:
             t, pos, vel = track[-1]
             return pos + vel * (t_s - t)
-        ts = np.fromiter((s[0] for s in track), dtype=float, count=len(track))
-        k = int(np.searchsorted(ts, t_s, side="right"))  # ts[k-1] <= t_s < ts[k]
+        k = bisect_right(self._own_t, t_s)  # track[k-1] at or before t_s, track[k] after
         (t0, p0, _), (t1, p1, _) = track[k - 1], track[k]
         return p0 + (p1 - p0) * ((t_s - t0) / (t1 - t0))
 
@@ -410,7 +421,8 @@ class Agent:
         if loop.clock.started:
             self._keep_own()
             t_v = loop.vehicle_time_s()
-            self._take_picture(t_v)
+            if self._pictured:
+                self._take_picture(t_v)
             if self._plans_out or self._last_plan is not None:
                 self._send_plans(t_v)
         if loop.lost[self.index] and not self._lost_said:  # its own autopilot's link
@@ -428,8 +440,8 @@ class Agent:
             self._state_due = max(self._state_due + period, t + 0.5 * period)
             tel = self.link.telemetry
             pos = origin + tel.pos_local_ned_m
-            if np.all(np.isfinite(pos)):
-                vel = np.nan_to_num(tel.vel_ned_m_s)
+            if np.isfinite(pos).all():
+                vel = _finite(tel.vel_ned_m_s)
                 yaw = tel.yaw_rad if np.isfinite(tel.yaw_rad) else 0.0
                 # stamped at the instant the position describes (the schema's stamp):
                 # the telemetry's sample, older than the vehicle's latest frame

@@ -35,6 +35,7 @@ version number, and a version-1 reader refuses it.
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -207,7 +208,7 @@ def decode(data: bytes) -> Message:
         if kind == Kind.STATE:
             *vals, flags = _STATE.unpack_from(mv, off)
             off += _STATE.size
-            if not all(np.isfinite(vals)):
+            if not all(map(math.isfinite, vals)):
                 raise MessageError("a state with a value that is not finite")
             body = State((vals[0], vals[1], vals[2]), (vals[3], vals[4], vals[5]), vals[6],
                          bool(flags & 1), bool(flags & 2), bool(flags & 4))
