@@ -202,11 +202,22 @@ class NoFlyZone:
                         self.height_m)
 
 
+_LAST_CENTRES: tuple[tuple[Obstacle, ...], float, Array] | None = None
+
+
 def obstacle_centres(obstacles: tuple[Obstacle, ...], t_s: float) -> Array:
-    """(M, 3) centres at time ``t_s``."""
+    """(M, 3) centres at time ``t_s`` (a new array). The last call's are kept: a lockstep
+    step asks for the same world's centres at one instant several times (the simulator's
+    contacts, its sensors, the truth log)."""
+    global _LAST_CENTRES
     if not obstacles:
         return np.zeros((0, 3))
-    return np.array([ob.centre_at(t_s) for ob in obstacles])
+    last = _LAST_CENTRES
+    if last is not None and last[0] is obstacles and last[1] == t_s:
+        return last[2].copy()
+    c = np.array([ob.centre_at(t_s) for ob in obstacles])
+    _LAST_CENTRES = (obstacles, t_s, c)
+    return c.copy()
 
 
 _UP_NED = (0.0, 0.0, -1.0)  # the gradient at a sphere's centre and over a cylinder's top
