@@ -70,6 +70,10 @@ def _env(site: Path) -> dict[str, str]:
     env = dict(os.environ)
     # the installed copy first, then the third-party packages; no site: no editable finder
     env["PYTHONPATH"] = os.pathsep.join([str(site), sysconfig.get_paths()["purelib"]])
+    # numba's cache of this install beside it, as on a fresh machine: not in a cache the
+    # run was given (.ci/run's is kept between runs, and this folder's kernels would be
+    # left in it, under a path no later run has)
+    env["NUMBA_CACHE_DIR"] = str(site.parent / "numba-cache")
     return env
 
 
