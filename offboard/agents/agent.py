@@ -72,7 +72,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.agents.commit import CommitCheck, TimedPlan
 from offboard.agents.messages import PHASES, Kind, Phase, State, Trajectory
 from offboard.agents.network import AgentNetwork
 from offboard.agents.peer import PeerHub, PeerLink, vehicle_now_ms
@@ -268,14 +267,9 @@ class Agent:
         bind = getattr(planner, "bind_agent", None)
         # the neighbours' picture is taken at each pass for a planner that reads it
         self._pictured = bind is not None
-        # a plan is committed only if it keeps the separation bound from the neighbours'
-        # latest committed plans (RMADER's check; its delay window is not kept)
-        self._commit_check = (CommitCheck(s.min_separation_m, s.v_max_m_s, 0.0)
-                              if s.min_separation_m > 0.0 else None)
         if bind is not None:  # its neighbours' plans read once they have come
             bind(me, self.others_plans, self._plan_out,
-                 lag_s=self.delay_budget_s + 2.0 / mission.planner.rate_hz,
-                 check=self.plan_conflict)
+                 lag_s=self.delay_budget_s + 2.0 / mission.planner.rate_hz)
 
     @property
     def link(self) -> VehicleLink:
@@ -321,30 +315,6 @@ class Agent:
                 out[j, :, :3] = pos[None] + vel[None] * ahead[:, None]
                 out[j, :, 3:] = np.where((ahead < STATE_REACH_S)[:, None], vel[None], 0.0)
         return out, stale
-
-    def plan_conflict(self, t0_s: float, dt_s: float, track: Array) -> str:
-        """Why the own vehicle's plan ``track`` ((N + 1, 6) from vehicle time ``t0_s`` in
-        steps of ``dt_s``) may not be committed, "" if it may: it comes closer than the
-        mission's ``min_separation_m`` to a neighbour's latest committed plan, both on
-        the agents' shared clock (a plan's age so counted; each held at rest past its
-        end), the least distance between their samples exact
-        (:func:`~offboard.agents.commit.separation`). A plan that ended before this one
-        starts is old news and not checked; a neighbour known only by its state is the
-        safety layer's. (May run on the planner's thread: it reads the last pass's
-        :class:`Picture` only.)"""
-        if self._commit_check is None:  # no separation bound to keep
-            return ""
-        pic = self.picture
-        start = pic.now_ns + int(round((t0_s - pic.t_s) / pic.speed * 1e9))
-        cand = TimedPlan(start, Trajectory(dt_s / pic.speed, np.asarray(track)[:, :3],
-                                           np.asarray(track)[:, 3:]))
-        names = [v.name for v in self.mission.vehicles]
-        others = {}
-        for j, (stamp, traj) in pic.plans.items():
-            plan = TimedPlan(stamp, traj)
-            if plan.end_ns >= start:
-                others[names[j]] = plan
-        return self._commit_check.conflict(cand, others)
 
     def _plan_out(self, t0_s: float, dt_s: float, track: Array) -> None:
         self._plans_out.append((t0_s, dt_s, track))  # sent at the next pass

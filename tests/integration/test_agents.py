@@ -65,9 +65,8 @@ def with_planner(mission: Path, kind: str, tmp_path: Path) -> Path:
 # dmpc: each agent's decision is one best response to its neighbours' plans of the
 # decision before, where the service iterates to a Nash point within each decision, and
 # how long the crossing takes to resolve moves by seconds with the inputs' least change
-# (measured: 4.82 against 4.34 m, 12.8 against 12.0 s, with the agents' commit check,
-# which refused three first plans; 4.30 m and 15.8 s before it, and 13.4 s before the
-# states were stamped at their telemetry's instant instead of when sent)
+# (measured: 4.30 against 4.34 m, 15.8 against 12.0 s; 13.4 s before the states were
+# stamped at their telemetry's instant instead of when sent, 10 ms earlier at the median)
 AS_CENTRAL = {"nsb": (0.1, 0.5), "dmpc": (0.2, 4.0)}
 
 

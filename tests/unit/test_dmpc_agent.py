@@ -5,7 +5,6 @@ come out R apart, as the Jacobi iteration does in one process."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -15,7 +14,6 @@ from offboard.planning.dmpc import seed000
 from offboard.planning.dmpc.model import NX, POS, VEL, linear_model
 from offboard.planning.dmpc.nash import DistributedMPC
 
-SEED000 = Path(__file__).resolve().parents[2] / "config" / "missions" / "seed000_formation.toml"
 R = 4.0
 N = 20
 DT = 0.5
@@ -115,96 +113,3 @@ def test_a_plan_of_another_round_is_kept_R_off_not_split() -> None:
     (whole,) = mpc._others(0, plans, active)
     np.testing.assert_allclose(whole[0], plans[1][:, POS])
     assert whole[1] == R and len(whole) == 2
-
-
-def test_a_decision_the_agents_check_refuses_is_not_committed_and_the_last_plan_flies_on(
-) -> None:
-    """An agent's planner asks, before it commits a decision, whether it keeps clear of
-    the neighbours' latest committed plans (``check``): a refused decision is neither
-    committed nor published, and the tick goes on following the plan committed before,
-    which is what the neighbours planned against."""
-    from offboard.domain import FleetState
-    from offboard.fleet.core import mission_world
-    from offboard.mission import load_mission
-    from offboard.planning.dmpc.planner import DmpcPlanner
-
-    mission = load_mission(SEED000)
-    world = mission_world(mission)
-    n = len(mission.vehicles)
-    names = tuple(v.name for v in mission.vehicles)
-    planner = DmpcPlanner(mission.planner.params)  # type: ignore[arg-type]
-    published: list[tuple[float, np.ndarray]] = []
-    checked: list[tuple[float, np.ndarray, str]] = []
-    refuse = {2, 3}  # the second and third decisions
-
-    def others(t_s: float, times: np.ndarray, round_t0: float) -> tuple[np.ndarray, np.ndarray]:
-        return np.full((n, len(times), 6), np.nan), np.ones(n, dtype=bool)
-
-    def check(t0: float, dt: float, track: np.ndarray) -> str:
-        why = "1.00 m from uav2's committed plan (test)" if len(checked) + 1 in refuse else ""
-        checked.append((t0, track.copy(), why))
-        return why
-
-    planner.bind_agent(0, others, lambda t0, dt, tr: published.append((t0, tr.copy())),
-                       check=check)
-    slots = mission.final_slots_ned_m()
-    pos = slots + np.array([[8.0, 0, 0], [0, -8.0, 0], [0, 0, 8.0]])
-    vel = np.zeros((n, 3))
-    dt = 0.05
-    followed = []
-    for k in range(int(6.0 / dt)):
-        fleet = FleetState(k * dt, names, pos.copy(), vel.copy(), np.zeros(n),
-                           np.ones(n, dtype=bool))
-        sp = planner.plan(k * dt, fleet, world)
-        followed.append((len(checked), sp.diagnostics["following"], planner._decided_at))
-        vel = sp.vel_ned_m_s.copy()
-        pos = pos + vel * dt
-    assert len(checked) >= 4
-    # what was published is exactly what the check passed, in order
-    passed = [(t0, tr) for t0, tr, why in checked if not why]
-    assert len(published) == len(passed) == planner.decisions
-    for (t_pub, tr_pub), (t_ok, tr_ok) in zip(published, passed, strict=True):
-        assert t_pub == t_ok
-        np.testing.assert_array_equal(tr_pub, tr_ok)
-    assert planner.refused == 2
-    diag = planner.plan(6.0, FleetState(6.0, names, pos, vel, np.zeros(n),
-                                        np.ones(n, dtype=bool)), world).diagnostics
-    assert diag["refused"] == 2 and diag["refusal"] == checked[2][2]
-    # while the second and third were refused, the first decision's plan was flown on
-    first_t0 = checked[0][0]
-    during = [(f, at) for c, f, at in followed if 2 <= c <= 3]
-    assert during and all(at == first_t0 for _f, at in during)
-    assert all(f in ("plan", "plan, decision late") for f, _at in during)
-
-
-def test_an_agents_check_ages_each_neighbours_plan_by_its_stamp() -> None:
-    """``Agent.plan_conflict`` puts the candidate and each neighbour's latest committed
-    plan on the agents' shared clock. Both fly +x at 2 m/s on one line, the candidate
-    from x = 5 m at 10.5 s: the neighbour's plan, stamped 1.5 s earlier from x = 0.5 m,
-    has it 1.5 m behind (under the 2.25 m bound); the same plan stamped at 10.5 s would
-    have it 4.5 m behind; a plan that ended before the candidate starts is not checked."""
-    from types import SimpleNamespace
-
-    from offboard.agents.agent import Agent, Picture
-    from offboard.agents.commit import CommitCheck
-
-    def line(x0: float, n: int) -> Trajectory:
-        t = np.arange(n) * 0.1
-        pos = np.stack([x0 + 2.0 * t, np.zeros(n), np.full(n, -5.0)], axis=1)
-        return Trajectory(0.1, pos, np.tile([2.0, 0.0, 0.0], (n, 1)))
-
-    cand = np.concatenate([line(5.0, 61).pos_ned_m, line(5.0, 61).vel_ned_m_s], axis=1)
-    mission = SimpleNamespace(vehicles=[SimpleNamespace(name="uav1"),
-                                        SimpleNamespace(name="uav2")])
-
-    def verdict(stamp_s: float, traj: Trajectory) -> str:
-        pic = Picture(10.0, 10_000_000_000, 1.0, plans={1: (int(stamp_s * 1e9), traj)})
-        me = SimpleNamespace(picture=pic, mission=mission,
-                             _commit_check=CommitCheck(2.25, 5.0, 0.0))
-        return Agent.plan_conflict(me, 10.5, 0.1, cand)  # type: ignore[arg-type]
-
-    why = verdict(9.0, line(0.5, 61))
-    assert why.startswith("1.50 m from uav2's committed plan"), why
-    assert verdict(10.5, line(0.5, 61)) == ""
-    # ended at 10.0 s, where the candidate will pass (at rest at x = 5 m)
-    assert verdict(5.0, line(-5.0, 51)) == ""

@@ -50,12 +50,7 @@ asked for the decision, once the plans they committed at that instant have come:
 pair then splits the same two plans, its own and the neighbour's of the same decision,
 and the new plans keep to the two sides of one plane (the buffered Voronoi cells of the
 split rows hold across the agents as they do in one process). A neighbour's plan of
-another round (its latest of this one lost or late) is kept R off whole instead. Before a
-decision is committed, the agent checks it against its neighbours' latest committed
-plans, each on the agents' shared clock (so aged by its stamp): one that comes closer
-than the mission's ``min_separation_m`` to any of them is refused (not committed, not
-sent; counted in ``refused``, the last reason in ``refusal``), and the last committed
-plan, the one the neighbours planned against, goes on being flown. The setpoints of the
+another round (its latest of this one lost or late) is kept R off whole instead. The setpoints of the
 other vehicles are those of their plans, which no one flies from here.
 
 **Diagnostics** (each tick, recorded with the setpoints): ``decisions`` (committed),
@@ -64,7 +59,7 @@ the last decision's ``nash_iterations``, ``converged``, ``solve_ms`` (its comput
 ``status`` (the worst QP status), ``fallbacks`` (QPs that fell back, a running count;
 ``fallback`` names the last), ``resets``,
 ``deciding``, ``following``, ``late`` (a due decision is not there), ``late_decisions``,
-``dropped``, ``late_ms``, an agent's ``refused`` and ``refusal`` (above), ``avoiding`` (the committed plan gives way: it comes within
+``dropped``, ``late_ms``, ``avoiding`` (the committed plan gives way: it comes within
 :data:`GIVE_WAY_BAND_M` of the distance it keeps from an obstacle or of ``R`` from
 another vehicle; the formation bound waits while it does), ``runs``
 (``worker process`` or ``in process``), and the values derived at reset
@@ -148,17 +143,12 @@ class DmpcPlanner:
         self._agent: tuple[int, Callable[[float, Array, float], tuple[Array, Array]],
                            Callable[[float, float, Array], None]] | None = None
         self._agent_lag_s = 0.0
-        # an agent's check of its own plan against its neighbours' before it is committed
-        self._agent_check: Callable[[float, float, Array], str] | None = None
-        self.refused = 0  # decisions an agent's check kept from being committed
-        self._last_refusal = ""
         self._submitted = False  # the pending request went to the worker
 
     def bind_agent(self, index: int,
                    others: Callable[[float, Array, float], tuple[Array, Array]],
                    publish: Callable[[float, float, Array], None],
-                   lag_s: float = 0.0,
-                   check: Callable[[float, float, Array], str] | None = None) -> None:
+                   lag_s: float = 0.0) -> None:
         """Decide for vehicle ``index`` alone (see the module's text). ``others(t_s,
         times_s, round_t0_s)`` gives every vehicle's plan at the vehicle times ``times_s``
         (V, K, 6), NED position and velocity, NaN where none is known (its own row is not
@@ -167,13 +157,9 @@ class DmpcPlanner:
         ``publish(t0_s, dt_s, track)`` takes each committed plan of its own vehicle,
         (N + 1, 6) from vehicle time ``t0_s`` in steps of ``dt_s``; ``lag_s`` is how long
         after a decision is asked for the neighbours' plans are read (the network's
-        delay, and some), at most half the decision interval. ``check(t0_s, dt_s,
-        track)`` says why the plan ``track`` of its own vehicle may not be committed ("" if
-        it may): a decision it refuses is not committed (nor published), and the last
-        committed plan goes on being flown."""
+        delay, and some), at most half the decision interval."""
         self._agent = (int(index), others, publish)
         self._agent_lag_s = max(0.0, float(lag_s))
-        self._agent_check = check
 
     # ------------------------------------------------------------------ the clock
     def bind_clock(self, lockstep: bool) -> None:
@@ -228,10 +214,9 @@ class DmpcPlanner:
         self._last = None
         self.decisions = self.fallbacks = self.resets = 0
         self.decision_ms = []
-        self.late_decisions = self.dropped = self.refused = 0
+        self.late_decisions = self.dropped = 0
         self.late_s = 0.0
         self._last_fallback = ""
-        self._last_refusal = ""
 
     # ------------------------------------------------------------------ decisions
     def _request(self, t_s: float, fleet: FleetState, world: World) -> None:
@@ -342,18 +327,10 @@ class DmpcPlanner:
             self.dropped += 1  # the plan it continues has run out: the vehicles braked
             self._fresh = True
             return
-        # a fresh decision that came late is flown from now: the fleet held meanwhile
-        decided_at = float(t_s) if (late and req.fresh) else res.t0
-        if self._agent is not None and self._agent_check is not None:
-            why = self._agent_check(decided_at, self.params.dt_s,
-                                    res.track_ned[self._agent[0]])
-            if why:  # not committed: the last committed plan is flown on
-                self.refused += 1
-                self._last_refusal = why
-                return
         self._track = res.track_ned
         self._avoiding = self._gives_way(req, res)
-        self._decided_at = decided_at
+        # a fresh decision that came late is flown from now: the fleet held meanwhile
+        self._decided_at = float(t_s) if (late and req.fresh) else res.t0
         self._last = res
         self.decision_ms.append(res.solve_ms)
         if self._agent is not None:
@@ -462,10 +439,6 @@ class DmpcPlanner:
                          "status": res.status})
         if self._last_fallback:
             diag["fallback"] = self._last_fallback
-        if self._agent_check is not None:
-            diag["refused"] = self.refused
-            if self._last_refusal:
-                diag["refusal"] = self._last_refusal
         diag.update(self._derived_record)
         paths = None if self._track is None else self._track[:, :, :3]
         return Setpoints(out, heading_yaw(out, False), diag, paths_ned_m=paths)
