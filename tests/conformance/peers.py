@@ -90,23 +90,15 @@ class Px4:
 
 
 def start_px4(cache: Path, workdir: Path, instance: int,
-              spawn_ned_m: tuple[float, float, float], speed: float = 1.0) -> Px4:
+              spawn_ned_m: tuple[float, float, float]) -> Px4:
     """PX4 SITL with SIH (airframe 10040) as instance N from fresh parameters, homed at
-    ``spawn_ned_m`` from :data:`ORIGIN`: system id N + 1, sending to 14540 + N.
-
-    ``speed`` above 1 runs it faster than real time, as PX4 supports it:
-    ``PX4_SIM_SPEED_FACTOR``, which SIH's lockstep loop reads and PX4's startup script
-    answers by lengthening its link-loss timeouts (``COM_OF_LOSS_T``, ``COM_DL_LOSS_T``,
-    ...) by the factor, so that they stay the same in wall time."""
+    ``spawn_ned_m`` from :data:`ORIGIN`: system id N + 1, sending to 14540 + N."""
     shutil.rmtree(workdir, ignore_errors=True)
     workdir.mkdir(parents=True)
     lat, lon, alt = ned_to_geodetic(*ORIGIN, *spawn_ned_m)
     env = dict(os.environ, PX4_SYS_AUTOSTART="10040", PX4_SIMULATOR="sihsim",
                PX4_SIM_MODEL="sihsim_quadx", HEADLESS="1", PX4_HOME_LAT=f"{lat:.8f}",
                PX4_HOME_LON=f"{lon:.8f}", PX4_HOME_ALT=f"{alt:.3f}")
-    env.pop("PX4_SIM_SPEED_FACTOR", None)
-    if speed != 1.0:
-        env["PX4_SIM_SPEED_FACTOR"] = f"{speed:g}"
     log = open(workdir / "px4.log", "wb")
     proc = subprocess.Popen([str(px4_tree(cache) / "px4"), "-d", "-i", str(instance), "-w",
                              str(workdir / "run"), str(PX4_DIR / "etc")], env=env, stdout=log,
@@ -117,13 +109,12 @@ def start_px4(cache: Path, workdir: Path, instance: int,
 
 @contextmanager
 def px4_fleet(cache: Path, tmp: Path, spawns: list[tuple[float, float, float]],
-              first_instance: int, speed: float = 1.0) -> Iterator[list[Px4]]:
-    """One PX4 SIH per spawn, vehicle i as instance ``first_instance + i``, at ``speed``
-    times real time (:func:`start_px4`); all stopped."""
+              first_instance: int) -> Iterator[list[Px4]]:
+    """One PX4 SIH per spawn, vehicle i as instance ``first_instance + i``; all stopped."""
     pxs: list[Px4] = []
     try:
         for i, spawn in enumerate(spawns):
-            pxs.append(start_px4(cache, tmp / f"px4-{i}", first_instance + i, spawn, speed))
+            pxs.append(start_px4(cache, tmp / f"px4-{i}", first_instance + i, spawn))
         yield pxs
     finally:
         for p in pxs:

@@ -2,8 +2,7 @@
 
 One mission file flies the bundled simulator (in lockstep) and three PX4 instances
 unchanged: its vehicles have system ids 6-8, as PX4 instances 5-7 do. Judged on the raw
-frames of each flight log, decoded with plain pymavlink. SIH runs at ``SPEED`` times
-real time (``PX4_SIM_SPEED_FACTOR``), and the service flies with ``--speed SPEED``.
+frames of each flight log, decoded with plain pymavlink. SIH runs in real time.
 """
 
 from __future__ import annotations
@@ -25,7 +24,6 @@ pytestmark = [pytest.mark.slow,
 
 SPAWNS = [(0.0, -4.0, 0.0), (0.0, 0.0, 0.0), (0.0, 4.0, 0.0)]
 FIRST = 5  # PX4 instances 5, 6, 7: system ids 6, 7, 8, sending to 14545..14547
-SPEED = 2.0
 
 
 def _mission_text() -> str:
@@ -50,9 +48,9 @@ def test_one_mission_file_flies_the_bundled_simulator_and_three_px4_instances(
     assert_landed_at_goal(ls_log, mission, autopilot_id=12, landing_drift_m=0.2)
     # PX4 SIH x3, the same file
     log = tmp_path / "px4.mcap"
-    with px4_fleet(CACHE, tmp_path, SPAWNS, FIRST, speed=SPEED):
+    with px4_fleet(CACHE, tmp_path, SPAWNS, FIRST):
         r = subprocess.run([sys.executable, "-m", "offboard", "fly", str(mpath), "--no-live",
-                            "--speed", f"{SPEED:g}", "--log", str(log)], capture_output=True, text=True, timeout=240,
+                            "--log", str(log)], capture_output=True, text=True, timeout=240,
                            cwd=REPO_ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "SUCCESS" in r.stdout

@@ -1,8 +1,6 @@
 """``offboard agent`` against real PX4 v1.16 SITL with SIH: one agent flies one instance,
 and three agents, one per instance, fly a formation exchanging their plans over Zenoh.
-Judged on the raw frames of each agent's log, decoded with plain pymavlink. SIH runs at
-``SPEED`` times real time (``PX4_SIM_SPEED_FACTOR``), and the agents fly with ``--speed
-SPEED``."""
+Judged on the raw frames of each agent's log, decoded with plain pymavlink."""
 
 from __future__ import annotations
 
@@ -23,7 +21,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("px4_peer")]
 
 SPAWNS = [(0.0, -4.0, 0.0), (0.0, 0.0, 0.0), (0.0, 4.0, 0.0)]
 FIRST = 5  # PX4 instances 5, 6, 7: system ids 6, 7, 8, sending to 14545..14547
-SPEED = 2.0
 
 
 def _mission(tmp: Path, n: int, planner: str) -> Path:
@@ -48,7 +45,7 @@ def _agents(mission_path: Path, tmp: Path, base: int) -> list[subprocess.Popen[s
     for v in mission.vehicles:
         cmd = [sys.executable, "-m", "offboard", "agent", str(mission_path), "--vehicle",
                v.name, "--log", str(tmp / f"{v.name}.mcap"), "--json",
-               "--listen", str(ports[v.index]), "--speed", f"{SPEED:g}"]
+               "--listen", str(ports[v.index])]
         for p in ports:
             if p != ports[v.index]:
                 cmd += ["--peer", str(p)]
@@ -77,7 +74,7 @@ def _results(procs: list[subprocess.Popen[str]], timeout_s: float) -> list[dict[
 def test_one_agent_flies_one_px4_instance(tmp_path: Path) -> None:
     mpath = _mission(tmp_path, 1, "nsb")
     mission = load_mission(mpath)
-    with px4_fleet(CACHE, tmp_path, SPAWNS[:1], FIRST, speed=SPEED):
+    with px4_fleet(CACHE, tmp_path, SPAWNS[:1], FIRST):
         (r,) = _results(_agents(mpath, tmp_path, next_ports().port(200)), timeout_s=180)
     assert r["success"], r["reason"]
     log = tmp_path / "uav1.mcap"
@@ -92,7 +89,7 @@ def test_one_agent_flies_one_px4_instance(tmp_path: Path) -> None:
 def test_three_agents_fly_three_px4_instances_exchanging_plans(tmp_path: Path) -> None:
     mpath = _mission(tmp_path, 3, "dmpc")
     mission = load_mission(mpath)
-    with px4_fleet(CACHE, tmp_path, SPAWNS, FIRST, speed=SPEED):
+    with px4_fleet(CACHE, tmp_path, SPAWNS, FIRST):
         results = _results(_agents(mpath, tmp_path, next_ports().port(200)), timeout_s=240)
     for v, r in zip(mission.vehicles, results, strict=True):
         assert r["success"], (v.name, r["reason"])
