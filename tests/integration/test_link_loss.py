@@ -65,9 +65,9 @@ def test_thirty_percent_loss_and_100_ms_latency_over_udp(tmp_path: Path) -> None
     mission = tmp_path / "demo.toml"
     # the planner's budget is one tick period (the most a mission may give), not the
     # 20 ms default: at --speed 2 that is 10 ms of the machine's time, and on a clean-clone
-    # run with the suite's other workers busy on both cores NSB overran it five times in a
-    # row 2 s into the mission (a planner fault, the safe outcome, but not what this test
-    # looks at: the links)
+    # run with the suite's other workers busy on both cores (PX4's instances beside it
+    # then at twice real time) NSB overran it five times in a row 2 s into the mission (a
+    # planner fault, the safe outcome, but not what this test looks at: the links)
     text = DEMO.read_text().replace(
         "[mission]\n", f"[mission]\nclient_base_port = {next_ports().client_base}\n", 1
     ).replace('kind = "nsb"\nrate_hz = 25\n', 'kind = "nsb"\nrate_hz = 25\nbudget_s = 0.04\n')

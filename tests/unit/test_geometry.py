@@ -439,3 +439,20 @@ def test_the_reactive_planners_obstacle_distances_are_the_surface_distance() -> 
     assert arr.relative(over)[1][1] == pytest.approx(1.0, abs=TOL)
     assert old_relative(arr.centre, arr.radius, arr.cylinder, arr.top, over)[1][1] == \
         pytest.approx(1.0 - BODIES[1].radius_m, abs=TOL)
+
+
+def test_obstacle_centres_kept_from_the_last_call_are_a_new_array_each_time() -> None:
+    """The last call's centres are kept for the same world at the same instant: each call
+    still gets an array of its own (one a caller changes leaves the next as it was), and
+    another instant or another world is computed, not kept."""
+    from offboard.common.geometry import obstacle_centres
+
+    world = (Obstacle(1, "sphere", (10.0, 0.0, -5.0), 1.0, velocity_ned_m_s=(2.0, 0.0, 0.0)),
+             Obstacle(2, "cylinder", (0.0, 5.0, 0.0), 1.0))
+    first = obstacle_centres(world, 1.5)
+    np.testing.assert_allclose(first, [[13.0, 0.0, -5.0], [0.0, 5.0, 0.0]])
+    first[0, 0] = -99.0
+    np.testing.assert_allclose(obstacle_centres(world, 1.5)[0], [13.0, 0.0, -5.0])
+    np.testing.assert_allclose(obstacle_centres(world, 2.0)[0], [14.0, 0.0, -5.0])
+    other = (Obstacle(1, "sphere", (10.0, 0.0, -5.0), 1.0),)
+    np.testing.assert_allclose(obstacle_centres(other, 2.0), [[10.0, 0.0, -5.0]])
